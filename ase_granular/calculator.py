@@ -1,0 +1,317 @@
+"""GranularCalculator: the ASE face of the package.
+
+Energy, forces and stress of 2D soft discs on a periodic, possibly sheared
+cell.  Data flows one way: Atoms -> cell checks -> neighbour list -> kernel ->
+results.
+"""
+import numbers
+
+import numpy as np
+from ase import Atoms
+from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
+                                        all_changes)
+
+from . import kernels
+from .cell import planar_cell
+from .neighbours import NeighbourList
+
+# what each property needs from a kernel, cheapest first
+_PER_DISC = frozenset(("energies", "stresses"))
+
+
+class GranularCalculator(Calculator):
+    """Soft repulsive discs in 2D: ``E_ij = k (r_i + r_j - d_ij)**alpha / alpha``.
+
+    The energy of an overlapping pair (``d_ij < r_i + r_j``, ``d_ij`` the
+    distance between the discs or between a disc and any periodic image of the
+    other, or of itself) counts once; non-overlapping pairs cost nothing.
+    ``alpha = 2`` is the harmonic model, ``alpha = 2.5`` Hertzian; any
+    ``alpha > 1`` works.
+
+    Parameters
+    ----------
+    k : float > 0
+        Stiffness (energy / length**alpha).
+    alpha : float > 1
+        Exponent of the overlap.
+    radii : None or array of N positive floats
+        Disc radii.  None reads ``atoms.arrays['radius']`` at every call.
+    skin : None or float >= 0
+        Verlet skin of the neighbour list (length).  None uses 0.2 times the
+        mean disc diameter.  0 rebuilds the list at every call.
+
+    Cell and units
+    --------------
+    ``cell = [[L, 0, 0], [e L, H, 0], [0, 0, Lz]]`` (any in-plane basis works),
+    ``pbc = (True, True, False)``; z positions are ignored.  Properties, in
+    ASE's units of the inputs:
+
+    - ``energy`` (= ``free_energy``) and ``energies`` (per disc, half of each
+      pair);
+    - ``forces`` (N x 3, z = 0);
+    - ``stress``: ASE Voigt ``[xx, yy, zz, yz, xz, xy]``, energy per volume with
+      ``V = |det(cell)| = area * |Lz|``, sign ``(1/V) dE/d(strain)``, so it is
+      negative under compression (2D pressure in energy per area is
+      ``-(s_xx + s_yy) / 2 * |Lz|``); zz, yz, xz are 0.  ``stresses``: per disc,
+      same convention, summing to ``stress``.
+
+    Coincident discs (distance exactly 0) have their finite energy
+    ``k sigma**alpha / alpha`` but exert no force and no stress on each other.
+
+    Cost
+    ----
+    Only what is asked is computed, in one compiled pass.  The calculator
+    remembers which properties were asked for the previous configuration and
+    computes those together at the next one (ASE asks for forces and stress in
+    separate calls), so an optimiser that asks only for forces never pays for
+    stress.  State changes are detected by exact comparison of positions, cell,
+    pbc, number of discs and radii, without ASE's ``atoms.copy()``.
+    """
+
+    implemented_properties = ["energy", "free_energy", "energies", "forces",
+                              "stress", "stresses"]
+    default_parameters = {"k": 1.0, "alpha": 2.0, "radii": None, "skin": None}
+    nolabel = True
+
+    def __init__(self, k=1.0, alpha=2.0, radii=None, skin=None, **kwargs):
+        self._state = None      # the configuration the results belong to
+        self._nlist = None
+        self._asked = set()     # properties asked for the current configuration
+        self._anticipated = set()
+        super().__init__(k=k, alpha=alpha, radii=radii, skin=skin, **kwargs)
+
+    # ---------------------------------------------------------------- parameters
+    def set(self, **kwargs):
+        merged = dict(self.parameters or {}, **kwargs)
+        _check_parameters(merged)
+        if kwargs.get("radii") is not None:
+            kwargs["radii"] = np.array(kwargs["radii"], dtype=float)
+        changed = super().set(**kwargs)
+        if changed:
+            self.reset()
+            self._nlist = None
+        return changed
+
+    def reset(self):
+        self._state = None
+        self.results = {}
+
+    @property
+    def atoms(self):
+        """The configuration of the current results, as a new Atoms (or None)."""
+        st = self._state
+        if st is None:
+            return None
+        atoms = Atoms(numbers=np.zeros(len(st.positions), dtype=int),
+                      positions=st.positions, cell=st.cell, pbc=st.pbc)
+        if st.radii_from_atoms:
+            atoms.arrays["radius"] = st.radii.copy()
+        return atoms
+
+    @atoms.setter
+    def atoms(self, value):
+        # ASE sets this to None on reset and to a copy before computing; the
+        # calculator keeps its own snapshot instead, so any assignment only
+        # invalidates it.
+        self._state = None
+
+    @property
+    def neighbour_list(self):
+        """The current :class:`~ase_granular.neighbours.NeighbourList` (or None)."""
+        return self._nlist
+
+    # ------------------------------------------------------------ ASE protocol
+    def check_state(self, atoms, tol=None):
+        """Exact, cheap comparison with the configuration of the results."""
+        st = self._state
+        if st is None:
+            return list(all_changes)
+        pos = atoms.arrays["positions"]
+        if pos.shape != st.positions.shape:
+            return ["positions", "numbers", "radius"]
+        changes = []
+        if not kernels.arrays_equal(pos, st.positions):
+            changes.append("positions")
+        if not kernels.arrays_equal(atoms.cell.array, st.cell):
+            changes.append("cell")
+        pbc = atoms.pbc
+        if pbc[0] != st.pbc[0] or pbc[1] != st.pbc[1] or pbc[2] != st.pbc[2]:
+            changes.append("pbc")
+        if st.radii_from_atoms:
+            r = atoms.arrays.get("radius")
+            if r is None or r.shape != st.radii.shape or not kernels.arrays_equal(r, st.radii):
+                changes.append("radius")
+        return changes
+
+    def get_property(self, name, atoms=None, allow_calculation=True):
+        if name not in self.implemented_properties:
+            raise PropertyNotImplementedError(f"{name} property not implemented")
+        if atoms is None:
+            atoms = self.atoms
+            if atoms is None:
+                raise ValueError("the calculator has no atoms: pass an Atoms object")
+            changes = []
+        else:
+            changes = self.check_state(atoms)
+            if changes:
+                self.results = {}
+                self._anticipated = self._asked
+                self._asked = set()
+        self._asked.add(name)
+        if name not in self.results:
+            if not allow_calculation:
+                return None
+            self._compute(atoms, {name} | self._anticipated, changes)
+        result = self.results[name]
+        return result.copy() if isinstance(result, np.ndarray) else result
+
+    def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
+        """Compute ``properties`` for ``atoms`` (ASE's entry point)."""
+        if atoms is None:
+            atoms = self.atoms
+        changes = self.check_state(atoms)
+        if changes:
+            self.results = {}
+        self._compute(atoms, set(properties), changes)
+
+    # -------------------------------------------------------------- the work
+    def _compute(self, atoms, wanted, changes):
+        try:
+            self._evaluate(atoms, wanted, changes)
+        except Exception:
+            self.reset()  # nothing is cached from a failed evaluation
+            raise
+
+    def _evaluate(self, atoms, wanted, changes):
+        st = self._state
+        if st is None or changes:
+            st = self._update_state(atoms, st, changes)
+        n = len(st.radii)
+        args = (self._nlist.pi, self._nlist.pj, self._nlist.shifts, st.s, st.B,
+                st.radii, float(self.parameters["k"]), float(self.parameters["alpha"]))
+        res = {}
+        if wanted & _PER_DISC:
+            forces = np.zeros((n, 3))
+            energies = np.empty(n)
+            virials = np.empty((n, 2, 2))
+            e = kernels.per_disc(*args, forces, energies, virials)
+            res["forces"] = forces
+            res["energies"] = energies
+            res["stresses"] = _voigt(virials.reshape(n, 4), st.volume)
+            res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
+        elif "stress" in wanted:
+            forces = np.zeros((n, 3))
+            virial = np.empty((2, 2))
+            e = kernels.energy_forces_virial(*args, forces, virial)
+            res["forces"] = forces
+            res["stress"] = _voigt(virial.reshape(1, 4), st.volume)[0]
+        elif "forces" in wanted:
+            forces = np.zeros((n, 3))
+            e = kernels.energy_forces(*args, forces)
+            res["forces"] = forces
+        else:
+            e = kernels.energy(*args)
+        res["energy"] = res["free_energy"] = e
+        self.results.update(res)
+
+    def _update_state(self, atoms, old, changes):
+        """Check what changed, bring the neighbour list up to date, snapshot."""
+        self._state = None
+        if old is None or "cell" in changes or "pbc" in changes:
+            H, volume = planar_cell(atoms.cell.array, atoms.pbc)
+        else:
+            H, volume = old.H, old.volume
+        if old is None or "radius" in changes or "numbers" in changes:
+            radii, from_atoms = self._radii(atoms)
+        else:
+            radii, from_atoms = old.radii, old.radii_from_atoms
+        nl = self._nlist
+        if nl is None or nl.radii.shape != radii.shape or not kernels.arrays_equal(nl.radii, radii):
+            nl = self._nlist = NeighbourList(radii, self._skin(radii))
+        positions = atoms.arrays["positions"]
+        s, B = nl.update(positions, H)
+        st = _State(positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume, s, B)
+        self._state = st
+        return st
+
+    def _radii(self, atoms):
+        given = self.parameters["radii"]
+        from_atoms = given is None
+        if from_atoms:
+            if "radius" not in atoms.arrays:
+                raise ValueError("no radii: set atoms.arrays['radius'] or pass radii= to "
+                                 "GranularCalculator")
+            radii = atoms.arrays["radius"]
+        else:
+            radii = given
+        radii = np.array(radii, dtype=float)  # own copy: later changes are detected
+        if radii.shape != (len(atoms),):
+            raise ValueError(f"radii must have one entry per disc: expected shape "
+                             f"({len(atoms)},), got {radii.shape}")
+        _check_radii(radii)
+        return radii, from_atoms
+
+    def _skin(self, radii):
+        skin = self.parameters["skin"]
+        return 0.4 * float(radii.mean()) if skin is None else float(skin)
+
+
+class _State:
+    """The configuration the current results belong to (private copies)."""
+
+    __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
+                 "volume", "s", "B")
+
+    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, s, B):
+        self.positions = np.array(positions, dtype=float)
+        self.cell = np.array(cell, dtype=float)
+        self.pbc = np.array(pbc, dtype=bool)
+        self.radii = radii
+        self.radii_from_atoms = radii_from_atoms
+        self.H = H
+        self.volume = volume
+        self.s = s
+        self.B = B
+
+
+def _voigt(virials, volume):
+    """Rows ``[wxx, wxy, wyx, wyy]`` of virials -> ASE Voigt stress ``-W / V``."""
+    out = np.zeros((len(virials), 6))
+    out[:, 0] = virials[:, 0]
+    out[:, 1] = virials[:, 3]
+    out[:, 5] = virials[:, 1]
+    out *= -1.0 / volume
+    return out
+
+
+def _real(name, value):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _check_parameters(p):
+    if _real("k", p.get("k")) <= 0.0:
+        raise ValueError(f"k must be positive, got {p['k']}")
+    if _real("alpha", p.get("alpha")) <= 1.0:
+        raise ValueError(f"alpha must be > 1 (the force must vanish at contact), got {p['alpha']}")
+    if p.get("skin") is not None and _real("skin", p["skin"]) < 0.0:
+        raise ValueError(f"skin must be >= 0, got {p['skin']}")
+    if p.get("radii") is not None:
+        radii = p["radii"]
+        if isinstance(radii, (str, bytes)) or not np.issubdtype(np.asarray(radii).dtype, np.number):
+            raise TypeError("radii must be an array of numbers")
+        radii = np.asarray(radii, dtype=float)
+        if radii.ndim != 1:
+            raise ValueError(f"radii must be a 1D array (one per disc), got shape {radii.shape}")
+        _check_radii(radii)
+
+
+def _check_radii(radii):
+    if not np.all(np.isfinite(radii)):
+        raise ValueError("radii contain NaN or inf")
+    if not np.all(radii > 0.0):
+        raise ValueError("radii must be positive")

@@ -1,0 +1,88 @@
+"""2D periodic cells: input checks and lattice (tilt) reduction.
+
+Row convention throughout, as in ASE: the rows of a cell are its lattice
+vectors and a Cartesian position is ``x = s @ H`` for fractional ``s``.
+The granular cell is ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]`` with
+``pbc = (True, True, False)``; a simple-sheared cell is
+``[[L, 0, 0], [e*L, H, 0], [0, 0, Lz]]`` with tilt ``e``.
+"""
+import numpy as np
+
+
+def planar_cell(cell, pbc):
+    """Check an ASE cell and pbc; return the in-plane 2x2 cell and the volume.
+
+    Returns ``(H, volume)`` where ``H`` holds the rows ``a1[:2], a2[:2]`` and
+    ``volume = |det(cell)| = area * |Lz|`` (ASE divides stress by it).
+    Raises ValueError naming the problem for anything the model cannot
+    describe: non-finite entries, lattice vectors out of the xy-plane, a third
+    vector not along z, a periodic z or non-periodic x/y, a singular cell.
+    """
+    cell = np.asarray(cell, dtype=float)
+    if cell.shape != (3, 3):
+        raise ValueError(f"cell must be 3x3, got shape {cell.shape}")
+    if not np.all(np.isfinite(cell)):
+        raise ValueError("cell contains NaN or inf")
+    pbc = np.asarray(pbc, dtype=bool)
+    if pbc.shape != (3,):
+        raise ValueError(f"pbc must have 3 entries, got {pbc.shape}")
+    if pbc[2]:
+        raise ValueError("pbc in z is not supported: discs are 2D, use pbc=(True, True, False)")
+    if not (pbc[0] and pbc[1]):
+        raise ValueError("the cell must be periodic in x and y: use pbc=(True, True, False)")
+    if cell[0, 2] != 0.0 or cell[1, 2] != 0.0:
+        raise ValueError("the first two cell vectors must lie in the xy-plane (z components 0)")
+    if cell[2, 0] != 0.0 or cell[2, 1] != 0.0 or cell[2, 2] == 0.0:
+        raise ValueError("the third cell vector must be along z: (0, 0, Lz) with Lz != 0")
+    H = cell[:2, :2].copy()
+    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    scale = np.linalg.norm(H[0]) * np.linalg.norm(H[1])
+    if not area > 1e-12 * scale:
+        raise ValueError("the cell is singular: its in-plane vectors are (nearly) parallel or zero")
+    return H, area * abs(cell[2, 2])
+
+
+def reduce_lattice(H):
+    """Lagrange-Gauss reduction of a 2D lattice basis.
+
+    Returns ``(M, Hr)`` with ``M`` an integer unimodular matrix and
+    ``Hr = M @ H`` a basis of the same lattice with the shortest possible
+    vectors (``|b1 . b2| <= |b1|^2 / 2``) and the orientation (sign of the
+    determinant) of ``H``.  For a sheared cell ``[[L, 0], [e L, H]]`` with
+    ``H >= L`` this is the Lees-Edwards / LAMMPS box flip ``e -> e - round(e)``.
+    """
+    M = np.eye(2, dtype=np.int64)
+    b = np.array(H, dtype=float)
+    for _ in range(200):  # converges in O(log(|e|)) steps; bounded for safety
+        if b[1] @ b[1] < b[0] @ b[0]:
+            b = b[::-1].copy()
+            M = M[::-1].copy()
+        m = round(float(b[0] @ b[1] / (b[0] @ b[0])))
+        if m == 0:
+            break
+        b[1] -= m * b[0]
+        M[1] -= m * M[0]
+    if np.linalg.det(b) * np.linalg.det(H) < 0:  # keep the handedness of the user's cell
+        b[1] = -b[1]
+        M[1] = -M[1]
+    return M, M @ H
+
+
+def same_lattice_basis(H_ref, H):
+    """The integer matrix ``M`` with ``M @ H`` closest to ``H_ref``, or None.
+
+    Used to express the current cell in the basis the neighbour list was built
+    in: a tilt ``e`` and ``e + m`` give the same ``M @ H``.  Returns None when
+    the rounded matrix is not unimodular (the cells are not close in any basis).
+    """
+    M = np.rint(H_ref @ np.linalg.inv(H)).astype(np.int64)
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    return M if abs(det) == 1 else None
+
+
+def spectral_norm_2x2(A):
+    """Largest singular value of a 2x2 matrix (closed form)."""
+    a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+    s1 = a * a + b * b + c * c + d * d
+    s2 = np.hypot(a * a + b * b - c * c - d * d, 2.0 * (a * c + b * d))
+    return float(np.sqrt(0.5 * (s1 + s2)))

@@ -1,0 +1,100 @@
+"""The neighbour list of disc pairs, built by matscipy and reused while provably complete.
+
+A build asks ``matscipy.neighbours.neighbour_list`` for every pair (and every
+periodic image of a pair, self-images included) closer than
+``r_i + r_j + skin`` (per-atom cutoffs ``r_i + skin/2``), in a reduced basis of
+the cell, and keeps each physical pair once (a half list with integer shifts).
+
+Reuse bound
+-----------
+Let the list be built with cell ``H0`` (rows = lattice vectors) and fractional
+positions ``s0``, and let the current cell, in the same lattice basis, be ``B``
+with fractional positions ``s`` (each disc taken at the image nearest its
+build-time one).  For an entry ``(i, j, S)`` the pair vector is
+``D = (s_j - s_i + S) B`` and at build time ``D0 = (s0_j - s0_i + S) H0``, so
+
+    D - D0 = (u_j - u_i) + D0 E,   u_i = (s_i - s0_i) B,   E = H0^-1 B - I.
+
+A pair absent from the list had ``|D0| >= sigma_ij + skin`` and therefore
+
+    |D| >= |D0| (1 - |E|_2) - 2 max|u| >= (sigma_ij + skin)(1 - |E|_2) - 2 max|u|.
+
+It cannot be in contact (``|D| < sigma_ij``) while
+
+    2 max_i |u_i| + |E|_2 (2 r_max + skin) < skin,
+
+with ``|E|_2`` the spectral norm of the deformation since the build.  Then the
+cached list gives exactly the result a fresh build would; otherwise it is
+rebuilt.  Pure motion gives the familiar "twice the largest displacement below
+the skin"; a shear step of strain ``g`` costs ``|E|_2 ~ g``.  Wrapping discs
+back into the cell, unwrapped coordinates and a tilt changed by an integer
+(``e -> e +/- 1``, the same lattice) are not motion and cost nothing.
+"""
+import numpy as np
+from matscipy.neighbours import neighbour_list
+
+from . import kernels
+from .cell import reduce_lattice, same_lattice_basis, spectral_norm_2x2
+
+
+class NeighbourList:
+    """Half list ``(pi, pj, shifts)`` for one set of radii and one skin.
+
+    ``update(positions, H)`` returns ``(s, B)``: the fractional coordinates of
+    the discs and the cell in the basis of the list, ready for the kernels.
+    ``builds`` counts the matscipy calls.
+    """
+
+    def __init__(self, radii, skin):
+        self.radii = radii
+        self.skin = float(skin)
+        self._reach = 2.0 * float(radii.max()) + self.skin  # longest listed pair
+        self.builds = 0
+        self.pi = self.pj = self.shifts = None
+        self._H0 = self._H0_inv = None
+        self._s0 = None
+        self._s = np.empty((len(radii), 2))
+
+    def update(self, positions, H):
+        """Reuse the list if the bound allows it, else rebuild; return ``(s, B)``."""
+        if self.pi is not None:
+            M = same_lattice_basis(self._H0, H)
+            if M is not None:
+                B = M @ H
+                umax2 = kernels.fractional_update(positions, np.linalg.inv(B), B,
+                                                  self._s0, self._s)
+                _check_finite(umax2)
+                strain = spectral_norm_2x2(self._H0_inv @ B - np.eye(2))
+                if 2.0 * np.sqrt(umax2) + strain * self._reach < self.skin:
+                    return self._s, B
+        return self._build(positions, H)
+
+    def _build(self, positions, H):
+        _, Hr = reduce_lattice(H)
+        s0 = np.empty((len(positions), 2))
+        # s_ref = 0 wraps every disc into [-1/2, 1/2) of the reduced cell
+        _check_finite(kernels.fractional_update(positions, np.linalg.inv(Hr), Hr,
+                                                np.zeros_like(s0), s0))
+        cell = np.zeros((3, 3))
+        cell[:2, :2] = Hr
+        cell[2, 2] = 1.0
+        xyz = np.zeros((len(positions), 3))
+        xyz[:, :2] = s0 @ Hr
+        i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
+                                 cutoff=self.radii + 0.5 * self.skin)
+        # one entry per physical pair: i < j, and for self-images one of +S / -S
+        keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
+        self.pi = np.ascontiguousarray(i[keep])
+        self.pj = np.ascontiguousarray(j[keep])
+        self.shifts = np.ascontiguousarray(S[keep, :2], dtype=float)
+        self._H0 = Hr
+        self._H0_inv = np.linalg.inv(Hr)
+        self._s0 = s0
+        self._s[:] = s0
+        self.builds += 1
+        return self._s, Hr
+
+
+def _check_finite(umax2):
+    if umax2 < 0.0:
+        raise ValueError("positions contain NaN or inf")

@@ -1,0 +1,75 @@
+"""Independent brute-force reference: all ordered pairs, all overlapping images.
+
+Plain numpy and nothing from ase_granular: no neighbour list, no lattice
+reduction.  For every ordered pair (i, j) and every lattice vector
+n1 a1 + n2 a2 (the self-term i = j, n = 0 excluded) the overlap is evaluated;
+the energy is half the ordered sum, so each physical pair counts once.
+
+The images are enumerated exactly: for a given n2 the overlapping n1 lie within
+sigma / |a1| of the projection of the pair vector on a1, and n2 is bounded by
+the distance between the lattice rows parallel to a1.
+"""
+import numpy as np
+
+
+def brute_force(positions, cell, radii, k=1.0, alpha=2.0):
+    """Return dict with energy, energies, forces (N x 3), stress (Voigt), stresses, contacts."""
+    positions = np.asarray(positions, dtype=float)
+    cell = np.asarray(cell, dtype=float)
+    radii = np.asarray(radii, dtype=float)
+    n = len(positions)
+    a1, a2 = cell[0, :2], cell[1, :2]
+    H = cell[:2, :2]
+    area = abs(np.linalg.det(H))
+    volume = abs(np.linalg.det(cell))
+    # wrap into the user's cell (a lattice translation of each disc)
+    s = positions[:, :2] @ np.linalg.inv(H)
+    s -= np.floor(s)
+    x = s @ H
+    sig_max = 2 * radii.max()
+    len1 = np.linalg.norm(a1)
+    row_gap = area / len1                     # distance between lines n2 = const
+    normal = np.array([-a1[1], a1[0]]) / len1
+    k2 = int(np.ceil((np.abs(x @ normal).max() * 2 + sig_max) / row_gap)) + 1
+    k1 = int(np.ceil(sig_max / len1)) + 1
+
+    energies = np.zeros(n)
+    forces = np.zeros((n, 3))
+    virials = np.zeros((n, 2, 2))
+    contacts = 0
+    for i in range(n):
+        delta0 = x[None, :, :] - x[i]               # (1, n, 2) to every j
+        sigma = radii[i] + radii                    # (n,)
+        for n2 in range(-k2, k2 + 1):
+            v = delta0[0] + n2 * a2                 # (n, 2)
+            t = -(v @ a1) / (len1 * len1)
+            base = np.rint(t).astype(int)
+            for m in range(-k1, k1 + 1):
+                n1 = base + m                       # (n,)
+                D = v + n1[:, None] * a1
+                d = np.sqrt(np.sum(D * D, axis=1))
+                hit = d < sigma
+                if n2 == 0:
+                    hit &= ~((np.arange(n) == i) & (n1 == 0))
+                if not hit.any():
+                    continue
+                dd, DD, sg = d[hit], D[hit], sigma[hit]
+                delta = sg - dd
+                energies[i] += 0.5 * np.sum(k * delta ** alpha / alpha)  # half of each ordered term
+                contacts += hit.sum()
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    unit = np.where(dd[:, None] > 0, DD / dd[:, None], 0.0)
+                f_on_j = (k * delta ** (alpha - 1))[:, None] * unit
+                forces[i, :2] -= f_on_j.sum(axis=0)
+                # each ordered term holds half the pair; half of that to disc i
+                virials[i] += 0.5 * np.einsum("pa,pb->ab", DD, f_on_j)
+    # the ordered sum visits each pair twice: (i, j) and (j, i)
+    stress3 = np.zeros((3, 3))
+    stress3[:2, :2] = -virials.sum(axis=0) / volume
+    stresses = np.zeros((n, 6))
+    stresses[:, 0] = -virials[:, 0, 0] / volume
+    stresses[:, 1] = -virials[:, 1, 1] / volume
+    stresses[:, 5] = -virials[:, 0, 1] / volume
+    stress = np.array([stress3[0, 0], stress3[1, 1], 0.0, 0.0, 0.0, stress3[0, 1]])
+    return {"energy": energies.sum(), "energies": energies, "forces": forces,
+            "stress": stress, "stresses": stresses, "contacts": contacts // 2}
