@@ -125,10 +125,10 @@ class GranularCalculator(Calculator):
         """Exact, cheap comparison with the configuration of the results."""
         st = self._state
         if st is None:
-            return list(all_changes)
+            return list(all_changes) + ["radius"]
         pos = atoms.arrays["positions"]
         if pos.shape != st.positions.shape:
-            return ["positions", "numbers", "radius"]
+            return list(all_changes) + ["radius"]
         changes = []
         if not kernels.arrays_equal(pos, st.positions):
             changes.append("positions")

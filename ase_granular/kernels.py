@@ -36,6 +36,14 @@ def _force_magnitude(delta, k, alpha):
 
 
 @numba.njit(cache=True, inline="always")
+def _distance(dx, dy, r2):
+    """|D| from r2 = dx^2 + dy^2, accurate even where r2 is subnormal or underflows."""
+    if r2 < 1e-200:  # |D| < 1e-100: r2 has lost digits, hypot has not
+        return np.hypot(dx, dy)
+    return np.sqrt(r2)
+
+
+@numba.njit(cache=True, inline="always")
 def _pair_vector(p, pi, pj, shifts, s, B):
     i = pi[p]
     j = pj[p]
@@ -100,7 +108,7 @@ def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, forces):
         sigma = radii[i] + radii[j]
         r2 = dx * dx + dy * dy
         if r2 < sigma * sigma:
-            d = np.sqrt(r2)
+            d = _distance(dx, dy, r2)
             delta = sigma - d
             fmag = _force_magnitude(delta, k, alpha)
             e += fmag * delta
@@ -128,7 +136,7 @@ def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, forces, virial):
         sigma = radii[i] + radii[j]
         r2 = dx * dx + dy * dy
         if r2 < sigma * sigma:
-            d = np.sqrt(r2)
+            d = _distance(dx, dy, r2)
             delta = sigma - d
             fmag = _force_magnitude(delta, k, alpha)
             e += fmag * delta
@@ -165,7 +173,7 @@ def per_disc(pi, pj, shifts, s, B, radii, k, alpha, forces, energies, virials):
         sigma = radii[i] + radii[j]
         r2 = dx * dx + dy * dy
         if r2 < sigma * sigma:
-            d = np.sqrt(r2)
+            d = _distance(dx, dy, r2)
             delta = sigma - d
             fmag = _force_magnitude(delta, k, alpha)
             half_e = 0.5 * fmag * delta / alpha

@@ -1,0 +1,153 @@
+"""Bad input raises a clear error naming the problem, and nothing is cached from it."""
+import numpy as np
+import pytest
+from conftest import all_properties, assert_matches, reference_of
+
+from ase_granular import GranularCalculator, random_packing
+
+
+@pytest.fixture
+def atoms():
+    a = random_packing(32, 0.9, tilt=0.1, seed=1)
+    a.calc = GranularCalculator()
+    return a
+
+
+def expect_error_then_recover(atoms, spoil, restore, error, match):
+    good = reference_of(atoms)
+    atoms.get_forces()                   # something cached for the good state
+    spoil(atoms)
+    for getter in (atoms.get_potential_energy, atoms.get_forces, atoms.get_stress):
+        with pytest.raises(error, match=match):
+            getter()                     # raised again: no result was cached
+    restore(atoms)
+    assert_matches(all_properties(atoms), good)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_positions(atoms, bad):
+    old = atoms.positions[4].copy()
+
+    def spoil(a):
+        a.positions[4, 1] = bad
+
+    def restore(a):
+        a.positions[4] = old
+
+    expect_error_then_recover(atoms, spoil, restore, ValueError, "positions contain NaN or inf")
+
+
+def test_non_finite_z_position(atoms):
+    old = atoms.positions[0].copy()
+
+    def spoil(a):
+        a.positions[0, 2] = np.nan
+
+    def restore(a):
+        a.positions[0] = old
+
+    expect_error_then_recover(atoms, spoil, restore, ValueError, "positions contain NaN or inf")
+
+
+@pytest.mark.parametrize("value,match", [(0.0, "radii must be positive"),
+                                         (-1.0, "radii must be positive"),
+                                         (np.nan, "radii contain NaN or inf"),
+                                         (np.inf, "radii contain NaN or inf")])
+def test_bad_radius_in_atoms(atoms, value, match):
+    old = atoms.arrays["radius"].copy()
+
+    def spoil(a):
+        a.arrays["radius"][3] = value
+
+    def restore(a):
+        a.arrays["radius"][:] = old
+
+    expect_error_then_recover(atoms, spoil, restore, ValueError, match)
+
+
+def test_missing_radii(atoms):
+    old = atoms.arrays["radius"].copy()
+
+    def spoil(a):
+        del a.arrays["radius"]
+
+    def restore(a):
+        a.arrays["radius"] = old
+
+    expect_error_then_recover(atoms, spoil, restore, ValueError, r"no radii.*arrays\['radius'\]")
+
+
+def test_radii_of_wrong_length():
+    a = random_packing(8, 0.9, seed=1)
+    a.calc = GranularCalculator(radii=np.ones(7))
+    with pytest.raises(ValueError, match=r"one entry per disc: expected shape \(8,\), got \(7,\)"):
+        a.get_potential_energy()
+    del a.arrays["radius"]
+    a.calc = GranularCalculator()
+    a.arrays["radius"] = np.ones(8)[:, None]   # ASE accepts per-atom arrays of any width
+    with pytest.raises(ValueError, match="one entry per disc"):
+        a.get_potential_energy()
+
+
+@pytest.mark.parametrize("kwargs,error,match", [
+    ({"alpha": 1.0}, ValueError, "alpha must be > 1"),
+    ({"alpha": 0.5}, ValueError, "alpha must be > 1"),
+    ({"alpha": np.nan}, ValueError, "alpha must be finite"),
+    ({"k": 0.0}, ValueError, "k must be positive"),
+    ({"k": -2.0}, ValueError, "k must be positive"),
+    ({"k": "1"}, TypeError, "k must be a real number"),
+    ({"alpha": None}, TypeError, "alpha must be a real number"),
+    ({"skin": -0.1}, ValueError, "skin must be >= 0"),
+    ({"skin": np.inf}, ValueError, "skin must be finite"),
+    ({"radii": [1.0, -1.0]}, ValueError, "radii must be positive"),
+    ({"radii": [[1.0, 1.0]]}, ValueError, "radii must be a 1D array"),
+    ({"radii": ["a", "b"]}, TypeError, "radii must be an array of numbers"),
+])
+def test_bad_parameters(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        GranularCalculator(**kwargs)
+    calc = GranularCalculator()
+    with pytest.raises(error, match=match):
+        calc.set(**kwargs)
+    assert calc.parameters["k"] == 1.0 and calc.parameters["alpha"] == 2.0  # left unchanged
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda c: c.__setitem__((0, 2), 0.3), "first two cell vectors must lie in the xy-plane"),
+    (lambda c: c.__setitem__((1, 2), -0.3), "first two cell vectors must lie in the xy-plane"),
+    (lambda c: c.__setitem__((2, 0), 0.3), "third cell vector must be along z"),
+    (lambda c: c.__setitem__((2, 2), 0.0), "third cell vector must be along z"),
+    (lambda c: c.__setitem__((1, slice(0, 2)), c[0, :2] * 2.0), "cell is singular"),
+    (lambda c: c.__setitem__((1, 1), np.nan), "cell contains NaN or inf"),
+])
+def test_bad_cells(atoms, edit, match):
+    old = atoms.cell.array.copy()
+
+    def spoil(a):
+        cell = old.copy()
+        edit(cell)
+        a.cell.array[:] = cell
+
+    def restore(a):
+        a.cell.array[:] = old
+
+    expect_error_then_recover(atoms, spoil, restore, ValueError, match)
+
+
+@pytest.mark.parametrize("pbc,match", [((True, True, True), "pbc in z is not supported"),
+                                       ((True, False, False), "periodic in x and y"),
+                                       ((False, False, False), "periodic in x and y")])
+def test_bad_pbc(atoms, pbc, match):
+    def spoil(a):
+        a.pbc = pbc
+
+    def restore(a):
+        a.pbc = (True, True, False)
+
+    expect_error_then_recover(atoms, spoil, restore, ValueError, match)
+
+
+def test_unknown_property_is_not_implemented(atoms):
+    from ase.calculators.calculator import PropertyNotImplementedError
+    with pytest.raises(PropertyNotImplementedError):
+        atoms.get_dipole_moment()

@@ -1,0 +1,156 @@
+"""A reused neighbour list must give exactly what a fresh one gives."""
+import numpy as np
+import pytest
+from ase import Atoms
+from conftest import all_properties, assert_matches, reference_of
+
+from ase_granular import GranularCalculator, random_packing
+
+
+def fresh(atoms, **kw):
+    """Properties from a new calculator (a fresh list) on a copy."""
+    other = atoms.copy()
+    other.calc = GranularCalculator(**kw)
+    return all_properties(other)
+
+
+def test_long_random_walk_with_jumps_and_shears(rng):
+    """Small moves, occasional large jumps, wraps, shears, flips: every step equals the reference."""
+    atoms = random_packing(40, 0.95, tilt=0.2, seed=5)
+    calc = atoms.calc = GranularCalculator(alpha=2.5, skin=0.3)
+    n = len(atoms)
+    for step in range(160):
+        kind = rng.random()
+        if kind < 0.6:
+            atoms.positions[:, :2] += rng.normal(scale=0.01, size=(n, 2))
+        elif kind < 0.7:
+            i = rng.integers(n)
+            atoms.positions[i, :2] += rng.normal(scale=2.0, size=2)
+        elif kind < 0.8:
+            cell = atoms.cell.array.copy()
+            cell[1, 0] += rng.normal(scale=0.02) * cell[0, 0]
+            atoms.set_cell(cell, scale_atoms=True)
+        elif kind < 0.87:
+            atoms.set_cell(atoms.cell.array * (1 + rng.normal(scale=0.003)), scale_atoms=True)
+        elif kind < 0.94:
+            cell = atoms.cell.array.copy()
+            cell[1, 0] += rng.choice([-1, 1]) * cell[0, 0]  # the same lattice
+            atoms.set_cell(cell)
+        else:
+            atoms.wrap()
+        assert_matches(all_properties(atoms), reference_of(atoms, alpha=2.5))
+    builds = calc.neighbour_list.builds
+    assert 1 < builds < 100, builds  # both paths ran: reuse and rebuild
+
+
+def test_reused_list_equals_fresh_list(rng):
+    atoms = random_packing(256, 0.9, tilt=0.1, seed=11)
+    calc = atoms.calc = GranularCalculator()
+    all_properties(atoms)
+    reused = 0
+    for _ in range(60):
+        atoms.positions[:, :2] += rng.normal(scale=2e-3, size=(len(atoms), 2))
+        cell = atoms.cell.array.copy()
+        cell[1, 0] += 1e-3 * cell[0, 0]
+        atoms.set_cell(cell, scale_atoms=True)
+        before = calc.neighbour_list.builds
+        got = all_properties(atoms)
+        reused += calc.neighbour_list.builds == before
+        assert_matches(got, fresh(atoms), rtol=1e-13)
+    assert reused > 30
+
+
+def test_small_shear_steps_do_not_rebuild_each_step():
+    atoms = random_packing(256, 0.9, seed=2)
+    calc = atoms.calc = GranularCalculator(skin=0.2)
+    atoms.get_stress()
+    for step in range(1, 301):
+        cell = atoms.cell.array.copy()
+        cell[1, 0] = 1e-4 * step * cell[1, 1]
+        atoms.set_cell(cell, scale_atoms=True)
+        atoms.get_forces()
+        atoms.get_stress()
+    # |E| grows by 1e-4 per step; the bound allows 0.2 / (2 * 0.7 + 0.2) = 0.125 of strain
+    assert calc.neighbour_list.builds <= 2
+    assert_matches(all_properties(atoms), reference_of(atoms))
+
+
+def _two_discs(gap_x, radius=0.5, side=10.0):
+    atoms = Atoms("X2", positions=[[2.0, 5.0, 0.0], [2.0 + gap_x, 5.0, 0.0]],
+                  cell=[side, side, 1.0], pbc=(1, 1, 0))
+    atoms.arrays["radius"] = np.array([radius, radius])
+    return atoms
+
+
+def test_bound_motion_edge():
+    """A pair just outside the list that closes by just more than the skin is caught."""
+    skin, eps = 0.2, 1e-9
+    atoms = _two_discs(1.0 + skin + eps)
+    calc = atoms.calc = GranularCalculator(skin=skin)
+    assert atoms.get_potential_energy() == 0.0 and len(calc.neighbour_list.pi) == 0
+    u = 0.5 * (skin + 3 * eps)   # each disc moves towards the other: contact by eps
+    atoms.positions[0, 0] += u
+    atoms.positions[1, 0] -= u
+    assert atoms.get_potential_energy() == pytest.approx(reference_of(atoms)["energy"], rel=1e-6)
+    assert atoms.get_potential_energy() > 0
+    assert calc.neighbour_list.builds == 2
+
+
+def test_bound_strain_edge():
+    """A pair just outside the list brought into contact by compressing the cell is caught."""
+    skin, eps = 0.2, 1e-9
+    atoms = _two_discs(1.0 + skin + eps)
+    calc = atoms.calc = GranularCalculator(skin=skin)
+    atoms.get_potential_energy()
+    g = (skin + 2 * eps) / (1.0 + skin + eps)   # compression that just makes contact
+    atoms.set_cell(atoms.cell.array * np.array([1 - g, 1, 1])[:, None], scale_atoms=True)
+    assert atoms.get_potential_energy() > 0
+    assert atoms.get_potential_energy() == pytest.approx(reference_of(atoms)["energy"], rel=1e-6)
+    assert calc.neighbour_list.builds == 2
+
+
+def test_motion_below_the_bound_reuses():
+    skin = 0.2
+    atoms = _two_discs(1.5)
+    calc = atoms.calc = GranularCalculator(skin=skin)
+    atoms.get_potential_energy()
+    atoms.positions[0, 0] += 0.49 * skin
+    atoms.get_potential_energy()
+    assert calc.neighbour_list.builds == 1
+
+
+def test_wrapping_and_box_flips_do_not_rebuild():
+    atoms = random_packing(128, 0.9, tilt=0.45, seed=4)
+    calc = atoms.calc = GranularCalculator()
+    first = all_properties(atoms)
+    flipped = atoms.copy()
+    cell = flipped.cell.array.copy()
+    cell[1, 0] -= cell[0, 0]          # tilt 0.45 -> -0.55: the same lattice
+    flipped.set_cell(cell)
+    flipped.wrap()
+    flipped.calc = calc
+    assert_matches(all_properties(flipped), first, rtol=1e-13)
+    assert calc.neighbour_list.builds == 1
+
+
+def test_in_place_changes_are_seen():
+    atoms = random_packing(64, 0.9, seed=8)
+    calc = atoms.calc = GranularCalculator()
+    atoms.get_forces()
+    atoms.positions[3, 0] += 0.05               # in place
+    assert_matches(all_properties(atoms), reference_of(atoms))
+    atoms.arrays["radius"][5] *= 1.1            # in place
+    assert_matches(all_properties(atoms), reference_of(atoms))
+    calc.set(k=2.5, alpha=3.0)
+    assert_matches(all_properties(atoms), reference_of(atoms, k=2.5, alpha=3.0))
+    atoms.cell[0, 0] *= 0.99                    # in place, without moving discs
+    assert_matches(all_properties(atoms), reference_of(atoms, k=2.5, alpha=3.0))
+
+
+def test_explicit_radii_parameter():
+    atoms = random_packing(64, 0.9, seed=8)
+    radii = atoms.arrays.pop("radius") * 1.05
+    atoms.calc = GranularCalculator(radii=radii, alpha=2.5)
+    got = all_properties(atoms)
+    atoms.arrays["radius"] = radii
+    assert_matches(got, reference_of(atoms, alpha=2.5))
