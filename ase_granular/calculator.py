@@ -17,6 +17,8 @@ from .neighbours import NeighbourList
 
 # what each property needs from a kernel, cheapest first
 _PER_DISC = frozenset(("energies", "stresses"))
+_CHANGE_BITS = ((1, "positions"), (2, "cell"), (4, "radius"))
+_NO_RADII = np.empty(0)
 
 
 class GranularCalculator(Calculator):
@@ -129,18 +131,18 @@ class GranularCalculator(Calculator):
         pos = atoms.arrays["positions"]
         if pos.shape != st.positions.shape:
             return list(all_changes) + ["radius"]
-        changes = []
-        if not kernels.arrays_equal(pos, st.positions):
-            changes.append("positions")
-        if not kernels.arrays_equal(atoms.cell.array, st.cell):
-            changes.append("cell")
+        if st.radii_from_atoms:
+            radius = atoms.arrays.get("radius")
+            if radius is None or radius.shape != st.radii.shape:
+                return list(all_changes) + ["radius"]
+        else:
+            radius = _NO_RADII
+        changed = kernels.unchanged(pos, st.positions, atoms.cell.array, st.cell,
+                                    radius, st.radii if st.radii_from_atoms else _NO_RADII)
+        changes = [name for bit, name in _CHANGE_BITS if changed & bit]
         pbc = atoms.pbc
         if pbc[0] != st.pbc[0] or pbc[1] != st.pbc[1] or pbc[2] != st.pbc[2]:
             changes.append("pbc")
-        if st.radii_from_atoms:
-            r = atoms.arrays.get("radius")
-            if r is None or r.shape != st.radii.shape or not kernels.arrays_equal(r, st.radii):
-                changes.append("radius")
         return changes
 
     def get_property(self, name, atoms=None, allow_calculation=True):
@@ -186,29 +188,21 @@ class GranularCalculator(Calculator):
         st = self._state
         if st is None or changes:
             st = self._update_state(atoms, st, changes)
-        n = len(st.radii)
-        args = (self._nlist.pi, self._nlist.pj, self._nlist.shifts, st.s, st.B,
-                st.radii, float(self.parameters["k"]), float(self.parameters["alpha"]))
+        nl = self._nlist
+        args = (nl.pi, nl.pj, nl.shifts, st.s, st.B, nl.radii,
+                float(self.parameters["k"]), float(self.parameters["alpha"]))
         res = {}
         if wanted & _PER_DISC:
-            forces = np.zeros((n, 3))
-            energies = np.empty(n)
-            virials = np.empty((n, 2, 2))
-            e = kernels.per_disc(*args, forces, energies, virials)
-            res["forces"] = forces
+            energies, res["forces"], virials = kernels.per_disc(*args, nl.order)
+            e = energies.sum()
             res["energies"] = energies
-            res["stresses"] = _voigt(virials.reshape(n, 4), st.volume)
+            res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            forces = np.zeros((n, 3))
-            virial = np.empty((2, 2))
-            e = kernels.energy_forces_virial(*args, forces, virial)
-            res["forces"] = forces
+            e, res["forces"], virial = kernels.energy_forces_virial(*args, nl.order)
             res["stress"] = _voigt(virial.reshape(1, 4), st.volume)[0]
         elif "forces" in wanted:
-            forces = np.zeros((n, 3))
-            e = kernels.energy_forces(*args, forces)
-            res["forces"] = forces
+            e, res["forces"] = kernels.energy_forces(*args, nl.order)
         else:
             e = kernels.energy(*args)
         res["energy"] = res["free_energy"] = e
@@ -226,7 +220,7 @@ class GranularCalculator(Calculator):
         else:
             radii, from_atoms = old.radii, old.radii_from_atoms
         nl = self._nlist
-        if nl is None or nl.radii.shape != radii.shape or not kernels.arrays_equal(nl.radii, radii):
+        if nl is None or not np.array_equal(nl.user_radii, radii):
             nl = self._nlist = NeighbourList(radii, self._skin(radii))
         positions = atoms.arrays["positions"]
         s, B = nl.update(positions, H)

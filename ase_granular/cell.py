@@ -6,6 +6,7 @@ The granular cell is ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]`` with
 ``pbc = (True, True, False)``; a simple-sheared cell is
 ``[[L, 0, 0], [e*L, H, 0], [0, 0, Lz]]`` with tilt ``e``.
 """
+import numba
 import numpy as np
 
 
@@ -68,21 +69,37 @@ def reduce_lattice(H):
     return M, M @ H
 
 
-def same_lattice_basis(H_ref, H):
-    """The integer matrix ``M`` with ``M @ H`` closest to ``H_ref``, or None.
+@numba.njit(cache=True)
+def deformation_in_basis(H0, H0_inv, H, B, B_inv):
+    """Express the cell ``H`` in the lattice basis of ``H0``; return the strain.
 
-    Used to express the current cell in the basis the neighbour list was built
-    in: a tilt ``e`` and ``e + m`` give the same ``M @ H``.  Returns None when
-    the rounded matrix is not unimodular (the cells are not close in any basis).
+    Writes ``B = M @ H`` with ``M`` the integer matrix that brings ``H``
+    closest to ``H0`` (a tilt ``e`` and ``e + m`` give the same ``B``), and
+    its inverse ``B_inv``.  Returns ``|H0^-1 B - I|_2`` (spectral norm), or -1
+    when the rounded ``M`` is not unimodular (the cells are not close in any
+    basis).  Closed-form 2x2 arithmetic: this runs at every call.
     """
-    M = np.rint(H_ref @ np.linalg.inv(H)).astype(np.int64)
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    return M if abs(det) == 1 else None
-
-
-def spectral_norm_2x2(A):
-    """Largest singular value of a 2x2 matrix (closed form)."""
-    a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+    det = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+    i00, i01, i10, i11 = H[1, 1] / det, -H[0, 1] / det, -H[1, 0] / det, H[0, 0] / det
+    m00 = np.rint(H0[0, 0] * i00 + H0[0, 1] * i10)
+    m01 = np.rint(H0[0, 0] * i01 + H0[0, 1] * i11)
+    m10 = np.rint(H0[1, 0] * i00 + H0[1, 1] * i10)
+    m11 = np.rint(H0[1, 0] * i01 + H0[1, 1] * i11)
+    if abs(m00 * m11 - m01 * m10) != 1.0:
+        return -1.0
+    for r, (ma, mb) in enumerate(((m00, m01), (m10, m11))):
+        B[r, 0] = ma * H[0, 0] + mb * H[1, 0]
+        B[r, 1] = ma * H[0, 1] + mb * H[1, 1]
+    det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
+    B_inv[0, 0] = B[1, 1] / det
+    B_inv[0, 1] = -B[0, 1] / det
+    B_inv[1, 0] = -B[1, 0] / det
+    B_inv[1, 1] = B[0, 0] / det
+    # E = H0^-1 B - I and its largest singular value
+    a = H0_inv[0, 0] * B[0, 0] + H0_inv[0, 1] * B[1, 0] - 1.0
+    b = H0_inv[0, 0] * B[0, 1] + H0_inv[0, 1] * B[1, 1]
+    c = H0_inv[1, 0] * B[0, 0] + H0_inv[1, 1] * B[1, 0]
+    d = H0_inv[1, 0] * B[0, 1] + H0_inv[1, 1] * B[1, 1] - 1.0
     s1 = a * a + b * b + c * c + d * d
     s2 = np.hypot(a * a + b * b - c * c - d * d, 2.0 * (a * c + b * d))
-    return float(np.sqrt(0.5 * (s1 + s2)))
+    return np.sqrt(0.5 * (s1 + s2))

@@ -6,6 +6,11 @@ vectors of the basis the list was built in):
 
     D = (s_j - s_i + S) @ B          (from disc i to the image S of disc j)
 
+Discs are numbered internally in a spatial order (``order[k]`` is the user's
+index of internal disc ``k``) so that the neighbours of a disc sit close to it
+in memory; kernels read internal arrays and write per-disc results in the
+user's order.
+
 which is exact for any cell, however strained, so no minimum-image step is
 needed.  For an overlapping pair, ``delta = r_i + r_j - |D| > 0``,
 
@@ -53,35 +58,34 @@ def _pair_vector(p, pi, pj, shifts, s, B):
 
 
 @_jit
-def fractional_update(positions, B_inv, B, s_ref, s_out):
+def fractional_update(positions, order, B_inv, B, s_ref, s_out):
     """Fractional coordinates of the discs near their build-time images.
 
-    ``s_out[i] = positions[i, :2] @ B_inv - n_i`` with ``n_i`` the integer
-    that brings it next to ``s_ref[i]``: wrapping a disc or passing unwrapped
-    coordinates does not count as motion.  Returns the largest squared
-    non-affine displacement ``|(s_out - s_ref) @ B|**2``, or -1.0 if a
-    position is not finite.
+    ``s_out[k] = positions[order[k], :2] @ B_inv - n_k`` with ``n_k`` the
+    integer vector that brings it next to ``s_ref[k]``: wrapping a disc or
+    passing unwrapped coordinates does not count as motion.  Returns the
+    largest squared non-affine displacement ``|(s_out - s_ref) @ B|**2``, or
+    -1.0 if a position (z included) is not finite.
     """
     umax2 = 0.0
-    for i in range(positions.shape[0]):
+    finite = True
+    for k in range(order.shape[0]):
+        i = order[k]
         x = positions[i, 0]
         y = positions[i, 1]
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(positions[i, 2])):
-            return -1.0
+        finite &= np.isfinite(x) & np.isfinite(y) & np.isfinite(positions[i, 2])
         sx = x * B_inv[0, 0] + y * B_inv[1, 0]
         sy = x * B_inv[0, 1] + y * B_inv[1, 1]
-        sx -= np.rint(sx - s_ref[i, 0])
-        sy -= np.rint(sy - s_ref[i, 1])
-        s_out[i, 0] = sx
-        s_out[i, 1] = sy
-        dx = sx - s_ref[i, 0]
-        dy = sy - s_ref[i, 1]
+        sx -= np.rint(sx - s_ref[k, 0])
+        sy -= np.rint(sy - s_ref[k, 1])
+        s_out[k, 0] = sx
+        s_out[k, 1] = sy
+        dx = sx - s_ref[k, 0]
+        dy = sy - s_ref[k, 1]
         ux = dx * B[0, 0] + dy * B[1, 0]
         uy = dx * B[0, 1] + dy * B[1, 1]
-        u2 = ux * ux + uy * uy
-        if u2 > umax2:
-            umax2 = u2
-    return umax2
+        umax2 = max(umax2, ux * ux + uy * uy)
+    return umax2 if finite else -1.0
 
 
 @_jit
@@ -99,9 +103,9 @@ def energy(pi, pj, shifts, s, B, radii, k, alpha):
 
 
 @_jit
-def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, forces):
-    """Total energy; forces (N x 3, z left untouched) are overwritten."""
-    forces[:, :2] = 0.0
+def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, order):
+    """Total energy and forces (N x 3 in the user's order, z = 0)."""
+    f = np.zeros((order.shape[0], 2))
     e = 0.0
     for p in range(pi.shape[0]):
         i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
@@ -114,19 +118,17 @@ def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, forces):
             e += fmag * delta
             if d > 0.0:
                 c = fmag / d
-                fx = c * dx
-                fy = c * dy
-                forces[j, 0] += fx
-                forces[j, 1] += fy
-                forces[i, 0] -= fx
-                forces[i, 1] -= fy
-    return e / alpha
+                f[j, 0] += c * dx
+                f[j, 1] += c * dy
+                f[i, 0] -= c * dx
+                f[i, 1] -= c * dy
+    return e / alpha, _to_user_order(f, order)
 
 
 @_jit
-def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, forces, virial):
-    """Total energy; forces and the 2x2 virial ``sum D (x) f`` are overwritten."""
-    forces[:, :2] = 0.0
+def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, order):
+    """Total energy, forces (N x 3, user order) and the virial ``sum D (x) f`` (2 x 2)."""
+    f = np.zeros((order.shape[0], 2))
     e = 0.0
     wxx = 0.0
     wyy = 0.0
@@ -144,30 +146,33 @@ def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, forces, virial):
                 c = fmag / d
                 fx = c * dx
                 fy = c * dy
-                forces[j, 0] += fx
-                forces[j, 1] += fy
-                forces[i, 0] -= fx
-                forces[i, 1] -= fy
+                f[j, 0] += fx
+                f[j, 1] += fy
+                f[i, 0] -= fx
+                f[i, 1] -= fy
                 wxx += dx * fx
                 wyy += dy * fy
                 wxy += dx * fy
+    virial = np.empty((2, 2))
     virial[0, 0] = wxx
     virial[1, 1] = wyy
     virial[0, 1] = wxy
     virial[1, 0] = wxy
-    return e / alpha
+    return e / alpha, _to_user_order(f, order), virial
 
 
 @_jit
-def per_disc(pi, pj, shifts, s, B, radii, k, alpha, forces, energies, virials):
-    """Everything, per disc: energies (N), forces (N x 3) and virials (N x 2 x 2).
+def per_disc(pi, pj, shifts, s, B, radii, k, alpha, order):
+    """Everything, per disc, in the user's order.
 
-    Each pair gives half its energy and half its virial to each of its discs,
-    so the per-disc values sum to the totals.  Returns the total energy.
+    Returns ``(energies (N), forces (N x 3), virials (N x 2 x 2))``.  Each pair
+    gives half its energy and half its virial to each of its discs, so the
+    per-disc values sum to the totals.
     """
-    forces[:, :2] = 0.0
-    energies[:] = 0.0
-    virials[:] = 0.0
+    n = order.shape[0]
+    f = np.zeros((n, 2))
+    en = np.zeros(n)
+    w = np.zeros((n, 3))  # xx, yy, xy
     for p in range(pi.shape[0]):
         i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
         sigma = radii[i] + radii[j]
@@ -177,32 +182,34 @@ def per_disc(pi, pj, shifts, s, B, radii, k, alpha, forces, energies, virials):
             delta = sigma - d
             fmag = _force_magnitude(delta, k, alpha)
             half_e = 0.5 * fmag * delta / alpha
-            energies[i] += half_e
-            energies[j] += half_e
+            en[i] += half_e
+            en[j] += half_e
             if d > 0.0:
                 c = fmag / d
                 fx = c * dx
                 fy = c * dy
-                forces[j, 0] += fx
-                forces[j, 1] += fy
-                forces[i, 0] -= fx
-                forces[i, 1] -= fy
-                hxx = 0.5 * dx * fx
-                hyy = 0.5 * dy * fy
-                hxy = 0.5 * dx * fy
-                virials[i, 0, 0] += hxx
-                virials[j, 0, 0] += hxx
-                virials[i, 1, 1] += hyy
-                virials[j, 1, 1] += hyy
-                virials[i, 0, 1] += hxy
-                virials[i, 1, 0] += hxy
-                virials[j, 0, 1] += hxy
-                virials[j, 1, 0] += hxy
-    return energies.sum()
+                f[j, 0] += fx
+                f[j, 1] += fy
+                f[i, 0] -= fx
+                f[i, 1] -= fy
+                for q in (i, j):
+                    w[q, 0] += 0.5 * dx * fx
+                    w[q, 1] += 0.5 * dy * fy
+                    w[q, 2] += 0.5 * dx * fy
+    energies = np.empty(n)
+    virials = np.empty((n, 2, 2))
+    for q in range(n):
+        u = order[q]
+        energies[u] = en[q]
+        virials[u, 0, 0] = w[q, 0]
+        virials[u, 1, 1] = w[q, 1]
+        virials[u, 0, 1] = w[q, 2]
+        virials[u, 1, 0] = w[q, 2]
+    return energies, _to_user_order(f, order), virials
 
 
 @_jit
-def contacts(pi, pj, shifts, s, B, radii):
+def overlapping(pi, pj, shifts, s, B, radii):
     """Boolean mask over the list: which entries overlap (|D| < r_i + r_j)."""
     out = np.zeros(pi.shape[0], dtype=np.bool_)
     for p in range(pi.shape[0]):
@@ -212,17 +219,35 @@ def contacts(pi, pj, shifts, s, B, radii):
     return out
 
 
-@_jit
-def arrays_equal(a, b):
-    """Exact element-wise equality of two same-shape float arrays (early exit).
+@numba.njit(cache=True, inline="always")
+def _to_user_order(f, order):
+    out = np.zeros((order.shape[0], 3))
+    for q in range(order.shape[0]):
+        out[order[q], 0] = f[q, 0]
+        out[order[q], 1] = f[q, 1]
+    return out
 
-    NaN compares unequal, so a NaN input is always seen as a change.
+
+@_jit
+def unchanged(positions, old_positions, cell, old_cell, radius, old_radius):
+    """Exact comparison of a configuration with the last one, in one pass.
+
+    Returns a bit mask: 1 positions, 2 cell, 4 radius changed.  NaN compares
+    unequal, so a NaN input is always seen as a change.  Shapes must match.
     """
-    fa = a.ravel()
-    fb = b.ravel()
-    if fa.shape[0] != fb.shape[0]:
-        return False
-    for n in range(fa.shape[0]):
-        if fa[n] != fb[n]:
-            return False
-    return True
+    changed = 0
+    pa, pb = positions.ravel(), old_positions.ravel()
+    for n in range(pa.shape[0]):
+        if pa[n] != pb[n]:
+            changed |= 1
+            break
+    ca, cb = cell.ravel(), old_cell.ravel()
+    for n in range(9):
+        if ca[n] != cb[n]:
+            changed |= 2
+            break
+    for n in range(radius.shape[0]):
+        if radius[n] != old_radius[n]:
+            changed |= 4
+            break
+    return changed

@@ -4,6 +4,9 @@ A build asks ``matscipy.neighbours.neighbour_list`` for every pair (and every
 periodic image of a pair, self-images included) closer than
 ``r_i + r_j + skin`` (per-atom cutoffs ``r_i + skin/2``), in a reduced basis of
 the cell, and keeps each physical pair once (a half list with integer shifts).
+Discs are renumbered internally in a spatial order (bins of the reduced cell,
+row by row) so that the pair loop reads memory almost sequentially at any N;
+the user's order is restored in the kernels' outputs.
 
 Reuse bound
 -----------
@@ -34,65 +37,90 @@ import numpy as np
 from matscipy.neighbours import neighbour_list
 
 from . import kernels
-from .cell import reduce_lattice, same_lattice_basis, spectral_norm_2x2
+from .cell import deformation_in_basis, reduce_lattice
 
 
 class NeighbourList:
-    """Half list ``(pi, pj, shifts)`` for one set of radii and one skin.
+    """Half list ``(pi, pj, shifts)`` over internal disc numbers, for one set of radii.
 
-    ``update(positions, H)`` returns ``(s, B)``: the fractional coordinates of
-    the discs and the cell in the basis of the list, ready for the kernels.
-    ``builds`` counts the matscipy calls.
+    ``update(positions, H)`` brings the list up to date and returns ``(s, B)``:
+    the internal fractional coordinates and the cell in the list's basis.
+    ``order[k]`` is the user's index of internal disc ``k``; ``radii`` are in
+    internal order.  ``builds`` counts the matscipy calls.
     """
 
-    def __init__(self, radii, skin):
-        self.radii = radii
+    def __init__(self, user_radii, skin):
+        self.user_radii = user_radii
         self.skin = float(skin)
-        self._reach = 2.0 * float(radii.max()) + self.skin  # longest listed pair
+        self._reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
         self.builds = 0
         self.pi = self.pj = self.shifts = None
+        self.order = np.arange(len(user_radii))
+        self.radii = user_radii
         self._H0 = self._H0_inv = None
         self._s0 = None
-        self._s = np.empty((len(radii), 2))
+        self._s = np.empty((len(user_radii), 2))
 
     def update(self, positions, H):
         """Reuse the list if the bound allows it, else rebuild; return ``(s, B)``."""
         if self.pi is not None:
-            M = same_lattice_basis(self._H0, H)
-            if M is not None:
-                B = M @ H
-                umax2 = kernels.fractional_update(positions, np.linalg.inv(B), B,
+            B, B_inv = np.empty((2, 2)), np.empty((2, 2))
+            strain = deformation_in_basis(self._H0, self._H0_inv, H, B, B_inv)
+            if 0.0 <= strain and strain * self._reach < self.skin:
+                umax2 = kernels.fractional_update(positions, self.order, B_inv, B,
                                                   self._s0, self._s)
                 _check_finite(umax2)
-                strain = spectral_norm_2x2(self._H0_inv @ B - np.eye(2))
                 if 2.0 * np.sqrt(umax2) + strain * self._reach < self.skin:
                     return self._s, B
         return self._build(positions, H)
 
     def _build(self, positions, H):
+        n = len(positions)
         _, Hr = reduce_lattice(H)
-        s0 = np.empty((len(positions), 2))
+        s = np.empty((n, 2))
         # s_ref = 0 wraps every disc into [-1/2, 1/2) of the reduced cell
-        _check_finite(kernels.fractional_update(positions, np.linalg.inv(Hr), Hr,
-                                                np.zeros_like(s0), s0))
+        _check_finite(kernels.fractional_update(positions, np.arange(n), np.linalg.inv(Hr), Hr,
+                                                np.zeros((n, 2)), s))
+        order = _spatial_order(s, Hr)
+        s0 = np.ascontiguousarray(s[order])
+        radii = np.ascontiguousarray(self.user_radii[order])
         cell = np.zeros((3, 3))
         cell[:2, :2] = Hr
         cell[2, 2] = 1.0
-        xyz = np.zeros((len(positions), 3))
+        xyz = np.zeros((n, 3))
         xyz[:, :2] = s0 @ Hr
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
-                                 cutoff=self.radii + 0.5 * self.skin)
+                                 cutoff=radii + 0.5 * self.skin)
         # one entry per physical pair: i < j, and for self-images one of +S / -S
         keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
         self.pi = np.ascontiguousarray(i[keep])
         self.pj = np.ascontiguousarray(j[keep])
         self.shifts = np.ascontiguousarray(S[keep, :2], dtype=float)
+        self.order = order
+        self.radii = radii
         self._H0 = Hr
         self._H0_inv = np.linalg.inv(Hr)
         self._s0 = s0
         self._s[:] = s0
         self.builds += 1
         return self._s, Hr
+
+    def user_pairs(self):
+        """``(i, j, shifts)`` in the user's disc numbering, shifts in the list's basis."""
+        return self.order[self.pi], self.order[self.pj], self.shifts
+
+
+def _spatial_order(s, H, per_bin=4.0):
+    """Disc order by bins of about ``per_bin`` discs, row by row in the reduced cell."""
+    n = len(s)
+    area = abs(np.linalg.det(H))
+    side = np.sqrt(per_bin * area / n)
+    len1 = np.linalg.norm(H[0])
+    n1 = max(1, int(len1 / side))
+    n2 = max(1, int(area / len1 / side))
+    b1 = np.minimum((s[:, 0] + 0.5) * n1, n1 - 1).astype(np.int64)
+    b2 = np.minimum((s[:, 1] + 0.5) * n2, n2 - 1).astype(np.int64)
+    return np.argsort(b2 * n1 + b1, kind="stable")
 
 
 def _check_finite(umax2):
