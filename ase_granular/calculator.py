@@ -176,6 +176,23 @@ class GranularCalculator(Calculator):
             self.results = {}
         self._compute(atoms, set(properties), changes)
 
+    def kernel_arguments(self, atoms):
+        """Bring the neighbour list up to date for ``atoms``; return ``(nlist, s, B)``.
+
+        For compiled workflows (the minimisers) that call the kernels directly:
+        ``s`` are the internal fractional coordinates (do not modify) and ``B``
+        the cell in the list's basis.  Validates the input like any property.
+        """
+        changes = self.check_state(atoms)
+        if changes:
+            self.results = {}
+            try:
+                self._update_state(atoms, self._state, changes)
+            except Exception:
+                self.reset()
+                raise
+        return self._nlist, self._state.s, self._state.B
+
     # -------------------------------------------------------------- the work
     def _compute(self, atoms, wanted, changes):
         try:

@@ -103,9 +103,11 @@ def energy(pi, pj, shifts, s, B, radii, k, alpha):
 
 
 @_jit
-def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, order):
-    """Total energy and forces (N x 3 in the user's order, z = 0)."""
-    f = np.zeros((order.shape[0], 2))
+def accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f):
+    """Add the pair forces to ``f`` (internal order, N x 2); return the energy.
+
+    The shared core of :func:`energy_forces` and the compiled minimisers.
+    """
     e = 0.0
     for p in range(pi.shape[0]):
         i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
@@ -122,7 +124,15 @@ def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, order):
                 f[j, 1] += c * dy
                 f[i, 0] -= c * dx
                 f[i, 1] -= c * dy
-    return e / alpha, _to_user_order(f, order)
+    return e / alpha
+
+
+@_jit
+def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, order):
+    """Total energy and forces (N x 3 in the user's order, z = 0)."""
+    f = np.zeros((order.shape[0], 2))
+    e = accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f)
+    return e, _to_user_order(f, order)
 
 
 @_jit

@@ -45,8 +45,9 @@ class NeighbourList:
 
     ``update(positions, H)`` brings the list up to date and returns ``(s, B)``:
     the internal fractional coordinates and the cell in the list's basis.
-    ``order[k]`` is the user's index of internal disc ``k``; ``radii`` are in
-    internal order.  ``builds`` counts the matscipy calls.
+    ``order[k]`` is the user's index of internal disc ``k``; ``radii`` and
+    ``s_build`` (fractional coordinates at the build) are in internal order.
+    ``builds`` counts the matscipy calls.
     """
 
     def __init__(self, user_radii, skin):
@@ -58,7 +59,7 @@ class NeighbourList:
         self.order = np.arange(len(user_radii))
         self.radii = user_radii
         self._H0 = self._H0_inv = None
-        self._s0 = None
+        self.s_build = None
         self._s = np.empty((len(user_radii), 2))
 
     def update(self, positions, H):
@@ -68,7 +69,7 @@ class NeighbourList:
             strain = deformation_in_basis(self._H0, self._H0_inv, H, B, B_inv)
             if 0.0 <= strain and strain * self._reach < self.skin:
                 umax2 = kernels.fractional_update(positions, self.order, B_inv, B,
-                                                  self._s0, self._s)
+                                                  self.s_build, self._s)
                 _check_finite(umax2)
                 if 2.0 * np.sqrt(umax2) + strain * self._reach < self.skin:
                     return self._s, B
@@ -100,10 +101,22 @@ class NeighbourList:
         self.radii = radii
         self._H0 = Hr
         self._H0_inv = np.linalg.inv(Hr)
-        self._s0 = s0
+        self.s_build = s0
         self._s[:] = s0
         self.builds += 1
         return self._s, Hr
+
+    def motion_allowance(self, H):
+        """Largest displacement from ``s_build`` any disc may have in cell ``H``.
+
+        The reuse bound solved for ``max |u|``: ``(skin - |E|_2 (2 r_max + skin)) / 2``
+        (negative when the cell alone has deformed too much since the build).
+        """
+        B, B_inv = np.empty((2, 2)), np.empty((2, 2))
+        strain = deformation_in_basis(self._H0, self._H0_inv, H, B, B_inv)
+        if strain < 0.0:
+            return -1.0
+        return 0.5 * (self.skin - strain * self._reach)
 
     def user_pairs(self):
         """``(i, j, shifts)`` in the user's disc numbering, shifts in the list's basis."""

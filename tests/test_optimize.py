@@ -1,0 +1,122 @@
+"""The compiled FIRE: ASE's algorithm step for step, the same minima, ASE's interface."""
+import numpy as np
+import pytest
+from ase.io import Trajectory
+from ase.optimize import FIRE as AseFIRE
+
+from ase_granular import GranularCalculator, random_packing
+from ase_granular.optimize import FIRE
+
+
+def relaxed_pair(n, phi, seed, optimizer, fmax=1e-10, **kw):
+    atoms = random_packing(n, phi, seed=seed, **kw)
+    atoms.calc = GranularCalculator()
+    opt = optimizer(atoms, logfile=None)
+    assert opt.run(fmax=fmax, steps=50000)
+    return atoms, opt
+
+
+def contact_set(atoms):
+    nl, s, B = atoms.calc.kernel_arguments(atoms)
+    from ase_granular.kernels import overlapping
+    mask = overlapping(nl.pi, nl.pj, nl.shifts, s, B, nl.radii)
+    i, j, S = nl.user_pairs()
+    return {(min(a, b), max(a, b)) for a, b in zip(i[mask], j[mask])}
+
+
+def test_same_steps_as_ase_fire():
+    a = random_packing(128, 0.9, seed=3)
+    a.calc = GranularCalculator(alpha=2.5)
+    b = a.copy()
+    b.calc = GranularCalculator(alpha=2.5)
+    ours, theirs = FIRE(a, logfile=None), AseFIRE(b, logfile=None)
+    for target in (1, 2, 7, 30, 80):
+        ours.run(fmax=1e-30, steps=target - ours.nsteps)
+        theirs.run(fmax=1e-30, steps=target - theirs.nsteps)
+        assert ours.nsteps == theirs.nsteps == target
+        # round-off differences only (they grow slowly along the trajectory)
+        assert np.abs(a.positions - b.positions).max() < 1e-11
+        assert ours.dt == pytest.approx(theirs.dt, rel=1e-14)
+        assert ours.a == pytest.approx(theirs.a, rel=1e-14)
+
+
+def test_converges_and_reaches_fmax():
+    atoms, opt = relaxed_pair(256, 0.9, 5, FIRE)
+    assert np.linalg.norm(atoms.get_forces(), axis=1).max() < 1e-10
+    assert atoms.calc.neighbour_list.builds > 1     # the loop left to rebuild, and went on
+
+
+def test_same_minimum_from_a_perturbed_minimum(rng):
+    base, _ = relaxed_pair(256, 0.92, 6, AseFIRE)
+    start = base.copy()
+    start.positions[:, :2] += rng.normal(scale=1e-3, size=(len(base), 2))
+    mins = []
+    for optimizer in (FIRE, AseFIRE):
+        atoms = start.copy()
+        atoms.calc = GranularCalculator()
+        assert optimizer(atoms, logfile=None).run(fmax=1e-11, steps=50000)
+        mins.append(atoms)
+    e1, e2 = (m.get_potential_energy() for m in mins)
+    assert e1 > 0
+    assert e1 == pytest.approx(e2, rel=1e-10)
+    assert contact_set(mins[0]) == contact_set(mins[1])
+
+
+def test_random_starts_give_the_same_statistics():
+    """Dense packings are chaotic under FIRE; compare final energy and contacts over seeds."""
+    stats = {FIRE: [], AseFIRE: []}
+    for seed in range(20):
+        for optimizer in stats:
+            atoms, _ = relaxed_pair(64, 0.9, 100 + seed, optimizer, fmax=1e-9)
+            stats[optimizer].append((atoms.get_potential_energy() / len(atoms),
+                                     len(contact_set(atoms)) / len(atoms)))
+    ours, theirs = np.array(stats[FIRE]), np.array(stats[AseFIRE])
+    for col in range(2):
+        spread = np.std(theirs[:, col]) / np.sqrt(len(theirs))
+        assert abs(ours[:, col].mean() - theirs[:, col].mean()) < 4 * spread + 1e-12
+    # most seeds end in the very same minimum
+    same = np.isclose(ours[:, 0], theirs[:, 0], rtol=1e-8)
+    assert same.sum() >= 10
+
+
+def test_logfile_trajectory_and_observers(tmp_path):
+    atoms = random_packing(64, 0.9, seed=9)
+    atoms.calc = GranularCalculator()
+    seen = []
+    log = tmp_path / "fire.log"
+    opt = FIRE(atoms, logfile=str(log), trajectory=str(tmp_path / "fire.traj"))
+    opt.attach(lambda: seen.append(atoms.get_potential_energy()))
+    assert opt.run(fmax=1e-6, steps=5000)
+    lines = log.read_text().splitlines()
+    assert len(lines) == opt.nsteps + 2                  # header + step 0 + one per step
+    with Trajectory(str(tmp_path / "fire.traj")) as traj:
+        assert len(traj) == opt.nsteps + 1
+        assert traj[-1].get_potential_energy() == pytest.approx(atoms.get_potential_energy(),
+                                                                rel=1e-14)
+    assert len(seen) == opt.nsteps + 1
+
+
+def test_images_of_the_users_discs_are_kept():
+    atoms = random_packing(64, 0.9, seed=2, tilt=0.3)
+    atoms.positions[:, :2] += 40.0                        # far outside the cell
+    atoms.calc = GranularCalculator()
+    start = atoms.positions.copy()
+    FIRE(atoms, logfile=None).run(fmax=1e-8)
+    assert np.abs(atoms.positions - start).max() < 5.0    # moved, but not wrapped back
+    assert np.all(atoms.positions[:, 2] == start[:, 2])
+
+
+def test_refuses_what_it_cannot_do():
+    from ase.constraints import FixAtoms
+    from ase.calculators.lj import LennardJones
+    from ase.filters import FrechetCellFilter
+    atoms = random_packing(16, 0.9, seed=1)
+    atoms.calc = LennardJones()
+    with pytest.raises(TypeError, match="GranularCalculator"):
+        FIRE(atoms)
+    atoms.calc = GranularCalculator()
+    with pytest.raises(TypeError, match="Atoms object directly"):
+        FIRE(FrechetCellFilter(atoms))
+    atoms.set_constraint(FixAtoms([0]))
+    with pytest.raises(ValueError, match="constraints"):
+        FIRE(atoms)
