@@ -49,6 +49,21 @@ def _distance(dx, dy, r2):
 
 
 @numba.njit(cache=True, inline="always")
+def _pair_terms(dx, dy, sigma, k, alpha):
+    """``(alpha * e, c)`` of one pair: its energy times alpha and ``|f| / |D|``.
+
+    Both are 0 for a pair out of contact, and ``c`` is 0 for coincident discs.
+    Branch-free in the common path: the contact test is about as likely to
+    fail as to pass in a list with a skin, so a branch would often mispredict.
+    """
+    r2 = dx * dx + dy * dy
+    d = _distance(dx, dy, r2)
+    delta = max(sigma - d, 0.0)
+    fmag = _force_magnitude(delta, k, alpha)
+    return fmag * delta, (fmag / d if d > 0.0 else 0.0)
+
+
+@numba.njit(cache=True, inline="always")
 def _pair_vector(p, pi, pj, shifts, s, B):
     i = pi[p]
     j = pj[p]
@@ -94,11 +109,7 @@ def energy(pi, pj, shifts, s, B, radii, k, alpha):
     e = 0.0
     for p in range(pi.shape[0]):
         i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
-        sigma = radii[i] + radii[j]
-        r2 = dx * dx + dy * dy
-        if r2 < sigma * sigma:
-            delta = sigma - np.sqrt(r2)
-            e += _force_magnitude(delta, k, alpha) * delta
+        e += _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)[0]
     return e / alpha
 
 
@@ -111,19 +122,12 @@ def accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f):
     e = 0.0
     for p in range(pi.shape[0]):
         i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
-        sigma = radii[i] + radii[j]
-        r2 = dx * dx + dy * dy
-        if r2 < sigma * sigma:
-            d = _distance(dx, dy, r2)
-            delta = sigma - d
-            fmag = _force_magnitude(delta, k, alpha)
-            e += fmag * delta
-            if d > 0.0:
-                c = fmag / d
-                f[j, 0] += c * dx
-                f[j, 1] += c * dy
-                f[i, 0] -= c * dx
-                f[i, 1] -= c * dy
+        ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
+        e += ea
+        f[j, 0] += c * dx
+        f[j, 1] += c * dy
+        f[i, 0] -= c * dx
+        f[i, 1] -= c * dy
     return e / alpha
 
 
@@ -145,24 +149,17 @@ def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, order):
     wxy = 0.0
     for p in range(pi.shape[0]):
         i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
-        sigma = radii[i] + radii[j]
-        r2 = dx * dx + dy * dy
-        if r2 < sigma * sigma:
-            d = _distance(dx, dy, r2)
-            delta = sigma - d
-            fmag = _force_magnitude(delta, k, alpha)
-            e += fmag * delta
-            if d > 0.0:
-                c = fmag / d
-                fx = c * dx
-                fy = c * dy
-                f[j, 0] += fx
-                f[j, 1] += fy
-                f[i, 0] -= fx
-                f[i, 1] -= fy
-                wxx += dx * fx
-                wyy += dy * fy
-                wxy += dx * fy
+        ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
+        e += ea
+        fx = c * dx
+        fy = c * dy
+        f[j, 0] += fx
+        f[j, 1] += fy
+        f[i, 0] -= fx
+        f[i, 1] -= fy
+        wxx += dx * fx
+        wyy += dy * fy
+        wxy += dx * fy
     virial = np.empty((2, 2))
     virial[0, 0] = wxx
     virial[1, 1] = wyy
