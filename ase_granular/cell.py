@@ -90,12 +90,25 @@ def deformation_in_basis(H0, H0_inv, H, B, B_inv):
     for r, (ma, mb) in enumerate(((m00, m01), (m10, m11))):
         B[r, 0] = ma * H[0, 0] + mb * H[1, 0]
         B[r, 1] = ma * H[0, 1] + mb * H[1, 1]
-    det = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
-    B_inv[0, 0] = B[1, 1] / det
-    B_inv[0, 1] = -B[0, 1] / det
-    B_inv[1, 0] = -B[1, 0] / det
-    B_inv[1, 1] = B[0, 0] / det
-    # E = H0^-1 B - I and its largest singular value
+    B_inv[:] = inverse_2x2(B)
+    return deformation_norm(H0_inv, B)
+
+
+@numba.njit(cache=True)
+def inverse_2x2(A):
+    """Inverse of a 2x2 matrix (closed form)."""
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    out = np.empty((2, 2))
+    out[0, 0] = A[1, 1] / det
+    out[0, 1] = -A[0, 1] / det
+    out[1, 0] = -A[1, 0] / det
+    out[1, 1] = A[0, 0] / det
+    return out
+
+
+@numba.njit(cache=True)
+def deformation_norm(H0_inv, B):
+    """``|H0^-1 B - I|_2``: the spectral norm of the strain from ``H0`` to ``B``."""
     a = H0_inv[0, 0] * B[0, 0] + H0_inv[0, 1] * B[1, 0] - 1.0
     b = H0_inv[0, 0] * B[0, 1] + H0_inv[0, 1] * B[1, 1]
     c = H0_inv[1, 0] * B[0, 0] + H0_inv[1, 1] * B[1, 0]

@@ -104,6 +104,19 @@ def fractional_update(positions, order, B_inv, B, s_ref, s_out):
 
 
 @_jit
+def max_squared_displacement(s, s_ref, B):
+    """``max_k |(s_k - s_ref_k) @ B|**2``: the largest move since ``s_ref``."""
+    umax2 = 0.0
+    for q in range(s.shape[0]):
+        gx = s[q, 0] - s_ref[q, 0]
+        gy = s[q, 1] - s_ref[q, 1]
+        ux = gx * B[0, 0] + gy * B[1, 0]
+        uy = gx * B[0, 1] + gy * B[1, 1]
+        umax2 = max(umax2, ux * ux + uy * uy)
+    return umax2
+
+
+@_jit
 def energy(pi, pj, shifts, s, B, radii, k, alpha):
     """Total energy only."""
     e = 0.0
@@ -140,9 +153,9 @@ def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, order):
 
 
 @_jit
-def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, order):
-    """Total energy, forces (N x 3, user order) and the virial ``sum D (x) f`` (2 x 2)."""
-    f = np.zeros((order.shape[0], 2))
+def accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w):
+    """As :func:`accumulate_forces`, also adding the virial ``sum D (x) f`` to
+    ``w = [wxx, wyy, wxy]``; returns the energy."""
     e = 0.0
     wxx = 0.0
     wyy = 0.0
@@ -160,12 +173,24 @@ def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, order):
         wxx += dx * fx
         wyy += dy * fy
         wxy += dx * fy
+    w[0] += wxx
+    w[1] += wyy
+    w[2] += wxy
+    return e / alpha
+
+
+@_jit
+def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, order):
+    """Total energy, forces (N x 3, user order) and the virial ``sum D (x) f`` (2 x 2)."""
+    f = np.zeros((order.shape[0], 2))
+    w = np.zeros(3)
+    e = accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w)
     virial = np.empty((2, 2))
-    virial[0, 0] = wxx
-    virial[1, 1] = wyy
-    virial[0, 1] = wxy
-    virial[1, 0] = wxy
-    return e / alpha, _to_user_order(f, order), virial
+    virial[0, 0] = w[0]
+    virial[1, 1] = w[1]
+    virial[0, 1] = w[2]
+    virial[1, 0] = w[2]
+    return e, _to_user_order(f, order), virial
 
 
 @_jit

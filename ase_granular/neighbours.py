@@ -33,6 +33,7 @@ the skin"; a shear step of strain ``g`` costs ``|E|_2 ~ g``.  Wrapping discs
 back into the cell, unwrapped coordinates and a tilt changed by an integer
 (``e -> e +/- 1``, the same lattice) are not motion and cost nothing.
 """
+import numba
 import numpy as np
 from matscipy.neighbours import neighbour_list
 
@@ -46,19 +47,20 @@ class NeighbourList:
     ``update(positions, H)`` brings the list up to date and returns ``(s, B)``:
     the internal fractional coordinates and the cell in the list's basis.
     ``order[k]`` is the user's index of internal disc ``k``; ``radii`` and
-    ``s_build`` (fractional coordinates at the build) are in internal order.
-    ``builds`` counts the matscipy calls.
+    ``s_build`` (fractional coordinates at the build) are in internal order;
+    ``build_cell`` is the (reduced) cell of the build and ``reach`` the longest
+    listed distance ``2 r_max + skin``.  ``builds`` counts the matscipy calls.
     """
 
     def __init__(self, user_radii, skin):
         self.user_radii = user_radii
         self.skin = float(skin)
-        self._reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
+        self.reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
         self.builds = 0
         self.pi = self.pj = self.shifts = None
         self.order = np.arange(len(user_radii))
         self.radii = user_radii
-        self._H0 = self._H0_inv = None
+        self.build_cell = self._build_cell_inv = None
         self.s_build = None
         self._s = np.empty((len(user_radii), 2))
 
@@ -66,12 +68,12 @@ class NeighbourList:
         """Reuse the list if the bound allows it, else rebuild; return ``(s, B)``."""
         if self.pi is not None:
             B, B_inv = np.empty((2, 2)), np.empty((2, 2))
-            strain = deformation_in_basis(self._H0, self._H0_inv, H, B, B_inv)
-            if 0.0 <= strain and strain * self._reach < self.skin:
+            strain = deformation_in_basis(self.build_cell, self._build_cell_inv, H, B, B_inv)
+            if 0.0 <= strain and within_reuse_bound(0.0, strain, self.reach, self.skin):
                 umax2 = kernels.fractional_update(positions, self.order, B_inv, B,
                                                   self.s_build, self._s)
                 _check_finite(umax2)
-                if 2.0 * np.sqrt(umax2) + strain * self._reach < self.skin:
+                if within_reuse_bound(umax2, strain, self.reach, self.skin):
                     return self._s, B
         return self._build(positions, H)
 
@@ -99,28 +101,27 @@ class NeighbourList:
         self.shifts = np.ascontiguousarray(S[keep, :2], dtype=float)
         self.order = order
         self.radii = radii
-        self._H0 = Hr
-        self._H0_inv = np.linalg.inv(Hr)
+        self.build_cell = Hr
+        self._build_cell_inv = np.linalg.inv(Hr)
         self.s_build = s0
         self._s[:] = s0
         self.builds += 1
         return self._s, Hr
 
-    def motion_allowance(self, H):
-        """Largest displacement from ``s_build`` any disc may have in cell ``H``.
-
-        The reuse bound solved for ``max |u|``: ``(skin - |E|_2 (2 r_max + skin)) / 2``
-        (negative when the cell alone has deformed too much since the build).
-        """
-        B, B_inv = np.empty((2, 2)), np.empty((2, 2))
-        strain = deformation_in_basis(self._H0, self._H0_inv, H, B, B_inv)
-        if strain < 0.0:
-            return -1.0
-        return 0.5 * (self.skin - strain * self._reach)
-
     def user_pairs(self):
         """``(i, j, shifts)`` in the user's disc numbering, shifts in the list's basis."""
         return self.order[self.pi], self.order[self.pj], self.shifts
+
+
+@numba.njit(cache=True)
+def within_reuse_bound(umax2, strain, reach, skin):
+    """The reuse bound: ``2 max|u| + |E|_2 (2 r_max + skin) < skin``.
+
+    ``umax2`` is the largest squared displacement since the build, ``strain``
+    the spectral norm of the cell deformation since the build, ``reach`` the
+    longest listed pair distance ``2 r_max + skin``.
+    """
+    return 2.0 * np.sqrt(umax2) + strain * reach < skin
 
 
 def _spatial_order(s, H, per_bin=4.0):

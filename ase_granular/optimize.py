@@ -4,6 +4,13 @@ ASE's ``ase.optimize.FIRE`` spends about 180 us of Python per step before any
 physics; here the steps run inside one compiled loop that calls the pair kernel
 directly and leaves it only to rebuild the neighbour list, to log, or to call
 observers (trajectories).
+
+At fixed pressure the cell joins the degrees of freedom the way ASE's
+``UnitCellFilter`` adds it: the cell is ``H = H_ref F`` with a deformation
+gradient ``F`` (rows convention, ``a1`` kept along x, so ``F[0, 1] = 0``), discs
+move with it affinely plus their own displacements, and FIRE minimises the
+enthalpy ``E + p A`` (``p`` the 2D pressure, energy per area; ``A`` the cell
+area) over both, with ``cell_factor * F`` as the cell coordinates.
 """
 import numba
 import numpy as np
@@ -11,39 +18,68 @@ from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from .calculator import GranularCalculator
-from .kernels import accumulate_forces
+from .cell import deformation_norm, inverse_2x2
+from .kernels import accumulate_forces, accumulate_forces_virial, max_squared_displacement
+from .neighbours import within_reuse_bound
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 
 
 @numba.njit(cache=True)
-def _fire_steps(pi, pj, shifts, s, B, B_inv, radii, k, alpha, s_build, allowance,
-                vel, params, state, fmax2, max_steps):
-    """Up to ``max_steps`` FIRE steps at fixed cell, in place on ``s`` and ``vel``.
+def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, reach, skin,
+                vel, vel_cell, params, state, cell, fmax2, max_steps):
+    """Up to ``max_steps`` FIRE steps, in place on ``s``, ``F`` and the velocities.
 
     The same algorithm, step for step, as ``ase.optimize.FIRE`` (without
-    downhill check): forces at the current positions, convergence test
-    ``max_i |f_i|^2 < fmax2``, velocity mixing, a move capped at ``maxstep``
-    (global norm).  ``params = (dtmax, Nmin, finc, fdec, astart, fa, maxstep)``;
-    ``state = [dt, a, Nsteps, started]`` is carried between calls.  Stops early
-    (LIST_EXPIRED) after a move that takes a disc ``allowance`` or further from
-    its build-time position, where the neighbour list may no longer be complete.
+    downhill check): forces at the current positions, convergence test (every
+    generalised force row ``< fmax``), velocity mixing, a move capped at
+    ``maxstep`` (global norm over all coordinates).  The cell in the list's
+    basis is ``B = B_ref F``; ``s`` are fractional coordinates in it.
+    ``params = (dtmax, Nmin, finc, fdec, astart, fa, maxstep)``,
+    ``state = [dt, a, Nsteps, started]`` (carried between calls),
+    ``cell = (free, pressure, cell_factor, mask_xx, mask_yy, mask_xy)``.
+    Stops early (LIST_EXPIRED) after a move past the list's reuse bound.
     Returns ``(status, steps taken, energy at the last force evaluation)``.
     """
     dtmax, nmin, finc, fdec, astart, fa, maxstep = params
     dt, a, nsteps, started = state[0], state[1], state[2], state[3]
+    free, pressure, cell_factor = cell[0] != 0.0, cell[1], cell[2]
     n = s.shape[0]
-    f = np.empty((n, 2))
+    f = np.empty((n, 2))        # generalised forces on the discs
+    g = np.zeros((2, 2))        # generalised force on cell_factor * F
+    w = np.empty(3)
+    B = _matmul_2x2(B_ref, F)
     steps = 0
     status = OUT_OF_STEPS
     energy = 0.0
     while True:
         f[:] = 0.0
-        energy = accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f)
-        fm2 = 0.0
-        vf = 0.0
-        ff = 0.0
-        vv = 0.0
+        w[:] = 0.0
+        if free:
+            energy = accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w)
+            # d(E + pA)/dF = F^-T (p A I - W): W = sum D (x) f is -A times the stress
+            area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
+            Fi = inverse_2x2(F)
+            pa = pressure * area
+            # g = F^-T [[wxx - pA, wxy], [wxy, wyy - pA]] / cell_factor
+            g[0, 0] = (Fi[0, 0] * (w[0] - pa) + Fi[1, 0] * w[2]) / cell_factor
+            g[0, 1] = (Fi[0, 0] * w[2] + Fi[1, 0] * (w[1] - pa)) / cell_factor
+            g[1, 0] = (Fi[0, 1] * (w[0] - pa) + Fi[1, 1] * w[2]) / cell_factor
+            g[1, 1] = (Fi[0, 1] * w[2] + Fi[1, 1] * (w[1] - pa)) / cell_factor
+            g[0, 0] *= cell[3]
+            g[1, 1] *= cell[4]
+            g[1, 0] *= cell[5]
+            g[0, 1] = 0.0          # a1 stays along x: no rotation of the cell
+            for q in range(n):     # force on the reference positions x F^-1: f F^T
+                fx, fy = f[q, 0], f[q, 1]
+                f[q, 0] = fx * F[0, 0] + fy * F[0, 1]
+                f[q, 1] = fx * F[1, 0] + fy * F[1, 1]
+        else:
+            energy = accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f)
+        fm2 = max(g[0, 0] ** 2 + g[0, 1] ** 2, g[1, 0] ** 2 + g[1, 1] ** 2)
+        ff = np.sum(g * g)
+        vf = np.sum(vel_cell * g)
+        vv = np.sum(vel_cell * vel_cell)
         for q in range(n):
             f2 = f[q, 0] * f[q, 0] + f[q, 1] * f[q, 1]
             fm2 = max(fm2, f2)
@@ -58,44 +94,49 @@ def _fire_steps(pi, pj, shifts, s, B, B_inv, radii, k, alpha, s_build, allowance
         if started:
             if vf > 0.0:
                 mix = a * np.sqrt(vv) / np.sqrt(ff)
-                for q in range(n):
-                    vel[q, 0] = (1.0 - a) * vel[q, 0] + mix * f[q, 0]
-                    vel[q, 1] = (1.0 - a) * vel[q, 1] + mix * f[q, 1]
+                vel[:] = (1.0 - a) * vel + mix * f
+                vel_cell[:] = (1.0 - a) * vel_cell + mix * g
                 if nsteps > nmin:
                     dt = min(dt * finc, dtmax)
                     a *= fa
                 nsteps += 1
             else:
                 vel[:] = 0.0
+                vel_cell[:] = 0.0
                 a = astart
                 dt *= fdec
                 nsteps = 0
         started = 1.0
-        dr2 = 0.0
-        for q in range(n):
-            vel[q, 0] += dt * f[q, 0]
-            vel[q, 1] += dt * f[q, 1]
-            dr2 += (dt * vel[q, 0]) ** 2 + (dt * vel[q, 1]) ** 2
-        scale = dt
-        if np.sqrt(dr2) > maxstep:
-            scale = dt * maxstep / np.sqrt(dr2)
-        umax2 = 0.0
+        vel += dt * f
+        vel_cell += dt * g
+        step_norm = dt * np.sqrt(np.sum(vel * vel) + np.sum(vel_cell * vel_cell))
+        scale = dt if step_norm <= maxstep else dt * maxstep / step_norm
+        # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1)
+        Bri = inverse_2x2(B_ref)
         for q in range(n):
             dx = scale * vel[q, 0]
             dy = scale * vel[q, 1]
-            s[q, 0] += dx * B_inv[0, 0] + dy * B_inv[1, 0]
-            s[q, 1] += dx * B_inv[0, 1] + dy * B_inv[1, 1]
-            gx = s[q, 0] - s_build[q, 0]
-            gy = s[q, 1] - s_build[q, 1]
-            ux = gx * B[0, 0] + gy * B[1, 0]
-            uy = gx * B[0, 1] + gy * B[1, 1]
-            umax2 = max(umax2, ux * ux + uy * uy)
+            s[q, 0] += dx * Bri[0, 0] + dy * Bri[1, 0]
+            s[q, 1] += dx * Bri[0, 1] + dy * Bri[1, 1]
+        if free:
+            F += scale * vel_cell / cell_factor
+            B = _matmul_2x2(B_ref, F)
         steps += 1
-        if not np.sqrt(umax2) < allowance:
+        umax2 = max_squared_displacement(s, s_build, B)
+        if not within_reuse_bound(umax2, deformation_norm(H0_inv, B), reach, skin):
             status = LIST_EXPIRED
             break
     state[0], state[1], state[2], state[3] = dt, a, nsteps, started
     return status, steps, energy
+
+
+@numba.njit(cache=True)
+def _matmul_2x2(A, B):
+    out = np.empty((2, 2))
+    for r in range(2):
+        for c in range(2):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c]
+    return out
 
 
 class FIRE(Optimizer):
@@ -109,11 +150,24 @@ class FIRE(Optimizer):
     that returns to Python only when the neighbour list must be rebuilt; with
     them, it returns after every step so that they see every step.
     ``irun`` yields once per such return.
+
+    Fixed pressure
+    --------------
+    ``pressure=p`` (2D pressure, energy per area, i.e. ``-(s_xx + s_yy)/2 * Lz``
+    in ASE stress units) relaxes the cell in the plane too, minimising
+    ``E + p A``: ``cell_mask = (xx, yy, xy)`` chooses which strains are free
+    (``xy`` is the simple shear that changes the tilt), ``cell_factor``
+    (default N, as ASE's ``UnitCellFilter``) scales the cell coordinates.  At
+    convergence every disc force and every row of ``F^-T (p A I - W) /
+    cell_factor`` (``W`` the virial) is below ``fmax``, so the stress is
+    ``-p`` on the diagonal and 0 off it to within ``fmax * cell_factor / A``.
+    The log shows the energy, not the enthalpy.
     """
 
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, dt=0.1,
                  maxstep=None, dtmax=1.0, Nmin=5, finc=1.1, fdec=0.5, astart=0.1,
-                 fa=0.99, a=0.1, **kwargs):
+                 fa=0.99, a=0.1, pressure=None, cell_mask=(True, True, True),
+                 cell_factor=None, **kwargs):
         if not isinstance(atoms, Atoms):
             raise TypeError("ase_granular.optimize.FIRE works on an Atoms object directly "
                             "(for filters use ase.optimize.FIRE)")
@@ -122,19 +176,30 @@ class FIRE(Optimizer):
                             "GranularCalculator")
         if atoms.constraints:
             raise ValueError("ase_granular.optimize.FIRE does not support constraints")
+        if pressure is not None and not np.isfinite(pressure):
+            raise ValueError(f"pressure must be finite, got {pressure}")
+        if len(cell_mask) != 3:
+            raise ValueError("cell_mask must have 3 entries: (xx, yy, xy)")
         self.dt = float(dt)
         self.maxstep = float(self.defaults["maxstep"] if maxstep is None else maxstep)
         self.dtmax, self.Nmin, self.finc, self.fdec = dtmax, Nmin, finc, fdec
         self.astart, self.fa, self.a = astart, fa, a
         self.Nsteps = 0
+        self.pressure = pressure
+        self.cell_mask = tuple(bool(m) for m in cell_mask)
+        self.cell_factor = float(len(atoms) if cell_factor is None else cell_factor)
         self._logs = logfile is not None   # ASE wraps even None in a Log object
         super().__init__(atoms, restart, logfile, trajectory, **kwargs)
 
     def initialize(self):
-        self.vel = None          # (N, 2), the user's disc order
+        self.vel = None                    # (N, 2), the user's disc order
+        self.vel_cell = np.zeros((2, 2))
         self._started = False
+        self._H_ref = self.atoms.cell.array[:2, :2].copy()
+        self._F = np.eye(2)
 
     def read(self):
+        self.initialize()
         vel, self.dt = self.load()
         self.vel = np.asarray(vel, dtype=float).reshape(len(self.atoms), 2)
         self._started = True
@@ -149,12 +214,12 @@ class FIRE(Optimizer):
         if self.nsteps == 0:
             self.log(self.optimizable.get_gradient())
             self.call_observers()
-        converged = self.optimizable.converged(self.optimizable.get_gradient(), fmax)
+        converged = self._advance(0, fmax * fmax)[0] == CONVERGED
         yield converged
         per_step = self._logs or bool(self.observers)
         while not converged and self.nsteps < self.max_steps:
             todo = 1 if per_step else self.max_steps - self.nsteps
-            status, done = self._advance(todo, fmax2=fmax * fmax)
+            status, done = self._advance(todo, fmax * fmax)
             self.nsteps += done
             if done and per_step:
                 self.log(self.optimizable.get_gradient())
@@ -169,33 +234,59 @@ class FIRE(Optimizer):
         return converged
 
     def _advance(self, max_steps, fmax2):
-        """Compiled steps from the current state of the atoms; write positions back.
+        """Compiled steps from the current state of the atoms; write the result back.
 
         Returns ``(status, steps taken)``.  The neighbour list is brought up to
         date first (rebuilt if the last call left it expired).
         """
         atoms = self.atoms
         calc = atoms.calc
+        free = self.pressure is not None
+        if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
+                                    rtol=1e-12, atol=0):
+            raise RuntimeError("the cell was changed outside the optimiser")
         nl, s_calc, B = calc.kernel_arguments(atoms)
+        s_old, B_old = s_calc.copy(), B.copy()
         s = s_calc.copy()
-        s_start = s.copy()
+        F = self._F.copy()
+        B_ref = B @ np.linalg.inv(F)
         vel = np.zeros((len(atoms), 2)) if self.vel is None else self.vel[nl.order]
         state = np.array([self.dt, self.a, self.Nsteps, float(self._started)])
         params = np.array([self.dtmax, self.Nmin, self.finc, self.fdec, self.astart,
                            self.fa, self.maxstep], dtype=float)
+        cell = np.array([free, self.pressure or 0.0, self.cell_factor, *self.cell_mask],
+                        dtype=float)
         status, done, _ = _fire_steps(
-            nl.pi, nl.pj, nl.shifts, s, B, np.linalg.inv(B), nl.radii,
-            float(calc.parameters["k"]), float(calc.parameters["alpha"]), nl.s_build,
-            nl.motion_allowance(atoms.cell.array[:2, :2]), vel, params, state, fmax2,
-            max_steps)
+            nl.pi, nl.pj, nl.shifts, s, B_ref, F, nl.radii, float(calc.parameters["k"]),
+            float(calc.parameters["alpha"]), nl.s_build, np.linalg.inv(nl.build_cell),
+            nl.reach, nl.skin, vel, self.vel_cell, params, state, cell, fmax2, max_steps)
         self.dt, self.a, self.Nsteps = float(state[0]), float(state[1]), int(state[2])
         self._started = bool(state[3])
         self.vel = np.empty_like(vel)
         self.vel[nl.order] = vel
         if done:
-            # move each disc by its displacement, keeping the user's choice of image
-            positions = atoms.positions
-            positions[nl.order, :2] += (s - s_start) @ B
-            atoms.positions = positions
+            self._write_back(nl, s_old, B_old, s, B_ref @ F, F)
         self.dump((self.vel, self.dt))
         return status, done
+
+    def _write_back(self, nl, s_old, B_old, s_new, B_new, F):
+        """New positions (and cell), each disc kept at the user's periodic image.
+
+        ``x_old - s_old B_old`` is the lattice vector from the list's image of a
+        disc to the user's; it deforms with the cell.
+        """
+        atoms = self.atoms
+        H_old = atoms.cell.array[:2, :2]
+        positions = atoms.positions
+        x_old = positions[nl.order, :2]
+        if self.pressure is None:
+            positions[nl.order, :2] = x_old + (s_new - s_old) @ B_new
+        else:
+            H_new = self._H_ref @ F
+            image = (x_old - s_old @ B_old) @ np.linalg.solve(H_old, H_new)
+            positions[nl.order, :2] = s_new @ B_new + image
+            cell = atoms.cell.array.copy()
+            cell[:2, :2] = H_new
+            atoms.set_cell(cell)
+            self._F = F
+        atoms.positions = positions

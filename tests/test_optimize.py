@@ -120,3 +120,34 @@ def test_refuses_what_it_cannot_do():
     atoms.set_constraint(FixAtoms([0]))
     with pytest.raises(ValueError, match="constraints"):
         FIRE(atoms)
+
+
+@pytest.mark.parametrize("pressure", [1e-2, 1e-3])
+def test_fixed_pressure_relaxation(pressure):
+    """With the cell free in the plane, the stress becomes -p I and the forces vanish."""
+    atoms = random_packing(64, 0.88, seed=4, tilt=0.05, lz=2.0)
+    atoms.calc = GranularCalculator()
+    lz = atoms.cell[2].copy()
+    opt = FIRE(atoms, logfile=None, pressure=pressure)
+    assert opt.run(fmax=1e-10, steps=300000)
+    s = atoms.get_stress() * atoms.cell[2, 2]            # energy per area
+    area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
+    tol = 1e-10 * len(atoms) / area * 2                   # fmax * cell_factor / A (see docs)
+    assert abs(-s[0] - pressure) < tol and abs(-s[1] - pressure) < tol
+    assert abs(s[5]) < tol
+    assert np.linalg.norm(atoms.get_forces(), axis=1).max() < 1e-10
+    assert np.array_equal(atoms.cell[2], lz) and atoms.cell[0, 1] == 0.0
+
+
+def test_fixed_pressure_with_a_fixed_shape():
+    """cell_mask=(True, True, False): the tilt is frozen, the normal stresses reach -p."""
+    atoms = random_packing(64, 0.9, seed=5, tilt=0.2)
+    atoms.calc = GranularCalculator(alpha=2.5)
+    tilt = atoms.cell[1, 0] / atoms.cell[0, 0]
+    assert FIRE(atoms, logfile=None, pressure=1e-2, cell_mask=(True, True, False)).run(
+        fmax=1e-10, steps=300000)
+    s = atoms.get_stress()
+    assert s[0] == pytest.approx(-1e-2, rel=1e-6) and s[1] == pytest.approx(-1e-2, rel=1e-6)
+    # F stays diagonal: the cell stretches in x and y, the tilt e = a2x / a1x is kept
+    assert atoms.cell[1, 0] / atoms.cell[0, 0] == pytest.approx(tilt, rel=1e-12)
+    assert abs(s[5]) > 1e-8          # the shear stress is not relaxed
