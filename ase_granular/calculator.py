@@ -216,8 +216,9 @@ class GranularCalculator(Calculator):
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            e, res["forces"], virial = kernels.energy_forces_virial(*args, nl.order)
-            res["stress"] = _voigt(virial.reshape(1, 4), st.volume)[0]
+            e, res["forces"], w = kernels.energy_forces_virial(*args, nl.order)
+            v = -1.0 / st.volume
+            res["stress"] = np.array([v * w[0, 0], v * w[1, 1], 0.0, 0.0, 0.0, v * w[0, 1]])
         elif "forces" in wanted:
             e, res["forces"] = kernels.energy_forces(*args, nl.order)
         else:
@@ -232,12 +233,14 @@ class GranularCalculator(Calculator):
             H, volume = planar_cell(atoms.cell.array, atoms.pbc)
         else:
             H, volume = old.H, old.volume
+        nl = self._nlist
         if old is None or "radius" in changes or "numbers" in changes:
             radii, from_atoms = self._radii(atoms)
+            if nl is not None and not np.array_equal(nl.user_radii, radii):
+                nl = None
         else:
             radii, from_atoms = old.radii, old.radii_from_atoms
-        nl = self._nlist
-        if nl is None or not np.array_equal(nl.user_radii, radii):
+        if nl is None:
             nl = self._nlist = NeighbourList(radii, self._skin(radii))
         positions = atoms.arrays["positions"]
         s, B = nl.update(positions, H)
