@@ -17,7 +17,10 @@ from .neighbours import NeighbourList
 
 # what each property needs from a kernel, cheapest first
 _PER_DISC = frozenset(("energies", "stresses"))
-_CHANGE_BITS = ((1, "positions"), (2, "cell"), (4, "radius"))
+# kernels.changes() bit mask -> names of what changed
+_CHANGES = tuple(tuple(name for bit, name in ((1, "positions"), (2, "cell"), (4, "pbc"),
+                                               (8, "radius")) if mask & bit)
+                 for mask in range(16))
 _NO_RADII = np.empty(0)
 
 
@@ -137,13 +140,9 @@ class GranularCalculator(Calculator):
                 return list(all_changes) + ["radius"]
         else:
             radius = _NO_RADII
-        changed = kernels.unchanged(pos, st.positions, atoms.cell.array, st.cell,
-                                    radius, st.radii if st.radii_from_atoms else _NO_RADII)
-        changes = [name for bit, name in _CHANGE_BITS if changed & bit]
-        pbc = atoms.pbc
-        if pbc[0] != st.pbc[0] or pbc[1] != st.pbc[1] or pbc[2] != st.pbc[2]:
-            changes.append("pbc")
-        return changes
+        old_radius = st.radii if st.radii_from_atoms else _NO_RADII
+        return _CHANGES[kernels.changes(pos, st.positions, atoms.cell.array, st.cell,
+                                        atoms.pbc, st.pbc, radius, old_radius)]
 
     def get_property(self, name, atoms=None, allow_calculation=True):
         if name not in self.implemented_properties:

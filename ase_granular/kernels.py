@@ -261,11 +261,12 @@ def _to_user_order(f, order):
 
 
 @_jit
-def unchanged(positions, old_positions, cell, old_cell, radius, old_radius):
+def changes(positions, old_positions, cell, old_cell, pbc, old_pbc, radius, old_radius):
     """Exact comparison of a configuration with the last one, in one pass.
 
-    Returns a bit mask: 1 positions, 2 cell, 4 radius changed.  NaN compares
-    unequal, so a NaN input is always seen as a change.  Shapes must match.
+    Returns a bit mask: 1 positions, 2 cell, 4 pbc, 8 radius changed.  NaN
+    compares unequal, so a NaN input is always seen as a change.  Shapes must
+    match.
     """
     changed = 0
     pa, pb = positions.ravel(), old_positions.ravel()
@@ -278,8 +279,11 @@ def unchanged(positions, old_positions, cell, old_cell, radius, old_radius):
         if ca[n] != cb[n]:
             changed |= 2
             break
+    for n in range(3):
+        if pbc[n] != old_pbc[n]:
+            changed |= 4
     for n in range(radius.shape[0]):
         if radius[n] != old_radius[n]:
-            changed |= 4
+            changed |= 8
             break
     return changed
