@@ -158,7 +158,8 @@ class GranularCalculator(Calculator):
                 self.results = {}
                 self._anticipated = self._asked
                 self._asked = set()
-        self._asked.add(name)
+        if allow_calculation:  # otherwise a probe (e.g. a trajectory writer's), not a request
+            self._asked.add(name)
         if name not in self.results:
             if not allow_calculation:
                 return None

@@ -32,14 +32,20 @@ def test_forces_only_pattern_never_pays_for_stress(atoms):
         nudge(atoms)
 
 
-def test_forces_and_stress_pattern_shares_one_pass(atoms):
+def test_forces_and_stress_pattern_shares_one_pass(atoms, monkeypatch):
     atoms.get_forces()
     atoms.get_stress()
-    nudge(atoms)
-    atoms.get_forces()
-    # the previous configuration asked for stress too: computed in the same pass
-    assert "stress" in atoms.calc.results
-    assert_matches({"stress": atoms.calc.results["stress"]}, reference_of(atoms), names=["stress"])
+    passes = []
+    original = atoms.calc._evaluate
+    monkeypatch.setattr(atoms.calc, "_evaluate", lambda *a: passes.append(1) or original(*a))
+    for step in range(4):
+        nudge(atoms)
+        atoms.get_forces()
+        # the previous configuration asked for stress too: computed in the same pass
+        assert "stress" in atoms.calc.results
+        atoms.get_stress()
+    assert len(passes) == 4
+    assert_matches({"stress": atoms.get_stress()}, reference_of(atoms), names=["stress"])
 
 
 def test_calculate_many_properties_at_once(atoms):
