@@ -1,0 +1,42 @@
+"""Command line: ``ase-granular sweep sweep.toml [--workers N | --scheduler ADDRESS]``."""
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="ase-granular")
+    commands = parser.add_subparsers(dest="command", required=True)
+    sweep = commands.add_parser("sweep", help="run (or resume) a sweep of packings on Dask")
+    sweep.add_argument("file", help="sweep description (.toml or .json)")
+    sweep.add_argument("--store", help="results folder (default: next to the file, "
+                                       "named after it)")
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local worker processes (default: cores)")
+    where.add_argument("--scheduler", help="address of a running Dask scheduler")
+    where.add_argument("--serial", action="store_true", help="run in this process, no Dask")
+    sweep.add_argument("--retry-failed", action="store_true",
+                       help="run again the tasks recorded as errors")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+
+    from .ensemble import Sweep, run_sweep
+    description = Sweep.from_file(args.file)
+    store = Path(args.store) if args.store else Path(args.file).with_suffix("")
+    client = None
+    if args.serial:
+        client = "serial"
+    elif args.scheduler:
+        from dask.distributed import Client
+        client = Client(args.scheduler)
+    records = run_sweep(description, store, client=client, workers=args.workers,
+                        retry_failed=args.retry_failed, progress=not args.quiet)
+    failed = [r for r in records if r["status"] != "ok"]
+    print(f"{len(records)} tasks recorded in {store / 'results.jsonl'}, {len(failed)} failed")
+    for r in failed:
+        print(f"  {r['id']}: {r['error']}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

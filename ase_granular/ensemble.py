@@ -1,0 +1,253 @@
+"""Ensembles of packings and shear runs, on Dask (optional: ``pip install ase-granular[distributed]``).
+
+A :class:`Sweep` is a workflow and a grid of parameters; each point of the grid
+is one task (one packing, one shear run, or the moduli of one packing).
+:func:`run_sweep` runs the tasks on a ``dask.distributed.Client`` (a
+``LocalCluster`` with one worker process per core when none is given, or any
+scheduler: ``Client("tcp://...")``, dask-jobqueue on SLURM/PBS) and appends one
+JSON line per finished task to ``<store>/results.jsonl`` as it finishes, with
+the packing written to ``<store>/packings/<task id>.extxyz``.  Running the
+same sweep on the same store again computes only the tasks not yet recorded,
+so an interrupted sweep resumes where it stopped.  A task that raises is
+recorded with its error and the others go on.
+
+Tasks are identified by their parameters (a hash), and each task's random
+seed is its ``seed`` parameter: the same sweep gives the same numbers, on any
+number of workers.
+"""
+import hashlib
+import itertools
+import json
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .io import ProgressBar, write_packing
+
+WORKFLOWS = ("jam", "shear", "moduli")
+RESULTS = "results.jsonl"
+
+
+@dataclass
+class Sweep:
+    """A workflow and the grid of its parameters.
+
+    ``grid`` maps parameter names to lists of values (their Cartesian product
+    is the set of tasks); ``fixed`` holds parameters common to all tasks.
+    Parameters (defaults in :data:`DEFAULTS`): ``n`` (discs), ``alpha``,
+    ``pressure`` (target 2D pressure), ``seed``, ``phi0`` (initial packing
+    fraction), ``ratio``; for ``shear`` also ``max_strain`` and ``strain_step``.
+    """
+
+    workflow: str
+    grid: dict
+    fixed: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.workflow not in WORKFLOWS:
+            raise ValueError(f"workflow must be one of {WORKFLOWS}, got {self.workflow!r}")
+        for name, values in self.grid.items():
+            if not isinstance(values, (list, tuple)) or not values:
+                raise ValueError(f"grid[{name!r}] must be a non-empty list")
+        unknown = (set(self.grid) | set(self.fixed)) - set(DEFAULTS)
+        if unknown:
+            raise ValueError(f"unknown parameters: {sorted(unknown)}")
+
+    @classmethod
+    def from_file(cls, path):
+        """Read a sweep from TOML (``workflow = "jam"``, ``[grid]``, ``[fixed]``) or JSON."""
+        path = Path(path)
+        if path.suffix == ".toml":
+            import tomllib
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        else:
+            data = json.loads(path.read_text())
+        return cls(data["workflow"], dict(data.get("grid", {})), dict(data.get("fixed", {})))
+
+    def tasks(self):
+        """The tasks, in grid order: dicts of all parameters plus ``id``."""
+        names = list(self.grid)
+        out = []
+        for values in itertools.product(*(self.grid[n] for n in names)):
+            params = dict(DEFAULTS, **self.fixed, **dict(zip(names, values)))
+            params["workflow"] = self.workflow
+            out.append(dict(params, id=task_id(params)))
+        return out
+
+
+DEFAULTS = {"n": 64, "alpha": 2.0, "pressure": 1e-3, "seed": 0, "phi0": 0.85, "ratio": 1.4,
+            "max_strain": 0.1, "strain_step": 1e-2}
+
+
+def task_id(params):
+    """A stable name for a task: a hash of its parameters (order-independent)."""
+    text = json.dumps(params, sort_keys=True, default=float)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- one task
+def run_task(task, store):
+    """Run one task and return its record (never raises: errors are recorded)."""
+    start = time.perf_counter()
+    record = {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"}}
+    try:
+        figures, atoms = _WORKFLOW_FUNCTIONS[task["workflow"]](task)
+        packing = Path(store) / "packings" / f"{task['id']}.extxyz"
+        _write_atomically(packing, lambda path: write_packing(path, atoms))
+        record.update(status="ok", figures=figures, packing=str(packing))
+    except Exception as error:  # a failed task must not stop the sweep
+        record.update(status="error", error=f"{type(error).__name__}: {error}",
+                      traceback=traceback.format_exc(limit=5))
+    record["seconds"] = time.perf_counter() - start
+    return record
+
+
+def _jammed(task):
+    from .calculator import GranularCalculator
+    from .jamming import jam
+    from .optimize import FIRE
+    from .packing import random_packing
+    atoms = random_packing(int(task["n"]), float(task["phi0"]), ratio=float(task["ratio"]),
+                           seed=int(task["seed"]))
+    atoms.calc = GranularCalculator(alpha=float(task["alpha"]))
+    summary = jam(atoms, float(task["pressure"]), optimizer=FIRE)
+    return _plain(summary), atoms
+
+
+def _jam_task(task):
+    return _jammed(task)
+
+
+def _shear_task(task):
+    from .optimize import FIRE
+    from .shear import quasistatic_shear
+    figures, atoms = _jammed(task)
+    records = quasistatic_shear(atoms, float(task["max_strain"]), float(task["strain_step"]),
+                                optimizer=FIRE, progress=False)
+    stress = np.array([r["shear_stress"] for r in records])
+    figures.update(
+        mean_shear_stress=float(stress[len(stress) // 2:].mean()),
+        max_shear_stress=float(stress.max()),
+        contact_changes=int(sum(r["contacts_made"] + r["contacts_broken"] for r in records)),
+        stress_drops=int(np.count_nonzero(np.diff(stress) < 0)),
+        final_strain=float(records[-1]["strain"]))
+    return figures, atoms
+
+
+def _moduli_task(task):
+    from .elasticity import elastic_constants
+    figures, atoms = _jammed(task)
+    moduli = elastic_constants(atoms)
+    figures.update(shear_modulus=float(moduli.shear_modulus),
+                   bulk_modulus=float(moduli.bulk_modulus))
+    return figures, atoms
+
+
+_WORKFLOW_FUNCTIONS = {"jam": _jam_task, "shear": _shear_task, "moduli": _moduli_task}
+
+
+def _plain(summary):
+    """Keep the JSON-able scalars of a summary dict."""
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in summary.items()
+            if isinstance(v, (int, float, np.generic))}
+
+
+def _write_atomically(path, write):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------- the store
+def read_results(store):
+    """The records in ``<store>/results.jsonl`` (a torn last line is ignored)."""
+    path = Path(store) / RESULTS
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # the last line of a run killed mid-write
+    return out
+
+
+def _append(store, record):
+    path = Path(store) / RESULTS
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+# ---------------------------------------------------------------- running
+def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, progress=True):
+    """Run the tasks of ``sweep`` not yet in ``store``; return all its records.
+
+    ``client``: a ``dask.distributed.Client``, the string ``"serial"`` (run in
+    this process, no Dask), or None (a LocalCluster of ``workers`` processes,
+    one thread each; default one per core).  Finished tasks are appended to
+    ``<store>/results.jsonl`` as they finish.  ``retry_failed`` runs again the
+    tasks whose record is an error.
+    """
+    store = Path(store)
+    store.mkdir(parents=True, exist_ok=True)
+    tasks = sweep.tasks()
+    done = {r["id"]: r for r in read_results(store)
+            if r["status"] == "ok" or not retry_failed}
+    todo = [t for t in tasks if t["id"] not in done]
+    bar = ProgressBar(len(todo), label=f"sweep {sweep.workflow}", enabled=progress)
+    try:
+        if client == "serial":
+            for task in todo:
+                _finish(store, run_task(task, str(store)), done, bar)
+        elif todo:
+            _run_on_dask(todo, store, client, workers, done, bar)
+    finally:
+        bar.close()
+    return [done[t["id"]] for t in tasks if t["id"] in done]
+
+
+def _run_on_dask(todo, store, client, workers, done, bar):
+    from dask.distributed import Client, LocalCluster, as_completed
+    owned = None
+    if client is None:
+        owned = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1,
+                             processes=True, dashboard_address=None)
+        client = Client(owned)
+    try:
+        client.run(warm_up)   # compile (or load the cache of) the kernels once per worker
+        futures = [client.submit(run_task, task, str(store), key=f"task-{task['id']}",
+                                 pure=False) for task in todo]
+        for future in as_completed(futures):
+            _finish(store, future.result(), done, bar)
+    finally:
+        if owned is not None:
+            client.close()
+            owned.close()
+
+
+def _finish(store, record, done, bar):
+    _append(store, record)
+    done[record["id"]] = record
+    bar.update(1, f"{record['status']} {record['id'][:8]}")
+
+
+def warm_up():
+    """Load the compiled kernels in this process (a small evaluation and FIRE run)."""
+    from .calculator import GranularCalculator
+    from .optimize import FIRE
+    from .packing import random_packing
+    atoms = random_packing(8, 0.9, seed=0)
+    atoms.calc = GranularCalculator()
+    atoms.get_stresses()
+    FIRE(atoms, logfile=None).run(fmax=1e-6, steps=10)
+    FIRE(atoms, logfile=None, pressure=1e-2).run(fmax=1e-6, steps=10)
+    return True

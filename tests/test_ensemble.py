@@ -1,0 +1,102 @@
+"""Sweeps on Dask: resumable, failures recorded, the same numbers as a serial run."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("dask.distributed")
+
+from ase_granular.ensemble import Sweep, read_results, run_sweep, task_id  # noqa: E402
+from ase_granular.io import read_packing  # noqa: E402
+
+SWEEP = Sweep("jam", {"seed": [0, 1, 2], "pressure": [1e-2, 1e-3]}, {"n": 16})
+
+
+def figures(records):
+    return {r["id"]: r["figures"] for r in records if r["status"] == "ok"}
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    return run_sweep(SWEEP, tmp_path_factory.mktemp("serial"), client="serial", progress=False)
+
+
+def test_tasks_are_deterministic_and_named_by_their_parameters():
+    tasks = SWEEP.tasks()
+    assert len(tasks) == 6 and len({t["id"] for t in tasks}) == 6
+    assert [t["id"] for t in tasks] == [t["id"] for t in SWEEP.tasks()]
+    params = {k: v for k, v in tasks[0].items() if k != "id"}
+    assert task_id(dict(reversed(list(params.items())))) == tasks[0]["id"]
+
+
+def test_local_cluster_equals_serial(tmp_path, serial):
+    records = run_sweep(SWEEP, tmp_path, workers=2, progress=False)
+    assert all(r["status"] == "ok" for r in records) and len(records) == 6
+    assert figures(records) == figures(serial)      # bit for bit
+    for r in records:
+        atoms = read_packing(r["packing"])
+        assert len(atoms) == 16 and "radius" in atoms.arrays
+        assert r["figures"]["pressure"] == pytest.approx(r["params"]["pressure"], rel=1e-2)
+
+
+def test_a_failing_task_is_recorded_and_the_rest_complete(tmp_path):
+    sweep = Sweep("jam", {"pressure": [1e-2, -1.0, 1e-3]}, {"n": 16})
+    records = run_sweep(sweep, tmp_path, workers=2, progress=False)
+    status = {r["params"]["pressure"]: r["status"] for r in records}
+    assert status == {1e-2: "ok", -1.0: "error", 1e-3: "ok"}
+    bad = next(r for r in records if r["status"] == "error")
+    assert "target_pressure must be positive" in bad["error"]
+    # a second run does not retry it unless asked
+    again = run_sweep(sweep, tmp_path, client="serial", progress=False)
+    assert len(read_results(tmp_path)) == 3 and len(again) == 3
+
+
+def test_killed_sweep_resumes_with_only_the_missing_tasks(tmp_path, serial):
+    sweep = Sweep("jam", {"seed": list(range(12)), "pressure": [1e-2, 1e-3]}, {"n": 16})
+    spec = tmp_path / "sweep.json"
+    spec.write_text(json.dumps({"workflow": sweep.workflow, "grid": sweep.grid,
+                                "fixed": sweep.fixed}))
+    store = tmp_path / "store"
+    proc = subprocess.Popen([sys.executable, "-m", "ase_granular.cli", "sweep", str(spec),
+                             "--store", str(store), "--workers", "2", "--quiet"],
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(read_results(store)) < 3:
+        assert proc.poll() is None, "the sweep ended before it could be interrupted"
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = read_results(store)
+    assert 3 <= len(first) < 24
+    records = run_sweep(sweep, store, client="serial", progress=False)
+    lines = read_results(store)
+    ids = [r["id"] for r in lines]
+    assert len(ids) == len(set(ids)) == 24              # nothing computed twice, nothing lost
+    assert lines[:len(first)] == first                  # the finished ones kept as they were
+    assert len(records) == 24 and all(r["status"] == "ok" for r in records)
+    # and the numbers are those of an uninterrupted serial run
+    reference = figures(serial)
+    for r in records:
+        if r["id"] in reference:
+            assert r["figures"] == reference[r["id"]]
+
+
+def test_sweep_file_round_trip(tmp_path):
+    toml = tmp_path / "s.toml"
+    toml.write_text('workflow = "shear"\n[grid]\nseed = [1, 2]\n[fixed]\nn = 16\n'
+                    'max_strain = 0.02\nstrain_step = 0.01\n')
+    sweep = Sweep.from_file(toml)
+    assert sweep.workflow == "shear" and len(sweep.tasks()) == 2
+    records = run_sweep(sweep, tmp_path / "out", client="serial", progress=False)
+    assert all(r["status"] == "ok" for r in records), records
+    assert all(r["figures"]["final_strain"] == pytest.approx(0.02) for r in records)
+    with pytest.raises(ValueError, match="unknown parameters"):
+        Sweep("jam", {"sed": [1]})
+    with pytest.raises(ValueError, match="workflow must be one of"):
+        Sweep("melt", {"seed": [1]})
