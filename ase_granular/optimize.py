@@ -91,25 +91,34 @@ def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, r
             break
         if steps >= max_steps:
             break
+        # FIRE's velocity update, v <- c1 v + c2 f, then v += dt f, in one pass
+        c1, c2 = 1.0, 0.0
         if started:
             if vf > 0.0:
-                mix = a * np.sqrt(vv) / np.sqrt(ff)
-                vel[:] = (1.0 - a) * vel + mix * f
-                vel_cell[:] = (1.0 - a) * vel_cell + mix * g
+                c1, c2 = 1.0 - a, a * np.sqrt(vv) / np.sqrt(ff)
                 if nsteps > nmin:
                     dt = min(dt * finc, dtmax)
                     a *= fa
                 nsteps += 1
             else:
-                vel[:] = 0.0
-                vel_cell[:] = 0.0
+                c1 = 0.0
                 a = astart
                 dt *= fdec
                 nsteps = 0
         started = 1.0
-        vel += dt * f
-        vel_cell += dt * g
-        step_norm = dt * np.sqrt(np.sum(vel * vel) + np.sum(vel_cell * vel_cell))
+        c2 += dt
+        v2 = 0.0
+        for q in range(n):
+            vx = c1 * vel[q, 0] + c2 * f[q, 0]
+            vy = c1 * vel[q, 1] + c2 * f[q, 1]
+            vel[q, 0] = vx
+            vel[q, 1] = vy
+            v2 += vx * vx + vy * vy
+        for r in range(2):
+            for c in range(2):
+                vel_cell[r, c] = c1 * vel_cell[r, c] + c2 * g[r, c]
+                v2 += vel_cell[r, c] ** 2
+        step_norm = dt * np.sqrt(v2)
         scale = dt if step_norm <= maxstep else dt * maxstep / step_norm
         # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1)
         Bri = inverse_2x2(B_ref)
