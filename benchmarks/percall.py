@@ -1,0 +1,185 @@
+"""Per-call cost at one N: through ASE, direct kernels, the numpy baseline, rebuilds.
+
+Every ASE case has its own Atoms and calculator (so that one case's
+anticipated properties do not leak into another) and sees a position change
+before every timed call (two position sets ~1e-4 mean diameters apart,
+alternated untimed), inside the reuse bound of the cached list, so the list
+is built once, before timing.  The cases, timed interleaved (timing.py):
+
+- ``ase_E``, ``ase_EF``, ``ase_EFS``: ``get_potential_energy()``,
+  ``get_forces()``, ``get_forces() + get_stress()``;
+- ``kernel_E``, ``kernel_EF``, ``kernel_EFS``: the compiled kernels
+  ``energy``, ``energy_forces``, ``energy_forces_virial`` called directly on
+  the calculator's list (no state check, no list update);
+- ``numpy_E``, ``numpy_EF``, ``numpy_EFS``: the peers' numpy + matscipy
+  cached-pairs baseline (baseline.NumpyCached), same skin as ours;
+- ``trivial_E``, ``trivial_EFS``: ASE's default machinery around no physics;
+- rebuild cases (fewer rounds): ``build`` = ``NeighbourList._build`` alone,
+  ``matscipy_user`` = ``neighbour_list('ijS')`` with the same cutoffs on the
+  user's positions and cell, ``matscipy_sorted`` = the same call on the
+  spatially ordered, reduced-cell input that ``_build`` hands to matscipy,
+  ``ase_EFS_skin0`` = ``get_forces() + get_stress()`` with skin = 0 (a
+  rebuild at every call).
+"""
+import time
+
+from matscipy.neighbours import neighbour_list
+
+from ase_granular.cell import reduce_lattice
+from ase_granular.neighbours import NeighbourList
+from ase_granular import kernels
+
+from baseline import NumpyCached, TrivialCalculator
+from systems import (ALPHA, K, Alternate, default_skin, packing, positions_frames,
+                     with_calculator)
+from timing import Case, interleaved, interleaved_blocks
+
+ASE_CALLS = {"E": ("get_potential_energy",), "EF": ("get_forces",),
+             "EFS": ("get_forces", "get_stress")}
+
+
+def ase_case(key, atoms, calls, frames):
+    """Time ``calls`` (Atoms method names) on ``atoms`` after an untimed position change."""
+    methods = [getattr(atoms, name) for name in calls]
+
+    def run():
+        for method in methods:
+            method()
+    case = Case(key, run, Alternate(atoms.arrays["positions"], frames))
+    case.atoms = atoms
+    return case
+
+
+def ase_cases(atoms0, frames):
+    """Ours through ASE (cached list) and the trivial ASE calculator."""
+    cases = [ase_case(f"ase_{what}", with_calculator(atoms0), calls, frames)
+             for what, calls in ASE_CALLS.items()]
+    for what in ("E", "EFS"):
+        atoms = atoms0.copy()
+        atoms.calc = TrivialCalculator()
+        cases.append(ase_case(f"trivial_{what}", atoms, ASE_CALLS[what], frames))
+    return cases
+
+
+def kernel_cases(atoms0):
+    """The compiled kernels on a calculator's list and fractional coordinates."""
+    atoms = with_calculator(atoms0)
+    nl, s, B = atoms.calc.kernel_arguments(atoms)
+    args = (nl.pi, nl.pj, nl.shifts, s, B, nl.radii, K, ALPHA)
+    order = nl.order
+    return [Case("kernel_E", lambda: kernels.energy(*args)),
+            Case("kernel_EF", lambda: kernels.energy_forces(*args, order)),
+            Case("kernel_EFS", lambda: kernels.energy_forces_virial(*args, order))], nl
+
+
+def numpy_cases(atoms0, frames, skin):
+    """The numpy + matscipy cached-pairs baseline, with its own position array."""
+    base = NumpyCached(atoms0, skin, K, ALPHA)
+    xy = atoms0.positions[:, :2].copy()
+    prepare = Alternate(xy, [f[:, :2].copy() for f in frames])
+    return [Case("numpy_E", lambda: base(xy, forces=False, stress=False), prepare),
+            Case("numpy_EF", lambda: base(xy, stress=False), prepare),
+            Case("numpy_EFS", lambda: base(xy), prepare)]
+
+
+def rebuild_cases(atoms0, frames, skin):
+    """Our list build, matscipy alone (user order and sorted input), and skin = 0 via ASE."""
+    radii = atoms0.arrays["radius"]
+    positions, cell, pbc = atoms0.positions, atoms0.cell.array, atoms0.pbc
+    H = cell[:2, :2]
+    nl = NeighbourList(radii.copy(), skin)
+    nl._build(positions, H)
+    Hr = reduce_lattice(H)[1]
+    sorted_xyz = positions.copy()
+    sorted_xyz[:, :2] = nl.s_build @ Hr
+    sorted_cell = cell.copy()
+    sorted_cell[:2, :2] = Hr
+    cutoff, sorted_cutoff = radii + 0.5 * skin, nl.radii + 0.5 * skin
+    return [
+        Case("build", lambda: nl._build(positions, H)),
+        Case("matscipy_user", lambda: neighbour_list("ijS", positions=positions, cell=cell,
+                                                     pbc=pbc, cutoff=cutoff)),
+        Case("matscipy_sorted", lambda: neighbour_list("ijS", positions=sorted_xyz,
+                                                       cell=sorted_cell, pbc=pbc,
+                                                       cutoff=sorted_cutoff)),
+        ase_case("ase_EFS_skin0", with_calculator(atoms0, skin=0.0), ASE_CALLS["EFS"], frames),
+    ]
+
+
+def measure(n, rounds, batch_s, rebuild_rounds):
+    """All per-call and rebuild cases at ``n`` discs; ``{key: summary}`` plus list facts."""
+    atoms0 = packing(n)
+    skin = default_skin(atoms0)
+    frames = positions_frames(atoms0)
+    kcases, nl = kernel_cases(atoms0)
+    cases = ase_cases(atoms0, frames) + kcases + numpy_cases(atoms0, frames, skin)
+    out = interleaved(cases, rounds, batch_s)
+    out.update(interleaved(rebuild_cases(atoms0, frames, skin), rebuild_rounds, batch_s))
+    out["facts"] = {"n": n, "skin": skin, "pairs_per_disc": len(nl.pi) / n,
+                    "builds_while_timing_cached": _builds(cases)}
+    return out
+
+
+def _builds(cases):
+    """List builds of each of our ASE cases (1 = built once before timing, never rebuilt)."""
+    return {case.key: case.atoms.calc.neighbour_list.builds for case in cases
+            if case.key.startswith("ase_")}
+
+
+def per_disc_scaling(n_small, n_large, rounds, batch_s):
+    """Cached E+F+S at two sizes timed interleaved (ASE and kernel), for the per-disc ratio.
+
+    The per-N table measures each N minutes apart, so machine load can move
+    their ratio; here both sizes alternate in the same rounds.
+    """
+    cases = []
+    for n in (n_small, n_large):
+        atoms0 = packing(n)
+        frames = positions_frames(atoms0)
+        cases.append(ase_case(f"ase_EFS_{n}", with_calculator(atoms0), ASE_CALLS["EFS"], frames))
+        kernel = kernel_cases(atoms0)[0][2]
+        kernel.key = f"kernel_EFS_{n}"
+        cases.append(kernel)
+    out = interleaved(cases, rounds, batch_s)
+    for what in ("ase_EFS", "kernel_EFS"):
+        out[f"{what}_per_disc_ratio"] = ((out[f"{what}_{n_large}"]["median_s"] / n_large)
+                                         / (out[f"{what}_{n_small}"]["median_s"] / n_small))
+    out["sizes"] = [n_small, n_large]
+    return out
+
+
+def thousand_energies(n, rounds):
+    """Seconds for 1000 (position change + energy) calls, ours via ASE vs baseline vs trivial.
+
+    Whole loops are timed (the position change included: it is part of
+    "1000 evaluations with a position change each time"), interleaved, median
+    over ``rounds``.
+    """
+    atoms0 = packing(n)
+    frames = positions_frames(atoms0)
+    ours = with_calculator(atoms0)
+    trivial = atoms0.copy()
+    trivial.calc = TrivialCalculator()
+    base = NumpyCached(atoms0, default_skin(atoms0), K, ALPHA)
+    xy = atoms0.positions[:, :2].copy()
+    frames_xy = [f[:, :2].copy() for f in frames]
+
+    def ase_loop(atoms):
+        target = atoms.arrays["positions"]
+        atoms.get_potential_energy()
+        t0 = time.perf_counter()
+        for i in range(1000):
+            target[...] = frames[i % 2]
+            atoms.get_potential_energy()
+        return time.perf_counter() - t0, 1
+
+    def numpy_loop():
+        t0 = time.perf_counter()
+        for i in range(1000):
+            xy[...] = frames_xy[i % 2]
+            base(xy, forces=False, stress=False)
+        return time.perf_counter() - t0, 1
+
+    return interleaved_blocks({"ours_ase_E": lambda: ase_loop(ours),
+                               "numpy_E": numpy_loop,
+                               "trivial_E": lambda: ase_loop(trivial)}, rounds)

@@ -1,0 +1,109 @@
+"""PNG plots from the results dictionary: time vs N, time vs error, the skin study."""
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+SCALING = [  # (section, key, label, style)
+    ("percall", "ase_EFS", "ours via ASE: get_forces()+get_stress()", "o-"),
+    ("percall", "kernel_EFS", "ours, kernel energy_forces_virial", "o--"),
+    ("percall", "numpy_EFS", "numpy+matscipy cached E+F+S", "s-"),
+    ("percall", "trivial_EFS", "trivial ASE Calculator (no physics)", "x:"),
+    ("percall", "build", "NeighbourList._build", "^-"),
+    ("percall", "matscipy_user", "matscipy neighbour_list('ijS')", "v--"),
+    ("fire", "ours", "FIRE step, ase_granular.optimize", "D-"),
+    ("fire", "ase", "FIRE step, ase.optimize", "D--"),
+]
+FLOOR = 1e-17   # where an error of exactly 0 is drawn on a log axis
+
+
+def _series(results, section, key):
+    ns, ts = [], []
+    for n in results["sizes"]:
+        entry = results.get(section, {}).get(str(n), {}).get(key)
+        if entry:
+            ns.append(n)
+            ts.append(entry["median_s"])
+    return np.array(ns), np.array(ts)
+
+
+def time_vs_n(results, path):
+    fig, (ax_t, ax_d) = plt.subplots(1, 2, figsize=(13, 5.2))
+    for section, key, label, style in SCALING:
+        ns, ts = _series(results, section, key)
+        if len(ns):
+            ax_t.loglog(ns, ts * 1e6, style, label=label)
+            ax_d.semilogx(ns, ts / ns * 1e9, style, label=label)
+    ax_t.set(xlabel="N (discs)", ylabel="time per call / step (us)",
+             title="Median time per call (position change before each)")
+    ax_d.set(xlabel="N (discs)", ylabel="time per disc (ns)", title="Per-disc cost")
+    ax_d.set_yscale("log")
+    for ax in (ax_t, ax_d):
+        ax.grid(True, which="both", alpha=0.3)
+    ax_t.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def time_vs_error(results, path):
+    acc = results["accuracy"]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), sharey=True)
+    markers = {"rebuild": "o", "cached": "s", "naive_tol0.1": "^", "naive_tol0.2": "v"}
+    for ax, phase in zip(axes, ("relax", "shear")):
+        for key, s in acc[phase]["strategies"].items():
+            err = s["vs_rebuild"]["force"] if s["vs_rebuild"] else s["vs_brute_force"]["force"]
+            missing = s["vs_rebuild"]["snapshots_missing"] if s["vs_rebuild"] else 0
+            ax.loglog(s["median_call_s"] * 1e6, max(err, FLOOR), markers.get(key, "o"),
+                      markersize=10, label=f"{key}: {s['builds']} builds, "
+                                           f"{missing} snapshots missing contacts")
+        ax.axhspan(FLOOR / 3, 1e-13, color="green", alpha=0.08, label="round-off")
+        ax.set(xlabel="median time per E+F+S call (us)", title=f"{phase}: "
+               f"{acc[phase]['snapshots']} snapshots, N={acc['setup']['n']}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, loc="center right")
+    axes[0].set_ylabel("largest |F - F_exact| over the trajectory")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def skin_study(results, path):
+    sk = results["skin"]
+    fig, (ax_t, ax_b) = plt.subplots(1, 2, figsize=(13, 5.2))
+    for rows, label, style in ((sk["relaxation"], "(a) FIRE relaxation", "o-"),
+                               (sk["shear"], f"(b) {sk['strain_steps']}-step quasistatic shear",
+                                "s-")):
+        x = [r["skin_over_mean_diameter"] for r in rows]
+        best = min(r["seconds"] for r in rows)
+        ax_t.plot(x, [r["seconds"] / best for r in rows], style,
+                  label=f"{label} (best {best:.3g} s)")
+        ax_t.plot(x, [r["build_seconds"] / best for r in rows], style.replace("-", ":"),
+                  label=f"{label}: part in list builds")
+        ax_b.semilogy(x, [max(r["builds"], 0.5) for r in rows], style, label=label)
+    ax_t.axvline(0.2, color="grey", ls="--", lw=1, label="package default 0.2")
+    ax_t.set(xlabel="skin / mean diameter", ylabel="wall time / best time of the workload",
+             title=f"Time against skin, N={sk['n']}")
+    ax_b.set(xlabel="skin / mean diameter", ylabel="list builds (0 drawn at 0.5)",
+             title="List builds against skin")
+    for ax in (ax_t, ax_b):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_all(results, out_dir):
+    """Every plot whose data is in ``results``; returns the paths written."""
+    jobs = [("percall", "time_vs_n.png", time_vs_n),
+            ("accuracy", "time_vs_error.png", time_vs_error),
+            ("skin", "skin.png", skin_study)]
+    written = []
+    for needed, name, draw in jobs:
+        if results.get(needed):
+            path = out_dir / name
+            draw(results, path)
+            written.append(str(path))
+    return written

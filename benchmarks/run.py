@@ -1,0 +1,216 @@
+"""Benchmark suite of ase_granular (issue #3): one entry point, one table.
+
+    python benchmarks/run.py --quick      # about a minute: N <= 16384, shorter studies
+    python benchmarks/run.py              # full: N up to 1,048,576
+    python benchmarks/run.py --max-n 262144 --only percall,fire
+    python benchmarks/run.py --report benchmarks/results/results.json   # re-print, re-plot
+
+Sections (``--only`` takes a comma list of these names):
+
+- ``compile``: Numba first-use time in fresh processes, cold then warm cache;
+- ``percall``: per-call time at each N through ASE, direct kernels, the
+  numpy + matscipy cached baseline, ASE's default machinery, list rebuilds;
+  cached E+F+S at N=16384 and the largest N interleaved (per-disc scaling);
+  and 1000 energy evaluations of 1024 discs (percall.py);
+- ``fire``: FIRE time per step, ours vs ASE's (fire.py);
+- ``memory``: peak extra memory per disc of a first E+F+S in a fresh process;
+- ``skin``: builds and total time against the skin (skin.py);
+- ``accuracy``: speed versus error of list strategies (accuracy.py).
+
+All timings are medians of interleaved repetitions inside one process
+(timing.py); every compiled path is run once before any timing.  BLAS is
+pinned to one thread (``--blas-threads``): on this shared 2-core machine
+multithreaded OpenBLAS makes some numpy calls (``np.vdot`` in ASE's FIRE)
+wait milliseconds for its worker thread, which would dominate ASE's figures.
+Results go to ``<out>/results.json`` (rewritten after every section, so an
+interrupted run keeps what it measured) and PNG plots in ``<out>``.
+"""
+import argparse
+import os
+import sys
+
+BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="about a minute: N <= 16384")
+    p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                                 "results"), help="output directory")
+    p.add_argument("--max-n", type=int, default=None, help="largest N (default 16384 quick, "
+                   "1048576 full)")
+    p.add_argument("--only", default=None, help="comma list of sections to run")
+    p.add_argument("--blas-threads", default="1", help="BLAS threads (default 1)")
+    p.add_argument("--report", default=None,
+                   help="print the report of a results.json, redraw its plots, and exit")
+    return p.parse_args(argv)
+
+
+ARGS = parse_args()
+for _name in BLAS_VARIABLES:          # before numpy is imported anywhere
+    os.environ[_name] = ARGS.blas_threads
+
+import json  # noqa: E402
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
+from importlib import metadata  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import accuracy  # noqa: E402
+import fire  # noqa: E402
+import percall  # noqa: E402
+import plots  # noqa: E402
+import probes  # noqa: E402
+import report  # noqa: E402
+import skin  # noqa: E402
+import systems  # noqa: E402
+
+SECTIONS = ("compile", "percall", "fire", "memory", "skin", "accuracy")
+SKIN_FRACTIONS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
+
+
+class Settings:
+    """Sizes, repetitions and study lengths of a quick or a full run."""
+
+    def __init__(self, quick, max_n):
+        self.quick = quick
+        top = max_n or (16384 if quick else 1048576)
+        self.sizes = [n for n in (256, 1024, 4096, 16384, 65536, 262144, 1048576) if n <= top]
+        self.rounds = 7 if quick else 15
+        self.batch_s = 0.005 if quick else 0.01
+        self.memory_n = 65536 if quick else min(top, 1048576)
+        self.full_relaxation_sizes = [n for n in (256, 1024, 4096)
+                                      if n <= (1024 if quick else 4096) and n <= top]
+        self.skin_n = 1024
+        self.shear_steps = 20 if quick else 200
+        self.accuracy = dict(n=256, strain_steps=50 if quick else 200, fire_steps=20,
+                             refs=8 if quick else 40)
+
+    def rebuild_rounds(self, n):
+        if self.quick:
+            return 5
+        return 9 if n <= 65536 else 5
+
+    def fire_rounds(self, n):
+        return 3 if self.quick or n > 65536 else 7
+
+    def as_dict(self):
+        return dict(vars(self))
+
+
+def log(message):
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+def meta(settings):
+    def version(name):
+        return metadata.version(name)
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], capture_output=True, text=True,
+                                  cwd=Path(__file__).parent).stdout.strip()
+        except OSError:
+            return None
+    commit = git("rev-parse", "HEAD")
+    package_changes = git("status", "--porcelain", "--untracked-files=no", "--", "../ase_granular")
+    return {"platform": platform.platform(), "python": platform.python_version(),
+            "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg(),
+            "versions": {p: version(p) for p in ("ase-granular", "numpy", "numba", "ase",
+                                                 "matscipy", "scipy")},
+            "git_commit": commit, "package_uncommitted_changes": package_changes,
+            "blas_threads": ARGS.blas_threads,
+            "settings": settings.as_dict(), "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+# ------------------------------------------------------------ sections
+def run_compile(settings, results):
+    results["compile"] = probes.compile_cold_warm()
+
+
+def run_percall(settings, results):
+    results["percall"] = {}
+    for n in settings.sizes:
+        log(f"percall N={n}")
+        results["percall"][str(n)] = percall.measure(n, settings.rounds, settings.batch_s,
+                                                     settings.rebuild_rounds(n))
+    if settings.sizes[-1] > 16384:
+        log(f"per-disc scaling, N=16384 and N={settings.sizes[-1]} interleaved")
+        results["scaling"] = percall.per_disc_scaling(16384, settings.sizes[-1], settings.rounds,
+                                                      settings.batch_s)
+    if 1024 in settings.sizes:
+        log("1000 energy evaluations at N=1024")
+        results["thousand_energies"] = percall.thousand_energies(1024, settings.rounds)
+
+
+def run_fire(settings, results):
+    results["fire"], results["fire_relaxation"] = {}, {}
+    for n in settings.sizes:
+        log(f"FIRE near a minimum, N={n}")
+        results["fire"][str(n)] = fire.near_minimum(n, settings.fire_rounds(n), settings.quick)
+    for n in settings.full_relaxation_sizes:
+        log(f"FIRE full relaxation, N={n}")
+        results["fire_relaxation"][str(n)] = fire.full_relaxation(n)
+
+
+def run_memory(settings, results):
+    results["memory"] = {what: probes.peak_memory(settings.memory_n, what)
+                         for what in ("ours", "matscipy")}
+
+
+def run_skin(settings, results):
+    results["skin"] = skin.measure(settings.skin_n, SKIN_FRACTIONS, settings.shear_steps)
+
+
+def run_accuracy(settings, results):
+    results["accuracy"] = accuracy.measure(**settings.accuracy)
+
+
+RUNNERS = {"compile": run_compile, "percall": run_percall, "fire": run_fire,
+           "memory": run_memory, "skin": run_skin, "accuracy": run_accuracy}
+
+
+# ------------------------------------------------------------ main
+def save(results, out_dir):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "results.json"
+    path.write_text(json.dumps(results, indent=1))
+    return path
+
+
+def main():
+    if ARGS.report:
+        path = Path(ARGS.report)
+        results = json.loads(path.read_text())
+        print(report.full_report(results))
+        for png in plots.write_all(results, path.parent):
+            print(f"wrote {png}")
+        return
+    settings = Settings(ARGS.quick, ARGS.max_n)
+    chosen = SECTIONS if ARGS.only is None else tuple(ARGS.only.split(","))
+    unknown = set(chosen) - set(SECTIONS)
+    if unknown:
+        sys.exit(f"unknown sections: {sorted(unknown)} (known: {', '.join(SECTIONS)})")
+    out_dir = Path(ARGS.out)
+    results = {"meta": meta(settings), "sizes": settings.sizes}
+    t_start = time.perf_counter()
+    for name in chosen:
+        if name != "compile":
+            systems.warm_up()       # compiled paths loaded before anything is timed
+        log(f"section {name}")
+        t0 = time.perf_counter()
+        RUNNERS[name](settings, results)
+        results.setdefault("section_seconds", {})[name] = time.perf_counter() - t0
+        results.setdefault("section_load_average", {})[name] = os.getloadavg()
+        save(results, out_dir)
+    results["targets"] = report.targets(results)
+    results["meta"]["total_seconds"] = time.perf_counter() - t_start
+    results["meta"]["load_average_end"] = os.getloadavg()
+    path = save(results, out_dir)
+    pngs = plots.write_all(results, out_dir)
+    print(report.full_report(results))
+    print(f"\nwrote {path}" + "".join(f"\nwrote {p}" for p in pngs))
+
+
+if __name__ == "__main__":
+    main()
