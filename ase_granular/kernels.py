@@ -7,7 +7,7 @@ vectors of the basis the list was built in):
     D = (s_j - s_i + S) @ B          (from disc i to the image S of disc j)
 
 Discs are numbered internally in a spatial order (``order[k]`` is the user's
-index of internal disc ``k``) so that the neighbours of a disc sit close to it
+index of internal disc ``k``, ``rank`` the inverse) so that the neighbours of a disc sit close to it
 in memory; kernels read internal arrays and write per-disc results in the
 user's order.
 
@@ -73,30 +73,33 @@ def _pair_vector(p, pi, pj, shifts, s, B):
 
 
 @_jit
-def fractional_update(positions, order, B_inv, B, s_ref, s_out):
+def fractional_update(positions, rank, B_inv, B, s_ref, s_out):
     """Fractional coordinates of the discs near their build-time images.
 
-    ``s_out[k] = positions[order[k], :2] @ B_inv - n_k`` with ``n_k`` the
-    integer vector that brings it next to ``s_ref[k]``: wrapping a disc or
-    passing unwrapped coordinates does not count as motion.  Returns the
-    largest squared non-affine displacement ``|(s_out - s_ref) @ B|**2``, or
+    For user disc ``i`` (internal number ``rank[i]``):
+    ``s_out[rank[i]] = positions[i, :2] @ B_inv - n_i`` with ``n_i`` the
+    integer vector that brings it next to ``s_ref[i]`` (user order): wrapping
+    a disc or passing unwrapped coordinates does not count as motion.  Reads
+    in the user's order and scatters the writes, which is about twice as fast
+    as gathering the reads when the user's order is random in space.  Returns
+    the largest squared non-affine displacement ``|(s - s_ref) @ B|**2``, or
     -1.0 if a position (z included) is not finite.
     """
     umax2 = 0.0
     finite = True
-    for k in range(order.shape[0]):
-        i = order[k]
+    for i in range(rank.shape[0]):
         x = positions[i, 0]
         y = positions[i, 1]
         finite &= np.isfinite(x) & np.isfinite(y) & np.isfinite(positions[i, 2])
         sx = x * B_inv[0, 0] + y * B_inv[1, 0]
         sy = x * B_inv[0, 1] + y * B_inv[1, 1]
-        sx -= np.rint(sx - s_ref[k, 0])
-        sy -= np.rint(sy - s_ref[k, 1])
+        sx -= np.rint(sx - s_ref[i, 0])
+        sy -= np.rint(sy - s_ref[i, 1])
+        k = rank[i]
         s_out[k, 0] = sx
         s_out[k, 1] = sy
-        dx = sx - s_ref[k, 0]
-        dy = sy - s_ref[k, 1]
+        dx = sx - s_ref[i, 0]
+        dy = sy - s_ref[i, 1]
         ux = dx * B[0, 0] + dy * B[1, 0]
         uy = dx * B[0, 1] + dy * B[1, 1]
         umax2 = max(umax2, ux * ux + uy * uy)

@@ -46,7 +46,8 @@ class NeighbourList:
 
     ``update(positions, H)`` brings the list up to date and returns ``(s, B)``:
     the internal fractional coordinates and the cell in the list's basis.
-    ``order[k]`` is the user's index of internal disc ``k``; ``radii`` and
+    ``order[k]`` is the user's index of internal disc ``k`` (``rank`` the
+    inverse permutation); ``radii`` and
     ``s_build`` (fractional coordinates at the build) are in internal order;
     ``build_cell`` is the (reduced) cell of the build and ``reach`` the longest
     listed distance ``2 r_max + skin``.  ``builds`` counts the matscipy calls.
@@ -58,7 +59,7 @@ class NeighbourList:
         self.reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
         self.builds = 0
         self.pi = self.pj = self.shifts = None
-        self.order = np.arange(len(user_radii))
+        self.order = self.rank = np.arange(len(user_radii))
         self.radii = user_radii
         self.build_cell = self._build_cell_inv = None
         self.s_build = None
@@ -70,8 +71,8 @@ class NeighbourList:
             B, B_inv = np.empty((2, 2)), np.empty((2, 2))
             strain = deformation_in_basis(self.build_cell, self._build_cell_inv, H, B, B_inv)
             if 0.0 <= strain and within_reuse_bound(0.0, strain, self.reach, self.skin):
-                umax2 = kernels.fractional_update(positions, self.order, B_inv, B,
-                                                  self.s_build, self._s)
+                umax2 = kernels.fractional_update(positions, self.rank, B_inv, B,
+                                                  self._s_build_user, self._s)
                 _check_finite(umax2)
                 if within_reuse_bound(umax2, strain, self.reach, self.skin):
                     return self._s, B
@@ -85,6 +86,8 @@ class NeighbourList:
         _check_finite(kernels.fractional_update(positions, np.arange(n), np.linalg.inv(Hr), Hr,
                                                 np.zeros((n, 2)), s))
         order = _spatial_order(s, Hr)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(n)
         s0 = np.ascontiguousarray(s[order])
         radii = np.ascontiguousarray(self.user_radii[order])
         cell = np.zeros((3, 3))
@@ -99,11 +102,12 @@ class NeighbourList:
         self.pi = np.ascontiguousarray(i[keep])
         self.pj = np.ascontiguousarray(j[keep])
         self.shifts = np.ascontiguousarray(S[keep, :2], dtype=float)
-        self.order = order
+        self.order, self.rank = order, rank
         self.radii = radii
         self.build_cell = Hr
         self._build_cell_inv = np.linalg.inv(Hr)
         self.s_build = s0
+        self._s_build_user = s   # the same, in the user's order (for fractional_update)
         self._s[:] = s0
         self.builds += 1
         return self._s, Hr
