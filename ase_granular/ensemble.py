@@ -110,12 +110,11 @@ def run_task(task, store):
 def _jammed(task):
     from .calculator import GranularCalculator
     from .jamming import jam
-    from .optimize import FIRE
     from .packing import random_packing
     atoms = random_packing(int(task["n"]), float(task["phi0"]), ratio=float(task["ratio"]),
                            seed=int(task["seed"]))
     atoms.calc = GranularCalculator(alpha=float(task["alpha"]))
-    summary = jam(atoms, float(task["pressure"]), optimizer=FIRE)
+    summary = jam(atoms, float(task["pressure"]))
     return _plain(summary), atoms
 
 
@@ -124,11 +123,10 @@ def _jam_task(task):
 
 
 def _shear_task(task):
-    from .optimize import FIRE
     from .shear import quasistatic_shear
     figures, atoms = _jammed(task)
     records = quasistatic_shear(atoms, float(task["max_strain"]), float(task["strain_step"]),
-                                optimizer=FIRE, progress=False)
+                                progress=False)
     stress = np.array([r["shear_stress"] for r in records])
     figures.update(
         mean_shear_stress=float(stress[len(stress) // 2:].mean()),

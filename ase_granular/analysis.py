@@ -1,0 +1,261 @@
+"""Contact analysis of disc packings: contact network, rattlers, Z, phi, stresses.
+
+Conventions
+-----------
+- 2D quantities are per unit *area*: the 2D pressure is
+  ``p = -(s_xx + s_yy) / 2 * Lz`` and the 2D shear stress ``tau = s_xy * Lz``,
+  with ``s`` ASE's Voigt stress (energy per volume ``V = area * Lz``, negative
+  under compression).  So ``p > 0`` for a compressed packing and ``tau > 0``
+  when a positive simple shear (tilt increasing) stores energy.
+- A contact is a pair of discs, or a disc and a periodic image of another,
+  closer than the sum of their radii: overlap ``delta = r_i + r_j - d > 0``.
+  Its repulsive normal force is ``k * delta**(alpha - 1)``.
+- Contacts are found here independently of the calculator (matscipy on the
+  reduced cell), so comparing :func:`contact_stress` with ``atoms.get_stress()``
+  is a real check of both.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from matscipy.neighbours import neighbour_list
+
+from .calculator import GranularCalculator
+from .cell import planar_cell, reduce_lattice
+
+DIMENSION = 2
+# a disc needs d + 1 contacts to be held in place in d dimensions
+MIN_CONTACTS = DIMENSION + 1
+
+
+# ------------------------------------------------------------------- basics
+def disc_radii(atoms):
+    """Radii of the discs: the calculator's ``radii`` if set, else ``atoms.arrays['radius']``."""
+    calc = atoms.calc
+    if isinstance(calc, GranularCalculator) and calc.parameters.get("radii") is not None:
+        return np.asarray(calc.parameters["radii"], dtype=float)
+    if "radius" not in atoms.arrays:
+        raise ValueError("no radii: set atoms.arrays['radius']")
+    return np.asarray(atoms.arrays["radius"], dtype=float)
+
+
+def cell_area(atoms):
+    """In-plane area of the cell ``|det(H)|`` (length**2)."""
+    H, volume = planar_cell(atoms.cell.array, atoms.pbc)
+    return volume / abs(atoms.cell.array[2, 2])
+
+
+def packing_fraction(atoms):
+    """Area fraction ``phi = sum(pi r_i**2) / area`` (overlaps not subtracted)."""
+    return float(np.pi * np.sum(disc_radii(atoms) ** 2) / cell_area(atoms))
+
+
+def pressure_from_stress(stress, lz):
+    """2D pressure ``-(s_xx + s_yy) / 2 * |Lz|`` (energy / area) from ASE Voigt stress."""
+    return float(-0.5 * (stress[0] + stress[1]) * abs(lz))
+
+
+def shear_stress_from_stress(stress, lz):
+    """2D shear stress ``s_xy * |Lz|`` (energy / area) from ASE Voigt stress."""
+    return float(stress[5] * abs(lz))
+
+
+def pressure(atoms):
+    """2D pressure of ``atoms`` from its calculator (energy / area, > 0 compressed)."""
+    return pressure_from_stress(atoms.get_stress(), atoms.cell.array[2, 2])
+
+
+def shear_stress(atoms):
+    """2D shear stress of ``atoms`` from its calculator (energy / area)."""
+    return shear_stress_from_stress(atoms.get_stress(), atoms.cell.array[2, 2])
+
+
+def model_parameters(atoms, k=None, alpha=None):
+    """``(k, alpha)``: the given values, else those of the attached GranularCalculator."""
+    calc = atoms.calc
+    if k is None or alpha is None:
+        if not isinstance(calc, GranularCalculator):
+            raise ValueError("pass k and alpha, or attach a GranularCalculator")
+        k = calc.parameters["k"] if k is None else k
+        alpha = calc.parameters["alpha"] if alpha is None else alpha
+    return float(k), float(alpha)
+
+
+# --------------------------------------------------------- contact network
+@dataclass(frozen=True)
+class ContactNetwork:
+    """The contacts of a packing, one row per contact.
+
+    ``i, j`` disc indices (``i <= j``); ``branch`` the vector (length) from the
+    centre of ``i`` to the centre of the contacting image of ``j``;
+    ``distance = |branch|``; ``overlap = r_i + r_j - distance > 0``;
+    ``force`` the magnitude of the repulsive normal force ``k overlap**(alpha-1)``
+    (energy / length), pushing ``j`` along ``branch`` and ``i`` against it.
+    """
+
+    n_discs: int
+    i: np.ndarray
+    j: np.ndarray
+    branch: np.ndarray
+    distance: np.ndarray
+    overlap: np.ndarray
+    force: np.ndarray
+
+    def __len__(self):
+        return len(self.i)
+
+    def contacts_per_disc(self):
+        """Number of contacts of each disc (a contact with a self-image counts twice)."""
+        return (np.bincount(self.i, minlength=self.n_discs)
+                + np.bincount(self.j, minlength=self.n_discs))
+
+    def pairs(self):
+        """The set of contacting pairs ``(i, j)``, for comparing networks.
+
+        A pair is identified by its two discs only: two discs touch through at
+        most one image whenever the cell is wider than two of the largest
+        diameters, which holds for any packing of more than a few discs.
+        """
+        return set(zip(self.i.tolist(), self.j.tolist()))
+
+
+def contact_network(atoms, k=None, alpha=None):
+    """All contacts of ``atoms`` (see :class:`ContactNetwork`).
+
+    ``k`` and ``alpha`` default to those of the attached GranularCalculator.
+    Works for any tilt: the search runs in the reduced basis of the lattice.
+    """
+    k, alpha = model_parameters(atoms, k, alpha)
+    radii = disc_radii(atoms)
+    H, _ = planar_cell(atoms.cell.array, atoms.pbc)
+    _, Hr = reduce_lattice(H)
+    s = atoms.positions[:, :2] @ np.linalg.inv(Hr)
+    s -= np.floor(s)
+    xyz = np.zeros((len(atoms), 3))
+    xyz[:, :2] = s @ Hr
+    cell = np.zeros((3, 3))
+    cell[:2, :2] = Hr
+    cell[2, 2] = 1.0
+    # per-atom cutoffs: matscipy pairs i, j when d < r_i + r_j
+    i, j, S, D, d = neighbour_list("ijSDd", positions=xyz, cell=cell,
+                                   pbc=[True, True, False], cutoff=radii)
+    # each physical contact once: i < j, and for a self-image one of +S / -S
+    keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
+    i, j, D, d = i[keep], j[keep], D[keep, :2], d[keep]
+    overlap = radii[i] + radii[j] - d
+    touching = overlap > 0.0
+    i, j, D, d, overlap = i[touching], j[touching], D[touching], d[touching], overlap[touching]
+    return ContactNetwork(n_discs=len(atoms), i=i, j=j, branch=D, distance=d,
+                          overlap=overlap, force=k * overlap ** (alpha - 1.0))
+
+
+def contact_stress(network, atoms):
+    """2D stress tensor (2x2, energy / area) from the contact forces.
+
+    ``sigma = -(1/area) sum_c branch (x) f_c`` with ``f_c`` the force on ``j``,
+    ASE's sign (negative under compression).  Equals the in-plane block of
+    ``atoms.get_stress()`` times ``Lz``.
+    """
+    unit = network.branch / network.distance[:, None]
+    virial = np.einsum("ca,cb->ab", network.branch, unit * network.force[:, None])
+    return -virial / cell_area(atoms)
+
+
+# ------------------------------------------------------------------ rattlers
+def find_rattlers(i, j, n_discs, min_contacts=MIN_CONTACTS):
+    """Discs not held by the network: iteratively fewer than ``min_contacts`` contacts.
+
+    ``i, j`` list the contacts (any order, repeats are separate contacts).
+    A disc with fewer than ``min_contacts`` (3 in 2D) contacts is a rattler;
+    removing it can leave its neighbours short of contacts, so the removal is
+    repeated until every remaining disc has enough.  Returns a boolean mask.
+    """
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    rattler = np.zeros(n_discs, dtype=bool)
+    while True:
+        alive = ~rattler[i] & ~rattler[j]
+        count = (np.bincount(i[alive], minlength=n_discs)
+                 + np.bincount(j[alive], minlength=n_discs))
+        new = ~rattler & (count < min_contacts)
+        if not new.any():
+            return rattler
+        rattler |= new
+
+
+def rattlers(network):
+    """Rattler mask of a :class:`ContactNetwork` (see :func:`find_rattlers`).
+
+    Contacts of a disc with its own image (tiny cells only) move with the disc
+    and cannot hold it, so they do not count.
+    """
+    other = network.i != network.j
+    return find_rattlers(network.i[other], network.j[other], network.n_discs)
+
+
+def coordination(network, rattler=None):
+    """Mean contact number ``Z = 2 N_c / N``.
+
+    With a rattler mask, only contacts between non-rattlers count and the
+    average runs over non-rattlers (``Z = 2 N_c' / N'``; 0 if all rattle).
+    """
+    if rattler is None:
+        return 2.0 * len(network) / network.n_discs
+    n_stable = int(np.count_nonzero(~rattler))
+    if n_stable == 0:
+        return 0.0
+    n_c = int(np.count_nonzero(~rattler[network.i] & ~rattler[network.j]))
+    return 2.0 * n_c / n_stable
+
+
+def isostatic_coordination(n_stable, dimension=DIMENSION):
+    """Minimal Z of a jammed periodic packing of ``n_stable`` non-rattlers.
+
+    ``N_c = d (N' - 1) + 1`` contacts (d global translations are free, one
+    more for a positive pressure; Goodrich, Liu and Nagel, PRL 109, 095704,
+    2012), i.e. ``Z_iso = 2 d - 2 (d - 1) / N'``, which tends to ``Z_c = 2d``.
+    """
+    return 2.0 * (dimension * (n_stable - 1) + 1) / n_stable
+
+
+def packing_summary(atoms, network=None):
+    """One row describing a packing: a dict of floats/ints.
+
+    Keys: ``phi``, ``pressure`` and ``shear_stress`` (2D, energy / area),
+    ``energy`` (total), ``energy_per_disc``, ``n_contacts``, ``Z`` (all discs),
+    ``Z_stable`` (rattlers removed), ``n_rattlers``, ``fmax`` (largest residual
+    force).
+    """
+    if network is None:
+        network = contact_network(atoms)
+    rattler = rattlers(network)
+    stress = atoms.get_stress()
+    lz = atoms.cell.array[2, 2]
+    energy = float(atoms.get_potential_energy())
+    forces = atoms.get_forces()
+    return {
+        "phi": packing_fraction(atoms),
+        "pressure": pressure_from_stress(stress, lz),
+        "shear_stress": shear_stress_from_stress(stress, lz),
+        "energy": energy,
+        "energy_per_disc": energy / len(atoms),
+        "n_contacts": len(network),
+        "Z": coordination(network),
+        "Z_stable": coordination(network, rattler),
+        "n_rattlers": int(np.count_nonzero(rattler)),
+        "fmax": float(np.sqrt((forces ** 2).sum(axis=1).max())),
+    }
+
+
+# ------------------------------------------------------------------ scaling
+def power_law_fit(x, y):
+    """Least-squares fit of ``y = prefactor * x**exponent`` in log-log; returns ``(exponent, prefactor)``.
+
+    Only points with ``x > 0`` and ``y > 0`` are used (at least two needed).
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    ok = (x > 0) & (y > 0)
+    if np.count_nonzero(ok) < 2:
+        raise ValueError("power_law_fit needs at least two positive points")
+    exponent, log_prefactor = np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)
+    return float(exponent), float(np.exp(log_prefactor))

@@ -1,0 +1,261 @@
+"""Energy minimisation at fixed cell, and jammed packings at a target pressure.
+
+Protocol (O'Hern, Silbert, Liu and Nagel, PRE 68, 011306, 2003)
+---------------------------------------------------------------
+The cell shape is fixed; the packing fraction is changed by affine
+compression or decompression (the in-plane cell and all positions scaled
+together) and the energy is minimised after every change.  The minimised
+pressure ``p(phi)`` vanishes below the jamming point ``phi_J`` and grows as
+``(phi - phi_J)**(alpha - 1)`` above it, so the *reduced overlap*
+
+    x(p) = (p dbar / k)**(1 / (alpha - 1)) / dbar       (dbar: mean diameter)
+
+is close to linear in ``phi`` with a slope of order 1/2.  :func:`jam` finds the
+``phi`` where ``p = p_target`` by secant steps on ``x(phi)``, safeguarded by
+bisection between the last states below and above the target, and by
+compression steps (doubling) while the packing is unjammed.  Each step
+starts from the previous minimum, as in the compression/decompression
+protocol.  A packing decompressed through its jamming point rearranges and
+jams again elsewhere, so its earlier jammed states are then forgotten.
+
+Tolerances (defaults)
+---------------------
+- residual force: every ``|F_i| < ftol * p_target * dbar`` with
+  ``ftol = 1e-4`` (``p dbar`` is the typical contact force in 2D);
+- pressure: ``|p / p_target - 1| < rtol = 1e-2``.
+
+Pressures down to ~1e-7 (with ``k = 1``, diameters ~1) work in double
+precision; :func:`jam` refuses a target whose force tolerance would fall below
+the rounding floor of the forces (``100 eps L`` times the contact stiffness,
+L the cell size).
+"""
+import inspect
+
+import numpy as np
+from .optimize import FIRE
+
+from .analysis import (cell_area, contact_network, disc_radii, isostatic_coordination,
+                       model_parameters, packing_fraction, packing_summary, power_law_fit,
+                       pressure, rattlers)
+
+FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
+PRESSURE_TOLERANCE = 1e-2   # relative
+SLOPE_GUESS = 0.5           # d x / d phi, measured for bidisperse discs, both alphas
+MAX_PHI_STEP = 0.05         # relative change of phi in one step
+COMPRESSION_STEP = 0.01     # first relative compression of an unjammed packing
+ADAPT_EVERY = 5000          # optimiser steps between checks of the FIRE time step
+
+
+# ------------------------------------------------------------------ minimising
+def mean_diameter(atoms):
+    """Mean disc diameter (length)."""
+    return 2.0 * float(disc_radii(atoms).mean())
+
+
+def fire_parameters(atoms):
+    """Time steps for FIRE-like optimisers (``dt``, ``dtmax``, ``maxstep``), from the contacts.
+
+    FIRE moves discs of unit mass; its step is stable below ~2/omega_max.  The
+    stiffest contact has stiffness ``(alpha - 1) k delta**(alpha - 2)`` at the
+    largest overlap, a few contacts per disc, so ``dtmax = 0.5 / sqrt(k_c)``
+    (0.5 for the harmonic model with ``k = 1``; larger for soft Hertzian
+    contacts near jamming).  ``maxstep`` caps the norm of the whole move of
+    one step at one mean diameter.
+    """
+    k, alpha = model_parameters(atoms)
+    network = contact_network(atoms)
+    if len(network) and alpha != 2.0:
+        delta = network.overlap.max() if alpha > 2.0 else np.median(network.overlap)
+        stiffness = (alpha - 1.0) * k * delta ** (alpha - 2.0)
+    else:
+        stiffness = (alpha - 1.0) * k
+    dtmax = 0.5 / float(np.sqrt(stiffness))
+    return {"dt": 0.2 * dtmax, "dtmax": dtmax, "maxstep": mean_diameter(atoms)}
+
+
+def relax(atoms, fmax, *, optimizer=FIRE, optimizer_kwargs=None, steps=1_000_000):
+    """Minimise the energy at fixed cell until every force is below ``fmax``.
+
+    ``optimizer`` is an ASE Optimizer class, run silently with ``fmax``
+    (energy / length) and ``optimizer_kwargs``.  For FIRE-like optimisers
+    (those taking ``dtmax``) without ``optimizer_kwargs``, the time steps come
+    from :func:`fire_parameters` and are renewed every ``ADAPT_EVERY`` steps
+    if the contacts have softened (Hertzian discs relaxing towards jamming)
+    by restarting the optimiser.  Returns the number of optimiser steps;
+    raises RuntimeError if it has not converged after ``steps``.
+    """
+    adaptive = optimizer_kwargs is None and "dtmax" in inspect.signature(optimizer).parameters
+    kwargs = fire_parameters(atoms) if adaptive else dict(optimizer_kwargs or {})
+    opt = optimizer(atoms, logfile=None, **kwargs)
+    done = 0   # steps of earlier, restarted optimisers
+    while True:
+        chunk = min(ADAPT_EVERY, steps - done - opt.nsteps) if adaptive else steps
+        if opt.run(fmax=fmax, steps=chunk):
+            return done + int(opt.nsteps)
+        if done + opt.nsteps >= steps:
+            raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
+                               f"in {steps} steps")
+        renewed = fire_parameters(atoms)
+        if not 0.7 < renewed["dtmax"] / kwargs["dtmax"] < 1.4:
+            done += int(opt.nsteps)
+            kwargs = renewed
+            opt = optimizer(atoms, logfile=None, **kwargs)
+
+
+# ------------------------------------------------------------------ jamming
+def set_packing_fraction(atoms, phi):
+    """Scale the in-plane cell and the positions affinely to packing fraction ``phi``."""
+    factor = np.sqrt(packing_fraction(atoms) / phi)
+    cell = atoms.cell.array.copy()
+    cell[:2, :2] *= factor
+    atoms.set_cell(cell, scale_atoms=True)
+
+
+def reduced_overlap(p, k, alpha, diameter):
+    """``x = (p d / k)**(1/(alpha-1)) / d``: the overlap per diameter that gives pressure ``p``."""
+    return (max(p, 0.0) * diameter / k) ** (1.0 / (alpha - 1.0)) / diameter
+
+
+def jam(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_TOLERANCE,
+        optimizer=FIRE, optimizer_kwargs=None, max_iterations=60, steps=1_000_000):
+    """Bring ``atoms`` (with a GranularCalculator) to a jammed state at 2D pressure ``target_pressure``.
+
+    Compresses or decompresses affinely at fixed cell shape and minimises the
+    energy after each step (see the module docstring for the protocol and the
+    tolerances).  ``atoms`` is changed in place.  On success every residual
+    force is below ``ftol * target_pressure * dbar`` and the 2D pressure
+    (energy / area) is within ``rtol`` of the target.  Returns
+    :func:`~ase_granular.analysis.packing_summary` plus ``target_pressure``,
+    ``iterations``, ``steps`` (optimiser steps), ``fmax_tolerance`` and
+    ``rattlers`` (mask).
+    Raises RuntimeError after ``max_iterations`` minimisations.
+    """
+    if not target_pressure > 0.0:
+        raise ValueError(f"target_pressure must be positive, got {target_pressure}")
+    k, alpha = model_parameters(atoms)
+    diameter = mean_diameter(atoms)
+    fmax = ftol * target_pressure * diameter
+    target_x = reduced_overlap(target_pressure, k, alpha, diameter)
+    _check_resolvable(atoms, fmax, target_x * diameter)
+
+    jammed = []                     # (phi, x) of jammed states of the current packing
+    below = above = None            # latest phi under / over the target
+    compression = COMPRESSION_STEP  # relative step while unjammed
+    previous_phi = None
+    total_steps = 0
+    for iteration in range(1, max_iterations + 1):
+        total_steps += relax(atoms, fmax, optimizer=optimizer,
+                             optimizer_kwargs=optimizer_kwargs, steps=steps)
+        p = pressure(atoms)
+        phi = packing_fraction(atoms)
+        if abs(p / target_pressure - 1.0) <= rtol:
+            network = contact_network(atoms)
+            result = packing_summary(atoms, network)
+            result.update(target_pressure=target_pressure, iterations=iteration,
+                          steps=total_steps, fmax_tolerance=fmax, rattlers=rattlers(network))
+            return result
+        if p < target_pressure:
+            below = phi
+        else:
+            above = phi
+        if p >= 0.1 * target_pressure:
+            jammed.append((phi, reduced_overlap(p, k, alpha, diameter)))
+            new_phi = _secant(jammed, target_x)
+        else:
+            if jammed:
+                # decompressed through phi_J: the discs rearrange and jam anew at
+                # another phi, so the old jammed states (and bound) no longer apply
+                compression = 0.5 * abs(phi / previous_phi - 1.0)
+                jammed, above = [], None
+            new_phi = phi * (1.0 + compression)
+            compression = min(2.0 * compression, MAX_PHI_STEP)
+        if below is not None and above is not None and above - below < 1e-12 * phi:
+            below = above = None  # p(phi) jumps over the target here: leave the bracket
+        new_phi = _safeguard(new_phi, phi, below, above)
+        previous_phi = phi
+        set_packing_fraction(atoms, new_phi)
+    raise RuntimeError(f"jam: pressure {p:.4g} not within {rtol} of {target_pressure:.4g} "
+                       f"after {max_iterations} minimisations")
+
+
+def pressure_series(atoms, pressures, **jam_kwargs):
+    """Jam ``atoms`` at each pressure in increasing order; the list of :func:`jam` results.
+
+    The first, lowest pressure jams the initial state (best a random one below
+    jamming) just above its jamming point; each next one compresses the
+    previous packing, as O'Hern et al. measured the scaling above phi_J.
+    (Going the other way, decompressing from p ~ 0.1, anneals the packing
+    and ends at a phi_J higher by ~0.005.)
+    """
+    return [jam(atoms, p, **jam_kwargs) for p in sorted(pressures)]
+
+
+def jamming_scaling(series, fit_range=(1e-5, 1e-2), dz_fit_range=(1e-4, 1e-1)):
+    """Jamming point and scaling exponents from several pressure series.
+
+    ``series``: one list of :func:`jam` results per packing (as from
+    :func:`pressure_series`).  ``phi_J`` of a packing is its ``phi`` at the
+    lowest pressure, where the energy has just become non-zero (the
+    criterion of O'Hern et al.; with ``p_min = 1e-7`` and ``k = 1`` the bias
+    is ``~p_min**(1/(alpha-1))``, 1e-7 harmonic, 1e-5 Hertzian).  The excess
+    contact number is ``dZ = Z_stable - Z_iso(N')`` (see
+    :func:`~ase_granular.analysis.isostatic_coordination`), which tends to
+    ``Z - 4``.  Power laws in ``dphi = phi - phi_J`` are fitted in log-log
+    to all packings pooled, over the target pressures within ``fit_range`` for the
+    pressure and the energy, ``dz_fit_range`` for ``dZ``: the square root
+    holds only with many excess contacts, ``N**2 dphi >> 1`` (Goodrich, Liu
+    and Nagel, PRL 109, 095704, 2012), which for N ~ 256 starts near p = 1e-4.
+
+    Returns ``{"phi_J": array, "rows": [dict], "fits": {"pressure": (exponent,
+    prefactor), "energy_per_disc": ..., "dZ": ...}, "fit_ranges": {same keys:
+    (p_lo, p_hi)}}``; rows hold ``packing``, ``dphi``, ``dZ`` and the jam
+    results' scalars.
+    """
+    phi_J = np.array([min(s, key=lambda r: r["pressure"])["phi"] for s in series])
+    rows = []
+    for n, (results, phi_j) in enumerate(zip(series, phi_J)):
+        for r in results:
+            row = {key: value for key, value in r.items() if np.isscalar(value)}
+            n_stable = len(r["rattlers"]) - r["n_rattlers"]
+            row.update(packing=n, dphi=r["phi"] - phi_j,
+                       dZ=r["Z_stable"] - isostatic_coordination(n_stable))
+            rows.append(row)
+    windows = {"pressure": tuple(fit_range), "energy_per_disc": tuple(fit_range),
+               "dZ": tuple(dz_fit_range)}
+    fits = {key: _fit(rows, key, window) for key, window in windows.items()}
+    return {"phi_J": phi_J, "rows": rows, "fits": fits, "fit_ranges": windows}
+
+
+def _fit(rows, key, window):
+    lo, hi = window[0] * (1 - 1e-9), window[1] * (1 + 1e-9)  # geomspace rounding
+    inside = [r for r in rows if lo <= r["target_pressure"] <= hi]
+    return power_law_fit([r["dphi"] for r in inside], [r[key] for r in inside])
+
+
+def _secant(jammed, target_x):
+    """Next phi from the last two jammed states (one: the slope guess)."""
+    phi2, x2 = jammed[-1]
+    slope = SLOPE_GUESS
+    if len(jammed) >= 2:
+        phi1, x1 = jammed[-2]
+        if phi2 != phi1 and (x2 - x1) / (phi2 - phi1) > 0.0:
+            slope = (x2 - x1) / (phi2 - phi1)
+    return phi2 + (target_x - x2) / slope
+
+
+def _safeguard(new_phi, phi, below, above):
+    """Keep a proposal inside the bracket (else bisect) and within MAX_PHI_STEP."""
+    if below is not None and above is not None and below < above:
+        if not below < new_phi < above:
+            new_phi = 0.5 * (below + above)
+    return float(np.clip(new_phi, phi * (1.0 - MAX_PHI_STEP), phi * (1.0 + MAX_PHI_STEP)))
+
+
+def _check_resolvable(atoms, fmax, overlap):
+    """Refuse force tolerances below the rounding floor of the forces."""
+    k, alpha = model_parameters(atoms)
+    stiffness = (alpha - 1.0) * k * overlap ** (alpha - 2.0)
+    floor = 100.0 * np.finfo(float).eps * np.sqrt(cell_area(atoms)) * stiffness
+    if fmax < floor:
+        raise ValueError(f"force tolerance {fmax:.3g} is below the double-precision floor "
+                         f"{floor:.3g} of this packing: raise the pressure or ftol")

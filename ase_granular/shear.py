@@ -1,0 +1,195 @@
+"""Athermal quasistatic simple shear (AQS) through the cell tilt.
+
+Simple shear of strain ``gamma`` maps ``x -> x + gamma * y``: the cell
+``[[L, 0, 0], [e0 L, H, 0], [0, 0, Lz]]`` becomes
+``[[L, 0, 0], [e0 L + gamma H, H, 0], [0, 0, Lz]]`` and every position moves
+affinely with it (``atoms.set_cell(..., scale_atoms=True)``).  After each
+strain increment the energy is minimised at fixed cell.  The tilt grows
+without bound; the calculator reduces the lattice, and the positions are
+wrapped into the box-flipped cell after each step (a lattice translation of
+each disc, the same physical state) so coordinates stay bounded.
+
+Contact changes are counted in the mechanical network, i.e. between
+non-rattlers (as in van Deen et al., PRE 90, 020202, 2014): rattlers carry
+forces below the relaxation tolerance and their contacts are noise.
+"""
+import numpy as np
+from .optimize import FIRE
+
+from .analysis import contact_network, packing_summary, pressure, rattlers
+from .io import ProgressBar, RecordWriter
+from .jamming import FORCE_TOLERANCE, mean_diameter, relax
+
+
+# ------------------------------------------------------------------ geometry
+def box_flipped_cell(H):
+    """In-plane cell ``[a1, a2 - m a1]`` with ``m = round(a2.a1 / a1.a1)``.
+
+    The same lattice as ``H`` (2x2, rows = vectors) with the tilt brought
+    into [-1/2, 1/2] of ``a1`` (the Lees-Edwards box flip).
+    """
+    H = np.asarray(H, dtype=float)
+    m = np.rint(H[1] @ H[0] / (H[0] @ H[0]))
+    return np.array([H[0], H[1] - m * H[0]])
+
+
+def wrap_positions(atoms):
+    """Translate every disc by a lattice vector into the box-flipped cell (cell unchanged)."""
+    Hf = box_flipped_cell(atoms.cell.array[:2, :2])
+    s = atoms.positions[:, :2] @ np.linalg.inv(Hf)
+    s -= np.floor(s)
+    positions = atoms.positions.copy()
+    positions[:, :2] = s @ Hf
+    atoms.positions = positions
+
+
+def apply_shear(atoms, strain, reference_cell):
+    """Set the cell to ``reference_cell`` sheared by ``strain``; positions follow affinely.
+
+    ``reference_cell`` must have its first vector along x (``[[L, 0, 0], ...]``);
+    the tilt component becomes ``reference_cell[1, 0] + strain * H``.
+    """
+    reference_cell = np.asarray(reference_cell, dtype=float)
+    if reference_cell[0, 1] != 0.0:
+        raise ValueError("simple shear needs the first cell vector along x: [[L, 0, 0], ...]")
+    cell = reference_cell.copy()
+    cell[1, 0] = reference_cell[1, 0] + strain * reference_cell[1, 1]
+    atoms.set_cell(cell, scale_atoms=True)
+
+
+def stable_pairs(network):
+    """Contacting pairs ``(i, j)`` between non-rattlers (the mechanical network)."""
+    rattler = rattlers(network)
+    keep = ~rattler[network.i] & ~rattler[network.j]
+    return set(zip(network.i[keep].tolist(), network.j[keep].tolist()))
+
+
+def default_fmax(atoms, ftol=FORCE_TOLERANCE):
+    """Relaxation tolerance ``ftol * p * dbar`` (energy / length) at the current pressure."""
+    p = pressure(atoms)
+    if not p > 0.0:
+        raise ValueError(f"the packing has pressure {p:.3g}: pass fmax explicitly")
+    return ftol * p * mean_diameter(atoms)
+
+
+# ------------------------------------------------------------------ AQS
+def quasistatic_shear(atoms, max_strain, strain_step, *, fmax=None, optimizer=FIRE,
+                      optimizer_kwargs=None, records=None, progress=True, callback=None,
+                      steps=1_000_000):
+    """Shear ``atoms`` quasistatically to ``max_strain`` in increments of ``strain_step``.
+
+    Each step applies the strain increment affinely through the cell tilt
+    (:func:`apply_shear`) and minimises the energy at fixed cell until every
+    force is below ``fmax`` (default :func:`default_fmax` of the initial state).
+    The initial state is relaxed first and recorded as step 0.
+
+    Records (one dict per step, also returned as a list): ``step``,
+    ``strain`` (from the initial cell), ``shear_stress`` and ``pressure``
+    (2D, energy / area, from ``atoms.get_stress()``), ``energy``, ``phi``,
+    ``energy_per_disc``, ``n_contacts``, ``Z``,
+    ``Z_stable``, ``n_rattlers``, ``fmax`` (largest residual force),
+    ``contacts_made`` and ``contacts_broken`` (changes of the non-rattler
+    contact set since the previous step), ``optimizer_steps``.
+
+    ``records``: path of a ``.csv`` or ``.jsonl`` file that receives each
+    record as soon as it is computed.  ``progress``: show a progress bar on
+    stderr.  ``callback(record, atoms)`` is called after every step.
+    ``atoms`` is left at ``max_strain``.
+    """
+    if not (strain_step > 0 and max_strain >= 0):
+        raise ValueError("need strain_step > 0 and max_strain >= 0")
+    reference = atoms.cell.array.copy()
+    fmax = default_fmax(atoms) if fmax is None else fmax
+    strains = _strain_grid(max_strain, strain_step)
+    relax_kwargs = dict(optimizer=optimizer, optimizer_kwargs=optimizer_kwargs, steps=steps)
+    writer = RecordWriter(records) if records is not None else None
+    bar = ProgressBar(len(strains), label="shear", enabled=progress)
+    out = []
+    pairs = None
+    try:
+        for step, strain in enumerate(strains):
+            if step:
+                apply_shear(atoms, strain, reference)
+            n_steps = relax(atoms, fmax, **relax_kwargs)
+            wrap_positions(atoms)
+            network = contact_network(atoms)
+            new_pairs = stable_pairs(network)
+            record = {"step": step, "strain": float(strain)}
+            record.update(packing_summary(atoms, network))
+            record["contacts_made"] = len(new_pairs - pairs) if pairs is not None else 0
+            record["contacts_broken"] = len(pairs - new_pairs) if pairs is not None else 0
+            record["optimizer_steps"] = n_steps
+            pairs = new_pairs
+            out.append(record)
+            if writer is not None:
+                writer.write(record)
+            if callback is not None:
+                callback(record, atoms)
+            bar.update(1, f"strain {strain:.4f} tau {record['shear_stress']:.3e}")
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+    return out
+
+
+def first_contact_change(atoms, strain_step, max_strain, *, tolerance=1e-6, fmax=None,
+                         optimizer=FIRE, optimizer_kwargs=None, steps=1_000_000):
+    """Strain of the first change of the non-rattler contact set under AQS, by bisection.
+
+    Shears in steps of ``strain_step`` until the contact set differs from the
+    initial (relaxed) one, then halves the last interval, each time
+    re-shearing from the last state without a change, until the interval is
+    shorter than ``tolerance``.  Returns None if nothing changes up to
+    ``max_strain``; else a dict with ``strain_before`` / ``strain_after``
+    (bracket of width <= tolerance), ``made`` and ``broken`` (sets of pairs)
+    and leaves ``atoms`` in the relaxed state at ``strain_after``.
+    """
+    reference = atoms.cell.array.copy()
+    fmax = default_fmax(atoms) if fmax is None else fmax
+    relax_kwargs = dict(optimizer=optimizer, optimizer_kwargs=optimizer_kwargs, steps=steps)
+    relax(atoms, fmax, **relax_kwargs)
+    initial = stable_pairs(contact_network(atoms))
+
+    def strained_from(state, strain):
+        _restore(atoms, state)
+        apply_shear(atoms, strain, reference)
+        relax(atoms, fmax, **relax_kwargs)
+        return stable_pairs(contact_network(atoms))
+
+    lo, hi = 0.0, None
+    lo_state = _snapshot(atoms)
+    for strain in _strain_grid(max_strain, strain_step)[1:]:
+        pairs = strained_from(lo_state, strain)
+        if pairs != initial:
+            hi, hi_state, hi_pairs = strain, _snapshot(atoms), pairs
+            break
+        lo, lo_state = strain, _snapshot(atoms)
+    if hi is None:
+        return None
+    while hi - lo > tolerance:
+        mid = 0.5 * (lo + hi)
+        pairs = strained_from(lo_state, mid)
+        if pairs != initial:
+            hi, hi_state, hi_pairs = mid, _snapshot(atoms), pairs
+        else:
+            lo, lo_state = mid, _snapshot(atoms)
+    _restore(atoms, hi_state)
+    return {"strain_before": float(lo), "strain_after": float(hi),
+            "made": hi_pairs - initial, "broken": initial - hi_pairs}
+
+
+def _strain_grid(max_strain, strain_step):
+    """0, step, 2 step, ... up to max_strain (included; exact multiples, no drift)."""
+    n = int(np.ceil(max_strain / strain_step - 1e-9))
+    return np.minimum(np.arange(n + 1) * strain_step, max_strain)
+
+
+def _snapshot(atoms):
+    return atoms.positions.copy(), atoms.cell.array.copy()
+
+
+def _restore(atoms, state):
+    positions, cell = state
+    atoms.set_cell(cell, scale_atoms=False)
+    atoms.positions = positions

@@ -1,0 +1,44 @@
+"""Jammed packings at several pressures (one packing, jammed at the lowest, then compressed).
+
+    python examples/jam.py
+    python examples/jam.py --n 1024 --alpha 2.5 --pressures 1e-2 1e-4 1e-6
+
+Prints phi, Z (all discs and without rattlers), p and the energy per disc,
+and writes each packing as ``out/jam/p<pressure>.extxyz``.
+"""
+import argparse
+import time
+from pathlib import Path
+
+from ase_granular import GranularCalculator, random_packing
+from ase_granular.io import write_packing
+from ase_granular.jamming import jam
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=256)
+    parser.add_argument("--alpha", type=float, default=2.0)
+    parser.add_argument("--pressures", type=float, nargs="+",
+                        default=[1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("out/jam"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    atoms = random_packing(args.n, 0.8, seed=args.seed)
+    atoms.calc = GranularCalculator(alpha=args.alpha)
+    print(f"{'p target':>9} {'phi':>9} {'Z':>6} {'Z_stable':>8} {'rattlers':>8} "
+          f"{'p':>10} {'E/N':>10} {'max|F|':>9} {'time':>6}")
+    for target in sorted(args.pressures):  # as pressure_series: up from the jamming point
+        start = time.perf_counter()
+        r = jam(atoms, target)
+        atoms.info["target_pressure"] = target
+        write_packing(args.out / f"p{target:.0e}.extxyz", atoms)
+        print(f"{target:9.1e} {r['phi']:9.6f} {r['Z']:6.3f} {r['Z_stable']:8.3f} "
+              f"{r['n_rattlers']:8d} {r['pressure']:10.4e} {r['energy_per_disc']:10.3e} "
+              f"{r['fmax']:9.2e} {time.perf_counter() - start:5.1f}s")
+
+
+if __name__ == "__main__":
+    main()

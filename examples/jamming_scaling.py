@@ -1,0 +1,87 @@
+"""The jamming transition of soft discs (O'Hern, Silbert, Liu and Nagel, PRE 68, 011306, 2003).
+
+50:50 bidisperse discs, diameter ratio 1.4.  Each packing starts from a
+random state at phi = 0.8, is jammed at ``--p-min`` (its phi there is
+phi_J) and then compressed through a ladder of pressures up to 0.1
+(``pressure_series``).  Fits of p, E/N and Z - Z_iso against phi - phi_J give
+the exponents, published as alpha - 1, alpha and 1/2, with phi_J close to 0.84.
+
+    python examples/jamming_scaling.py --n 64 --packings 3        # ~15 s
+    python examples/jamming_scaling.py                            # N = 256, 10 packings, both alphas
+    python examples/jamming_scaling.py --n 256 1024 --packings 10
+
+Writes ``rows.csv`` (every jammed packing), ``summary.json`` and
+``scaling_N<n>.png`` to the output folder and prints measured vs published.
+"""
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ase_granular import GranularCalculator, random_packing
+from ase_granular.io import ProgressBar, RecordWriter
+from ase_granular.jamming import jamming_scaling, pressure_series
+from ase_granular.plotting import plot_jamming_scaling
+
+PUBLISHED_PHI_J = 0.84
+PUBLISHED = {"pressure": lambda a: a - 1, "energy_per_disc": lambda a: a, "dZ": lambda a: 0.5}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[256], help="system sizes")
+    parser.add_argument("--packings", type=int, default=10, help="packings per size and alpha")
+    parser.add_argument("--alphas", type=float, nargs="+", default=[2.0, 2.5])
+    parser.add_argument("--p-min", type=float, default=1e-7, help="pressure that defines phi_J")
+    parser.add_argument("--out", type=Path, default=Path("out/jamming_scaling"))
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    pressures = np.geomspace(1e-1, args.p_min, 2 * round(-np.log10(args.p_min)) - 1)
+
+    summary = []
+    with RecordWriter(args.out / "rows.csv") as rows_file:
+        for n in args.n:
+            all_rows, fits, fit_ranges = [], {}, None
+            for alpha in args.alphas:
+                start = time.perf_counter()
+                series = []
+                with ProgressBar(args.packings, f"N={n} alpha={alpha:g}",
+                                 enabled=not args.no_progress) as bar:
+                    for seed in range(args.packings):
+                        atoms = random_packing(n, 0.8, seed=seed)
+                        atoms.calc = GranularCalculator(alpha=alpha)
+                        series.append(pressure_series(atoms, pressures))
+                        bar.update(1)
+                out = jamming_scaling(series)
+                for row in out["rows"]:
+                    row = dict(row, n=n, alpha=alpha)
+                    rows_file.write(row)
+                    all_rows.append(row)
+                fits[alpha], fit_ranges = out["fits"], out["fit_ranges"]
+                summary.append({"n": n, "alpha": alpha, "packings": args.packings,
+                                "phi_J_mean": float(out["phi_J"].mean()),
+                                "phi_J_std": float(out["phi_J"].std(ddof=1)),
+                                "exponents": {k: v[0] for k, v in out["fits"].items()},
+                                "seconds": time.perf_counter() - start})
+            plot_jamming_scaling(all_rows, fits, fit_ranges, args.out / f"scaling_N{n}.png")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    report(summary)
+
+
+def report(summary):
+    """Measured against published, one line per size and alpha."""
+    print(f"\n{'N':>5} {'alpha':>5} {'packings':>8} {'phi_J mean':>10} {'std':>7} "
+          f"{'p exp':>6} {'E/N exp':>7} {'dZ exp':>6}")
+    print(f"{'published':>30} {PUBLISHED_PHI_J:>7}  alpha-1 {'alpha':>7} {'0.5':>6}")
+    for s in summary:
+        e = s["exponents"]
+        print(f"{s['n']:5d} {s['alpha']:5g} {s['packings']:8d} {s['phi_J_mean']:10.4f} "
+              f"{s['phi_J_std']:7.4f} {e['pressure']:6.3f} {e['energy_per_disc']:7.3f} "
+              f"{e['dZ']:6.3f}   ({s['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,61 @@
+"""Jam a packing of soft discs, shear it quasistatically, write records and pictures.
+
+    python examples/shear.py                      # 256 discs, p = 1e-3, strain 0.2
+    python examples/shear.py --n 1024 --max-strain 1.5 --step 5e-4 --out out/big
+
+Writes to the output folder: ``jammed.extxyz`` (the packing before shear),
+``records.csv`` (one line per strain step, written as it goes),
+``sheared.extxyz``, ``packing.png`` (discs and force chains at the final
+strain) and ``stress_strain.png``.
+"""
+import argparse
+import time
+from pathlib import Path
+
+from ase_granular import GranularCalculator, random_packing
+from ase_granular.io import read_records, write_packing
+from ase_granular.jamming import jam
+from ase_granular.plotting import plot_packing, plot_stress_strain
+from ase_granular.shear import quasistatic_shear
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=256, help="number of discs")
+    parser.add_argument("--pressure", type=float, default=1e-3, help="2D pressure of the packing")
+    parser.add_argument("--alpha", type=float, default=2.0, help="overlap exponent (2.5: Hertz)")
+    parser.add_argument("--max-strain", type=float, default=0.2)
+    parser.add_argument("--step", type=float, default=1e-3, help="strain increment")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("out/shear"))
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    start = time.perf_counter()
+    atoms = random_packing(args.n, 0.86, seed=args.seed)
+    atoms.calc = GranularCalculator(alpha=args.alpha)
+    jammed = jam(atoms, args.pressure)
+    write_packing(args.out / "jammed.extxyz", atoms)
+    print(f"jammed {args.n} discs: phi = {jammed['phi']:.5f}, p = {jammed['pressure']:.4g}, "
+          f"Z = {jammed['Z_stable']:.3f} without {jammed['n_rattlers']} rattlers "
+          f"({time.perf_counter() - start:.1f} s)")
+
+    records = quasistatic_shear(atoms, args.max_strain, args.step, records=args.out / "records.csv",
+                                progress=not args.no_progress)
+    write_packing(args.out / "sheared.extxyz", atoms)
+    changes = sum(r["contacts_made"] + r["contacts_broken"] for r in records)
+    print(f"sheared to strain {records[-1]['strain']:g} in {len(records) - 1} steps: "
+          f"tau = {records[-1]['shear_stress']:.4g}, p = {records[-1]['pressure']:.4g}, "
+          f"{changes} contact changes")
+
+    plot_packing(atoms, args.out / "packing.png",
+                 title=f"N = {args.n}, strain {records[-1]['strain']:g}, "
+                       f"p = {records[-1]['pressure']:.2g}")
+    plot_stress_strain(read_records(args.out / "records.csv"), args.out / "stress_strain.png",
+                       title=f"AQS, N = {args.n}, p0 = {args.pressure:g}, alpha = {args.alpha:g}")
+    print(f"wrote {args.out}/ in {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
