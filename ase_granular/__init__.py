@@ -10,6 +10,8 @@ compiled kernels (``kernels``), then workflows on top: ``packing``,
 from .analysis import (contact_network, contact_stress, coordination, find_rattlers,
                        packing_fraction, packing_summary, pressure, rattlers, shear_stress)
 from .calculator import GranularCalculator
+from .elasticity import ElasticConstants, elastic_constants
+from .hessian import density_of_states, hessian_matrix, vibrational_modes
 from .io import ProgressBar, RecordWriter, read_packing, read_records, write_packing
 from .jamming import jam, jamming_scaling, pressure_series, relax
 from .packing import random_packing
@@ -20,5 +22,7 @@ __all__ = ["GranularCalculator", "random_packing",
            "packing_fraction", "packing_summary", "pressure", "rattlers", "shear_stress",
            "ProgressBar", "RecordWriter", "read_packing", "read_records", "write_packing",
            "jam", "jamming_scaling", "pressure_series", "relax",
-           "apply_shear", "first_contact_change", "quasistatic_shear"]
+           "apply_shear", "first_contact_change", "quasistatic_shear",
+           "hessian_matrix", "vibrational_modes", "density_of_states",
+           "elastic_constants", "ElasticConstants"]
 __version__ = "0.1.0"

@@ -176,6 +176,15 @@ class GranularCalculator(Calculator):
             self.results = {}
         self._compute(atoms, set(properties), changes)
 
+    def get_hessian(self, atoms, ndim=2):
+        """The exact Hessian of the energy (scipy.sparse CSR, ``ndim N x ndim N``).
+
+        Rows and columns x0, y0, x1, y1, ... (``ndim=3`` adds empty z rows and
+        columns for ASE tools); see :mod:`ase_granular.hessian`.
+        """
+        from .hessian import hessian_matrix
+        return hessian_matrix(self, atoms, ndim)
+
     def kernel_arguments(self, atoms):
         """Bring the neighbour list up to date for ``atoms``; return ``(nlist, s, B)``.
 

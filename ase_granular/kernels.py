@@ -31,7 +31,7 @@ _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 
 @numba.njit(cache=True, inline="always")
-def _force_magnitude(delta, k, alpha):
+def force_magnitude(delta, k, alpha):
     """k delta**(alpha-1), with the common exponents done without pow()."""
     if alpha == 2.0:
         return k * delta
@@ -41,7 +41,7 @@ def _force_magnitude(delta, k, alpha):
 
 
 @numba.njit(cache=True, inline="always")
-def _distance(dx, dy, r2):
+def pair_distance(dx, dy, r2):
     """|D| from r2 = dx^2 + dy^2, accurate even where r2 is subnormal or underflows."""
     if r2 < 1e-200:  # |D| < 1e-100: r2 has lost digits, hypot has not
         return np.hypot(dx, dy)
@@ -57,14 +57,14 @@ def _pair_terms(dx, dy, sigma, k, alpha):
     fail as to pass in a list with a skin, so a branch would often mispredict.
     """
     r2 = dx * dx + dy * dy
-    d = _distance(dx, dy, r2)
+    d = pair_distance(dx, dy, r2)
     delta = max(sigma - d, 0.0)
-    fmag = _force_magnitude(delta, k, alpha)
+    fmag = force_magnitude(delta, k, alpha)
     return fmag * delta, (fmag / d if d > 0.0 else 0.0)
 
 
 @numba.njit(cache=True, inline="always")
-def _pair_vector(p, pi, pj, shifts, s, B):
+def pair_vector(p, pi, pj, shifts, s, B):
     i = pi[p]
     j = pj[p]
     fx = s[j, 0] - s[i, 0] + shifts[p, 0]
@@ -124,7 +124,7 @@ def energy(pi, pj, shifts, s, B, radii, k, alpha):
     """Total energy only."""
     e = 0.0
     for p in range(pi.shape[0]):
-        i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
         e += _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)[0]
     return e / alpha
 
@@ -137,7 +137,7 @@ def accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f):
     """
     e = 0.0
     for p in range(pi.shape[0]):
-        i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
         ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
         e += ea
         f[j, 0] += c * dx
@@ -164,7 +164,7 @@ def accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w):
     wyy = 0.0
     wxy = 0.0
     for p in range(pi.shape[0]):
-        i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
         ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
         e += ea
         fx = c * dx
@@ -209,13 +209,13 @@ def per_disc(pi, pj, shifts, s, B, radii, k, alpha, order):
     en = np.zeros(n)
     w = np.zeros((n, 3))  # xx, yy, xy
     for p in range(pi.shape[0]):
-        i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
         sigma = radii[i] + radii[j]
         r2 = dx * dx + dy * dy
         if r2 < sigma * sigma:
-            d = _distance(dx, dy, r2)
+            d = pair_distance(dx, dy, r2)
             delta = sigma - d
-            fmag = _force_magnitude(delta, k, alpha)
+            fmag = force_magnitude(delta, k, alpha)
             half_e = 0.5 * fmag * delta / alpha
             en[i] += half_e
             en[j] += half_e
@@ -248,7 +248,7 @@ def overlapping(pi, pj, shifts, s, B, radii):
     """Boolean mask over the list: which entries overlap (|D| < r_i + r_j)."""
     out = np.zeros(pi.shape[0], dtype=np.bool_)
     for p in range(pi.shape[0]):
-        i, j, dx, dy = _pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
         sigma = radii[i] + radii[j]
         out[p] = dx * dx + dy * dy < sigma * sigma
     return out

@@ -1,0 +1,410 @@
+"""Elastic constants of relaxed 2D packings: affine (Born) part and non-affine relaxation.
+
+Strain
+------
+A homogeneous deformation takes positions and cell as ``x -> x F`` (rows, as
+ASE), ``F = I + e`` with the displacement gradient ``e_ab = du_b / dx_a``.
+Simple shear ``x -> x + gamma y`` (the tilt of the cell grows by ``gamma H /
+L``) is ``e_yx = gamma``.  The energy depends on ``F`` only through the
+Lagrangian strain ``eta = (F F^T - I) / 2``, written in Voigt form
+``(eta_xx, eta_yy, 2 eta_xy)``.
+
+What is computed
+----------------
+For a packing in mechanical equilibrium, with ``A`` the current cell area:
+
+- ``born``: ``(1/A) d2E / d eta d eta`` with the discs moved affinely (fixed
+  fractional coordinates).  For pairs,
+  ``C_abcd = (1/A) sum_contacts (d**2 phi'' - d phi') n_a n_b n_c n_d``,
+  self-image contacts included (their branch vector strains with the cell).
+- ``relaxation``: ``(1/A) Xi^T H^+ Xi`` with ``H`` the Hessian of the
+  positions and ``Xi_{i,I} = d2E / du_i d eta_I`` the forces the affine strain
+  puts on the discs (``u_i`` displacement in the undeformed frame).  For a
+  contact ``(i, j)``, on ``j`` (minus on ``i``; self-images give 0):
+  ``Xi_c,ab = (phi'' - phi'/d) d n_a n_b n_c + phi' (delta_ac n_b + delta_bc n_a)``.
+- ``energy_tensor = born - relaxation``: the second derivative of the energy
+  per area with the discs relaxed, ``(1/A) d2E_relaxed / d eta d eta``.  It has
+  the major symmetry.
+- ``tensor`` (and the Voigt ``voigt``, ``C11`` ...): the *stress-strain
+  coefficients* returned as "the" elastic constants, the change of the
+  (Cauchy) stress ``sigma`` per symmetric strain ``eps`` from the current,
+  pre-stressed state (Wallace's ``B``):
+
+      d sigma_ab / d eps_cd = C_abcd + (sigma_ac d_bd + sigma_bc d_ad
+                              + sigma_ad d_bc + sigma_bd d_ac) / 2 - sigma_ab d_cd
+
+  with ``C = energy_tensor``.  For a pre-stressed packing these differ from
+  the energy derivatives by terms of order the pressure: with an isotropic
+  stress ``-p I``, ``C66 = energy C66 - p`` and ``C11 + C12`` unchanged.
+  Under an anisotropic stress ``voigt`` loses its major symmetry
+  (``C12 - C21 = sigma_yy - sigma_xx``).
+- ``response``: ``d sigma_ab / d e_cd`` for a general (non-symmetric)
+  displacement gradient, ``C_abcd + d_ad sigma_bc + d_bd sigma_ac - sigma_ab d_cd``.
+  Its ``[x, y, y, x]`` entry, :attr:`ElasticConstants.simple_shear_slope`
+  ``= C66_energy + sigma_yy``, is the slope ``d sigma_xy / d gamma`` of a
+  quasistatic simple shear that relaxes after each step; it differs from
+  ``C66`` by the rotation term ``(sigma_yy - sigma_xx) / 2``, which vanishes
+  for an isotropically stressed packing (relaxed at fixed pressure).
+
+Moduli (energy per area): shear ``G = C66`` (simple shear along x),
+``G_pure = (C11 + C22 - C12 - C21) / 4`` (pure shear), ``G_mean`` their mean
+(the isotropic average), bulk ``B = (C11 + C22 + C12 + C21) / 4`` (``-dp /
+d ln A``).  Stresses are 2D, energy / area, ASE's sign (negative under
+compression): ``sigma = stress * Lz`` for the calculator's Voigt stress.
+
+Rattlers and the solve
+----------------------
+Rattlers (discs with, iteratively, fewer than 3 contacts; contacts with a
+disc's own image do not hold it and are not counted) are removed with all
+their contacts, from the affine terms too: in equilibrium those contacts carry
+no force, and a rattler would add zero modes to ``H``.  On the remaining
+backbone ``H`` has the two rigid translations as null space, and ``Xi`` is
+orthogonal to them (each contact adds ``+X`` and ``-X``).  ``H u = Xi`` is
+solved exactly by pinning one disc (deleting its two rows and columns, which
+leaves ``H`` positive definite for a stable packing) and factorising the rest
+with a sparse LU (SuperLU, symmetric minimum-degree ordering, diagonal
+pivots).  Then ``Xi^T u = Xi^T H^+ Xi`` whatever translation ``u`` carries.
+A direct factorisation is used because near jamming ``H`` is very
+ill-conditioned (``omega_min -> 0``), where conjugate gradients would need many
+iterations for a modest accuracy; the 3 strain columns share one
+factorisation.  A packing with floppy modes beyond the translations (not
+relaxed, or not jammed) makes the system singular: ``solve`` raises
+:class:`UnstablePacking` when the residual shows it.
+"""
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+import scipy.sparse.linalg
+
+from .analysis import find_rattlers
+from .hessian import _contact_stiffness, disc_index, hessian_matrix
+from .kernels import pair_vector, overlapping
+
+_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+
+#: Voigt order of the strain and stress components: (a, b) of xx, yy, xy
+VOIGT = ((0, 0), (1, 1), (0, 1))
+#: residual ||H u - Xi|| / ||Xi|| above which the backbone is declared unstable
+RESIDUAL_TOLERANCE = 1e-6
+
+
+class UnstablePacking(RuntimeError):
+    """The backbone Hessian has zero modes beyond the two translations."""
+
+
+@_jit
+def affine_terms(pi, pj, shifts, s, B, radii, k, alpha, order, index, n_kept):
+    """Born sums, stress sums and the affine forces ``Xi`` over the contacts of kept discs.
+
+    Returns ``(born, tau, xi)``: ``born`` the 5 distinct components
+    ``[xxxx, xxxy, xxyy, xyyy, yyyy]`` of ``sum (d^2 phi'' - d phi') n n n n``;
+    ``tau = [xx, yy, xy]`` of ``sum phi' d n n`` (area times the stress, ASE
+    sign); ``xi`` (``n_kept x 2 x 3``) the mixed derivatives
+    ``d2E / du_i d eta_I`` (``I`` = xx, yy, 2xy) by row block ``index[user]``.
+    Contacts with a left-out disc (``index = -1``) are skipped; self-image
+    contacts enter ``born`` and ``tau`` only.
+    """
+    born = np.zeros(5)
+    tau = np.zeros(3)
+    xi = np.zeros((n_kept, 2, 3))
+    for p in range(pi.shape[0]):
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        a = index[order[i]]
+        b = index[order[j]]
+        if a < 0 or b < 0:
+            continue
+        d, phi1, phi2 = _contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
+        if d < 0.0:
+            continue
+        nx = dx / d
+        ny = dy / d
+        cb = (phi2 * d - phi1) * d
+        nxx = nx * nx
+        nyy = ny * ny
+        nxy = nx * ny
+        born[0] += cb * nxx * nxx
+        born[1] += cb * nxx * nxy
+        born[2] += cb * nxx * nyy
+        born[3] += cb * nxy * nyy
+        born[4] += cb * nyy * nyy
+        t = phi1 * d
+        tau[0] += t * nxx
+        tau[1] += t * nyy
+        tau[2] += t * nxy
+        if i == j:
+            continue
+        g = (phi2 - phi1 / d) * d
+        x0 = g * nxx * nx + 2.0 * phi1 * nx      # c = x; ab = xx, yy, xy
+        x1 = g * nyy * nx
+        x2 = g * nxy * nx + phi1 * ny
+        y0 = g * nxx * ny                        # c = y
+        y1 = g * nyy * ny + 2.0 * phi1 * ny
+        y2 = g * nxy * ny + phi1 * nx
+        xi[b, 0, 0] += x0
+        xi[b, 0, 1] += x1
+        xi[b, 0, 2] += x2
+        xi[b, 1, 0] += y0
+        xi[b, 1, 1] += y1
+        xi[b, 1, 2] += y2
+        xi[a, 0, 0] -= x0
+        xi[a, 0, 1] -= x1
+        xi[a, 0, 2] -= x2
+        xi[a, 1, 0] -= y0
+        xi[a, 1, 1] -= y1
+        xi[a, 1, 2] -= y2
+    return born, tau, xi
+
+
+# ------------------------------------------------------------------ rattlers
+def contacts(atoms, calc=None):
+    """User indices ``(i, j)`` of the overlapping pairs (``delta > 0``), self-images included."""
+    calc = atoms.calc if calc is None else calc
+    nl, s, B = calc.kernel_arguments(atoms)
+    touching = overlapping(nl.pi, nl.pj, nl.shifts, s, B, nl.radii)
+    i, j, _ = nl.user_pairs()
+    return i[touching], j[touching]
+
+
+def rattler_mask(atoms, calc=None):
+    """Rattlers: iteratively, discs with fewer than 3 contacts with other discs.
+
+    Contacts with the disc's own periodic image exert no force on it and do
+    not count.  Uses :func:`ase_granular.analysis.find_rattlers` on the
+    contacts of the calculator's neighbour list.  Returns a boolean mask.
+    """
+    i, j = contacts(atoms, calc)
+    other = i != j
+    return find_rattlers(i[other], j[other], len(atoms))
+
+
+# ------------------------------------------------------------------ tensors
+def voigt_to_tensor(c):
+    """3x3 Voigt matrix (xx, yy, xy; engineering shear) -> 2x2x2x2 tensor."""
+    t = np.empty((2, 2, 2, 2))
+    for a in range(2):
+        for b in range(2):
+            for cc in range(2):
+                for d in range(2):
+                    t[a, b, cc, d] = c[_voigt_index(a, b), _voigt_index(cc, d)]
+    return t
+
+
+def tensor_to_voigt(t):
+    """2x2x2x2 tensor -> 3x3 Voigt matrix (rows stress xx, yy, xy; columns xx, yy, xy)."""
+    return np.array([[t[a, b, c, d] for (c, d) in VOIGT] for (a, b) in VOIGT])
+
+
+def _voigt_index(a, b):
+    return a if a == b else 2
+
+
+def _born_voigt(born):
+    xxxx, xxxy, xxyy, xyyy, yyyy = born
+    return np.array([[xxxx, xxyy, xxxy],
+                     [xxyy, yyyy, xyyy],
+                     [xxxy, xyyy, xxyy]])
+
+
+def stress_strain_tensor(energy_tensor, sigma):
+    """Wallace's stress-strain coefficients ``d sigma_ab / d eps_cd`` (symmetric strain).
+
+    ``energy_tensor`` 2x2x2x2 (energy per area per strain squared), ``sigma``
+    2x2 Cauchy stress (energy per area, ASE sign).
+    """
+    I = np.eye(2)
+    return (energy_tensor
+            + 0.5 * (np.einsum("ac,bd->abcd", sigma, I) + np.einsum("bc,ad->abcd", sigma, I)
+                     + np.einsum("ad,bc->abcd", sigma, I) + np.einsum("bd,ac->abcd", sigma, I))
+            - np.einsum("ab,cd->abcd", sigma, I))
+
+
+def displacement_gradient_response(energy_tensor, sigma):
+    """``d sigma_ab / d e_cd`` for a displacement gradient ``e`` (``x -> x (I + e)``)."""
+    I = np.eye(2)
+    return (energy_tensor + np.einsum("ad,bc->abcd", I, sigma)
+            + np.einsum("bd,ac->abcd", I, sigma) - np.einsum("ab,cd->abcd", sigma, I))
+
+
+@dataclass(frozen=True)
+class ElasticConstants:
+    """2D elastic constants of a packing (energy per area), see the module docstring.
+
+    Voigt matrices are 3x3 over ``(xx, yy, xy)``, engineering shear strain.
+    """
+
+    born: np.ndarray            # (1/A) d2E/deta2, affine
+    relaxation: np.ndarray      # (1/A) Xi^T H^+ Xi
+    sigma: np.ndarray           # 2x2 Cauchy stress of the backbone (energy / area)
+    area: float
+    n_backbone: int
+    rattlers: np.ndarray = field(repr=False)   # boolean mask
+
+    @property
+    def energy_voigt(self):
+        """``(1/A) d2E_relaxed / d eta2`` (Voigt, symmetric)."""
+        return self.born - self.relaxation
+
+    @property
+    def energy_tensor(self):
+        return voigt_to_tensor(self.energy_voigt)
+
+    @property
+    def tensor(self):
+        """Stress-strain coefficients ``d sigma_ab / d eps_cd`` (relaxed), 2x2x2x2."""
+        return stress_strain_tensor(self.energy_tensor, self.sigma)
+
+    @property
+    def voigt(self):
+        """``tensor`` as a Voigt matrix: rows stress, columns strain."""
+        return tensor_to_voigt(self.tensor)
+
+    @property
+    def affine_voigt(self):
+        """Stress-strain coefficients without relaxation (discs moved affinely)."""
+        return tensor_to_voigt(stress_strain_tensor(voigt_to_tensor(self.born), self.sigma))
+
+    @property
+    def response(self):
+        """``d sigma_ab / d e_cd`` for a general displacement gradient (relaxed)."""
+        return displacement_gradient_response(self.energy_tensor, self.sigma)
+
+    # named components of `voigt` (row = stress, column = strain)
+    C11 = property(lambda self: self.voigt[0, 0])
+    C22 = property(lambda self: self.voigt[1, 1])
+    C12 = property(lambda self: self.voigt[0, 1])
+    C21 = property(lambda self: self.voigt[1, 0])
+    C66 = property(lambda self: self.voigt[2, 2])
+    C16 = property(lambda self: self.voigt[0, 2])
+    C61 = property(lambda self: self.voigt[2, 0])
+    C26 = property(lambda self: self.voigt[1, 2])
+    C62 = property(lambda self: self.voigt[2, 1])
+
+    @property
+    def pressure(self):
+        """2D pressure ``-(sigma_xx + sigma_yy) / 2`` of the backbone."""
+        return float(-0.5 * np.trace(self.sigma))
+
+    @property
+    def shear_modulus(self):
+        """``G = C66``: simple shear along x (stress-strain, relaxed)."""
+        return float(self.C66)
+
+    G = shear_modulus
+
+    @property
+    def pure_shear_modulus(self):
+        """``(C11 + C22 - C12 - C21) / 4``: pure shear along the axes."""
+        v = self.voigt
+        return float(0.25 * (v[0, 0] + v[1, 1] - v[0, 1] - v[1, 0]))
+
+    @property
+    def mean_shear_modulus(self):
+        """Mean of the simple and pure shear moduli (the orientational average)."""
+        return 0.5 * (self.shear_modulus + self.pure_shear_modulus)
+
+    @property
+    def bulk_modulus(self):
+        """``B = (C11 + C22 + C12 + C21) / 4 = -dp / d ln A`` (relaxed)."""
+        v = self.voigt
+        return float(0.25 * (v[0, 0] + v[1, 1] + v[0, 1] + v[1, 0]))
+
+    B = bulk_modulus
+
+    @property
+    def simple_shear_slope(self):
+        """``d sigma_xy / d gamma`` of a quasistatic simple shear ``x -> x + gamma y``."""
+        return float(self.response[0, 1, 1, 0])
+
+    def as_dict(self):
+        """Scalars: moduli, Voigt components, pressure, backbone size."""
+        out = {name: float(getattr(self, name)) for name in
+               ("C11", "C22", "C12", "C21", "C66", "C16", "C61", "C26", "C62")}
+        out.update(G=self.shear_modulus, G_pure=self.pure_shear_modulus,
+                   G_mean=self.mean_shear_modulus, B=self.bulk_modulus,
+                   simple_shear_slope=self.simple_shear_slope, pressure=self.pressure,
+                   n_backbone=self.n_backbone, n_rattlers=int(np.count_nonzero(self.rattlers)))
+        return out
+
+
+# ------------------------------------------------------------------ the solve
+def solve_translation_free(H, rhs, pin=0):
+    """Solve ``H u = rhs`` for a Hessian whose null space is the two translations.
+
+    ``rhs`` (``2n x m``) must be orthogonal to the translations.  Disc
+    ``pin`` is held fixed (its two rows and columns deleted); the rest is
+    factorised once by SuperLU.  Returns ``u`` with ``u[pin] = 0``.  Raises
+    :class:`UnstablePacking` if the residual ``|H u - rhs| / |rhs|`` exceeds
+    ``RESIDUAL_TOLERANCE`` (zero modes besides the translations).
+    """
+    size = H.shape[0]
+    rhs = np.asarray(rhs, dtype=float).reshape(size, -1)
+    free = np.ones(size, dtype=bool)
+    free[2 * pin:2 * pin + 2] = False
+    Hr = H[free][:, free].tocsc()
+    u = np.zeros_like(rhs)
+    if Hr.shape[0]:
+        try:
+            lu = scipy.sparse.linalg.splu(Hr, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                          options={"SymmetricMode": True})
+        except RuntimeError as err:   # "Factor is exactly singular"
+            raise UnstablePacking(f"the backbone Hessian is singular: {err}") from None
+        u[free] = lu.solve(rhs[free])
+    norm = np.linalg.norm(rhs)
+    residual = np.linalg.norm(H @ u - rhs)
+    if not np.all(np.isfinite(u)) or residual > RESIDUAL_TOLERANCE * max(norm, 1e-300):
+        raise UnstablePacking(f"H u = Xi has no accurate solution (relative residual "
+                              f"{residual / max(norm, 1e-300):.2e}): the backbone has zero modes "
+                              "beyond the translations (not relaxed, or not jammed)")
+    return u
+
+
+def affine_part(atoms, calc=None, discs=None):
+    """The affine terms of the contacts between ``discs`` (default: all).
+
+    Returns ``(born, sigma, xi)``: ``born`` the Born term ``(1/A) d2E / d eta2``
+    (3x3 Voigt, energy / area), ``sigma`` the 2x2 stress of those contacts
+    (energy / area, ASE sign), ``xi`` the mixed derivatives
+    ``d2E / du_i d eta_I`` (``len(discs) x 2 x 3``; row ``2 q + c`` of the
+    flattened ``(2 len(discs)) x 3`` matrix matches the Hessian's rows).
+    Valid for any configuration, relaxed or not.
+    """
+    calc = atoms.calc if calc is None else calc
+    index, kept = disc_index(len(atoms), discs)
+    nl, s, B = calc.kernel_arguments(atoms)
+    area = abs(np.linalg.det(B))
+    born, tau, xi = affine_terms(nl.pi, nl.pj, nl.shifts, s, B, nl.radii,
+                                 float(calc.parameters["k"]), float(calc.parameters["alpha"]),
+                                 nl.order, index, len(kept))
+    sigma = np.array([[tau[0], tau[2]], [tau[2], tau[1]]]) / area
+    return _born_voigt(born) / area, sigma, xi
+
+
+def elastic_constants(atoms, calc=None, *, remove_rattlers=True):
+    """Elastic constants of the relaxed packing ``atoms`` (see :class:`ElasticConstants`).
+
+    ``calc`` defaults to ``atoms.calc`` (a GranularCalculator).  The packing
+    should be in mechanical equilibrium (e.g. ``ase_granular.optimize.FIRE``
+    to a small ``fmax``): the non-affine formula assumes it.  With
+    ``remove_rattlers=False`` every disc is kept, which fails with
+    :class:`UnstablePacking` if any disc rattles.  A packing whose discs are all
+    rattlers (unjammed) has zero moduli.
+    """
+    calc = atoms.calc if calc is None else calc
+    n = len(atoms)
+    rattlers = rattler_mask(atoms, calc) if remove_rattlers else np.zeros(n, dtype=bool)
+    keep = ~rattlers
+    born, sigma, xi = affine_part(atoms, calc, keep)
+    n_kept = len(xi)
+    area = abs(np.linalg.det(calc.kernel_arguments(atoms)[2]))
+    relaxation = np.zeros((3, 3))
+    if n_kept > 1:
+        H = hessian_matrix(calc, atoms, ndim=2, discs=keep)
+        X = xi.reshape(2 * n_kept, 3)
+        # pin the best-connected disc: the reduced matrix is then best conditioned
+        pin = int(np.argmax(np.diff(H.indptr)[0::2]))
+        u = solve_translation_free(H, X, pin=pin)
+        relaxation = X.T @ u / area
+        relaxation = 0.5 * (relaxation + relaxation.T)
+    return ElasticConstants(born=born, relaxation=relaxation, sigma=sigma, area=float(area),
+                            n_backbone=n_kept, rattlers=rattlers)

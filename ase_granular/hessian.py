@@ -1,0 +1,423 @@
+"""Exact sparse Hessian (dynamical matrix) of the disc energy, and vibrational modes.
+
+The Hessian
+-----------
+For an overlapping pair (list entry ``(i, j, S)``, ``D = (s_j - s_i + S) B``
+from disc i to the image S of disc j, ``d = |D|``, ``n = D / d``, overlap
+``delta = r_i + r_j - d > 0``) the pair energy ``phi(d) = k delta**alpha / alpha``
+has
+
+    phi'(d)  = -k delta**(alpha - 1)            (minus the contact force)
+    phi''(d) =  k (alpha - 1) delta**(alpha - 2)
+
+and its second derivative with respect to ``D`` is the 2x2 block
+
+    K = phi'' n n^T + (phi' / d) (I - n n^T).
+
+The second term is the tangential ("stress") term: negative for repulsive
+contacts, it softens transverse motion in proportion to the contact force and
+matters for stressed packings.  ``K`` enters the Hessian as ``+K`` on the
+diagonal blocks ``(i, i)`` and ``(j, j)`` and ``-K`` on ``(i, j)`` and
+``(j, i)``.  A disc touching its own periodic image (``i == j``, a cell
+narrower than a diameter) contributes nothing: ``D = S B`` does not change
+when the disc moves.  (It does contribute to the affine elastic terms, see
+:mod:`ase_granular.elasticity`.)
+
+Contacts and their onset
+------------------------
+Only contacts with ``delta > 0`` contribute; pairs exactly at contact or apart
+contribute 0, the same rule as the energy kernel.  Coincident discs
+(``d = 0``) contribute 0 too (the force is 0 there by the calculator's
+convention and its derivative is undefined).  ``phi''`` is continuous at
+``delta = 0`` only for ``alpha >= 2``: at ``alpha = 2`` it jumps from 0 to
+``k``, and for ``1 < alpha < 2`` it diverges as ``delta**(alpha - 2)`` when a
+contact opens.  The matrix returned is the exact Hessian at the given
+configuration (finite for every ``delta > 0``), but for ``alpha < 2`` it is
+unbounded over configurations and a finite-difference check near a contact
+change cannot agree with it.
+
+Layout
+------
+Rows and columns in the user's disc order, ``x0, y0, x1, y1, ...``
+(``ndim=2``, shape ``2N x 2N``), or ``x0, y0, z0, ...`` (``ndim=3``, shape
+``3N x 3N``, the z rows and columns empty) for ASE tools that expect
+3 coordinates per atom.  The matrix is assembled in CSR form by one compiled
+kernel from the calculator's cached neighbour list: sorted column indices, no
+duplicates (two contacts of the same pair through different images are
+summed), the diagonal block of every disc present even if it is zero.  The
+kernel reuses per-thread scratch arrays between calls (see ``_workspace``) and
+allocates only the three CSR arrays.
+Energies are in the calculator's units, so entries are energy / length**2;
+with unit masses the eigenvalues are the squared angular frequencies.
+"""
+import threading
+
+import numba
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from .kernels import pair_distance, force_magnitude, pair_vector
+
+_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+
+_DIAGONAL = (1 << 32) - 1          # contact number of a diagonal block in a row key
+
+#: most discs :func:`vibrational_modes` diagonalises densely (``n_modes=None``)
+DENSE_LIMIT = 2048
+
+
+@numba.njit(cache=True, inline="always")
+def _contact_stiffness(dx, dy, sigma, k, alpha):
+    """``(d, phi'(d), phi''(d))`` of one pair, or d = -1 when it does not contribute."""
+    r2 = dx * dx + dy * dy
+    if not r2 < sigma * sigma:
+        return -1.0, 0.0, 0.0
+    d = pair_distance(dx, dy, r2)
+    if not d > 0.0:
+        return -1.0, 0.0, 0.0
+    delta = sigma - d
+    fmag = force_magnitude(delta, k, alpha)
+    return d, -fmag, (alpha - 1.0) * fmag / delta
+
+
+@_jit
+def hessian_csr(pi, pj, shifts, s, B, radii, k, alpha, order, index, kept, ndim, work_i,
+                work_f):
+    """The Hessian of the pair energy in CSR form, ``(data, indices, indptr)``.
+
+    ``index[u]`` is the row-block number of the user's disc ``u`` (``-1``:
+    left out, together with all its contacts) and ``kept`` the user indices
+    of the row blocks (``index[kept[q]] = q``); ``ndim`` 2 or 3 coordinates per
+    disc (the third row and column of each disc empty).  The other arguments
+    are the kernel arguments of :mod:`ase_granular.kernels`.  ``work_i``
+    (int64, at least ``6 N + 1 + 2 M`` for ``M`` listed pairs) and ``work_f``
+    (float, at least ``3 (N + M)``) are scratch space, overwritten.  Indices
+    are int32 (the caller checks the size).
+
+    The blocks are gathered by internal (spatially ordered) disc, where the
+    list's pairs are local in memory, and written out by user row at the end,
+    each row sorted by column with repeated pairs summed.  Only the three
+    output arrays are allocated.
+    """
+    n = order.shape[0]
+    n_kept = kept.shape[0]
+    m = pi.shape[0]
+    block = work_i[0:n]                  # row block of each internal disc, or -1
+    internal = work_i[n:2 * n]           # internal number of each user disc
+    bptr = work_i[2 * n:3 * n + 1]       # first block of each internal row
+    fill = work_i[3 * n + 1:4 * n + 1]   # next free block of each internal row
+    unique = work_i[4 * n + 1:5 * n + 1]  # distinct columns of each internal row
+    for t in range(n):
+        block[t] = index[order[t]]
+        internal[order[t]] = t
+    # room for a block per listed pair in both rows (an upper bound), the diagonal first
+    bptr[:] = 0
+    for p in range(m):
+        if pi[p] != pj[p]:
+            bptr[pi[p] + 1] += 1
+            bptr[pj[p] + 1] += 1
+    for t in range(n):
+        bptr[t + 1] += bptr[t] + 1
+        fill[t] = bptr[t] + 1
+    # a row's blocks are keys (column << 32 | contact number), the diagonal
+    # block has contact number DIAGONAL; K is kept once per contact
+    keys = work_i[5 * n + 1:5 * n + 1 + bptr[n]]
+    for t in range(n):
+        keys[bptr[t]] = (block[t] << 32) | _DIAGONAL
+    kk = work_f[:3 * m].reshape((m, 3))                  # K of each contact: xx, xy, yy
+    diag = work_f[3 * m:3 * (m + n)].reshape((n, 3))    # sum of K of each disc
+    diag[:] = 0.0
+    nc = 0
+    for p in range(m):
+        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        if i == j or block[i] < 0 or block[j] < 0:   # self-image: no dependence on x
+            continue
+        d, phi1, phi2 = _contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
+        if d < 0.0:
+            continue
+        inv = 1.0 / d
+        nx = dx * inv
+        ny = dy * inv
+        ct = phi1 * inv
+        kxx = phi2 * nx * nx + ct * ny * ny
+        kxy = (phi2 - ct) * nx * ny
+        kyy = phi2 * ny * ny + ct * nx * nx
+        kk[nc, 0] = kxx
+        kk[nc, 1] = kxy
+        kk[nc, 2] = kyy
+        diag[i, 0] += kxx
+        diag[i, 1] += kxy
+        diag[i, 2] += kyy
+        diag[j, 0] += kxx
+        diag[j, 1] += kxy
+        diag[j, 2] += kyy
+        keys[fill[i]] = (block[j] << 32) | nc
+        fill[i] += 1
+        keys[fill[j]] = (block[i] << 32) | nc
+        fill[j] += 1
+        nc += 1
+
+    # sort each row by column: odd-even transposition of the keys (branch-free
+    # compare-exchange: rows are short and their columns random, where a
+    # branching sort mispredicts), then count the distinct columns (two contacts
+    # of one pair through different images share a block).  Rows of left-out
+    # discs are skipped.  Memory is read in internal order throughout.
+    unique[:] = 0
+    for t in range(n):
+        if block[t] < 0:
+            continue
+        lo = bptr[t]
+        hi = fill[t]
+        for sweep in range(hi - lo):
+            for w in range(lo + (sweep & 1), hi - 1, 2):
+                x = keys[w]
+                y = keys[w + 1]
+                keys[w] = min(x, y)
+                keys[w + 1] = max(x, y)
+        distinct = 1
+        for w in range(lo + 1, hi):
+            distinct += (keys[w] >> 32) != (keys[w - 1] >> 32)
+        unique[t] = distinct
+
+    # user rows ndim q + r, r = 0, 1 (r = 2 empty), two entries per block
+    indptr = np.empty(ndim * n_kept + 1, np.int32)
+    pos = 0
+    for q in range(n_kept):
+        span = 2 * unique[internal[kept[q]]]
+        indptr[ndim * q] = pos
+        indptr[ndim * q + 1] = pos + span
+        if ndim == 3:
+            indptr[ndim * q + 2] = pos + 2 * span
+        pos += 2 * span
+    indptr[ndim * n_kept] = pos
+    data = np.empty(pos)
+    indices = np.empty(pos, np.int32)
+    for t in range(n):                  # sequential reads, each row written in one place
+        q = block[t]
+        if q < 0:
+            continue
+        row0 = indptr[ndim * q] - 2
+        row1 = indptr[ndim * q + 1] - 2
+        previous = -1
+        for w in range(bptr[t], fill[t]):
+            key = keys[w]
+            col = key >> 32
+            c = key & _DIAGONAL
+            if c == _DIAGONAL:
+                vxx, vxy, vyy = diag[t, 0], diag[t, 1], diag[t, 2]
+            else:
+                vxx, vxy, vyy = -kk[c, 0], -kk[c, 1], -kk[c, 2]
+            if col == previous:          # a repeated pair: add to its block
+                data[row0] += vxx
+                data[row0 + 1] += vxy
+                data[row1] += vxy
+                data[row1 + 1] += vyy
+                continue
+            previous = col
+            row0 += 2
+            row1 += 2
+            cc = ndim * col
+            indices[row0] = cc
+            indices[row0 + 1] = cc + 1
+            indices[row1] = cc
+            indices[row1 + 1] = cc + 1
+            data[row0] = vxx
+            data[row0 + 1] = vxy
+            data[row1] = vxy
+            data[row1 + 1] = vyy
+    return data, indices, indptr
+
+
+def disc_index(n, discs=None):
+    """``(index, kept)``: row-block number of each disc (-1 if left out) and the kept discs.
+
+    ``discs`` is None (all), a boolean mask of length ``n`` (True = kept) or
+    an array of disc indices; kept discs keep their relative order.
+    """
+    if discs is None:
+        kept = np.arange(n)
+    else:
+        discs = np.asarray(discs)
+        if discs.dtype == bool:
+            if discs.shape != (n,):
+                raise ValueError(f"the disc mask must have shape ({n},), got {discs.shape}")
+            kept = np.flatnonzero(discs)
+        else:
+            if discs.ndim != 1 or not np.issubdtype(discs.dtype, np.integer):
+                raise TypeError("discs must be a boolean mask or an array of disc indices")
+            kept = np.unique(discs)
+            if len(kept) and (kept[0] < 0 or kept[-1] >= n):
+                raise IndexError(f"disc indices must be in [0, {n})")
+    index = np.full(n, -1, dtype=np.int64)
+    index[kept] = np.arange(len(kept))
+    return index, kept
+
+
+_scratch = threading.local()
+
+
+def _workspace(n, m):
+    """Scratch arrays of :func:`hessian_csr` for N discs and M listed pairs, reused.
+
+    Kept per thread and grown to the largest system seen (about 80 (N + M)
+    bytes).  Reusing them saves the page faults of fresh allocations, which
+    cost as much as the assembly itself at large N.
+    """
+    need_i, need_f = 6 * n + 1 + 2 * m, 3 * (m + n)
+    wi, wf = getattr(_scratch, "ints", None), getattr(_scratch, "floats", None)
+    if wi is None or len(wi) < need_i:
+        wi = _scratch.ints = np.empty(need_i, np.int64)
+    if wf is None or len(wf) < need_f:
+        wf = _scratch.floats = np.empty(need_f)
+    return wi, wf
+
+
+def hessian_matrix(calc, atoms, ndim=2, discs=None):
+    """Exact Hessian of the energy of ``atoms`` under ``calc`` (a GranularCalculator).
+
+    Returns a ``scipy.sparse.csr_matrix`` of shape ``(ndim N, ndim N)``, rows
+    and columns ``x0, y0, x1, y1, ...`` in the user's disc order (``ndim=3``
+    adds an empty z row and column per disc).  ``discs`` (mask or indices)
+    restricts the matrix to a subsystem: the Hessian of the energy of the
+    contacts *between kept discs*, rows of the kept discs only, in their order
+    (e.g. the rigid backbone with rattlers removed).  See the module docstring
+    for the formula and the treatment of self-images and contact onset.
+    """
+    if ndim not in (2, 3):
+        raise ValueError(f"ndim must be 2 or 3, got {ndim!r}")
+    nl, s, B = calc.kernel_arguments(atoms)
+    index, kept = disc_index(len(atoms), discs)
+    # upper bound of the entries: 4 per diagonal block and 8 per listed pair
+    if 4 * len(kept) + 8 * len(nl.pi) >= 2 ** 31 - 1:
+        raise ValueError("the Hessian is too large for 32-bit sparse indices")
+    data, indices, indptr = hessian_csr(
+        nl.pi, nl.pj, nl.shifts, s, B, nl.radii, float(calc.parameters["k"]),
+        float(calc.parameters["alpha"]), nl.order, index, kept, ndim,
+        *_workspace(len(nl.order), len(nl.pi)))
+    size = ndim * len(kept)
+    out = scipy.sparse.csr_matrix((data, indices, indptr), shape=(size, size), copy=False)
+    out.has_sorted_indices = True
+    out.has_canonical_format = True
+    return out
+
+
+# ------------------------------------------------------------------ modes
+def translation_modes(n, ndim=2):
+    """Orthonormal columns (``ndim N x 2``) of the two in-plane rigid translations."""
+    t = np.zeros((ndim * n, 2))
+    t[0::ndim, 0] = 1.0
+    t[1::ndim, 1] = 1.0
+    return t / np.sqrt(max(n, 1))
+
+
+class Modes:
+    """Vibrational modes: ``eigenvalues`` (ascending, ``omega**2``), ``vectors`` (columns or None).
+
+    ``discs``: the user indices of the discs the rows refer to (``2 * len(discs)``
+    rows ``x, y`` per disc); ``frequencies``: ``sign(l) sqrt(|l|)`` (an
+    unstable mode has a negative frequency); ``dropped``: number of rigid
+    translations removed.
+    """
+
+    def __init__(self, eigenvalues, vectors, discs, dropped):
+        self.eigenvalues = eigenvalues
+        self.vectors = vectors
+        self.discs = discs
+        self.dropped = dropped
+
+    @property
+    def frequencies(self):
+        return np.sign(self.eigenvalues) * np.sqrt(np.abs(self.eigenvalues))
+
+    def __len__(self):
+        return len(self.eigenvalues)
+
+    def __repr__(self):
+        return (f"Modes({len(self)} modes of {len(self.discs)} discs, "
+                f"{self.dropped} translations dropped)")
+
+
+def vibrational_modes(atoms, n_modes=None, *, remove_rattlers=True, drop_translations=True,
+                      masses=None, vectors=False, sigma=None):
+    """Vibrational modes of a packing from its exact Hessian.
+
+    ``atoms.calc`` must be a GranularCalculator.  ``remove_rattlers`` drops
+    the rattlers (iteratively fewer than 3 contacts, see
+    :func:`ase_granular.elasticity.rattler_mask`) and their contacts; each
+    rattler would otherwise add zero modes.  ``masses`` None means unit masses
+    (eigenvalues = ``omega**2`` of the Hessian itself), else one mass per disc
+    (dynamical matrix ``M^-1/2 H M^-1/2``).
+
+    ``n_modes=None``: all eigenvalues by dense diagonalisation (refused above
+    ``DENSE_LIMIT`` discs).  An integer: the ``n_modes`` lowest by
+    ``scipy.sparse.linalg.eigsh`` in shift-invert mode around ``sigma``
+    (default slightly below 0: ``-1e-8`` times the largest diagonal entry, so
+    that ``H - sigma I`` is positive definite despite the translations).
+
+    ``drop_translations`` removes the two eigenpairs with the largest weight
+    on the rigid translations (exact zero modes of any periodic packing); the
+    count returned is then ``n_modes`` (or ``2 N' - 2``).
+    """
+    from .elasticity import rattler_mask   # late import: elasticity imports this module
+
+    n = len(atoms)
+    keep = ~rattler_mask(atoms) if remove_rattlers else np.ones(n, dtype=bool)
+    H = hessian_matrix(atoms.calc, atoms, ndim=2, discs=keep)
+    discs = np.flatnonzero(keep)
+    size = H.shape[0]
+    if masses is not None:
+        masses = np.asarray(masses, dtype=float)
+        if masses.shape != (n,) or not np.all(masses > 0):
+            raise ValueError(f"masses must be {n} positive numbers")
+        w = np.repeat(1.0 / np.sqrt(masses[discs]), 2)
+        H = scipy.sparse.diags(w) @ H @ scipy.sparse.diags(w)
+        trans = np.zeros((size, 2))
+        trans[0::2, 0] = 1.0 / w[0::2]
+        trans[1::2, 1] = 1.0 / w[1::2]
+        trans /= np.linalg.norm(trans, axis=0)
+    else:
+        trans = translation_modes(len(discs))
+    extra = 2 if drop_translations else 0
+    if size == 0:
+        return Modes(np.zeros(0), np.zeros((0, 0)) if vectors else None, discs, 0)
+    if n_modes is None:
+        if len(discs) > DENSE_LIMIT:
+            raise ValueError(f"{len(discs)} discs: too many for dense diagonalisation "
+                             f"(limit {DENSE_LIMIT}); pass n_modes")
+        if vectors or drop_translations:
+            values, vecs = scipy.linalg.eigh(H.toarray())
+        else:
+            values, vecs = scipy.linalg.eigh(H.toarray(), eigvals_only=True), None
+    else:
+        if not (isinstance(n_modes, (int, np.integer)) and 0 < n_modes):
+            raise ValueError(f"n_modes must be a positive integer, got {n_modes!r}")
+        want = int(n_modes) + extra
+        if want >= size:
+            raise ValueError(f"n_modes={n_modes} leaves no room for eigsh "
+                             f"(matrix size {size}); use n_modes=None")
+        if sigma is None:
+            sigma = -1e-8 * float(np.abs(H.diagonal()).max() or 1.0)
+        values, vecs = scipy.sparse.linalg.eigsh(H.tocsc(), k=want, sigma=sigma, which="LM")
+        order = np.argsort(values)
+        values, vecs = values[order], vecs[:, order]
+    dropped = 0
+    if drop_translations and len(values) >= 2:
+        weight = np.sum((trans.T @ vecs) ** 2, axis=0)
+        drop = np.argsort(weight)[-2:]
+        keep_modes = np.setdiff1d(np.arange(len(values)), drop)
+        values, vecs = values[keep_modes], vecs[:, keep_modes]
+        dropped = 2
+    return Modes(values, vecs if vectors else None, discs, dropped)
+
+
+def density_of_states(frequencies, bins=50, range=None):
+    """Histogram ``D(omega)`` of mode frequencies, normalised to unit area.
+
+    Returns ``(centres, density)``; ``bins`` and ``range`` as in
+    ``numpy.histogram``.  ``D`` integrates to 1 over the range.
+    """
+    frequencies = np.asarray(frequencies, dtype=float)
+    density, edges = np.histogram(frequencies, bins=bins, range=range, density=True)
+    return 0.5 * (edges[1:] + edges[:-1]), density
