@@ -49,6 +49,7 @@ def main():
 
 def plot(phi, sizes, widths, omega, path):
     import matplotlib
+    import matplotlib.ticker
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -59,6 +60,8 @@ def plot(phi, sizes, widths, omega, path):
     right.loglog(sizes, widths, "o")
     right.loglog(sizes, widths[0] * (sizes / sizes[0]) ** -omega, "-",
                  label=rf"$N^{{-{omega:.2f}}}$")
+    right.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+    right.set_xticks(sizes, [str(int(n)) for n in sizes])
     right.set(xlabel="N", ylabel=r"width of $P(\phi_J)$", title="width against N")
     right.legend()
     fig.tight_layout()
