@@ -220,14 +220,15 @@ class FIRE(Optimizer):
     def irun(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
         self.fmax = fmax
         self.max_steps = self.nsteps + steps
-        if self.nsteps == 0:
+        per_step = self._logs or bool(self.observers)
+        if self.nsteps == 0 and per_step:
             self.log(self.optimizable.get_gradient())
             self.call_observers()
-        converged = self._advance(0, fmax * fmax)[0] == CONVERGED
-        yield converged
-        per_step = self._logs or bool(self.observers)
-        while not converged and self.nsteps < self.max_steps:
-            todo = 1 if per_step else self.max_steps - self.nsteps
+        while True:
+            # the compiled loop tests convergence before each step, so a call
+            # with no steps left still answers whether the state is converged
+            todo = min(1, self.max_steps - self.nsteps) if per_step else \
+                self.max_steps - self.nsteps
             status, done = self._advance(todo, fmax * fmax)
             self.nsteps += done
             if done and per_step:
@@ -235,6 +236,8 @@ class FIRE(Optimizer):
                 self.call_observers()
             converged = status == CONVERGED
             yield converged
+            if converged or self.nsteps >= self.max_steps:
+                return
 
     def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
         converged = False
