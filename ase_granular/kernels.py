@@ -64,6 +64,15 @@ def _pair_terms(dx, dy, sigma, k, alpha):
 
 
 @numba.njit(cache=True, inline="always")
+def _add_pair_force(f, i, j, fx, fy):
+    """Force (fx, fy) on disc j, its reaction on disc i."""
+    f[j, 0] += fx
+    f[j, 1] += fy
+    f[i, 0] -= fx
+    f[i, 1] -= fy
+
+
+@numba.njit(cache=True, inline="always")
 def pair_vector(p, pi, pj, shifts, s, B):
     i = pi[p]
     j = pj[p]
@@ -140,10 +149,7 @@ def accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f):
         i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
         ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
         e += ea
-        f[j, 0] += c * dx
-        f[j, 1] += c * dy
-        f[i, 0] -= c * dx
-        f[i, 1] -= c * dy
+        _add_pair_force(f, i, j, c * dx, c * dy)
     return e / alpha
 
 
@@ -169,10 +175,7 @@ def accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w):
         e += ea
         fx = c * dx
         fy = c * dy
-        f[j, 0] += fx
-        f[j, 1] += fy
-        f[i, 0] -= fx
-        f[i, 1] -= fy
+        _add_pair_force(f, i, j, fx, fy)
         wxx += dx * fx
         wyy += dy * fy
         wxy += dx * fy
@@ -210,27 +213,17 @@ def per_disc(pi, pj, shifts, s, B, radii, k, alpha, order):
     w = np.zeros((n, 3))  # xx, yy, xy
     for p in range(pi.shape[0]):
         i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
-        sigma = radii[i] + radii[j]
-        r2 = dx * dx + dy * dy
-        if r2 < sigma * sigma:
-            d = pair_distance(dx, dy, r2)
-            delta = sigma - d
-            fmag = force_magnitude(delta, k, alpha)
-            half_e = 0.5 * fmag * delta / alpha
-            en[i] += half_e
-            en[j] += half_e
-            if d > 0.0:
-                c = fmag / d
-                fx = c * dx
-                fy = c * dy
-                f[j, 0] += fx
-                f[j, 1] += fy
-                f[i, 0] -= fx
-                f[i, 1] -= fy
-                for q in (i, j):
-                    w[q, 0] += 0.5 * dx * fx
-                    w[q, 1] += 0.5 * dy * fy
-                    w[q, 2] += 0.5 * dx * fy
+        ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
+        half_e = 0.5 * ea / alpha
+        en[i] += half_e
+        en[j] += half_e
+        fx = c * dx
+        fy = c * dy
+        _add_pair_force(f, i, j, fx, fy)
+        for q in (i, j):
+            w[q, 0] += 0.5 * dx * fx
+            w[q, 1] += 0.5 * dy * fy
+            w[q, 2] += 0.5 * dx * fy
     energies = np.empty(n)
     virials = np.empty((n, 2, 2))
     for q in range(n):
