@@ -190,6 +190,19 @@ def compile_lines(results):
             f"import {cold['import_s']:.2f} s cold / {warm['import_s']:.2f} s warm")
 
 
+def hessian_lines(results):
+    """Report lines for the ``hessian`` section."""
+    h = results.get("hessian")
+    if not h:
+        return ""
+    med = {k: h[k]["median_s"] for k in ("hessian", "forces_stress", "moduli")}
+    return (f"Hessian, N={h['n']} relaxed packing ({h['nonzeros']} non-zeros): assembly "
+            f"{med['hessian'] * 1e3:.2f} ms, get_forces()+get_stress() "
+            f"{med['forces_stress'] * 1e3:.2f} ms, ratio {med['hessian'] / med['forces_stress']:.2f} "
+            f"(target <= 5); elastic_constants (moduli with non-affine solve) "
+            f"{med['moduli']:.3f} s; relaxation {h['relax_s']:.1f} s")
+
+
 # ------------------------------------------------------------ targets
 def targets(results):
     """Each target: name, measured value (text), met (True/False/None = not measured)."""
@@ -266,6 +279,6 @@ def context_line(results):
 
 def full_report(results):
     parts = [main_table(results), targets_lines(results), skin_table(results),
-             compile_lines(results), context_line(results)]
+             compile_lines(results), hessian_lines(results), context_line(results)]
     return "\n\n".join(p for p in parts if p)
 

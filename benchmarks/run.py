@@ -15,7 +15,9 @@ Sections (``--only`` takes a comma list of these names):
 - ``fire``: FIRE time per step, ours vs ASE's (fire.py);
 - ``memory``: peak extra memory per disc of a first E+F+S in a fresh process;
 - ``skin``: builds and total time against the skin (skin.py);
-- ``accuracy``: speed versus error of list strategies (accuracy.py).
+- ``accuracy``: speed versus error of list strategies (accuracy.py);
+- ``hessian``: Hessian assembly and the moduli solve against one forces +
+  stress call, on a relaxed packing of 16384 discs (4096 quick) (hessian.py).
 
 All timings are medians of interleaved repetitions inside one process
 (timing.py); every compiled path is run once before any timing.  BLAS is
@@ -59,6 +61,7 @@ from pathlib import Path  # noqa: E402
 
 import accuracy  # noqa: E402
 import fire  # noqa: E402
+import hessian  # noqa: E402
 import percall  # noqa: E402
 import plots  # noqa: E402
 import probes  # noqa: E402
@@ -66,7 +69,7 @@ import report  # noqa: E402
 import skin  # noqa: E402
 import systems  # noqa: E402
 
-SECTIONS = ("compile", "percall", "fire", "memory", "skin", "accuracy")
+SECTIONS = ("compile", "percall", "fire", "memory", "skin", "accuracy", "hessian")
 SKIN_FRACTIONS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
 
 
@@ -166,8 +169,14 @@ def run_accuracy(settings, results):
     results["accuracy"] = accuracy.measure(**settings.accuracy)
 
 
+def run_hessian(settings, results):
+    results["hessian"] = hessian.measure(4096 if settings.quick else 16384,
+                                         5 if settings.quick else 9)
+
+
 RUNNERS = {"compile": run_compile, "percall": run_percall, "fire": run_fire,
-           "memory": run_memory, "skin": run_skin, "accuracy": run_accuracy}
+           "memory": run_memory, "skin": run_skin, "accuracy": run_accuracy,
+           "hessian": run_hessian}
 
 
 # ------------------------------------------------------------ main
