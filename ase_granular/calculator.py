@@ -15,7 +15,7 @@ from . import kernels
 from .cell import planar_cell
 from .neighbours import NeighbourList
 
-# what each property needs from a kernel, cheapest first
+# properties only the per-disc kernel computes
 _PER_DISC = frozenset(("energies", "stresses"))
 # kernels.changes() bit mask -> names of what changed
 _CHANGES = tuple(tuple(name for bit, name in ((1, "positions"), (2, "cell"), (4, "pbc"),
@@ -134,13 +134,11 @@ class GranularCalculator(Calculator):
         pos = atoms.arrays["positions"]
         if pos.shape != st.positions.shape:
             return list(all_changes) + ["radius"]
+        radius = old_radius = _NO_RADII      # explicit radii: a parameter, not state
         if st.radii_from_atoms:
-            radius = atoms.arrays.get("radius")
-            if radius is None or radius.shape != st.radii.shape:
+            radius, old_radius = atoms.arrays.get("radius"), st.radii
+            if radius is None or radius.shape != old_radius.shape:
                 return list(all_changes) + ["radius"]
-        else:
-            radius = _NO_RADII
-        old_radius = st.radii if st.radii_from_atoms else _NO_RADII
         return _CHANGES[kernels.changes(pos, st.positions, atoms.cell.array, st.cell,
                                         atoms.pbc, st.pbc, radius, old_radius)]
 
