@@ -216,10 +216,8 @@ def test_vibrational_modes_dense_and_sparse_agree():
     np.testing.assert_allclose(np.sum(density) * (centres[1] - centres[0]), 1.0, rtol=1e-12)
 
 
-def test_calculator_method_if_present():
+def test_calculator_method():
     calc = GranularCalculator(alpha=2.5)
-    if not hasattr(calc, "get_hessian"):
-        pytest.skip("GranularCalculator.get_hessian not added yet")
     atoms = random_packing(12, 1.0, seed=3)
     atoms.calc = calc
     np.testing.assert_array_equal(calc.get_hessian(atoms).toarray(),
