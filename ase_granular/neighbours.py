@@ -97,11 +97,7 @@ class NeighbourList:
         xyz[:, :2] = s0 @ Hr
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
                                  cutoff=radii + 0.5 * self.skin)
-        # one entry per physical pair: i < j, and for self-images one of +S / -S
-        keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
-        self.pi = np.ascontiguousarray(i[keep])
-        self.pj = np.ascontiguousarray(j[keep])
-        self.shifts = np.ascontiguousarray(S[keep, :2], dtype=float)
+        self.pi, self.pj, self.shifts = _half_list(i, j, S)
         self.order, self.rank = order, rank
         self.radii = radii
         self.build_cell = Hr
@@ -115,6 +111,32 @@ class NeighbourList:
     def user_pairs(self):
         """``(i, j, shifts)`` in the user's disc numbering, shifts in the list's basis."""
         return self.order[self.pi], self.order[self.pj], self.shifts
+
+
+@numba.njit(cache=True)
+def _half_list(i, j, S):
+    """One entry per physical pair from matscipy's full list, in one pass.
+
+    Keeps ``i < j``, and of the two self-image entries ``(i, i, +S)`` and
+    ``(i, i, -S)`` the one with ``S`` lexicographically positive.  Returns
+    ``(pi, pj, shifts)`` with the in-plane shifts as floats.
+    """
+    keep = np.empty(i.shape[0], dtype=np.bool_)
+    for p in range(i.shape[0]):
+        keep[p] = i[p] < j[p] or (i[p] == j[p] and (S[p, 0] > 0 or (S[p, 0] == 0 and S[p, 1] > 0)))
+    m = np.count_nonzero(keep)
+    pi = np.empty(m, dtype=i.dtype)
+    pj = np.empty(m, dtype=j.dtype)
+    shifts = np.empty((m, 2))
+    q = 0
+    for p in range(i.shape[0]):
+        if keep[p]:
+            pi[q] = i[p]
+            pj[q] = j[p]
+            shifts[q, 0] = S[p, 0]
+            shifts[q, 1] = S[p, 1]
+            q += 1
+    return pi, pj, shifts
 
 
 @numba.njit(cache=True)
