@@ -21,7 +21,6 @@ _PER_DISC = frozenset(("energies", "stresses"))
 _CHANGES = tuple(tuple(name for bit, name in ((1, "positions"), (2, "cell"), (4, "pbc"),
                                                (8, "radius")) if mask & bit)
                  for mask in range(16))
-_NO_RADII = np.empty(0)
 
 
 class GranularCalculator(Calculator):
@@ -134,11 +133,16 @@ class GranularCalculator(Calculator):
         pos = atoms.arrays["positions"]
         if pos.shape != st.positions.shape:
             return list(all_changes) + ["radius"]
-        radius = old_radius = _NO_RADII      # explicit radii: a parameter, not state
-        if st.radii_from_atoms:
-            radius, old_radius = atoms.arrays.get("radius"), st.radii
-            if radius is None or radius.shape != old_radius.shape:
-                return list(all_changes) + ["radius"]
+        p = self.parameters
+        if (p["k"], p["alpha"], p["skin"]) != st.model:
+            # changed in place, not through set(): check and start afresh
+            _check_parameters(p)
+            self._nlist = None
+            return list(all_changes) + ["radius"]
+        radius = atoms.arrays.get("radius") if st.radii_from_atoms else p["radii"]
+        old_radius = st.radii
+        if radius is None or getattr(radius, "shape", None) != old_radius.shape:
+            return list(all_changes) + ["radius"]
         return _CHANGES[kernels.changes(pos, st.positions, atoms.cell.array, st.cell,
                                         atoms.pbc, st.pbc, radius, old_radius)]
 
@@ -252,6 +256,8 @@ class GranularCalculator(Calculator):
         positions = atoms.arrays["positions"]
         s, B = nl.update(positions, H)
         st = _State(positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume, s, B)
+        p = self.parameters
+        st.model = (p["k"], p["alpha"], p["skin"])
         self._state = st
         return st
 
@@ -281,7 +287,7 @@ class _State:
     """The configuration the current results belong to (private copies)."""
 
     __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
-                 "volume", "s", "B")
+                 "volume", "s", "B", "model")
 
     def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, s, B):
         self.positions = np.array(positions, dtype=float)

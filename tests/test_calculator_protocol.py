@@ -96,3 +96,24 @@ def test_todict_round_trip():
     calc = GranularCalculator(k=3.0, alpha=2.5, skin=0.1)
     again = GranularCalculator(**calc.todict())
     assert again.parameters == calc.parameters
+
+
+def test_parameters_changed_in_place_are_seen(atoms):
+    """calc.parameters is a plain dict: edits that bypass set() still count."""
+    atoms.get_forces()
+    atoms.calc.parameters["k"] = 3.0
+    atoms.calc.parameters["alpha"] = 2.5
+    assert_matches(all_properties(atoms), reference_of(atoms, k=3.0, alpha=2.5))
+    atoms.calc.parameters["k"] = -1.0
+    with pytest.raises(ValueError, match="k must be positive"):
+        atoms.get_potential_energy()
+
+
+def test_explicit_radii_changed_in_place_are_seen():
+    a = random_packing(32, 0.9, seed=3)
+    radii = a.arrays.pop("radius")
+    a.calc = GranularCalculator(radii=radii)
+    a.get_forces()
+    a.calc.parameters["radii"][4] *= 1.2
+    a.arrays["radius"] = a.calc.parameters["radii"].copy()
+    assert_matches(all_properties(a), reference_of(a))
