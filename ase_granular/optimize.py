@@ -171,6 +171,14 @@ class FIRE(Optimizer):
     cell_factor`` (``W`` the virial) is below ``fmax``, so the stress is
     ``-p`` on the diagonal and 0 off it to within ``fmax * cell_factor / A``.
     The log shows the energy, not the enthalpy.
+
+    Time steps: the defaults are ASE's (``dtmax = 1``), which is unstable for
+    stiff contacts (``k = 1`` discs of unit mass: the largest vibration
+    frequency is about 2) and makes FIRE restart over and over; at fixed
+    pressure below about 1e-4 the cell then barely converges.
+    ``FIRE(atoms, **ase_granular.jamming.fire_parameters(atoms))`` takes
+    ``dt``, ``dtmax`` and ``maxstep`` from the contact stiffness (at p = 1e-5,
+    N = 256: 21,000 steps, 0.1 s, instead of no convergence in 300,000).
     """
 
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, dt=0.1,

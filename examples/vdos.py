@@ -37,6 +37,7 @@ import numpy as np
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
 from ase_granular.hessian import density_of_states, hessian_matrix, vibrational_modes
+from ase_granular.jamming import fire_parameters
 from ase_granular.optimize import FIRE
 
 PUBLISHED_EXPONENT = 0.5
@@ -50,7 +51,9 @@ def packing_fraction(atoms):
 def decompress(atoms, pressures, ftol, steps):
     """Yield ``(p, atoms)`` at each pressure, highest first, each from the previous state."""
     for p in sorted(pressures, reverse=True):
-        opt = FIRE(atoms, logfile=None, pressure=p)
+        # time steps from the contact stiffness: ASE's default dtmax = 1 is
+        # unstable for k = 1 contacts and stalls the cell at low pressure
+        opt = FIRE(atoms, logfile=None, pressure=p, **fire_parameters(atoms))
         if not opt.run(fmax=ftol * p, steps=steps):
             print(f"  p = {p:.1e}: not converged in {steps} steps, skipped")
             continue

@@ -151,3 +151,17 @@ def test_fixed_pressure_with_a_fixed_shape():
     # F stays diagonal: the cell stretches in x and y, the tilt e = a2x / a1x is kept
     assert atoms.cell[1, 0] / atoms.cell[0, 0] == pytest.approx(tilt, rel=1e-12)
     assert abs(s[5]) > 1e-8          # the shear stress is not relaxed
+
+
+def test_fixed_pressure_near_jamming_with_contact_time_steps():
+    """p = 1e-5 converges with time steps from the contact stiffness (see FIRE's docs)."""
+    from ase_granular import jam
+    from ase_granular.jamming import fire_parameters
+    atoms = random_packing(64, 0.86, seed=3)
+    atoms.calc = GranularCalculator()
+    jam(atoms, 1e-4)
+    p = 1e-5
+    assert FIRE(atoms, logfile=None, pressure=p, **fire_parameters(atoms)).run(
+        fmax=1e-7 * p, steps=200000)
+    s = atoms.get_stress()
+    assert -(s[0] + s[1]) / 2 == pytest.approx(p, rel=1e-4)
