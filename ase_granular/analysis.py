@@ -21,6 +21,7 @@ from matscipy.neighbours import neighbour_list
 
 from .calculator import GranularCalculator
 from .cell import planar_cell, reduce_lattice
+from .neighbours import half_list_mask
 
 DIMENSION = 2
 # a disc needs d + 1 contacts to be held in place in d dimensions
@@ -138,8 +139,7 @@ def contact_network(atoms, k=None, alpha=None):
     # per-atom cutoffs: matscipy pairs i, j when d < r_i + r_j
     i, j, S, D, d = neighbour_list("ijSDd", positions=xyz, cell=cell,
                                    pbc=[True, True, False], cutoff=radii)
-    # each physical contact once: i < j, and for a self-image one of +S / -S
-    keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
+    keep = half_list_mask(i, j, S)   # each physical contact once
     i, j, D, d = i[keep], j[keep], D[keep, :2], d[keep]
     overlap = radii[i] + radii[j] - d
     touching = overlap > 0.0

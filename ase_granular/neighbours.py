@@ -47,10 +47,10 @@ class NeighbourList:
     ``update(positions, H)`` brings the list up to date and returns ``(s, B)``:
     the internal fractional coordinates and the cell in the list's basis.
     ``order[k]`` is the user's index of internal disc ``k`` (``rank`` the
-    inverse permutation); ``radii`` and
-    ``s_build`` (fractional coordinates at the build) are in internal order;
-    ``build_cell`` is the (reduced) cell of the build and ``reach`` the longest
-    listed distance ``2 r_max + skin``.  ``builds`` counts the matscipy calls.
+    inverse permutation); ``radii`` and ``s_build`` (fractional coordinates at
+    the build) are in internal order; ``build_cell`` is the (reduced) cell of
+    the build, ``build_cell_inv`` its inverse, and ``reach`` the longest listed
+    distance ``2 r_max + skin``.  ``builds`` counts the matscipy calls.
     """
 
     def __init__(self, user_radii, skin):
@@ -61,7 +61,7 @@ class NeighbourList:
         self.pi = self.pj = self.shifts = None
         self.order = self.rank = np.arange(len(user_radii))
         self.radii = user_radii
-        self.build_cell = self._build_cell_inv = None
+        self.build_cell = self.build_cell_inv = None
         self.s_build = None
         self._s = np.empty((len(user_radii), 2))
 
@@ -69,7 +69,7 @@ class NeighbourList:
         """Reuse the list if the bound allows it, else rebuild; return ``(s, B)``."""
         if self.pi is not None:
             B, B_inv = np.empty((2, 2)), np.empty((2, 2))
-            strain = deformation_in_basis(self.build_cell, self._build_cell_inv, H, B, B_inv)
+            strain = deformation_in_basis(self.build_cell, self.build_cell_inv, H, B, B_inv)
             if 0.0 <= strain and within_reuse_bound(0.0, strain, self.reach, self.skin):
                 umax2 = kernels.fractional_update(positions, self.rank, B_inv, B,
                                                   self._s_build_user, self._s)
@@ -101,7 +101,7 @@ class NeighbourList:
         self.order, self.rank = order, rank
         self.radii = radii
         self.build_cell = Hr
-        self._build_cell_inv = np.linalg.inv(Hr)
+        self.build_cell_inv = np.linalg.inv(Hr)
         self.s_build = s0
         self._s_build_user = s   # the same, in the user's order (for fractional_update)
         self._s[:] = s0
@@ -114,16 +114,22 @@ class NeighbourList:
 
 
 @numba.njit(cache=True)
-def _half_list(i, j, S):
-    """One entry per physical pair from matscipy's full list, in one pass.
+def half_list_mask(i, j, S):
+    """Which entries of matscipy's full list (both directions) to keep: each pair once.
 
     Keeps ``i < j``, and of the two self-image entries ``(i, i, +S)`` and
-    ``(i, i, -S)`` the one with ``S`` lexicographically positive.  Returns
-    ``(pi, pj, shifts)`` with the in-plane shifts as floats.
+    ``(i, i, -S)`` the one with ``S`` lexicographically positive.
     """
     keep = np.empty(i.shape[0], dtype=np.bool_)
     for p in range(i.shape[0]):
         keep[p] = i[p] < j[p] or (i[p] == j[p] and (S[p, 0] > 0 or (S[p, 0] == 0 and S[p, 1] > 0)))
+    return keep
+
+
+@numba.njit(cache=True)
+def _half_list(i, j, S):
+    """``(pi, pj, shifts)`` of the entries :func:`half_list_mask` keeps, shifts as floats."""
+    keep = half_list_mask(i, j, S)
     m = np.count_nonzero(keep)
     pi = np.empty(m, dtype=i.dtype)
     pj = np.empty(m, dtype=j.dtype)

@@ -278,7 +278,7 @@ class FIRE(Optimizer):
                         dtype=float)
         status, done, _ = _fire_steps(
             nl.pi, nl.pj, nl.shifts, s, B_ref, F, nl.radii, float(calc.parameters["k"]),
-            float(calc.parameters["alpha"]), nl.s_build, np.linalg.inv(nl.build_cell),
+            float(calc.parameters["alpha"]), nl.s_build, nl.build_cell_inv,
             nl.reach, nl.skin, vel, self.vel_cell, params, state, cell, fmax2, max_steps)
         self.dt, self.a, self.Nsteps = float(state[0]), float(state[1]), int(state[2])
         self._started = bool(state[3])
