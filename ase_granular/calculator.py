@@ -188,11 +188,13 @@ class GranularCalculator(Calculator):
         return hessian_matrix(self, atoms, ndim)
 
     def kernel_arguments(self, atoms):
-        """Bring the neighbour list up to date for ``atoms``; return ``(nlist, s, B)``.
+        """Bring the neighbour list up to date for ``atoms``; return ``(nlist, geometry)``.
 
-        For compiled workflows (the minimisers) that call the kernels directly:
-        ``s`` are the internal fractional coordinates (do not modify) and ``B``
-        the cell in the list's basis.  Validates the input like any property.
+        For compiled workflows (the minimisers, the Hessian) that call the
+        kernels directly: ``nlist.pairs(geometry)`` are the pair kernels'
+        arguments before ``k, alpha`` (see
+        :class:`~ase_granular.neighbours.ListGeometry`; do not modify its
+        arrays).  Validates the input like any property.
         """
         changes = self.check_state(atoms)
         if changes:
@@ -202,7 +204,7 @@ class GranularCalculator(Calculator):
             except Exception:
                 self.reset()
                 raise
-        return self._nlist, self._state.s, self._state.B
+        return self._nlist, self._state.geometry
 
     # -------------------------------------------------------------- the work
     def _compute(self, atoms, wanted, changes):
@@ -217,8 +219,8 @@ class GranularCalculator(Calculator):
         if st is None or changes:
             st = self._update_state(atoms, st, changes)
         nl = self._nlist
-        args = (nl.pi, nl.pj, nl.shifts, st.s, st.B, nl.radii,
-                float(self.parameters["k"]), float(self.parameters["alpha"]))
+        args = nl.pairs(st.geometry) + (float(self.parameters["k"]),
+                                        float(self.parameters["alpha"]))
         res = {}
         if wanted & _PER_DISC:
             energies, res["forces"], virials = kernels.per_disc(*args, nl.order)
@@ -227,9 +229,8 @@ class GranularCalculator(Calculator):
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            e, res["forces"], w = kernels.energy_forces_virial(*args, nl.order)
-            v = -1.0 / st.volume
-            res["stress"] = np.array([v * w[0, 0], v * w[1, 1], 0.0, 0.0, 0.0, v * w[0, 1]])
+            e, res["forces"], res["stress"] = kernels.energy_forces_stress(*args, nl.order,
+                                                                           st.volume)
         elif "forces" in wanted:
             e, res["forces"] = kernels.energy_forces(*args, nl.order)
         else:
@@ -240,6 +241,13 @@ class GranularCalculator(Calculator):
     def _update_state(self, atoms, old, changes):
         """Check what changed, bring the neighbour list up to date, snapshot."""
         self._state = None
+        positions = atoms.arrays["positions"]
+        if old is not None and tuple(changes) == ("positions",):
+            # the common case (a minimiser's or a user's move): update in place
+            old.geometry = self._nlist.update(positions, old.H, same_cell=True)
+            old.positions[...] = positions
+            self._state = old
+            return old
         if old is None or "cell" in changes or "pbc" in changes:
             H, volume = planar_cell(atoms.cell.array, atoms.pbc)
         else:
@@ -253,9 +261,9 @@ class GranularCalculator(Calculator):
             radii, from_atoms = old.radii, old.radii_from_atoms
         if nl is None:
             nl = self._nlist = NeighbourList(radii, self._skin(radii))
-        positions = atoms.arrays["positions"]
-        s, B = nl.update(positions, H)
-        st = _State(positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume, s, B)
+        geometry = nl.update(positions, H, same_cell=old is not None and "cell" not in changes)
+        st = _State(positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
+                    geometry)
         p = self.parameters
         st.model = (p["k"], p["alpha"], p["skin"])
         self._state = st
@@ -287,9 +295,9 @@ class _State:
     """The configuration the current results belong to (private copies)."""
 
     __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
-                 "volume", "s", "B", "model")
+                 "volume", "geometry", "model")
 
-    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, s, B):
+    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, geometry):
         self.positions = np.array(positions, dtype=float)
         self.cell = np.array(cell, dtype=float)
         self.pbc = np.array(pbc, dtype=bool)
@@ -297,8 +305,7 @@ class _State:
         self.radii_from_atoms = radii_from_atoms
         self.H = H
         self.volume = volume
-        self.s = s
-        self.B = B
+        self.geometry = geometry
 
 
 def _voigt(virials, volume):

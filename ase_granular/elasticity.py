@@ -94,7 +94,7 @@ class UnstablePacking(RuntimeError):
 
 
 @_jit
-def affine_terms(pi, pj, shifts, s, B, radii, k, alpha, order, index, n_kept):
+def affine_terms(pi, pj, image, offsets, x, radii, k, alpha, order, index, n_kept):
     """Born sums, stress sums and the affine forces ``Xi`` over the contacts of kept discs.
 
     Returns ``(born, tau, xi)``: ``born`` the 5 distinct components
@@ -109,7 +109,7 @@ def affine_terms(pi, pj, shifts, s, B, radii, k, alpha, order, index, n_kept):
     tau = np.zeros(3)
     xi = np.zeros((n_kept, 2, 3))
     for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         a = index[order[i]]
         b = index[order[j]]
         if a < 0 or b < 0:
@@ -160,8 +160,8 @@ def affine_terms(pi, pj, shifts, s, B, radii, k, alpha, order, index, n_kept):
 def contacts(atoms, calc=None):
     """User indices ``(i, j)`` of the overlapping pairs (``delta > 0``), self-images included."""
     calc = atoms.calc if calc is None else calc
-    nl, s, B = calc.kernel_arguments(atoms)
-    touching = overlapping(nl.pi, nl.pj, nl.shifts, s, B, nl.radii)
+    nl, geometry = calc.kernel_arguments(atoms)
+    touching = overlapping(*nl.pairs(geometry))
     i, j, _ = nl.user_pairs()
     return i[touching], j[touching]
 
@@ -371,9 +371,9 @@ def affine_part(atoms, calc=None, discs=None):
     """
     calc = atoms.calc if calc is None else calc
     index, kept = disc_index(len(atoms), discs)
-    nl, s, B = calc.kernel_arguments(atoms)
-    area = abs(np.linalg.det(B))
-    born, tau, xi = affine_terms(nl.pi, nl.pj, nl.shifts, s, B, nl.radii,
+    nl, geometry = calc.kernel_arguments(atoms)
+    area = abs(np.linalg.det(geometry.B))
+    born, tau, xi = affine_terms(*nl.pairs(geometry),
                                  float(calc.parameters["k"]), float(calc.parameters["alpha"]),
                                  nl.order, index, len(kept))
     sigma = np.array([[tau[0], tau[2]], [tau[2], tau[1]]]) / area
@@ -396,7 +396,7 @@ def elastic_constants(atoms, calc=None, *, remove_rattlers=True):
     keep = ~rattlers
     born, sigma, xi = affine_part(atoms, calc, keep)
     n_kept = len(xi)
-    area = abs(np.linalg.det(calc.kernel_arguments(atoms)[2]))
+    area = abs(np.linalg.det(calc.kernel_arguments(atoms)[1].B))
     relaxation = np.zeros((3, 3))
     if n_kept > 1:
         H = hessian_matrix(calc, atoms, ndim=2, discs=keep)

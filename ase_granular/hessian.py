@@ -83,7 +83,7 @@ def _contact_stiffness(dx, dy, sigma, k, alpha):
 
 
 @_jit
-def hessian_csr(pi, pj, shifts, s, B, radii, k, alpha, order, index, kept, ndim, work_i,
+def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, ndim, work_i,
                 work_f):
     """The Hessian of the pair energy in CSR form, ``(data, indices, indptr)``.
 
@@ -131,7 +131,7 @@ def hessian_csr(pi, pj, shifts, s, B, radii, k, alpha, order, index, kept, ndim,
     diag[:] = 0.0
     nc = 0
     for p in range(m):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         if i == j or block[i] < 0 or block[j] < 0:   # self-image: no dependence on x
             continue
         d, phi1, phi2 = _contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
@@ -287,13 +287,13 @@ def hessian_matrix(calc, atoms, ndim=2, discs=None):
     """
     if ndim not in (2, 3):
         raise ValueError(f"ndim must be 2 or 3, got {ndim!r}")
-    nl, s, B = calc.kernel_arguments(atoms)
+    nl, geometry = calc.kernel_arguments(atoms)
     index, kept = disc_index(len(atoms), discs)
     # upper bound of the entries: 4 per diagonal block and 8 per listed pair
     if 4 * len(kept) + 8 * len(nl.pi) >= 2 ** 31 - 1:
         raise ValueError("the Hessian is too large for 32-bit sparse indices")
     data, indices, indptr = hessian_csr(
-        nl.pi, nl.pj, nl.shifts, s, B, nl.radii, float(calc.parameters["k"]),
+        *nl.pairs(geometry), float(calc.parameters["k"]),
         float(calc.parameters["alpha"]), nl.order, index, kept, ndim,
         *_workspace(len(nl.order), len(nl.pi)))
     size = ndim * len(kept)

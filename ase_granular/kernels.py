@@ -1,18 +1,24 @@
 """Compiled pair kernels (numba): one kernel per job, no Python fallback.
 
-Every kernel walks a half list of pairs ``(i, j, S)`` and forms the pair vector
-from fractional coordinates in the current cell ``B`` (rows are the lattice
-vectors of the basis the list was built in):
+Every kernel walks a half list of pairs ``(i, j, image)`` and forms the pair
+vector from Cartesian positions in the current cell:
 
-    D = (s_j - s_i + S) @ B          (from disc i to the image S of disc j)
+    D = x_j - x_i + offsets[image]      (from disc i to an image of disc j)
+
+``x`` are the discs' in-plane positions, each at the periodic image nearest
+where it was when the list was built, and ``offsets`` the Cartesian lattice
+vectors ``S @ B`` of the list's distinct integer shifts ``S`` in the current
+cell ``B`` (:class:`~ase_granular.neighbours.ListGeometry`).  This is exact for
+any cell, however strained, so no minimum-image step is needed, and it costs
+one add per coordinate: the lattice arithmetic is done once per disc
+(:func:`fractional_update`) and once per distinct shift, not once per pair.
 
 Discs are numbered internally in a spatial order (``order[k]`` is the user's
-index of internal disc ``k``, ``rank`` the inverse) so that the neighbours of a disc sit close to it
-in memory; kernels read internal arrays and write per-disc results in the
-user's order.
+index of internal disc ``k``, ``rank`` the inverse) so that the neighbours of a
+disc sit close to it in memory; kernels read internal arrays and write per-disc
+results in the user's order.
 
-which is exact for any cell, however strained, so no minimum-image step is
-needed.  For an overlapping pair, ``delta = r_i + r_j - |D| > 0``,
+For an overlapping pair, ``delta = r_i + r_j - |D| > 0``,
 
     energy  e = k delta**alpha / alpha
     force   f = k delta**(alpha - 1) D / |D|      (on j; -f on i)
@@ -23,11 +29,15 @@ Two discs at exactly the same place (``|D| = 0``) keep their finite energy
 ``k sigma**alpha / alpha`` but get zero force and zero virial: the direction of
 the repulsion is undefined there and zero is the symmetric element of the
 (Clarke) sub-gradient.  Nothing here can produce NaN from finite input.
+Plain IEEE arithmetic (no fastmath): every kernel computes a pair's terms
+with the same operations, so energy alone and energy with forces agree to
+the last bit.
 """
 import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+_UP, _DOWN = 2.0 ** 600, 2.0 ** -600     # exact scalings for tiny pair vectors
 
 
 @numba.njit(cache=True, inline="always")
@@ -42,9 +52,16 @@ def force_magnitude(delta, k, alpha):
 
 @numba.njit(cache=True, inline="always")
 def pair_distance(dx, dy, r2):
-    """|D| from r2 = dx^2 + dy^2, accurate even where r2 is subnormal or underflows."""
-    if r2 < 1e-200:  # |D| < 1e-100: r2 has lost digits, hypot has not
-        return np.hypot(dx, dy)
+    """|D| from r2 = dx^2 + dy^2, accurate even where r2 is subnormal or underflows.
+
+    Below |D| ~ 1e-100, r2 has lost digits; there the components are scaled
+    by 2**600 (exactly) first.  The branch is never taken in practice and,
+    without a library call on it, costs nothing in the pair loop.
+    """
+    if r2 < 1e-200:
+        ux = dx * _UP
+        uy = dy * _UP
+        return np.sqrt(ux * ux + uy * uy) * _DOWN
     return np.sqrt(r2)
 
 
@@ -73,80 +90,86 @@ def _add_pair_force(f, i, j, fx, fy):
 
 
 @numba.njit(cache=True, inline="always")
-def pair_vector(p, pi, pj, shifts, s, B):
+def pair_vector(p, pi, pj, image, offsets, x):
+    """``(i, j, Dx, Dy)`` of list entry ``p``."""
     i = pi[p]
     j = pj[p]
-    fx = s[j, 0] - s[i, 0] + shifts[p, 0]
-    fy = s[j, 1] - s[i, 1] + shifts[p, 1]
-    return i, j, fx * B[0, 0] + fy * B[1, 0], fx * B[0, 1] + fy * B[1, 1]
+    o = image[p]
+    return i, j, x[j, 0] - x[i, 0] + offsets[o, 0], x[j, 1] - x[i, 1] + offsets[o, 1]
+
+
+@numba.njit(cache=True, inline="always")
+def to_cartesian(sx, sy, B):
+    """``(sx, sy) @ B``: the one place fractional coordinates become Cartesian.
+
+    ``B`` is a 2x2 array or a nested tuple ``((B00, B01), (B10, B11))``.
+    """
+    return sx * B[0][0] + sy * B[1][0], sx * B[0][1] + sy * B[1][1]
 
 
 @_jit
-def fractional_update(positions, rank, B_inv, B, s_ref, s_out):
-    """Fractional coordinates of the discs near their build-time images.
+def cartesian(s, B, out):
+    """``out = s @ B`` row by row (with :func:`to_cartesian`); returns ``out``."""
+    for q in range(s.shape[0]):
+        out[q, 0], out[q, 1] = to_cartesian(s[q, 0], s[q, 1], B)
+    return out
 
-    For user disc ``i`` (internal number ``rank[i]``):
-    ``s_out[rank[i]] = positions[i, :2] @ B_inv - n_i`` with ``n_i`` the
-    integer vector that brings it next to ``s_ref[i]`` (user order): wrapping
-    a disc or passing unwrapped coordinates does not count as motion.  Reads
-    in the user's order and scatters the writes, which is about twice as fast
-    as gathering the reads when the user's order is random in space.  Returns
-    the largest squared non-affine displacement ``|(s - s_ref) @ B|**2``, or
-    -1.0 if a position (z included) is not finite.
+
+@_jit
+def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
+    """Fractional and Cartesian coordinates of the discs near their build-time images.
+
+    For user disc ``i`` (internal number ``k = rank[i]``):
+    ``s_out[k] = positions[i, :2] @ B_inv - n_i`` with ``n_i`` the integer
+    vector that brings it next to ``s_ref[i]`` (user order), and
+    ``x_out[k] = s_out[k] @ B``: wrapping a disc or passing unwrapped
+    coordinates does not count as motion.  Reads in the user's order and
+    scatters the writes, which is about twice as fast as gathering the reads
+    when the user's order is random in space.  Returns the largest squared
+    non-affine displacement ``|(s - s_ref) @ B|**2``, or -1.0 if a position
+    (z included) is not finite.
     """
     umax2 = 0.0
     finite = True
+    # the matrices as locals: the compiler cannot tell they are not aliased
+    # by the outputs and would reload them for every disc
+    inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
+    cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
     for i in range(rank.shape[0]):
         x = positions[i, 0]
         y = positions[i, 1]
         finite &= np.isfinite(x) & np.isfinite(y) & np.isfinite(positions[i, 2])
-        sx = x * B_inv[0, 0] + y * B_inv[1, 0]
-        sy = x * B_inv[0, 1] + y * B_inv[1, 1]
+        sx, sy = to_cartesian(x, y, inv)
         sx -= np.rint(sx - s_ref[i, 0])
         sy -= np.rint(sy - s_ref[i, 1])
         k = rank[i]
         s_out[k, 0] = sx
         s_out[k, 1] = sy
-        dx = sx - s_ref[i, 0]
-        dy = sy - s_ref[i, 1]
-        ux = dx * B[0, 0] + dy * B[1, 0]
-        uy = dx * B[0, 1] + dy * B[1, 1]
+        x_out[k, 0], x_out[k, 1] = to_cartesian(sx, sy, cell)
+        ux, uy = to_cartesian(sx - s_ref[i, 0], sy - s_ref[i, 1], cell)
         umax2 = max(umax2, ux * ux + uy * uy)
     return umax2 if finite else -1.0
 
 
 @_jit
-def max_squared_displacement(s, s_ref, B):
-    """``max_k |(s_k - s_ref_k) @ B|**2``: the largest move since ``s_ref``."""
-    umax2 = 0.0
-    for q in range(s.shape[0]):
-        gx = s[q, 0] - s_ref[q, 0]
-        gy = s[q, 1] - s_ref[q, 1]
-        ux = gx * B[0, 0] + gy * B[1, 0]
-        uy = gx * B[0, 1] + gy * B[1, 1]
-        umax2 = max(umax2, ux * ux + uy * uy)
-    return umax2
-
-
-@_jit
-def energy(pi, pj, shifts, s, B, radii, k, alpha):
+def energy(pi, pj, image, offsets, x, radii, k, alpha):
     """Total energy only."""
     e = 0.0
     for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         e += _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)[0]
     return e / alpha
 
 
 @_jit
-def accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f):
+def accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f):
     """Add the pair forces to ``f`` (internal order, N x 2); return the energy.
 
     The shared core of :func:`energy_forces` and the compiled minimisers.
     """
     e = 0.0
     for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
         e += ea
         _add_pair_force(f, i, j, c * dx, c * dy)
@@ -154,15 +177,15 @@ def accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f):
 
 
 @_jit
-def energy_forces(pi, pj, shifts, s, B, radii, k, alpha, order):
+def energy_forces(pi, pj, image, offsets, x, radii, k, alpha, order):
     """Total energy and forces (N x 3 in the user's order, z = 0)."""
     f = np.zeros((order.shape[0], 2))
-    e = accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f)
+    e = accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
     return e, _to_user_order(f, order)
 
 
 @_jit
-def accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w):
+def accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w):
     """As :func:`accumulate_forces`, also adding the virial ``sum D (x) f`` to
     ``w = [wxx, wyy, wxy]``; returns the energy."""
     e = 0.0
@@ -170,7 +193,7 @@ def accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w):
     wyy = 0.0
     wxy = 0.0
     for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
         e += ea
         fx = c * dx
@@ -186,21 +209,24 @@ def accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w):
 
 
 @_jit
-def energy_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, order):
-    """Total energy, forces (N x 3, user order) and the virial ``sum D (x) f`` (2 x 2)."""
+def energy_forces_stress(pi, pj, image, offsets, x, radii, k, alpha, order, volume):
+    """Total energy, forces (N x 3, user order) and the ASE Voigt stress ``-W / volume``.
+
+    ``W = sum D (x) f`` is the virial; the stress has ``xx, yy, xy`` and zeros
+    for ``zz, yz, xz``.
+    """
     f = np.zeros((order.shape[0], 2))
     w = np.zeros(3)
-    e = accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w)
-    virial = np.empty((2, 2))
-    virial[0, 0] = w[0]
-    virial[1, 1] = w[1]
-    virial[0, 1] = w[2]
-    virial[1, 0] = w[2]
-    return e, _to_user_order(f, order), virial
+    e = accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
+    stress = np.zeros(6)
+    stress[0] = -w[0] / volume
+    stress[1] = -w[1] / volume
+    stress[5] = -w[2] / volume
+    return e, _to_user_order(f, order), stress
 
 
 @_jit
-def per_disc(pi, pj, shifts, s, B, radii, k, alpha, order):
+def per_disc(pi, pj, image, offsets, x, radii, k, alpha, order):
     """Everything, per disc, in the user's order.
 
     Returns ``(energies (N), forces (N x 3), virials (N x 2 x 2))``.  Each pair
@@ -212,7 +238,7 @@ def per_disc(pi, pj, shifts, s, B, radii, k, alpha, order):
     en = np.zeros(n)
     w = np.zeros((n, 3))  # xx, yy, xy
     for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
         half_e = 0.5 * ea / alpha
         en[i] += half_e
@@ -237,11 +263,11 @@ def per_disc(pi, pj, shifts, s, B, radii, k, alpha, order):
 
 
 @_jit
-def overlapping(pi, pj, shifts, s, B, radii):
+def overlapping(pi, pj, image, offsets, x, radii):
     """Boolean mask over the list: which entries overlap (|D| < r_i + r_j)."""
     out = np.zeros(pi.shape[0], dtype=np.bool_)
     for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, shifts, s, B)
+        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
         sigma = radii[i] + radii[j]
         out[p] = dx * dx + dy * dy < sigma * sigma
     return out
@@ -249,11 +275,27 @@ def overlapping(pi, pj, shifts, s, B, radii):
 
 @numba.njit(cache=True, inline="always")
 def _to_user_order(f, order):
-    out = np.zeros((order.shape[0], 3))
+    """Forces in internal order (N x 2) -> N x 3 in the user's order, z = 0."""
+    out = np.empty((order.shape[0], 3))
     for q in range(order.shape[0]):
-        out[order[q], 0] = f[q, 0]
-        out[order[q], 1] = f[q, 1]
+        u = order[q]
+        out[u, 0] = f[q, 0]
+        out[u, 1] = f[q, 1]
+        out[u, 2] = 0.0
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _differ(a, b):
+    """Whether flat arrays ``a`` and ``b`` differ anywhere (NaN differs from itself).
+
+    Counts the mismatches without branching, which vectorises: reading the
+    whole array this way is faster than a loop that stops at the first one.
+    """
+    count = 0
+    for q in range(a.shape[0]):
+        count += a[q] != b[q]
+    return count != 0
 
 
 @_jit
@@ -265,21 +307,13 @@ def changes(positions, old_positions, cell, old_cell, pbc, old_pbc, radius, old_
     match.
     """
     changed = 0
-    pa, pb = positions.ravel(), old_positions.ravel()
-    for n in range(pa.shape[0]):
-        if pa[n] != pb[n]:
-            changed |= 1
-            break
-    ca, cb = cell.ravel(), old_cell.ravel()
-    for n in range(9):
-        if ca[n] != cb[n]:
-            changed |= 2
-            break
+    if _differ(positions.ravel(), old_positions.ravel()):
+        changed |= 1
+    if _differ(cell.ravel(), old_cell.ravel()):
+        changed |= 2
     for n in range(3):
         if pbc[n] != old_pbc[n]:
             changed |= 4
-    for n in range(radius.shape[0]):
-        if radius[n] != old_radius[n]:
-            changed |= 8
-            break
+    if _differ(radius, old_radius):
+        changed |= 8
     return changed

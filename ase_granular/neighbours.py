@@ -3,7 +3,9 @@
 A build asks ``matscipy.neighbours.neighbour_list`` for every pair (and every
 periodic image of a pair, self-images included) closer than
 ``r_i + r_j + skin`` (per-atom cutoffs ``r_i + skin/2``), in a reduced basis of
-the cell, and keeps each physical pair once (a half list with integer shifts).
+the cell, and keeps each physical pair once (a half list with integer shifts,
+stored as an index into the few distinct shifts, so that the kernels add
+precomputed Cartesian image vectors).
 Discs are renumbered internally in a spatial order (bins of the reduced cell,
 row by row) so that the pair loop reads memory almost sequentially at any N;
 the user's order is restored in the kernels' outputs.
@@ -38,19 +40,44 @@ import numpy as np
 from matscipy.neighbours import neighbour_list
 
 from . import kernels
-from .cell import deformation_in_basis, reduce_lattice
+from .cell import deformation_in_basis, inverse_2x2, reduce_lattice
+
+
+class ListGeometry:
+    """Where the discs of a :class:`NeighbourList` are, in the list's terms.
+
+    ``s`` fractional coordinates (internal order, each disc at the image
+    nearest its build-time one), ``B`` the current cell in the list's lattice
+    basis (rows), ``B_inv`` its inverse, ``strain`` the spectral norm of the
+    deformation since the build, ``x = s @ B`` the Cartesian positions and
+    ``offsets = lattice_shifts @ B`` the Cartesian image vectors.  The pair
+    kernels read ``x`` and ``offsets``; the arrays are overwritten by the next
+    update of the list, so treat them as read-only snapshots.
+    """
+
+    __slots__ = ("s", "B", "B_inv", "strain", "x", "offsets")
+
+    def __init__(self, n, B, B_inv, strain, lattice_shifts):
+        self.s = np.empty((n, 2))
+        self.x = np.empty((n, 2))
+        self.B, self.B_inv, self.strain = B, B_inv, strain
+        self.offsets = kernels.cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
 
 
 class NeighbourList:
-    """Half list ``(pi, pj, shifts)`` over internal disc numbers, for one set of radii.
+    """Half list ``(pi, pj, image)`` over internal disc numbers, for one set of radii.
 
-    ``update(positions, H)`` brings the list up to date and returns ``(s, B)``:
-    the internal fractional coordinates and the cell in the list's basis.
-    ``order[k]`` is the user's index of internal disc ``k`` (``rank`` the
-    inverse permutation); ``radii`` and ``s_build`` (fractional coordinates at
-    the build) are in internal order; ``build_cell`` is the (reduced) cell of
-    the build, ``build_cell_inv`` its inverse, and ``reach`` the longest listed
-    distance ``2 r_max + skin``.  ``builds`` counts the matscipy calls.
+    Entry ``p`` pairs internal discs ``pi[p]`` and ``pj[p]`` through the
+    integer lattice shift ``lattice_shifts[image[p]]`` (in the list's basis;
+    ``shifts`` gives it per entry).  ``update(positions, H)`` brings the list
+    up to date and returns the :class:`ListGeometry` of the discs;
+    ``pairs(geometry)`` is the argument tuple the pair kernels take before
+    ``k, alpha``.  ``order[k]`` is the user's index of internal disc ``k``
+    (``rank`` the inverse permutation); ``radii`` and ``s_build`` (fractional
+    coordinates at the build) are in internal order; ``build_cell`` is the
+    (reduced) cell of the build, ``build_cell_inv`` its inverse, and ``reach``
+    the longest listed distance ``2 r_max + skin``.  ``builds`` counts the
+    matscipy calls.
     """
 
     def __init__(self, user_radii, skin):
@@ -58,55 +85,80 @@ class NeighbourList:
         self.skin = float(skin)
         self.reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
         self.builds = 0
-        self.pi = self.pj = self.shifts = None
-        self.order = self.rank = np.arange(len(user_radii))
+        self.pi = self.pj = self.image = self.lattice_shifts = None
+        self.order = self.rank = np.arange(len(user_radii), dtype=np.uint32)
         self.radii = user_radii
         self.build_cell = self.build_cell_inv = None
         self.s_build = None
-        self._s = np.empty((len(user_radii), 2))
+        self.geometry = None      # of the last update
 
-    def update(self, positions, H):
-        """Reuse the list if the bound allows it, else rebuild; return ``(s, B)``."""
+    @property
+    def shifts(self):
+        """The integer lattice shift of every entry (M x 2 floats, the list's basis)."""
+        return self.lattice_shifts[self.image]
+
+    def pairs(self, geometry):
+        """``(pi, pj, image, offsets, x, radii)``: the kernels' arguments before ``k, alpha``."""
+        return self.pi, self.pj, self.image, geometry.offsets, geometry.x, self.radii
+
+    def update(self, positions, H, same_cell=False):
+        """Reuse the list if the bound allows it, else rebuild; return the geometry.
+
+        ``same_cell=True`` promises that ``H`` equals the cell of the last
+        update, which skips the deformation step.
+        """
         if self.pi is not None:
-            B, B_inv = np.empty((2, 2)), np.empty((2, 2))
-            strain = deformation_in_basis(self.build_cell, self.build_cell_inv, H, B, B_inv)
-            if 0.0 <= strain and within_reuse_bound(0.0, strain, self.reach, self.skin):
-                umax2 = kernels.fractional_update(positions, self.rank, B_inv, B,
-                                                  self._s_build_user, self._s)
-                _check_finite(umax2)
-                if within_reuse_bound(umax2, strain, self.reach, self.skin):
-                    return self._s, B
+            geo = self.geometry if same_cell and self.geometry is not None else self._deformed(H)
+            if geo is not None:
+                umax2 = kernels.fractional_update(positions, self.rank, geo.B_inv, geo.B,
+                                                  self._s_build_user, geo.s, geo.x)
+                if umax2 < 0.0:
+                    self.geometry = None   # its arrays hold part of a bad update
+                    _check_finite(umax2)
+                if within_reuse_bound(umax2, geo.strain, self.reach, self.skin):
+                    self.geometry = geo
+                    return geo
         return self._build(positions, H)
+
+    def _deformed(self, H):
+        """The geometry for cell ``H`` in the list's basis, or None if past the bound."""
+        B, B_inv = np.empty((2, 2)), np.empty((2, 2))
+        strain = deformation_in_basis(self.build_cell, self.build_cell_inv, H, B, B_inv)
+        if not (0.0 <= strain and within_reuse_bound(0.0, strain, self.reach, self.skin)):
+            return None
+        return ListGeometry(len(self.order), B, B_inv, strain, self.lattice_shifts)
 
     def _build(self, positions, H):
         n = len(positions)
         _, Hr = reduce_lattice(H)
-        s = np.empty((n, 2))
+        Hr_inv = inverse_2x2(Hr)
+        s, x = np.empty((n, 2)), np.empty((n, 2))
         # s_ref = 0 wraps every disc into [-1/2, 1/2) of the reduced cell
-        _check_finite(kernels.fractional_update(positions, np.arange(n), np.linalg.inv(Hr), Hr,
-                                                np.zeros((n, 2)), s))
-        order = _spatial_order(s, Hr)
+        _check_finite(kernels.fractional_update(positions, np.arange(n, dtype=np.uint32), Hr_inv, Hr,
+                                                np.zeros((n, 2)), s, x))
+        order = _spatial_order(s, Hr).astype(np.uint32)   # unsigned, as the list
         rank = np.empty_like(order)
-        rank[order] = np.arange(n)
-        s0 = np.ascontiguousarray(s[order])
+        rank[order] = np.arange(n, dtype=np.uint32)
         radii = np.ascontiguousarray(self.user_radii[order])
         cell = np.zeros((3, 3))
         cell[:2, :2] = Hr
         cell[2, 2] = 1.0
         xyz = np.zeros((n, 3))
-        xyz[:, :2] = s0 @ Hr
+        xyz[:, :2] = x[order]
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
                                  cutoff=radii + 0.5 * self.skin)
-        self.pi, self.pj, self.shifts = _half_list(i, j, S)
+        self.pi, self.pj, self.image, self.lattice_shifts = _half_list(i, j, S)
         self.order, self.rank = order, rank
         self.radii = radii
-        self.build_cell = Hr
-        self.build_cell_inv = np.linalg.inv(Hr)
-        self.s_build = s0
-        self._s_build_user = s   # the same, in the user's order (for fractional_update)
-        self._s[:] = s0
+        self.build_cell, self.build_cell_inv = Hr, Hr_inv
+        self._s_build_user = s   # fractional coordinates at the build, user order
+        self.s_build = np.ascontiguousarray(s[order])
+        geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts)
+        geo.s[:] = self.s_build
+        geo.x[:] = x[order]
+        self.geometry = geo
         self.builds += 1
-        return self._s, Hr
+        return geo
 
     def user_pairs(self):
         """``(i, j, shifts)`` in the user's disc numbering, shifts in the list's basis."""
@@ -128,21 +180,46 @@ def half_list_mask(i, j, S):
 
 @numba.njit(cache=True)
 def _half_list(i, j, S):
-    """``(pi, pj, shifts)`` of the entries :func:`half_list_mask` keeps, shifts as floats."""
+    """The entries :func:`half_list_mask` keeps, as ``(pi, pj, image, lattice_shifts)``.
+
+    ``lattice_shifts`` (K x 2 floats) are the distinct shifts of the kept
+    entries, sorted, and ``image`` the index of each entry's shift; indices
+    are uint32.
+    """
     keep = half_list_mask(i, j, S)
     m = np.count_nonzero(keep)
-    pi = np.empty(m, dtype=i.dtype)
-    pj = np.empty(m, dtype=j.dtype)
-    shifts = np.empty((m, 2))
+    lo0 = lo1 = hi0 = hi1 = 0
+    for p in range(i.shape[0]):
+        if keep[p]:
+            lo0, hi0 = min(lo0, S[p, 0]), max(hi0, S[p, 0])
+            lo1, hi1 = min(lo1, S[p, 1]), max(hi1, S[p, 1])
+    span1 = hi1 - lo1 + 1
+    slot = np.full((hi0 - lo0 + 1) * span1, -1, dtype=np.int64)  # dense table of shifts
+    for p in range(i.shape[0]):
+        if keep[p]:
+            slot[(S[p, 0] - lo0) * span1 + S[p, 1] - lo1] = 0
+    n_shifts = 0
+    for c in range(slot.shape[0]):
+        if slot[c] == 0:
+            slot[c] = n_shifts
+            n_shifts += 1
+    lattice_shifts = np.empty((n_shifts, 2))
+    for c in range(slot.shape[0]):
+        if slot[c] >= 0:
+            lattice_shifts[slot[c], 0] = c // span1 + lo0
+            lattice_shifts[slot[c], 1] = c % span1 + lo1
+    # unsigned: the kernels then index without numba's negative-index wraparound
+    pi = np.empty(m, dtype=np.uint32)
+    pj = np.empty(m, dtype=np.uint32)
+    image = np.empty(m, dtype=np.uint32)
     q = 0
     for p in range(i.shape[0]):
         if keep[p]:
             pi[q] = i[p]
             pj[q] = j[p]
-            shifts[q, 0] = S[p, 0]
-            shifts[q, 1] = S[p, 1]
+            image[q] = slot[(S[p, 0] - lo0) * span1 + S[p, 1] - lo1]
             q += 1
-    return pi, pj, shifts
+    return pi, pj, image, lattice_shifts
 
 
 @numba.njit(cache=True)

@@ -19,22 +19,23 @@ from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from .calculator import GranularCalculator
 from .cell import deformation_norm, inverse_2x2
-from .kernels import accumulate_forces, accumulate_forces_virial, max_squared_displacement
+from .kernels import accumulate_forces, accumulate_forces_virial, cartesian, to_cartesian
 from .neighbours import within_reuse_bound
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 
 
 @numba.njit(cache=True)
-def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, reach, skin,
-                vel, vel_cell, params, state, cell, fmax2, max_steps):
+def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv,
+                reach, skin, vel, vel_cell, params, state, cell, fmax2, max_steps):
     """Up to ``max_steps`` FIRE steps, in place on ``s``, ``F`` and the velocities.
 
     The same algorithm, step for step, as ``ase.optimize.FIRE`` (without
     downhill check): forces at the current positions, convergence test (every
     generalised force row ``< fmax``), velocity mixing, a move capped at
     ``maxstep`` (global norm over all coordinates).  The cell in the list's
-    basis is ``B = B_ref F``; ``s`` are fractional coordinates in it.
+    basis is ``B = B_ref F``; ``s`` are fractional coordinates in it (the
+    kernels read ``x = s B`` and the image vectors ``lattice_shifts B``).
     ``params = (dtmax, Nmin, finc, fdec, astart, fa, maxstep)``,
     ``state = [dt, a, Nsteps, started]`` (carried between calls),
     ``cell = (free, pressure, cell_factor, mask_xx, mask_yy, mask_xy)``.
@@ -49,6 +50,10 @@ def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, r
     g = np.zeros((2, 2))        # generalised force on cell_factor * F
     w = np.empty(3)
     B = _matmul_2x2(B_ref, F)
+    x = cartesian(s, B, np.empty((n, 2)))
+    offsets = cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
+    Bri = inverse_2x2(B_ref)
+    Brit = ((Bri[0, 0], Bri[0, 1]), (Bri[1, 0], Bri[1, 1]))
     steps = 0
     status = OUT_OF_STEPS
     energy = 0.0
@@ -56,7 +61,7 @@ def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, r
         f[:] = 0.0
         w[:] = 0.0
         if free:
-            energy = accumulate_forces_virial(pi, pj, shifts, s, B, radii, k, alpha, f, w)
+            energy = accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
             # d(E + pA)/dF = F^-T (p A I - W): W = sum D (x) f is -A times the stress
             area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
             Fi = inverse_2x2(F)
@@ -75,7 +80,7 @@ def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, r
                 f[q, 0] = fx * F[0, 0] + fy * F[0, 1]
                 f[q, 1] = fx * F[1, 0] + fy * F[1, 1]
         else:
-            energy = accumulate_forces(pi, pj, shifts, s, B, radii, k, alpha, f)
+            energy = accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
         fm2 = max(g[0, 0] ** 2 + g[0, 1] ** 2, g[1, 0] ** 2 + g[1, 1] ** 2)
         ff = np.sum(g * g)
         vf = np.sum(vel_cell * g)
@@ -107,31 +112,36 @@ def _fire_steps(pi, pj, shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv, r
                 nsteps = 0
         started = 1.0
         c2 += dt
-        v2 = 0.0
+        # |v_new|^2 of v_new = c1 v + c2 f follows from the sums above, so the
+        # move can be capped at maxstep in the same pass that updates v
+        v2 = max(c1 * c1 * vv + 2.0 * c1 * c2 * vf + c2 * c2 * ff, 0.0)
+        for r in range(2):
+            for c in range(2):
+                vel_cell[r, c] = c1 * vel_cell[r, c] + c2 * g[r, c]
+        step_norm = dt * np.sqrt(v2)
+        scale = dt if step_norm <= maxstep else dt * maxstep / step_norm
+        if free:
+            F += scale * vel_cell / cell_factor
+            B = _matmul_2x2(B_ref, F)
+            cartesian(lattice_shifts, B, offsets)
+        # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1); in
+        # the same pass, x = s B and the largest move since the build
+        umax2 = 0.0
+        Bt = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))   # locals, not reloaded per disc
         for q in range(n):
             vx = c1 * vel[q, 0] + c2 * f[q, 0]
             vy = c1 * vel[q, 1] + c2 * f[q, 1]
             vel[q, 0] = vx
             vel[q, 1] = vy
-            v2 += vx * vx + vy * vy
-        for r in range(2):
-            for c in range(2):
-                vel_cell[r, c] = c1 * vel_cell[r, c] + c2 * g[r, c]
-                v2 += vel_cell[r, c] ** 2
-        step_norm = dt * np.sqrt(v2)
-        scale = dt if step_norm <= maxstep else dt * maxstep / step_norm
-        # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1)
-        Bri = inverse_2x2(B_ref)
-        for q in range(n):
-            dx = scale * vel[q, 0]
-            dy = scale * vel[q, 1]
-            s[q, 0] += dx * Bri[0, 0] + dy * Bri[1, 0]
-            s[q, 1] += dx * Bri[0, 1] + dy * Bri[1, 1]
-        if free:
-            F += scale * vel_cell / cell_factor
-            B = _matmul_2x2(B_ref, F)
+            sx, sy = to_cartesian(scale * vx, scale * vy, Brit)
+            sx += s[q, 0]
+            sy += s[q, 1]
+            s[q, 0] = sx
+            s[q, 1] = sy
+            x[q, 0], x[q, 1] = to_cartesian(sx, sy, Bt)
+            ux, uy = to_cartesian(sx - s_build[q, 0], sy - s_build[q, 1], Bt)
+            umax2 = max(umax2, ux * ux + uy * uy)
         steps += 1
-        umax2 = max_squared_displacement(s, s_build, B)
         if not within_reuse_bound(umax2, deformation_norm(H0_inv, B), reach, skin):
             status = LIST_EXPIRED
             break
@@ -265,11 +275,11 @@ class FIRE(Optimizer):
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):
             raise RuntimeError("the cell was changed outside the optimiser")
-        nl, s_calc, B = calc.kernel_arguments(atoms)
-        s_old, B_old = s_calc.copy(), B.copy()
-        s = s_calc.copy()
+        nl, geometry = calc.kernel_arguments(atoms)
+        s_old, B_old = geometry.s.copy(), geometry.B.copy()
+        s = s_old.copy()
         F = self._F.copy()
-        B_ref = B @ np.linalg.inv(F)
+        B_ref = B_old @ np.linalg.inv(F)
         vel = np.zeros((len(atoms), 2)) if self.vel is None else self.vel[nl.order]
         state = np.array([self.dt, self.a, self.Nsteps, float(self._started)])
         params = np.array([self.dtmax, self.Nmin, self.finc, self.fdec, self.astart,
@@ -277,7 +287,8 @@ class FIRE(Optimizer):
         cell = np.array([free, self.pressure or 0.0, self.cell_factor, *self.cell_mask],
                         dtype=float)
         status, done, _ = _fire_steps(
-            nl.pi, nl.pj, nl.shifts, s, B_ref, F, nl.radii, float(calc.parameters["k"]),
+            nl.pi, nl.pj, nl.image, nl.lattice_shifts, s, B_ref, F, nl.radii,
+            float(calc.parameters["k"]),
             float(calc.parameters["alpha"]), nl.s_build, nl.build_cell_inv,
             nl.reach, nl.skin, vel, self.vel_cell, params, state, cell, fmax2, max_steps)
         self.dt, self.a, self.Nsteps = float(state[0]), float(state[1]), int(state[2])

@@ -83,8 +83,8 @@ class Ours:
         return a.get_forces(), a.get_stress(), a.get_potential_energy()
 
     def contacts(self):
-        nl, s, B = self.atoms.calc.kernel_arguments(self.atoms)
-        return int(kernels.overlapping(nl.pi, nl.pj, nl.shifts, s, B, nl.radii).sum())
+        nl, geo = self.atoms.calc.kernel_arguments(self.atoms)
+        return int(kernels.overlapping(*nl.pairs(geo)).sum())
 
     @property
     def builds(self):

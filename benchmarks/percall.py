@@ -9,7 +9,7 @@ is built once, before timing.  The cases, timed interleaved (timing.py):
 - ``ase_E``, ``ase_EF``, ``ase_EFS``: ``get_potential_energy()``,
   ``get_forces()``, ``get_forces() + get_stress()``;
 - ``kernel_E``, ``kernel_EF``, ``kernel_EFS``: the compiled kernels
-  ``energy``, ``energy_forces``, ``energy_forces_virial`` called directly on
+  ``energy``, ``energy_forces``, ``energy_forces_stress`` called directly on
   the calculator's list (no state check, no list update);
 - ``numpy_E``, ``numpy_EF``, ``numpy_EFS``: the peers' numpy + matscipy
   cached-pairs baseline (baseline.NumpyCached), same skin as ours;
@@ -62,14 +62,14 @@ def ase_cases(atoms0, frames):
 
 
 def kernel_cases(atoms0):
-    """The compiled kernels on a calculator's list and fractional coordinates."""
+    """The compiled kernels on a calculator's list and geometry."""
     atoms = with_calculator(atoms0)
-    nl, s, B = atoms.calc.kernel_arguments(atoms)
-    args = (nl.pi, nl.pj, nl.shifts, s, B, nl.radii, K, ALPHA)
+    nl, geo = atoms.calc.kernel_arguments(atoms)
+    args = nl.pairs(geo) + (K, ALPHA)
     order = nl.order
     return [Case("kernel_E", lambda: kernels.energy(*args)),
             Case("kernel_EF", lambda: kernels.energy_forces(*args, order)),
-            Case("kernel_EFS", lambda: kernels.energy_forces_virial(*args, order))], nl
+            Case("kernel_EFS", lambda: kernels.energy_forces_stress(*args, order, 1.0))], nl
 
 
 def numpy_cases(atoms0, frames, skin):

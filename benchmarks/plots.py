@@ -7,7 +7,7 @@ import numpy as np  # noqa: E402
 
 SCALING = [  # (section, key, label, style)
     ("percall", "ase_EFS", "ours via ASE: get_forces()+get_stress()", "o-"),
-    ("percall", "kernel_EFS", "ours, kernel energy_forces_virial", "o--"),
+    ("percall", "kernel_EFS", "ours, kernel energy_forces_stress", "o--"),
     ("percall", "numpy_EFS", "numpy+matscipy cached E+F+S", "s-"),
     ("percall", "trivial_EFS", "trivial ASE Calculator (no physics)", "x:"),
     ("percall", "build", "NeighbourList._build", "^-"),

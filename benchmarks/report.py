@@ -11,7 +11,7 @@ PER_CALL_ROWS = [
     ("  per disc", ("percall", "ase_EFS"), "per_disc"),
     ("kernel energy", ("percall", "kernel_E"), "time"),
     ("kernel energy_forces", ("percall", "kernel_EF"), "time"),
-    ("kernel energy_forces_virial", ("percall", "kernel_EFS"), "time"),
+    ("kernel energy_forces_stress", ("percall", "kernel_EFS"), "time"),
     ("  per disc", ("percall", "kernel_EFS"), "per_disc"),
     ("numpy+matscipy cached E", ("percall", "numpy_E"), "time"),
     ("numpy+matscipy cached E+F", ("percall", "numpy_EF"), "time"),

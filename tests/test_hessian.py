@@ -32,8 +32,8 @@ def numerical_hessian(atoms, h=1e-6):
 def overlaps(atoms):
     """``r_i + r_j - d`` of every listed pair with i != j (any sign)."""
     calc = atoms.calc
-    nl, s, B = calc.kernel_arguments(atoms)
-    D = (s[nl.pj] - s[nl.pi] + nl.shifts) @ B
+    nl, geo = calc.kernel_arguments(atoms)
+    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
     other = nl.pi != nl.pj
     return (nl.radii[nl.pi] + nl.radii[nl.pj] - np.linalg.norm(D, axis=1))[other]
 
@@ -71,10 +71,10 @@ def test_tangential_term_is_included():
     dense = hessian_matrix(atoms.calc, atoms).toarray()
     numeric = numerical_hessian(atoms)
     # harmonic: the normal part alone is k n n^T per contact; rebuild it from the list
-    nl, s, B = atoms.calc.kernel_arguments(atoms)
+    nl, geo = atoms.calc.kernel_arguments(atoms)
     normal_only = np.zeros_like(dense)
     i_u, j_u, _ = nl.user_pairs()
-    D = (s[nl.pj] - s[nl.pi] + nl.shifts) @ B
+    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
     d = np.linalg.norm(D, axis=1)
     for a, b, vec, dist, sig in zip(i_u, j_u, D, d, nl.radii[nl.pi] + nl.radii[nl.pj]):
         if a == b or dist >= sig:
@@ -107,9 +107,9 @@ def test_canonical_csr_and_repeated_pairs_through_two_images():
                   cell=[[1.0, 0, 0], [0.3, 2.0, 0], [0, 0, 1]], pbc=(True, True, False))
     atoms.arrays["radius"] = np.array([0.5, 0.6, 0.55])
     atoms.calc = GranularCalculator(alpha=2.5, skin=0.1)
-    nl, s, B = atoms.calc.kernel_arguments(atoms)
+    nl, geo = atoms.calc.kernel_arguments(atoms)
     i_u, j_u, _ = nl.user_pairs()
-    D = (s[nl.pj] - s[nl.pi] + nl.shifts) @ B
+    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
     touching = np.linalg.norm(D, axis=1) < nl.radii[nl.pi] + nl.radii[nl.pj]
     pairs = [tuple(sorted(p)) for p in zip(i_u[touching], j_u[touching])]
     assert any(a == b for a, b in pairs)                       # a self-image contact

@@ -153,8 +153,8 @@ def test_contacts(jammed):
     # independently, from the calculator's own half list: every listed pair
     # (i, j, S) with |D| < r_i + r_j, D = (s_j - s_i + S) @ B, in the list's
     # internal disc order (radii too), mapped back with user_pairs()
-    nl, s, B = atoms.calc.kernel_arguments(atoms)
-    D = (s[nl.pj] - s[nl.pi] + nl.shifts) @ B
+    nl, geo = atoms.calc.kernel_arguments(atoms)
+    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
     dist = np.linalg.norm(D, axis=1)
     sigma = nl.radii[nl.pi] + nl.radii[nl.pj]
     touching = dist < sigma

@@ -17,9 +17,9 @@ def relaxed_pair(n, phi, seed, optimizer, fmax=1e-10, **kw):
 
 
 def contact_set(atoms):
-    nl, s, B = atoms.calc.kernel_arguments(atoms)
+    nl, geo = atoms.calc.kernel_arguments(atoms)
     from ase_granular.kernels import overlapping
-    mask = overlapping(nl.pi, nl.pj, nl.shifts, s, B, nl.radii)
+    mask = overlapping(*nl.pairs(geo))
     i, j, S = nl.user_pairs()
     return {(min(a, b), max(a, b)) for a, b in zip(i[mask], j[mask])}
 

@@ -109,6 +109,13 @@ def test_nearly_coincident_and_nearly_touching_discs(rng):
         # a real (if tiny) separation keeps the repulsion along +x on disc 1
         assert got["forces"][1, 0] == pytest.approx(1.2 - gap, rel=1e-14)
         assert got["forces"][0, 1] == 0.0 and got["forces"][1, 1] == 0.0
+    for gap in (1e-300, 1e-160, 1e-100):   # diagonal: both components tiny (subnormal r^2)
+        atoms = Atoms("X2", positions=[[0.0, 0.0, 0.0], [gap, gap, 0.0]], cell=[5, 5, 1],
+                      pbc=(1, 1, 0))
+        atoms.arrays["radius"] = np.array([0.5, 0.7])
+        atoms.calc = GranularCalculator()
+        f = atoms.get_forces()
+        np.testing.assert_allclose(f[1, :2], [1.2 / np.sqrt(2)] * 2, rtol=1e-13)
     for overlap in (1e-15, 1e-10, 1e-5):
         atoms = Atoms("X2", positions=[[1.0, 1.0, 0.0], [2.2 - overlap, 1.0, 0.0]], cell=[5, 5, 1],
                       pbc=(1, 1, 0))
