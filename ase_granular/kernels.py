@@ -127,7 +127,7 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
     scatters the writes, which is about twice as fast as gathering the reads
     when the user's order is random in space.  Returns the largest squared
     non-affine displacement ``|(s - s_ref) @ B|**2``, or -1.0 if a position
-    (z included) is not finite.
+    (z included) is not finite or too large to have a fractional coordinate.
     """
     umax2 = 0.0
     finite = True
@@ -136,12 +136,11 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
     inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
     cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
     for i in range(rank.shape[0]):
-        x = positions[i, 0]
-        y = positions[i, 1]
-        finite &= np.isfinite(x) & np.isfinite(y) & np.isfinite(positions[i, 2])
-        sx, sy = to_cartesian(x, y, inv)
+        sx, sy = to_cartesian(positions[i, 0], positions[i, 1], inv)
         sx -= np.rint(sx - s_ref[i, 0])
         sy -= np.rint(sy - s_ref[i, 1])
+        # NaN or inf in, or too large for the cell, all end as a non-finite s
+        finite &= np.isfinite(sx) & np.isfinite(sy) & np.isfinite(positions[i, 2])
         k = rank[i]
         s_out[k, 0] = sx
         s_out[k, 1] = sy

@@ -136,26 +136,22 @@ class NeighbourList:
         # s_ref = 0 wraps every disc into [-1/2, 1/2) of the reduced cell
         _check_finite(kernels.fractional_update(positions, np.arange(n, dtype=np.uint32), Hr_inv, Hr,
                                                 np.zeros((n, 2)), s, x))
-        order = _spatial_order(s, Hr).astype(np.uint32)   # unsigned, as the list
-        rank = np.empty_like(order)
-        rank[order] = np.arange(n, dtype=np.uint32)
-        radii = np.ascontiguousarray(self.user_radii[order])
+        order, rank, radii, xyz, cutoff, s0, x0 = _spatial_order(
+            s, x, self.user_radii, 0.5 * self.skin, *_bins(Hr, n))
         cell = np.zeros((3, 3))
         cell[:2, :2] = Hr
         cell[2, 2] = 1.0
-        xyz = np.zeros((n, 3))
-        xyz[:, :2] = x[order]
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
-                                 cutoff=radii + 0.5 * self.skin)
+                                 cutoff=cutoff)
         self.pi, self.pj, self.image, self.lattice_shifts = _half_list(i, j, S)
         self.order, self.rank = order, rank
         self.radii = radii
         self.build_cell, self.build_cell_inv = Hr, Hr_inv
         self._s_build_user = s   # fractional coordinates at the build, user order
-        self.s_build = np.ascontiguousarray(s[order])
+        self.s_build = s0
         geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts)
-        geo.s[:] = self.s_build
-        geo.x[:] = x[order]
+        geo.s[:] = s0
+        geo.x[:] = x0
         self.geometry = geo
         self.builds += 1
         return geo
@@ -187,10 +183,11 @@ def _half_list(i, j, S):
     are uint32.
     """
     keep = half_list_mask(i, j, S)
-    m = np.count_nonzero(keep)
+    m = 0
     lo0 = lo1 = hi0 = hi1 = 0
     for p in range(i.shape[0]):
         if keep[p]:
+            m += 1
             lo0, hi0 = min(lo0, S[p, 0]), max(hi0, S[p, 0])
             lo1, hi1 = min(lo1, S[p, 1]), max(hi1, S[p, 1])
     span1 = hi1 - lo1 + 1
@@ -233,19 +230,55 @@ def within_reuse_bound(umax2, strain, reach, skin):
     return 2.0 * np.sqrt(umax2) + strain * reach < skin
 
 
-def _spatial_order(s, H, per_bin=4.0):
-    """Disc order by bins of about ``per_bin`` discs, row by row in the reduced cell."""
-    n = len(s)
-    area = abs(np.linalg.det(H))
+def _bins(H, n, per_bin=4.0):
+    """Bins ``(n1, n2)`` along the two lattice vectors of ``H``, about ``per_bin`` discs each."""
+    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
     side = np.sqrt(per_bin * area / n)
-    len1 = np.linalg.norm(H[0])
-    n1 = max(1, int(len1 / side))
-    n2 = max(1, int(area / len1 / side))
-    b1 = np.minimum((s[:, 0] + 0.5) * n1, n1 - 1).astype(np.int64)
-    b2 = np.minimum((s[:, 1] + 0.5) * n2, n2 - 1).astype(np.int64)
-    return np.argsort(b2 * n1 + b1, kind="stable")
+    len1 = np.hypot(H[0, 0], H[0, 1])
+    return max(1, int(len1 / side)), max(1, int(area / len1 / side))
+
+
+@numba.njit(cache=True)
+def _spatial_order(s, x, user_radii, half_skin, n1, n2):
+    """Disc order by bins, row by row in the reduced cell (a stable counting sort).
+
+    ``s`` in [-1/2, 1/2] (user order).  Returns ``(order, rank, radii, xyz,
+    cutoff, s0, x0)``: the permutation (uint32) and its inverse, then radii,
+    matscipy's input positions (z = 0) and cutoffs ``r + skin/2``, ``s`` and
+    ``x``, all in the new order.
+    """
+    n = s.shape[0]
+    start = np.zeros(n1 * n2 + 1, dtype=np.int64)
+    b = np.empty(n, dtype=np.int64)
+    for q in range(n):
+        b1 = min(max(int((s[q, 0] + 0.5) * n1), 0), n1 - 1)   # clamped: memory-safe
+        b2 = min(max(int((s[q, 1] + 0.5) * n2), 0), n2 - 1)
+        b[q] = b2 * n1 + b1
+        start[b[q] + 1] += 1
+    for c in range(n1 * n2):
+        start[c + 1] += start[c]
+    order = np.empty(n, dtype=np.uint32)
+    rank = np.empty(n, dtype=np.uint32)
+    for q in range(n):
+        k = start[b[q]]
+        start[b[q]] = k + 1
+        order[k] = q
+        rank[q] = k
+    radii = np.empty(n)
+    cutoff = np.empty(n)
+    xyz = np.zeros((n, 3))
+    s0 = np.empty((n, 2))
+    x0 = np.empty((n, 2))
+    for k in range(n):
+        q = order[k]
+        radii[k] = user_radii[q]
+        cutoff[k] = user_radii[q] + half_skin
+        s0[k, 0], s0[k, 1] = s[q, 0], s[q, 1]
+        x0[k, 0], x0[k, 1] = x[q, 0], x[q, 1]
+        xyz[k, 0], xyz[k, 1] = x[q, 0], x[q, 1]
+    return order, rank, radii, xyz, cutoff, s0, x0
 
 
 def _check_finite(umax2):
     if umax2 < 0.0:
-        raise ValueError("positions contain NaN or inf")
+        raise ValueError("positions contain NaN or inf (or values too large for the cell)")

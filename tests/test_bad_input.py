@@ -49,6 +49,21 @@ def test_non_finite_z_position(atoms):
     expect_error_then_recover(atoms, spoil, restore, ValueError, "positions contain NaN or inf")
 
 
+def test_positions_too_large_for_a_small_cell():
+    """Finite positions whose fractional coordinates overflow are refused, not NaN."""
+    a = random_packing(8, 0.9, seed=2)
+    cell = a.cell.array.copy()
+    cell[:2, :2] *= 1e-3
+    a.positions = a.positions * 1e-3
+    a.set_cell(cell)
+    a.arrays["radius"] = a.arrays["radius"] * 1e-3
+    a.calc = GranularCalculator()
+    a.get_forces()
+    a.positions[3, 0] = 1.7e308      # finite, but its fractional coordinate is not
+    with pytest.raises(ValueError, match="too large for the cell"):
+        a.get_forces()
+
+
 @pytest.mark.parametrize("value,match", [(0.0, "radii must be positive"),
                                          (-1.0, "radii must be positive"),
                                          (np.nan, "radii contain NaN or inf"),
