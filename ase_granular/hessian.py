@@ -2,8 +2,8 @@
 
 The Hessian
 -----------
-For an overlapping pair (list entry ``(i, j, S)``, ``D = (s_j - s_i + S) B``
-from disc i to the image S of disc j, ``d = |D|``, ``n = D / d``, overlap
+For an overlapping pair (list entry ``(i, j, S)``, ``D`` the vector from
+disc i to the image S of disc j, ``d = |D|``, ``n = D / d``, overlap
 ``delta = r_i + r_j - d > 0``) the pair energy ``phi(d) = k delta**alpha / alpha``
 has
 
@@ -159,9 +159,10 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
         fill[j] += 1
         nc += 1
 
-    # sort each row by column: odd-even transposition of the keys (branch-free
-    # compare-exchange: rows are short and their columns random, where a
-    # branching sort mispredicts), then count the distinct columns (two contacts
+    # sort each row by column: odd-even transposition of the contacts' keys
+    # (branch-free compare-exchange: rows are short and their columns random,
+    # where a branching sort mispredicts), the diagonal block moved into place
+    # after, then count the distinct columns (two contacts
     # of one pair through different images share a block).  Rows of left-out
     # discs are skipped.  Memory is read in internal order throughout.
     unique[:] = 0
@@ -170,12 +171,18 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
             continue
         lo = bptr[t]
         hi = fill[t]
-        for sweep in range(hi - lo):
-            for w in range(lo + (sweep & 1), hi - 1, 2):
-                x = keys[w]
-                y = keys[w + 1]
-                keys[w] = min(x, y)
-                keys[w + 1] = max(x, y)
+        for sweep in range(hi - lo - 1):        # the contacts, after the diagonal
+            for w in range(lo + 1 + (sweep & 1), hi - 1, 2):
+                ka = keys[w]
+                kb = keys[w + 1]
+                keys[w] = min(ka, kb)
+                keys[w + 1] = max(ka, kb)
+        diagonal = keys[lo]                     # then the diagonal into its place
+        w = lo
+        while w + 1 < hi and keys[w + 1] < diagonal:
+            keys[w] = keys[w + 1]
+            w += 1
+        keys[w] = diagonal
         distinct = 1
         for w in range(lo + 1, hi):
             distinct += (keys[w] >> 32) != (keys[w - 1] >> 32)
