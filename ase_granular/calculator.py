@@ -223,16 +223,16 @@ class GranularCalculator(Calculator):
                                         float(self.parameters["alpha"]))
         res = {}
         if wanted & _PER_DISC:
-            energies, res["forces"], virials = kernels.per_disc(*args, nl.order)
+            energies, res["forces"], virials = kernels.per_disc(*args, nl.rank)
             e = energies.sum()
             res["energies"] = energies
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            e, res["forces"], res["stress"] = kernels.energy_forces_stress(*args, nl.order,
+            e, res["forces"], res["stress"] = kernels.energy_forces_stress(*args, nl.rank,
                                                                            st.volume)
         elif "forces" in wanted:
-            e, res["forces"] = kernels.energy_forces(*args, nl.order)
+            e, res["forces"] = kernels.energy_forces(*args, nl.rank)
         else:
             e = kernels.energy(*args)
         res["energy"] = res["free_energy"] = e

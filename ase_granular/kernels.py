@@ -14,9 +14,9 @@ one add per coordinate: the lattice arithmetic is done once per disc
 (:func:`fractional_update`) and once per distinct shift, not once per pair.
 
 Discs are numbered internally in a spatial order (``order[k]`` is the user's
-index of internal disc ``k``, ``rank`` the inverse) so that the neighbours of a
-disc sit close to it in memory; kernels read internal arrays and write per-disc
-results in the user's order.
+index of internal disc ``k``, ``rank[u]`` the internal number of user disc
+``u``) so that the neighbours of a disc sit close to it in memory; kernels read
+internal arrays and write per-disc results in the user's order.
 
 For an overlapping pair, ``delta = r_i + r_j - |D| > 0``,
 
@@ -123,7 +123,8 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
     ``s_out[k] = positions[i, :2] @ B_inv - n_i`` with ``n_i`` the integer
     vector that brings it next to ``s_ref[i]`` (user order), and
     ``x_out[k] = s_out[k] @ B``: wrapping a disc or passing unwrapped
-    coordinates does not count as motion.  Reads in the user's order and
+    coordinates does not count as motion.  An empty ``s_out`` (0 x 2) skips
+    storing ``s``: at large N each scattered array costs a cache miss per disc.  Reads in the user's order and
     scatters the writes, which is about twice as fast as gathering the reads
     when the user's order is random in space.  Returns the largest squared
     non-affine displacement ``|(s - s_ref) @ B|**2``, or -1.0 if a position
@@ -131,6 +132,7 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
     """
     umax2 = 0.0
     finite = True
+    keep_s = s_out.shape[0] > 0
     # the matrices as locals: the compiler cannot tell they are not aliased
     # by the outputs and would reload them for every disc
     inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
@@ -142,8 +144,9 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
         # NaN or inf in, or too large for the cell, all end as a non-finite s
         finite &= np.isfinite(sx) & np.isfinite(sy) & np.isfinite(positions[i, 2])
         k = rank[i]
-        s_out[k, 0] = sx
-        s_out[k, 1] = sy
+        if keep_s:
+            s_out[k, 0] = sx
+            s_out[k, 1] = sy
         x_out[k, 0], x_out[k, 1] = to_cartesian(sx, sy, cell)
         ux, uy = to_cartesian(sx - s_ref[i, 0], sy - s_ref[i, 1], cell)
         umax2 = max(umax2, ux * ux + uy * uy)
@@ -176,11 +179,11 @@ def accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f):
 
 
 @_jit
-def energy_forces(pi, pj, image, offsets, x, radii, k, alpha, order):
+def energy_forces(pi, pj, image, offsets, x, radii, k, alpha, rank):
     """Total energy and forces (N x 3 in the user's order, z = 0)."""
-    f = np.zeros((order.shape[0], 2))
+    f = np.zeros((rank.shape[0], 2))
     e = accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
-    return e, _to_user_order(f, order)
+    return e, _to_user_order(f, rank)
 
 
 @_jit
@@ -208,31 +211,31 @@ def accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w):
 
 
 @_jit
-def energy_forces_stress(pi, pj, image, offsets, x, radii, k, alpha, order, volume):
+def energy_forces_stress(pi, pj, image, offsets, x, radii, k, alpha, rank, volume):
     """Total energy, forces (N x 3, user order) and the ASE Voigt stress ``-W / volume``.
 
     ``W = sum D (x) f`` is the virial; the stress has ``xx, yy, xy`` and zeros
     for ``zz, yz, xz``.
     """
-    f = np.zeros((order.shape[0], 2))
+    f = np.zeros((rank.shape[0], 2))
     w = np.zeros(3)
     e = accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
     stress = np.zeros(6)
     stress[0] = -w[0] / volume
     stress[1] = -w[1] / volume
     stress[5] = -w[2] / volume
-    return e, _to_user_order(f, order), stress
+    return e, _to_user_order(f, rank), stress
 
 
 @_jit
-def per_disc(pi, pj, image, offsets, x, radii, k, alpha, order):
+def per_disc(pi, pj, image, offsets, x, radii, k, alpha, rank):
     """Everything, per disc, in the user's order.
 
     Returns ``(energies (N), forces (N x 3), virials (N x 2 x 2))``.  Each pair
     gives half its energy and half its virial to each of its discs, so the
     per-disc values sum to the totals.
     """
-    n = order.shape[0]
+    n = rank.shape[0]
     f = np.zeros((n, 2))
     en = np.zeros(n)
     w = np.zeros((n, 3))  # xx, yy, xy
@@ -251,14 +254,14 @@ def per_disc(pi, pj, image, offsets, x, radii, k, alpha, order):
             w[q, 2] += 0.5 * dx * fy
     energies = np.empty(n)
     virials = np.empty((n, 2, 2))
-    for q in range(n):
-        u = order[q]
+    for u in range(n):
+        q = rank[u]
         energies[u] = en[q]
         virials[u, 0, 0] = w[q, 0]
         virials[u, 1, 1] = w[q, 1]
         virials[u, 0, 1] = w[q, 2]
         virials[u, 1, 0] = w[q, 2]
-    return energies, _to_user_order(f, order), virials
+    return energies, _to_user_order(f, rank), virials
 
 
 @_jit
@@ -273,11 +276,15 @@ def overlapping(pi, pj, image, offsets, x, radii):
 
 
 @numba.njit(cache=True, inline="always")
-def _to_user_order(f, order):
-    """Forces in internal order (N x 2) -> N x 3 in the user's order, z = 0."""
-    out = np.empty((order.shape[0], 3))
-    for q in range(order.shape[0]):
-        u = order[q]
+def _to_user_order(f, rank):
+    """Forces in internal order (N x 2) -> N x 3 in the user's order, z = 0.
+
+    Gathers (sequential writes, ``rank[u]`` the internal number of user disc
+    ``u``): at large N a third faster than scattering by ``order``.
+    """
+    out = np.empty((rank.shape[0], 3))
+    for u in range(rank.shape[0]):
+        q = rank[u]
         out[u, 0] = f[q, 0]
         out[u, 1] = f[q, 1]
         out[u, 2] = 0.0

@@ -43,25 +43,35 @@ from . import kernels
 from .cell import deformation_in_basis, inverse_2x2, reduce_lattice
 
 
+_NO_S = np.empty((0, 2))   # kernels.fractional_update: do not store s
+
+
 class ListGeometry:
     """Where the discs of a :class:`NeighbourList` are, in the list's terms.
 
-    ``s`` fractional coordinates (internal order, each disc at the image
+    ``x`` the Cartesian positions (internal order, each disc at the image
     nearest its build-time one), ``B`` the current cell in the list's lattice
     basis (rows), ``B_inv`` its inverse, ``strain`` the spectral norm of the
-    deformation since the build, ``x = s @ B`` the Cartesian positions and
-    ``offsets = lattice_shifts @ B`` the Cartesian image vectors.  The pair
-    kernels read ``x`` and ``offsets``; the arrays are overwritten by the next
-    update of the list, so treat them as read-only snapshots.
+    deformation since the build, ``offsets = lattice_shifts @ B`` the
+    Cartesian image vectors, and ``s = x @ B_inv`` the fractional coordinates
+    (computed when first asked for).  The pair kernels read ``x`` and
+    ``offsets``; the arrays are overwritten by the next update of the list,
+    so treat them as read-only snapshots.
     """
 
-    __slots__ = ("s", "B", "B_inv", "strain", "x", "offsets")
+    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets")
 
     def __init__(self, n, B, B_inv, strain, lattice_shifts):
-        self.s = np.empty((n, 2))
+        self._s = None
         self.x = np.empty((n, 2))
         self.B, self.B_inv, self.strain = B, B_inv, strain
         self.offsets = kernels.cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
+
+    @property
+    def s(self):
+        if self._s is None:
+            self._s = kernels.cartesian(self.x, self.B_inv, np.empty_like(self.x))
+        return self._s
 
 
 class NeighbourList:
@@ -110,8 +120,9 @@ class NeighbourList:
         if self.pi is not None:
             geo = self.geometry if same_cell and self.geometry is not None else self._deformed(H)
             if geo is not None:
+                geo._s = None      # s is derived from x when asked for
                 umax2 = kernels.fractional_update(positions, self.rank, geo.B_inv, geo.B,
-                                                  self._s_build_user, geo.s, geo.x)
+                                                  self._s_build_user, _NO_S, geo.x)
                 if umax2 < 0.0:
                     self.geometry = None   # its arrays hold part of a bad update
                     _check_finite(umax2)
@@ -150,7 +161,7 @@ class NeighbourList:
         self._s_build_user = s   # fractional coordinates at the build, user order
         self.s_build = s0
         geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts)
-        geo.s[:] = s0
+        geo._s = s0.copy()
         geo.x[:] = x0
         self.geometry = geo
         self.builds += 1

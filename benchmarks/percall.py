@@ -66,10 +66,10 @@ def kernel_cases(atoms0):
     atoms = with_calculator(atoms0)
     nl, geo = atoms.calc.kernel_arguments(atoms)
     args = nl.pairs(geo) + (K, ALPHA)
-    order = nl.order
+    rank = nl.rank
     return [Case("kernel_E", lambda: kernels.energy(*args)),
-            Case("kernel_EF", lambda: kernels.energy_forces(*args, order)),
-            Case("kernel_EFS", lambda: kernels.energy_forces_stress(*args, order, 1.0))], nl
+            Case("kernel_EF", lambda: kernels.energy_forces(*args, rank)),
+            Case("kernel_EFS", lambda: kernels.energy_forces_stress(*args, rank, 1.0))], nl
 
 
 def numpy_cases(atoms0, frames, skin):
