@@ -141,8 +141,9 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
         sx, sy = to_cartesian(positions[i, 0], positions[i, 1], inv)
         sx -= np.rint(sx - s_ref[i, 0])
         sy -= np.rint(sy - s_ref[i, 1])
-        # NaN or inf in, or too large for the cell, all end as a non-finite s
-        finite &= np.isfinite(sx) & np.isfinite(sy) & np.isfinite(positions[i, 2])
+        # NaN or inf in, or too large for the cell, all end as a non-finite
+        # s; |sx|, |sy| <= 1 when finite, so one test of the sum covers z too
+        finite &= np.isfinite(sx + sy + positions[i, 2])
         k = rank[i]
         if keep_s:
             s_out[k, 0] = sx
