@@ -43,6 +43,7 @@ def planar_cell(cell, pbc):
     return H, area * abs(cell[2, 2])
 
 
+@numba.njit(cache=True)
 def reduce_lattice(H):
     """Lagrange-Gauss reduction of a 2D lattice basis.
 
@@ -53,20 +54,26 @@ def reduce_lattice(H):
     ``H >= L`` this is the Lees-Edwards / LAMMPS box flip ``e -> e - round(e)``.
     """
     M = np.eye(2, dtype=np.int64)
-    b = np.array(H, dtype=float)
+    b = H.astype(np.float64)
     for _ in range(200):  # converges in O(log(|e|)) steps; bounded for safety
-        if b[1] @ b[1] < b[0] @ b[0]:
+        if b[1, 0] ** 2 + b[1, 1] ** 2 < b[0, 0] ** 2 + b[0, 1] ** 2:
             b = b[::-1].copy()
             M = M[::-1].copy()
-        m = round(float(b[0] @ b[1] / (b[0] @ b[0])))
-        if m == 0:
+        m = np.rint((b[0, 0] * b[1, 0] + b[0, 1] * b[1, 1]) / (b[0, 0] ** 2 + b[0, 1] ** 2))
+        if m == 0.0:
             break
         b[1] -= m * b[0]
-        M[1] -= m * M[0]
-    if np.linalg.det(b) * np.linalg.det(H) < 0:  # keep the handedness of the user's cell
+        M[1] -= np.int64(m) * M[0]
+    det_b = b[0, 0] * b[1, 1] - b[0, 1] * b[1, 0]
+    det_h = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+    if det_b * det_h < 0:  # keep the handedness of the user's cell
         b[1] = -b[1]
         M[1] = -M[1]
-    return M, M @ H
+    Hr = np.empty((2, 2))
+    for r in range(2):
+        for c in range(2):
+            Hr[r, c] = M[r, 0] * H[0, c] + M[r, 1] * H[1, c]
+    return M, Hr
 
 
 @numba.njit(cache=True)

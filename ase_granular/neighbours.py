@@ -180,8 +180,8 @@ def half_list_mask(i, j, S):
     ``(i, i, -S)`` the one with ``S`` lexicographically positive.
     """
     keep = np.empty(i.shape[0], dtype=np.bool_)
-    for p in range(i.shape[0]):
-        keep[p] = i[p] < j[p] or (i[p] == j[p] and (S[p, 0] > 0 or (S[p, 0] == 0 and S[p, 1] > 0)))
+    for p in range(i.shape[0]):   # & and |, not `and`/`or`: no branches on random data
+        keep[p] = (i[p] < j[p]) | ((i[p] == j[p]) & ((S[p, 0] > 0) | ((S[p, 0] == 0) & (S[p, 1] > 0))))
     return keep
 
 
@@ -191,43 +191,45 @@ def _half_list(i, j, S):
 
     ``lattice_shifts`` (K x 2 floats) are the distinct shifts of the kept
     entries, sorted, and ``image`` the index of each entry's shift; indices
-    are uint32.
+    are uint32.  Branch-free: about half the entries are kept, in no pattern
+    a branch predictor could learn.
     """
     keep = half_list_mask(i, j, S)
+    total = i.shape[0]
     m = 0
     lo0 = lo1 = hi0 = hi1 = 0
-    for p in range(i.shape[0]):
-        if keep[p]:
-            m += 1
-            lo0, hi0 = min(lo0, S[p, 0]), max(hi0, S[p, 0])
-            lo1, hi1 = min(lo1, S[p, 1]), max(hi1, S[p, 1])
+    for p in range(total):       # bounds over all entries: the full list is symmetric
+        m += keep[p]
+        lo0, hi0 = min(lo0, S[p, 0]), max(hi0, S[p, 0])
+        lo1, hi1 = min(lo1, S[p, 1]), max(hi1, S[p, 1])
     span1 = hi1 - lo1 + 1
-    slot = np.full((hi0 - lo0 + 1) * span1, -1, dtype=np.int64)  # dense table of shifts
-    for p in range(i.shape[0]):
-        if keep[p]:
-            slot[(S[p, 0] - lo0) * span1 + S[p, 1] - lo1] = 0
+    used = np.zeros((hi0 - lo0 + 1) * span1, dtype=np.int64)   # dense table of shifts
+    code = np.empty(total, dtype=np.int64)
+    for p in range(total):
+        code[p] = (S[p, 0] - lo0) * span1 + S[p, 1] - lo1
+        used[code[p]] |= keep[p]
     n_shifts = 0
-    for c in range(slot.shape[0]):
-        if slot[c] == 0:
-            slot[c] = n_shifts
+    for c in range(used.shape[0]):
+        if used[c]:
+            used[c] = n_shifts + 1       # 1 + the shift's index
             n_shifts += 1
     lattice_shifts = np.empty((n_shifts, 2))
-    for c in range(slot.shape[0]):
-        if slot[c] >= 0:
-            lattice_shifts[slot[c], 0] = c // span1 + lo0
-            lattice_shifts[slot[c], 1] = c % span1 + lo1
-    # unsigned: the kernels then index without numba's negative-index wraparound
-    pi = np.empty(m, dtype=np.uint32)
-    pj = np.empty(m, dtype=np.uint32)
-    image = np.empty(m, dtype=np.uint32)
+    for c in range(used.shape[0]):
+        if used[c]:
+            lattice_shifts[used[c] - 1, 0] = c // span1 + lo0
+            lattice_shifts[used[c] - 1, 1] = c % span1 + lo1
+    # unsigned: the kernels then index without numba's negative-index wraparound;
+    # one spare slot takes the unconditional write of a dropped last entry
+    pi = np.empty(m + 1, dtype=np.uint32)
+    pj = np.empty(m + 1, dtype=np.uint32)
+    image = np.empty(m + 1, dtype=np.uint32)
     q = 0
-    for p in range(i.shape[0]):
-        if keep[p]:
-            pi[q] = i[p]
-            pj[q] = j[p]
-            image[q] = slot[(S[p, 0] - lo0) * span1 + S[p, 1] - lo1]
-            q += 1
-    return pi, pj, image, lattice_shifts
+    for p in range(total):
+        pi[q] = i[p]
+        pj[q] = j[p]
+        image[q] = max(used[code[p]] - 1, 0)
+        q += keep[p]
+    return pi[:m], pj[:m], image[:m], lattice_shifts
 
 
 @numba.njit(cache=True)
