@@ -68,6 +68,66 @@ _DIAGONAL = (1 << 32) - 1          # contact number of a diagonal block in a row
 DENSE_LIMIT = 2048
 
 
+_NETWORK = 8                       # keys sorted by the fixed network
+_LAST = np.int64(0x7FFFFFFFFFFFFFFF)  # sorts after every key
+
+
+@numba.njit(cache=True, inline="always")
+def _cas(a, b):
+    return min(a, b), max(a, b)
+
+
+@numba.njit(cache=True, inline="always")
+def _padded(keys, w, hi):
+    """``keys[w]`` inside the row, the largest key past its end (a load, then a select)."""
+    value = keys[min(w, hi - 1)]
+    return value if w < hi else _LAST
+
+
+@numba.njit(cache=True, inline="always")
+def _sort_network(keys, lo, hi):
+    """Sort ``keys[lo:hi]`` (at most 8) with the optimal 19-comparator network.
+
+    Reads are clamped into the row and padded with the largest key; all 8
+    slots from ``lo`` are written (the row owns them: see the row sizes).
+    """
+    a0 = keys[lo]
+    a1 = _padded(keys, lo + 1, hi)
+    a2 = _padded(keys, lo + 2, hi)
+    a3 = _padded(keys, lo + 3, hi)
+    a4 = _padded(keys, lo + 4, hi)
+    a5 = _padded(keys, lo + 5, hi)
+    a6 = _padded(keys, lo + 6, hi)
+    a7 = _padded(keys, lo + 7, hi)
+    a0, a2 = _cas(a0, a2)
+    a1, a3 = _cas(a1, a3)
+    a4, a6 = _cas(a4, a6)
+    a5, a7 = _cas(a5, a7)
+    a0, a4 = _cas(a0, a4)
+    a1, a5 = _cas(a1, a5)
+    a2, a6 = _cas(a2, a6)
+    a3, a7 = _cas(a3, a7)
+    a0, a1 = _cas(a0, a1)
+    a2, a3 = _cas(a2, a3)
+    a4, a5 = _cas(a4, a5)
+    a6, a7 = _cas(a6, a7)
+    a2, a4 = _cas(a2, a4)
+    a3, a5 = _cas(a3, a5)
+    a1, a4 = _cas(a1, a4)
+    a3, a6 = _cas(a3, a6)
+    a1, a2 = _cas(a1, a2)
+    a3, a4 = _cas(a3, a4)
+    a5, a6 = _cas(a5, a6)
+    keys[lo] = a0
+    keys[lo + 1] = a1
+    keys[lo + 2] = a2
+    keys[lo + 3] = a3
+    keys[lo + 4] = a4
+    keys[lo + 5] = a5
+    keys[lo + 6] = a6
+    keys[lo + 7] = a7
+
+
 @numba.njit(cache=True, inline="always")
 def _contact_stiffness(dx, dy, sigma, k, alpha):
     """``(d, phi'(d), phi''(d))`` of one pair, or d = -1 when it does not contribute."""
@@ -92,7 +152,7 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
     of the row blocks (``index[kept[q]] = q``); ``ndim`` 2 or 3 coordinates per
     disc (the third row and column of each disc empty).  The other arguments
     are the kernel arguments of :mod:`ase_granular.kernels`.  ``work_i``
-    (int64, at least ``6 N + 1 + 2 M`` for ``M`` listed pairs) and ``work_f``
+    (int64, at least ``14 N + 1 + 2 M`` for ``M`` listed pairs) and ``work_f``
     (float, at least ``3 (N + M)``) are scratch space, overwritten.  Indices
     are int32 (the caller checks the size).
 
@@ -118,8 +178,8 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
         if pi[p] != pj[p]:
             bptr[pi[p] + 1] += 1
             bptr[pj[p] + 1] += 1
-    for t in range(n):
-        bptr[t + 1] += bptr[t] + 1
+    for t in range(n):       # at least _NETWORK slots per row: the sort writes all of them
+        bptr[t + 1] = bptr[t] + max(bptr[t + 1] + 1, _NETWORK)
         fill[t] = bptr[t] + 1
     # a row's blocks are keys (column << 32 | contact number), the diagonal
     # block has contact number DIAGONAL; K is kept once per contact
@@ -159,10 +219,10 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
         fill[j] += 1
         nc += 1
 
-    # sort each row by column: odd-even transposition of the contacts' keys
-    # (branch-free compare-exchange: rows are short and their columns random,
-    # where a branching sort mispredicts), the diagonal block moved into place
-    # after, then count the distinct columns (two contacts
+    # sort each row by column: a fixed sorting network for up to 8 keys (the
+    # diagonal and 7 contacts; branch-free: rows are short and their columns
+    # random, where a branching sort mispredicts), odd-even transposition for
+    # longer rows, then count the distinct columns (two contacts
     # of one pair through different images share a block).  Rows of left-out
     # discs are skipped.  Memory is read in internal order throughout.
     unique[:] = 0
@@ -171,18 +231,15 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
             continue
         lo = bptr[t]
         hi = fill[t]
-        for sweep in range(hi - lo - 1):        # the contacts, after the diagonal
-            for w in range(lo + 1 + (sweep & 1), hi - 1, 2):
-                ka = keys[w]
-                kb = keys[w + 1]
-                keys[w] = min(ka, kb)
-                keys[w + 1] = max(ka, kb)
-        diagonal = keys[lo]                     # then the diagonal into its place
-        w = lo
-        while w + 1 < hi and keys[w + 1] < diagonal:
-            keys[w] = keys[w + 1]
-            w += 1
-        keys[w] = diagonal
+        if hi - lo <= _NETWORK:
+            _sort_network(keys, lo, hi)
+        else:                                   # more than 7 contacts: rare
+            for sweep in range(hi - lo):
+                for w in range(lo + (sweep & 1), hi - 1, 2):
+                    ka = keys[w]
+                    kb = keys[w + 1]
+                    keys[w] = min(ka, kb)
+                    keys[w + 1] = max(ka, kb)
         distinct = 1
         for w in range(lo + 1, hi):
             distinct += (keys[w] >> 32) != (keys[w - 1] >> 32)
@@ -268,11 +325,11 @@ _scratch = threading.local()
 def _workspace(n, m):
     """Scratch arrays of :func:`hessian_csr` for N discs and M listed pairs, reused.
 
-    Kept per thread and grown to the largest system seen (about 80 (N + M)
-    bytes).  Reusing them saves the page faults of fresh allocations, which
+    Kept per thread and grown to the largest system seen (about
+    136 N + 40 M bytes).  Reusing them saves the page faults of fresh allocations, which
     cost as much as the assembly itself at large N.
     """
-    need_i, need_f = 6 * n + 1 + 2 * m, 3 * (m + n)
+    need_i, need_f = 14 * n + 1 + 2 * m, 3 * (m + n)
     wi, wf = getattr(_scratch, "ints", None), getattr(_scratch, "floats", None)
     if wi is None or len(wi) < need_i:
         wi = _scratch.ints = np.empty(need_i, np.int64)

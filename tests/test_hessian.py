@@ -125,6 +125,22 @@ def test_canonical_csr_and_repeated_pairs_through_two_images():
     assert err < 1e-6, err
 
 
+def test_rows_short_and_long_are_sorted():
+    """Rows of up to 7 contacts go through a sorting network, longer ones through a
+    loop: a dense packing with both gives canonical CSR rows in user column order."""
+    atoms = random_packing(40, 1.4, tilt=0.3, seed=6)
+    atoms.calc = GranularCalculator()
+    H = hessian_matrix(atoms.calc, atoms)
+    blocks = np.diff(H.indptr)[0::2] // 2 - 1              # contacts per row (distinct columns)
+    assert blocks.min() <= 7 < blocks.max()
+    check = H.copy()
+    check.has_sorted_indices = False
+    check.sort_indices()
+    check.sum_duplicates()
+    assert np.array_equal(check.indices, H.indices) and np.array_equal(check.indptr, H.indptr)
+    assert np.array_equal(check.data, H.data)
+
+
 def test_self_image_contact_has_no_hessian():
     """One disc wider than its cell: energy and stress from itself, but no stiffness."""
     atoms = Atoms(numbers=[0], positions=[[0.2, 0.3, 0]],
