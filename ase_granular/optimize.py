@@ -54,11 +54,14 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
     offsets = cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
     Bri = inverse_2x2(B_ref)
     Brit = ((Bri[0, 0], Bri[0, 1]), (Bri[1, 0], Bri[1, 1]))
+    # at fixed cell the discs move in Cartesian coordinates (s is brought back
+    # once, at the end); x_build are the build-time positions in this cell
+    x_build = cartesian(s_build, B, np.empty((n, 2)))
     steps = 0
     status = OUT_OF_STEPS
     energy = 0.0
+    f[:] = 0.0                  # afterwards zeroed in the move pass, once used
     while True:
-        f[:] = 0.0
         w[:] = 0.0
         if free:
             energy = accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
@@ -124,27 +127,47 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
             F += scale * vel_cell / cell_factor
             B = _matmul_2x2(B_ref, F)
             cartesian(lattice_shifts, B, offsets)
-        # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1); in
-        # the same pass, x = s B and the largest move since the build
         umax2 = 0.0
-        Bt = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))   # locals, not reloaded per disc
-        for q in range(n):
-            vx = c1 * vel[q, 0] + c2 * f[q, 0]
-            vy = c1 * vel[q, 1] + c2 * f[q, 1]
-            vel[q, 0] = vx
-            vel[q, 1] = vy
-            sx, sy = to_cartesian(scale * vx, scale * vy, Brit)
-            sx += s[q, 0]
-            sy += s[q, 1]
-            s[q, 0] = sx
-            s[q, 1] = sy
-            x[q, 0], x[q, 1] = to_cartesian(sx, sy, Bt)
-            ux, uy = to_cartesian(sx - s_build[q, 0], sy - s_build[q, 1], Bt)
-            umax2 = max(umax2, ux * ux + uy * uy)
+        if free:
+            # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1);
+            # in the same pass, x = s B and the largest move since the build
+            Bt = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))   # locals, not reloaded
+            for q in range(n):
+                vx = c1 * vel[q, 0] + c2 * f[q, 0]
+                vy = c1 * vel[q, 1] + c2 * f[q, 1]
+                vel[q, 0] = vx
+                vel[q, 1] = vy
+                f[q, 0] = 0.0
+                f[q, 1] = 0.0
+                sx, sy = to_cartesian(scale * vx, scale * vy, Brit)
+                sx += s[q, 0]
+                sy += s[q, 1]
+                s[q, 0] = sx
+                s[q, 1] = sy
+                x[q, 0], x[q, 1] = to_cartesian(sx, sy, Bt)
+                ux, uy = to_cartesian(sx - s_build[q, 0], sy - s_build[q, 1], Bt)
+                umax2 = max(umax2, ux * ux + uy * uy)
+        else:
+            for q in range(n):
+                vx = c1 * vel[q, 0] + c2 * f[q, 0]
+                vy = c1 * vel[q, 1] + c2 * f[q, 1]
+                vel[q, 0] = vx
+                vel[q, 1] = vy
+                f[q, 0] = 0.0
+                f[q, 1] = 0.0
+                px = x[q, 0] + scale * vx
+                py = x[q, 1] + scale * vy
+                x[q, 0] = px
+                x[q, 1] = py
+                ux = px - x_build[q, 0]
+                uy = py - x_build[q, 1]
+                umax2 = max(umax2, ux * ux + uy * uy)
         steps += 1
         if not within_reuse_bound(umax2, deformation_norm(H0_inv, B), reach, skin):
             status = LIST_EXPIRED
             break
+    if not free:
+        cartesian(x, Bri, s)    # B_ref = B at fixed cell
     state[0], state[1], state[2], state[3] = dt, a, nsteps, started
     return status, steps, energy
 
