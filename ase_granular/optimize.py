@@ -241,8 +241,26 @@ class FIRE(Optimizer):
         self._logs = logfile is not None   # ASE wraps even None in a Log object
         super().__init__(atoms, restart, logfile, trajectory, **kwargs)
 
+    @property
+    def vel(self):
+        """FIRE's disc velocities (N x 2, the user's disc order), or None before a step."""
+        if self._vel_internal is not None and self._vel_stale:
+            self._vel_user = np.empty_like(self._vel_internal)
+            self._vel_user[self._vel_order] = self._vel_internal
+            self._vel_stale = False
+        return self._vel_user
+
+    @vel.setter
+    def vel(self, value):
+        self._vel_user = value
+        # the compiled loop's copy in the list's order, valid while the list is
+        # not rebuilt (a build replaces nl.order: the copy keeps its own)
+        self._vel_internal = self._vel_list = self._vel_order = None
+        self._vel_builds = -1
+        self._vel_stale = False
+
     def initialize(self):
-        self.vel = None                    # (N, 2), the user's disc order
+        self.vel = None
         self.vel_cell = np.zeros((2, 2))
         self._started = False
         self._H_ref = self.atoms.cell.array[:2, :2].copy()
@@ -303,7 +321,10 @@ class FIRE(Optimizer):
         s = s_old.copy()
         F = self._F.copy()
         B_ref = B_old @ np.linalg.inv(F)
-        vel = np.zeros((len(atoms), 2)) if self.vel is None else self.vel[nl.order]
+        if self._vel_list is nl and self._vel_builds == nl.builds:
+            vel = self._vel_internal       # same list, same order: no reordering
+        else:
+            vel = np.zeros((len(atoms), 2)) if self.vel is None else self.vel[nl.order]
         state = np.array([self.dt, self.a, self.Nsteps, float(self._started)])
         params = np.array([self.dtmax, self.Nmin, self.finc, self.fdec, self.astart,
                            self.fa, self.maxstep], dtype=float)
@@ -316,11 +337,13 @@ class FIRE(Optimizer):
             nl.reach, nl.skin, vel, self.vel_cell, params, state, cell, fmax2, max_steps)
         self.dt, self.a, self.Nsteps = float(state[0]), float(state[1]), int(state[2])
         self._started = bool(state[3])
-        self.vel = np.empty_like(vel)
-        self.vel[nl.order] = vel
+        self._vel_internal, self._vel_list, self._vel_builds = vel, nl, nl.builds
+        self._vel_order = nl.order
+        self._vel_stale = True
         if done:
             self._write_back(nl, s_old, B_old, s, B_ref @ F, F)
-        self.dump((self.vel, self.dt))
+        if self.restart is not None:
+            self.dump((self.vel, self.dt))
         return status, done
 
     def _write_back(self, nl, s_old, B_old, s_new, B_new, F):
@@ -330,17 +353,38 @@ class FIRE(Optimizer):
         disc to the user's; it deforms with the cell.
         """
         atoms = self.atoms
-        H_old = atoms.cell.array[:2, :2]
-        positions = atoms.positions
-        x_old = positions[nl.order, :2]
+        positions = atoms.arrays["positions"]   # in place, as Atoms.set_positions does
         if self.pressure is None:
-            positions[nl.order, :2] = x_old + (s_new - s_old) @ B_new
+            _write_positions(positions, nl.order, s_old, B_old, s_new, B_new, np.eye(2), False)
         else:
+            H_old = atoms.cell.array[:2, :2]
             H_new = self._H_ref @ F
-            image = (x_old - s_old @ B_old) @ np.linalg.solve(H_old, H_new)
-            positions[nl.order, :2] = s_new @ B_new + image
+            _write_positions(positions, nl.order, s_old, B_old, s_new, B_new,
+                             np.linalg.solve(H_old, H_new), True)
             cell = atoms.cell.array.copy()
             cell[:2, :2] = H_new
             atoms.set_cell(cell)
             self._F = F
-        atoms.positions = positions
+
+
+@numba.njit(cache=True)
+def _write_positions(positions, order, s_old, B_old, s_new, B_new, M, free):
+    """The optimiser's result into the user's positions (in place, z untouched).
+
+    Fixed cell: ``x += (s_new - s_old) B_new``.  Free cell: ``x = s_new B_new +
+    (x - s_old B_old) M``, where ``x - s_old B_old`` is the lattice vector from
+    the list's image of a disc to the user's and ``M = H_old^-1 H_new`` deforms
+    it with the cell.
+    """
+    for k in range(order.shape[0]):
+        u = order[k]
+        if free:
+            lx, ly = to_cartesian(s_old[k, 0], s_old[k, 1], B_old)
+            ix, iy = to_cartesian(positions[u, 0] - lx, positions[u, 1] - ly, M)
+            nx, ny = to_cartesian(s_new[k, 0], s_new[k, 1], B_new)
+            positions[u, 0] = nx + ix
+            positions[u, 1] = ny + iy
+        else:
+            dx, dy = to_cartesian(s_new[k, 0] - s_old[k, 0], s_new[k, 1] - s_old[k, 1], B_new)
+            positions[u, 0] += dx
+            positions[u, 1] += dy
