@@ -42,7 +42,10 @@ class GranularCalculator(Calculator):
         Disc radii.  None reads ``atoms.arrays['radius']`` at every call.
     skin : None or float >= 0
         Verlet skin of the neighbour list (length).  None uses 0.2 times the
-        mean disc diameter.  0 rebuilds the list at every call.
+        mean disc diameter: the least total time over a FIRE relaxation and a
+        quasistatic shear in the benchmark's skin study (a relaxation from
+        random positions alone is fastest near 0.5).  0 rebuilds the list at
+        every call.
 
     Cell and units
     --------------
@@ -242,10 +245,11 @@ class GranularCalculator(Calculator):
         """Check what changed, bring the neighbour list up to date, snapshot."""
         self._state = None
         positions = atoms.arrays["positions"]
-        if old is not None and tuple(changes) == ("positions",):
-            # the common case (a minimiser's or a user's move): update in place
+        if old is not None and changes == ("positions",):
+            # the common case (a minimiser's or a user's move): update in place;
+            # the list copies the positions into the snapshot as it reads them
             old.geometry = self._nlist.update(positions, old.H, same_cell=True)
-            old.positions[...] = positions
+            old.positions = self._nlist.positions
             self._state = old
             return old
         if old is None or "cell" in changes or "pbc" in changes:
@@ -262,7 +266,7 @@ class GranularCalculator(Calculator):
         if nl is None:
             nl = self._nlist = NeighbourList(radii, self._skin(radii))
         geometry = nl.update(positions, H, same_cell=old is not None and "cell" not in changes)
-        st = _State(positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
+        st = _State(nl.positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
                     geometry)
         p = self.parameters
         st.model = (p["k"], p["alpha"], p["skin"])
@@ -298,7 +302,7 @@ class _State:
                  "volume", "geometry", "model")
 
     def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, geometry):
-        self.positions = np.array(positions, dtype=float)
+        self.positions = positions      # the list's snapshot: not modified elsewhere
         self.cell = np.array(cell, dtype=float)
         self.pbc = np.array(pbc, dtype=bool)
         self.radii = radii

@@ -116,7 +116,7 @@ def cartesian(s, B, out):
 
 
 @_jit
-def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
+def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out, seen):
     """Fractional and Cartesian coordinates of the discs near their build-time images.
 
     For user disc ``i`` (internal number ``k = rank[i]``):
@@ -124,7 +124,9 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
     vector that brings it next to ``s_ref[i]`` (user order), and
     ``x_out[k] = s_out[k] @ B``: wrapping a disc or passing unwrapped
     coordinates does not count as motion.  An empty ``s_out`` (0 x 2) skips
-    storing ``s``: at large N each scattered array costs a cache miss per disc.  Reads in the user's order and
+    storing ``s``: at large N each scattered array costs a cache miss per disc.
+    ``seen`` (N x 3, user order) receives a copy of ``positions`` in the same
+    pass.  Reads in the user's order and
     scatters the writes, which is about twice as fast as gathering the reads
     when the user's order is random in space.  Returns the largest squared
     non-affine displacement ``|(s - s_ref) @ B|**2``, or -1.0 if a position
@@ -138,6 +140,9 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out):
     inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
     cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
     for i in range(rank.shape[0]):
+        seen[i, 0] = positions[i, 0]
+        seen[i, 1] = positions[i, 1]
+        seen[i, 2] = positions[i, 2]
         sx, sy = to_cartesian(positions[i, 0], positions[i, 1], inv)
         sx -= np.rint(sx - s_ref[i, 0])
         sy -= np.rint(sy - s_ref[i, 1])

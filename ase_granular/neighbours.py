@@ -87,7 +87,9 @@ class NeighbourList:
     coordinates at the build) are in internal order; ``build_cell`` is the
     (reduced) cell of the build, ``build_cell_inv`` its inverse, and ``reach``
     the longest listed distance ``2 r_max + skin``.  ``builds`` counts the
-    matscipy calls.
+    matscipy calls.  ``positions`` is a copy of the positions of the last
+    update, made in the same pass (the calculator's snapshot for change
+    detection).
     """
 
     def __init__(self, user_radii, skin):
@@ -101,6 +103,7 @@ class NeighbourList:
         self.build_cell = self.build_cell_inv = None
         self.s_build = None
         self.geometry = None      # of the last update
+        self.positions = None     # the positions (N x 3, user order) of the last update
 
     @property
     def shifts(self):
@@ -122,7 +125,8 @@ class NeighbourList:
             if geo is not None:
                 geo._s = None      # s is derived from x when asked for
                 umax2 = kernels.fractional_update(positions, self.rank, geo.B_inv, geo.B,
-                                                  self._s_build_user, _NO_S, geo.x)
+                                                  self._s_build_user, _NO_S, geo.x,
+                                                  self.positions)
                 if umax2 < 0.0:
                     self.geometry = None   # its arrays hold part of a bad update
                     _check_finite(umax2)
@@ -145,8 +149,9 @@ class NeighbourList:
         Hr_inv = inverse_2x2(Hr)
         s, x = np.empty((n, 2)), np.empty((n, 2))
         # s_ref = 0 wraps every disc into [-1/2, 1/2) of the reduced cell
-        _check_finite(kernels.fractional_update(positions, np.arange(n, dtype=np.uint32), Hr_inv, Hr,
-                                                np.zeros((n, 2)), s, x))
+        seen = np.empty((n, 3))
+        _check_finite(kernels.fractional_update(positions, np.arange(n, dtype=np.uint32),
+                                                Hr_inv, Hr, np.zeros((n, 2)), s, x, seen))
         order, rank, radii, xyz, cutoff, s0, x0 = _spatial_order(
             s, x, self.user_radii, 0.5 * self.skin, *_bins(Hr, n))
         cell = np.zeros((3, 3))
@@ -164,6 +169,7 @@ class NeighbourList:
         geo._s = s0.copy()
         geo.x[:] = x0
         self.geometry = geo
+        self.positions = seen
         self.builds += 1
         return geo
 
