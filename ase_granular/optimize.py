@@ -133,12 +133,7 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
             # in the same pass, x = s B and the largest move since the build
             Bt = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))   # locals, not reloaded
             for q in range(n):
-                vx = c1 * vel[q, 0] + c2 * f[q, 0]
-                vy = c1 * vel[q, 1] + c2 * f[q, 1]
-                vel[q, 0] = vx
-                vel[q, 1] = vy
-                f[q, 0] = 0.0
-                f[q, 1] = 0.0
+                vx, vy = _new_velocity(vel, f, q, c1, c2)
                 sx, sy = to_cartesian(scale * vx, scale * vy, Brit)
                 sx += s[q, 0]
                 sy += s[q, 1]
@@ -149,12 +144,7 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
                 umax2 = max(umax2, ux * ux + uy * uy)
         else:
             for q in range(n):
-                vx = c1 * vel[q, 0] + c2 * f[q, 0]
-                vy = c1 * vel[q, 1] + c2 * f[q, 1]
-                vel[q, 0] = vx
-                vel[q, 1] = vy
-                f[q, 0] = 0.0
-                f[q, 1] = 0.0
+                vx, vy = _new_velocity(vel, f, q, c1, c2)
                 px = x[q, 0] + scale * vx
                 py = x[q, 1] + scale * vy
                 x[q, 0] = px
@@ -170,6 +160,19 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
         cartesian(x, Bri, s)    # B_ref = B at fixed cell
     state[0], state[1], state[2], state[3] = dt, a, nsteps, started
     return status, steps, energy
+
+
+@numba.njit(cache=True, inline="always")
+def _new_velocity(vel, f, q, c1, c2):
+    """FIRE's ``v <- c1 v + c2 f`` for disc ``q``, in place; its force is then
+    zeroed, ready for the next step's force pass.  Returns the new velocity."""
+    vx = c1 * vel[q, 0] + c2 * f[q, 0]
+    vy = c1 * vel[q, 1] + c2 * f[q, 1]
+    vel[q, 0] = vx
+    vel[q, 1] = vy
+    f[q, 0] = 0.0
+    f[q, 1] = 0.0
+    return vx, vy
 
 
 @numba.njit(cache=True)
