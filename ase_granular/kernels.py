@@ -301,11 +301,21 @@ def _to_user_order(f, rank):
 def _differ(a, b):
     """Whether flat arrays ``a`` and ``b`` differ anywhere (NaN differs from itself).
 
-    Counts the mismatches without branching, which vectorises: reading the
-    whole array this way is faster than a loop that stops at the first one.
+    Counts mismatches over fixed blocks of 256 without branching, which
+    vectorises, and stops after the first block with one: an unchanged array
+    is read at full speed, a changed one (a move of the discs) usually after
+    its first block.
     """
+    n = a.shape[0]
+    whole = n - n % 256
+    for start in range(0, whole, 256):
+        count = 0
+        for q in range(256):
+            count += a[start + q] != b[start + q]
+        if count:
+            return True
     count = 0
-    for q in range(a.shape[0]):
+    for q in range(whole, n):
         count += a[q] != b[q]
     return count != 0
 

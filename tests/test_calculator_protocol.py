@@ -117,3 +117,27 @@ def test_explicit_radii_changed_in_place_are_seen():
     a.calc.parameters["radii"][4] *= 1.2
     a.arrays["radius"] = a.calc.parameters["radii"].copy()
     assert_matches(all_properties(a), reference_of(a))
+
+
+@pytest.mark.parametrize("n", [1, 85, 86, 171, 300])
+def test_change_detection_sees_any_single_change(n):
+    """The exact comparison reads in blocks: a change in any element is seen, NaN too."""
+    from ase_granular.kernels import changes
+    rng = np.random.default_rng(n)
+    pos, cell, pbc, rad = rng.random((n, 3)), rng.random((3, 3)), np.array([1, 1, 0], bool), \
+        rng.random(n)
+    same = (pos.copy(), cell.copy(), pbc.copy(), rad.copy())
+    assert changes(pos, same[0], cell, same[1], pbc, same[2], rad, same[3]) == 0
+    for flat in sorted({0, 1, 255, 256, 3 * n - 2, 3 * n - 1} & set(range(3 * n))):
+        for value in (1.0, np.nan):
+            moved = pos.copy()
+            moved.ravel()[flat] += value
+            assert changes(moved, pos, cell, cell, pbc, pbc, rad, rad) == 1, (flat, value)
+    for q in sorted({0, n // 2, n - 1}):
+        other = rad.copy()
+        other[q] = np.nan
+        assert changes(pos, pos, cell, cell, pbc, pbc, other, rad) == 8
+    other_cell = cell.copy()
+    other_cell[2, 2] = np.nextafter(cell[2, 2], 2.0)   # the smallest change
+    assert changes(pos, pos, other_cell, cell, pbc, pbc, rad, rad) == 2
+    assert changes(pos, pos, cell, cell, ~pbc, pbc, rad, rad) == 4
