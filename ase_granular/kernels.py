@@ -126,11 +126,11 @@ def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out, seen):
     coordinates does not count as motion.  An empty ``s_out`` (0 x 2) skips
     storing ``s``: at large N each scattered array costs a cache miss per disc.
     ``seen`` (N x 3, user order) receives a copy of ``positions`` in the same
-    pass.  Reads in the user's order and
-    scatters the writes, which is about twice as fast as gathering the reads
-    when the user's order is random in space.  Returns the largest squared
-    non-affine displacement ``|(s - s_ref) @ B|**2``, or -1.0 if a position
-    (z included) is not finite or too large to have a fractional coordinate.
+    pass.  Reads in the user's order and scatters the writes, which is about
+    twice as fast as gathering the reads when the user's order is random in
+    space.  Returns the largest squared non-affine displacement
+    ``|(s - s_ref) @ B|**2``, or -1.0 if a position (z included) is not finite
+    or too large to have a fractional coordinate.
     """
     umax2 = 0.0
     finite = True
