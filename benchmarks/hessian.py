@@ -8,7 +8,6 @@ factorisation and solve: ``elastic_constants``) are timed once per round.
 """
 import time
 
-import numpy as np
 
 from ase_granular import elastic_constants
 from ase_granular.optimize import FIRE
