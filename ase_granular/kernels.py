@@ -11,7 +11,7 @@ vectors ``S @ B`` of the list's distinct integer shifts ``S`` in the current
 cell ``B`` (:class:`~ase_granular.neighbours.ListGeometry`).  This is exact for
 any cell, however strained, so no minimum-image step is needed, and it costs
 one add per coordinate: the lattice arithmetic is done once per disc
-(:func:`fractional_update`) and once per distinct shift, not once per pair.
+(:func:`place_discs`) and once per distinct shift, not once per pair.
 
 Discs are numbered internally in a spatial order (``order[k]`` is the user's
 index of internal disc ``k``, ``rank[u]`` the internal number of user disc
@@ -115,48 +115,77 @@ def cartesian(s, B, out):
     return out
 
 
-@_jit
-def fractional_update(positions, rank, B_inv, B, s_ref, s_out, x_out, seen):
-    """Fractional and Cartesian coordinates of the discs near their build-time images.
+@numba.njit(cache=True, inline="always")
+def _place(positions, rank, B_inv, B, s_ref, x_ref, new_cell, s_out, x_out, seen):
+    """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones.
 
-    For user disc ``i`` (internal number ``k = rank[i]``):
-    ``s_out[k] = positions[i, :2] @ B_inv - n_i`` with ``n_i`` the integer
-    vector that brings it next to ``s_ref[i]`` (user order), and
-    ``x_out[k] = s_out[k] @ B``: wrapping a disc or passing unwrapped
-    coordinates does not count as motion.  An empty ``s_out`` (0 x 2) skips
-    storing ``s``: at large N each scattered array costs a cache miss per disc.
-    ``seen`` (N x 3, user order) receives a copy of ``positions`` in the same
-    pass.  Reads in the user's order and scatters the writes, which is about
-    twice as fast as gathering the reads when the user's order is random in
-    space.  Returns the largest squared non-affine displacement
-    ``|(s - s_ref) @ B|**2``, or -1.0 if a position (z included) is not finite
-    or too large to have a fractional coordinate.
+    ``x_ref[i]`` (user order) is where user disc ``i`` was at the build, carried
+    affinely into the current cell ``B``: ``s_ref[i] @ B``.  With
+    ``new_cell=True`` it is computed from ``s_ref`` and stored (the cell
+    changed); otherwise it is read.  The disc's image is the one that brings
+    ``positions[i]`` next to it:
+
+        n_i = rint((p_i - x_ref[i]) @ B_inv),   x_out[rank[i]] = p_i - n_i @ B,
+
+    so wrapping a disc or passing unwrapped coordinates does not count as
+    motion, and a disc that did not change image keeps its coordinates
+    exactly.  If ``s_out`` is not empty (0 x 2 means "do not store"), it
+    receives the fractional coordinates ``(p_i - x_ref[i]) @ B_inv - n_i +
+    s_ref[i]`` (internal order): with ``s_ref = x_ref = 0`` they lie in
+    ``[-1/2, 1/2]``, as the list build needs.  ``seen`` (N x 3, user order)
+    receives a copy of ``positions`` in the same pass.  Reads in the user's
+    order and scatters the writes, which is about twice as fast as gathering
+    the reads when the user's order is random in space.  Returns the largest
+    squared non-affine displacement ``|p_i - n_i @ B - x_ref[i]|**2``, or -1.0
+    if a position (z included) is not finite or too large to have a
+    fractional coordinate.
     """
     umax2 = 0.0
     finite = True
-    keep_s = s_out.shape[0] > 0
+    keep_s = s_out.shape[0] > 0   # constant where inlined: the branches fold away
     # the matrices as locals: the compiler cannot tell they are not aliased
     # by the outputs and would reload them for every disc
     inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
     cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
     for i in range(rank.shape[0]):
-        seen[i, 0] = positions[i, 0]
-        seen[i, 1] = positions[i, 1]
-        seen[i, 2] = positions[i, 2]
-        sx, sy = to_cartesian(positions[i, 0], positions[i, 1], inv)
-        sx -= np.rint(sx - s_ref[i, 0])
-        sy -= np.rint(sy - s_ref[i, 1])
-        # NaN or inf in, or too large for the cell, all end as a non-finite
-        # s; |sx|, |sy| <= 1 when finite, so one test of the sum covers z too
-        finite &= np.isfinite(sx + sy + positions[i, 2])
+        px = positions[i, 0]
+        py = positions[i, 1]
+        pz = positions[i, 2]
+        seen[i, 0] = px
+        seen[i, 1] = py
+        seen[i, 2] = pz
+        if new_cell:
+            x_ref[i, 0], x_ref[i, 1] = to_cartesian(s_ref[i, 0], s_ref[i, 1], cell)
+        ux = px - x_ref[i, 0]
+        uy = py - x_ref[i, 1]
+        tx, ty = to_cartesian(ux, uy, inv)
+        nx = np.rint(tx)
+        ny = np.rint(ty)
+        wx, wy = to_cartesian(nx, ny, cell)
         k = rank[i]
         if keep_s:
-            s_out[k, 0] = sx
-            s_out[k, 1] = sy
-        x_out[k, 0], x_out[k, 1] = to_cartesian(sx, sy, cell)
-        ux, uy = to_cartesian(sx - s_ref[i, 0], sy - s_ref[i, 1], cell)
+            s_out[k, 0] = tx - nx + s_ref[i, 0]
+            s_out[k, 1] = ty - ny + s_ref[i, 1]
+        x_out[k, 0] = px - wx
+        x_out[k, 1] = py - wy
+        ux -= wx
+        uy -= wy
+        # NaN or inf in, or too large for the cell, all end as a non-finite u
+        finite &= np.isfinite(ux + uy + pz)
         umax2 = max(umax2, ux * ux + uy * uy)
     return umax2 if finite else -1.0
+
+
+@_jit
+def place_discs(positions, rank, B_inv, B, x_ref, x_out, seen):
+    """:func:`_place` in the cell of ``x_ref``: a move of the discs, the common call."""
+    return _place(positions, rank, B_inv, B, x_ref, x_ref, False, x_out[:0], x_out, seen)
+
+
+@_jit
+def place_discs_new_cell(positions, rank, B_inv, B, s_ref, x_ref, s_out, x_out, seen):
+    """:func:`_place` in a new cell ``B``: ``x_ref = s_ref @ B`` is computed and stored."""
+    return _place(positions, rank, B_inv, B, s_ref, x_ref, True, s_out, x_out, seen)
 
 
 @_jit

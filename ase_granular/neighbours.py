@@ -35,6 +35,8 @@ the skin"; a shear step of strain ``g`` costs ``|E|_2 ~ g``.  Wrapping discs
 back into the cell, unwrapped coordinates and a tilt changed by an integer
 (``e -> e +/- 1``, the same lattice) are not motion and cost nothing.
 """
+import math
+
 import numba
 import numpy as np
 from matscipy.neighbours import neighbour_list
@@ -43,7 +45,7 @@ from . import kernels
 from .cell import deformation_in_basis, inverse_2x2, reduce_lattice
 
 
-_NO_S = np.empty((0, 2))   # kernels.fractional_update: do not store s
+_NO_S = np.empty((0, 2))   # kernels.place_discs_new_cell: do not store s
 
 
 class ListGeometry:
@@ -54,18 +56,23 @@ class ListGeometry:
     basis (rows), ``B_inv`` its inverse, ``strain`` the spectral norm of the
     deformation since the build, ``offsets = lattice_shifts @ B`` the
     Cartesian image vectors, and ``s = x @ B_inv`` the fractional coordinates
-    (computed when first asked for).  The pair kernels read ``x`` and
+    (computed when first asked for).  ``x_ref`` (user order) are the
+    build-time positions carried affinely into this cell, the origin of the
+    displacements the reuse bound measures (computed at the first update in
+    this cell while ``new_cell`` is set).  The pair kernels read ``x`` and
     ``offsets``; the arrays are overwritten by the next update of the list,
     so treat them as read-only snapshots.
     """
 
-    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets")
+    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets", "x_ref", "new_cell")
 
-    def __init__(self, n, B, B_inv, strain, lattice_shifts):
+    def __init__(self, n, B, B_inv, strain, lattice_shifts, x_ref=None):
         self._s = None
         self.x = np.empty((n, 2))
         self.B, self.B_inv, self.strain = B, B_inv, strain
         self.offsets = kernels.cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
+        self.new_cell = x_ref is None
+        self.x_ref = np.empty((n, 2)) if x_ref is None else x_ref
 
     @property
     def s(self):
@@ -124,13 +131,18 @@ class NeighbourList:
             geo = self.geometry if same_cell and self.geometry is not None else self._deformed(H)
             if geo is not None:
                 geo._s = None      # s is derived from x when asked for
-                umax2 = kernels.fractional_update(positions, self.rank, geo.B_inv, geo.B,
-                                                  self._s_build_user, _NO_S, geo.x,
-                                                  self.positions)
+                if geo.new_cell:
+                    umax2 = kernels.place_discs_new_cell(positions, self.rank, geo.B_inv, geo.B,
+                                                         self._s_build_user, geo.x_ref, _NO_S,
+                                                         geo.x, self.positions)
+                    geo.new_cell = False
+                else:
+                    umax2 = kernels.place_discs(positions, self.rank, geo.B_inv, geo.B,
+                                                geo.x_ref, geo.x, self.positions)
                 if umax2 < 0.0:
                     self.geometry = None   # its arrays hold part of a bad update
                     _check_finite(umax2)
-                if within_reuse_bound(umax2, geo.strain, self.reach, self.skin):
+                if _within_reuse_bound(umax2, geo.strain, self.reach, self.skin):
                     self.geometry = geo
                     return geo
         return self._build(positions, H)
@@ -139,7 +151,7 @@ class NeighbourList:
         """The geometry for cell ``H`` in the list's basis, or None if past the bound."""
         B, B_inv = np.empty((2, 2)), np.empty((2, 2))
         strain = deformation_in_basis(self.build_cell, self.build_cell_inv, H, B, B_inv)
-        if not (0.0 <= strain and within_reuse_bound(0.0, strain, self.reach, self.skin)):
+        if not (0.0 <= strain and _within_reuse_bound(0.0, strain, self.reach, self.skin)):
             return None
         return ListGeometry(len(self.order), B, B_inv, strain, self.lattice_shifts)
 
@@ -148,10 +160,12 @@ class NeighbourList:
         _, Hr = reduce_lattice(H)
         Hr_inv = inverse_2x2(Hr)
         s, x = np.empty((n, 2)), np.empty((n, 2))
-        # s_ref = 0 wraps every disc into [-1/2, 1/2) of the reduced cell
+        # reference 0 wraps every disc into [-1/2, 1/2) of the reduced cell
         seen = np.empty((n, 3))
-        _check_finite(kernels.fractional_update(positions, np.arange(n, dtype=np.uint32),
-                                                Hr_inv, Hr, np.zeros((n, 2)), s, x, seen))
+        zero = np.zeros((n, 2))
+        _check_finite(kernels.place_discs_new_cell(positions, np.arange(n, dtype=np.uint32),
+                                                   Hr_inv, Hr, zero, zero, s, x, seen))
+        del zero
         order, rank, radii, xyz, cutoff, s0, x0 = _spatial_order(
             s, x, self.user_radii, 0.5 * self.skin, *_bins(Hr, n))
         cell = np.zeros((3, 3))
@@ -165,7 +179,7 @@ class NeighbourList:
         self.build_cell, self.build_cell_inv = Hr, Hr_inv
         self._s_build_user = s   # fractional coordinates at the build, user order
         self.s_build = s0
-        geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts)
+        geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x)  # user order
         geo._s = s0.copy()
         geo.x[:] = x0
         self.geometry = geo
@@ -246,7 +260,10 @@ def within_reuse_bound(umax2, strain, reach, skin):
     the spectral norm of the cell deformation since the build, ``reach`` the
     longest listed pair distance ``2 r_max + skin``.
     """
-    return 2.0 * np.sqrt(umax2) + strain * reach < skin
+    return 2.0 * math.sqrt(umax2) + strain * reach < skin
+
+
+_within_reuse_bound = within_reuse_bound.py_func   # from Python: no dispatch cost
 
 
 def _bins(H, n, per_bin=4.0):
