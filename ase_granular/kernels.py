@@ -116,29 +116,30 @@ def cartesian(s, B, out):
 
 
 @numba.njit(cache=True, inline="always")
-def _place(positions, rank, B_inv, B, s_ref, x_ref, new_cell, s_out, x_out, seen):
+def _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, s_out):
     """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones.
 
-    ``x_ref[i]`` (user order) is where user disc ``i`` was at the build, carried
-    affinely into the current cell ``B``: ``s_ref[i] @ B``.  With
-    ``new_cell=True`` it is computed from ``s_ref`` and stored (the cell
-    changed); otherwise it is read.  The disc's image is the one that brings
-    ``positions[i]`` next to it:
+    Per user disc ``i`` (internal number ``k = rank[i]``), user order:
+    ``x_ref[i]`` is where the disc was at the build, carried affinely into the
+    current cell ``B``, and ``w[i] = m[i] @ B`` the lattice vector from the
+    user's periodic image of the disc to the list's (``m`` integers).  The
+    displacement since the build is ``u = p_i - w_i - x_ref[i]``.  While
+    ``|u|**2 < h2`` (``h2`` below a quarter of the squared smallest spacing of
+    lattice lines, so that no other image is nearer) the disc is at
+    ``x_out[k] = p_i - w_i``: no lattice arithmetic at all.  Otherwise (the
+    user wrapped the disc, or it moved far) its image is found,
+    ``n = rint(u @ B_inv)``, and kept: ``m_i += n``, ``w_i += n @ B``.  So
+    wrapping, unwrapped coordinates and box flips never count as motion.
 
-        n_i = rint((p_i - x_ref[i]) @ B_inv),   x_out[rank[i]] = p_i - n_i @ B,
-
-    so wrapping a disc or passing unwrapped coordinates does not count as
-    motion, and a disc that did not change image keeps its coordinates
-    exactly.  If ``s_out`` is not empty (0 x 2 means "do not store"), it
-    receives the fractional coordinates ``(p_i - x_ref[i]) @ B_inv - n_i +
-    s_ref[i]`` (internal order): with ``s_ref = x_ref = 0`` they lie in
-    ``[-1/2, 1/2]``, as the list build needs.  ``seen`` (N x 3, user order)
-    receives a copy of ``positions`` in the same pass.  Reads in the user's
+    ``seen`` (N x 3, user order) receives a copy of ``positions`` in the same
+    pass.  If ``s_out`` is not empty (0 x 2 means "do not store") it receives
+    ``u @ B_inv - n`` (internal order): the list build calls this with
+    ``x_ref = w = m = 0`` and ``h2 = 0``, which wraps every disc into
+    ``[-1/2, 1/2]`` of the cell and fills ``m``, ``w``.  Reads in the user's
     order and scatters the writes, which is about twice as fast as gathering
     the reads when the user's order is random in space.  Returns the largest
-    squared non-affine displacement ``|p_i - n_i @ B - x_ref[i]|**2``, or -1.0
-    if a position (z included) is not finite or too large to have a
-    fractional coordinate.
+    ``|u|**2``, or -1.0 if a position (z included) is not finite or too large
+    to have a fractional coordinate (``m``, ``w`` are then unreliable).
     """
     umax2 = 0.0
     finite = True
@@ -154,38 +155,69 @@ def _place(positions, rank, B_inv, B, s_ref, x_ref, new_cell, s_out, x_out, seen
         seen[i, 0] = px
         seen[i, 1] = py
         seen[i, 2] = pz
-        if new_cell:
-            x_ref[i, 0], x_ref[i, 1] = to_cartesian(s_ref[i, 0], s_ref[i, 1], cell)
-        ux = px - x_ref[i, 0]
-        uy = py - x_ref[i, 1]
-        tx, ty = to_cartesian(ux, uy, inv)
-        nx = np.rint(tx)
-        ny = np.rint(ty)
-        wx, wy = to_cartesian(nx, ny, cell)
+        xx = px - w[i, 0]
+        xy = py - w[i, 1]
+        ux = xx - x_ref[i, 0]
+        uy = xy - x_ref[i, 1]
+        r2 = ux * ux + uy * uy
         k = rank[i]
-        if keep_s:
-            s_out[k, 0] = tx - nx + s_ref[i, 0]
-            s_out[k, 1] = ty - ny + s_ref[i, 1]
-        x_out[k, 0] = px - wx
-        x_out[k, 1] = py - wy
-        ux -= wx
-        uy -= wy
-        # NaN or inf in, or too large for the cell, all end as a non-finite u
-        finite &= np.isfinite(ux + uy + pz)
-        umax2 = max(umax2, ux * ux + uy * uy)
+        # 0 * pz is NaN for a non-finite z: such a disc takes the checked path
+        if not r2 + 0.0 * pz < h2:
+            tx, ty = to_cartesian(ux, uy, inv)
+            nx = np.rint(tx)
+            ny = np.rint(ty)
+            vx, vy = to_cartesian(nx, ny, cell)
+            xx -= vx
+            xy -= vy
+            ux -= vx
+            uy -= vy
+            r2 = ux * ux + uy * uy
+            # NaN or inf in, or too large for the cell, all end as a non-finite r2
+            finite &= np.isfinite(r2 + pz)
+            m[i, 0] += nx
+            m[i, 1] += ny
+            w[i, 0] += vx
+            w[i, 1] += vy
+            if keep_s:
+                s_out[k, 0] = tx - nx
+                s_out[k, 1] = ty - ny
+        x_out[k, 0] = xx
+        x_out[k, 1] = xy
+        umax2 = max(umax2, r2)
     return umax2 if finite else -1.0
 
 
 @_jit
-def place_discs(positions, rank, B_inv, B, x_ref, x_out, seen):
-    """:func:`_place` in the cell of ``x_ref``: a move of the discs, the common call."""
-    return _place(positions, rank, B_inv, B, x_ref, x_ref, False, x_out[:0], x_out, seen)
+def place_discs(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen):
+    """:func:`_place` in the cell of ``x_ref`` and ``w``: a move of the discs, the common call."""
+    return _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, x_out[:0])
 
 
 @_jit
-def place_discs_new_cell(positions, rank, B_inv, B, s_ref, x_ref, s_out, x_out, seen):
-    """:func:`_place` in a new cell ``B``: ``x_ref = s_ref @ B`` is computed and stored."""
-    return _place(positions, rank, B_inv, B, s_ref, x_ref, True, s_out, x_out, seen)
+def place_discs_new_cell(positions, rank, B_inv, B, s_ref, x_ref, w, m, h2, x_out, seen):
+    """:func:`_place` in a new cell ``B``: first ``x_ref = s_ref @ B`` and ``w = m @ B``.
+
+    ``s_ref`` are the fractional coordinates of the discs at the build (user
+    order); ``x_ref`` and ``w`` are overwritten.
+    """
+    cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
+    for i in range(rank.shape[0]):
+        x_ref[i, 0], x_ref[i, 1] = to_cartesian(s_ref[i, 0], s_ref[i, 1], cell)
+        w[i, 0], w[i, 1] = to_cartesian(m[i, 0], m[i, 1], cell)
+    return _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, x_out[:0])
+
+
+@_jit
+def wrap_into_cell(positions, B_inv, B, s_out, x_out, m, w, seen):
+    """The build's placement: every disc into ``[-1/2, 1/2]`` of cell ``B``, user order.
+
+    ``s_out`` the fractional and ``x_out`` the Cartesian coordinates there,
+    ``m`` and ``w = m @ B`` the lattice shift taking the user's image of each
+    disc there (arrays of zeros on input).  Returns as :func:`_place`.
+    """
+    n = positions.shape[0]
+    rank = np.arange(n, dtype=np.uint32)
+    return _place(positions, rank, B_inv, B, np.zeros((n, 2)), w, m, 0.0, x_out, seen, s_out)
 
 
 @_jit

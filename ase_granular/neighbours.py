@@ -45,9 +45,6 @@ from . import kernels
 from .cell import deformation_in_basis, inverse_2x2, reduce_lattice
 
 
-_NO_S = np.empty((0, 2))   # kernels.place_discs_new_cell: do not store s
-
-
 class ListGeometry:
     """Where the discs of a :class:`NeighbourList` are, in the list's terms.
 
@@ -56,23 +53,31 @@ class ListGeometry:
     basis (rows), ``B_inv`` its inverse, ``strain`` the spectral norm of the
     deformation since the build, ``offsets = lattice_shifts @ B`` the
     Cartesian image vectors, and ``s = x @ B_inv`` the fractional coordinates
-    (computed when first asked for).  ``x_ref`` (user order) are the
-    build-time positions carried affinely into this cell, the origin of the
-    displacements the reuse bound measures (computed at the first update in
-    this cell while ``new_cell`` is set).  The pair kernels read ``x`` and
+    (computed when first asked for).  For the next update
+    (:func:`~ase_granular.kernels.place_discs`), user order: ``x_ref`` the
+    build-time positions carried affinely into this cell, ``w`` the lattice
+    vectors from the user's images of the discs to the list's, and ``h2`` a
+    squared displacement below which a disc cannot have changed image
+    (``(0.45 h)**2``, ``h`` the smallest spacing of lattice lines; 0.5 would
+    be exact).  ``x_ref`` and ``w`` are computed at the first update in this
+    cell while ``new_cell`` is set.  The pair kernels read ``x`` and
     ``offsets``; the arrays are overwritten by the next update of the list,
     so treat them as read-only snapshots.
     """
 
-    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets", "x_ref", "new_cell")
+    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets", "x_ref", "w", "h2", "new_cell")
 
-    def __init__(self, n, B, B_inv, strain, lattice_shifts, x_ref=None):
+    def __init__(self, n, B, B_inv, strain, lattice_shifts, x_ref=None, w=None):
         self._s = None
         self.x = np.empty((n, 2))
         self.B, self.B_inv, self.strain = B, B_inv, strain
         self.offsets = kernels.cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
         self.new_cell = x_ref is None
         self.x_ref = np.empty((n, 2)) if x_ref is None else x_ref
+        self.w = np.empty((n, 2)) if w is None else w
+        area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
+        spacing = area / max(math.hypot(B[0, 0], B[0, 1]), math.hypot(B[1, 0], B[1, 1]))
+        self.h2 = (0.45 * spacing) ** 2
 
     @property
     def s(self):
@@ -109,6 +114,7 @@ class NeighbourList:
         self.radii = user_radii
         self.build_cell = self.build_cell_inv = None
         self.s_build = None
+        self._s_build_user = self._wraps = None
         self.geometry = None      # of the last update
         self.positions = None     # the positions (N x 3, user order) of the last update
 
@@ -132,15 +138,16 @@ class NeighbourList:
             if geo is not None:
                 geo._s = None      # s is derived from x when asked for
                 if geo.new_cell:
-                    umax2 = kernels.place_discs_new_cell(positions, self.rank, geo.B_inv, geo.B,
-                                                         self._s_build_user, geo.x_ref, _NO_S,
-                                                         geo.x, self.positions)
+                    umax2 = kernels.place_discs_new_cell(
+                        positions, self.rank, geo.B_inv, geo.B, self._s_build_user, geo.x_ref,
+                        geo.w, self._wraps, geo.h2, geo.x, self.positions)
                     geo.new_cell = False
                 else:
-                    umax2 = kernels.place_discs(positions, self.rank, geo.B_inv, geo.B,
-                                                geo.x_ref, geo.x, self.positions)
+                    umax2 = kernels.place_discs(positions, self.rank, geo.B_inv, geo.B, geo.x_ref,
+                                                geo.w, self._wraps, geo.h2, geo.x, self.positions)
                 if umax2 < 0.0:
-                    self.geometry = None   # its arrays hold part of a bad update
+                    # the arrays hold part of a bad update: the next one rebuilds
+                    self.geometry = self.pi = None
                     _check_finite(umax2)
                 if _within_reuse_bound(umax2, geo.strain, self.reach, self.skin):
                     self.geometry = geo
@@ -157,31 +164,31 @@ class NeighbourList:
 
     def _build(self, positions, H):
         n = len(positions)
+        self.geometry = self.pi = self._s_build_user = self._wraps = None   # free them first
         _, Hr = reduce_lattice(H)
         Hr_inv = inverse_2x2(Hr)
-        s, x = np.empty((n, 2)), np.empty((n, 2))
-        # reference 0 wraps every disc into [-1/2, 1/2) of the reduced cell
-        seen = np.empty((n, 3))
-        zero = np.zeros((n, 2))
-        _check_finite(kernels.place_discs_new_cell(positions, np.arange(n, dtype=np.uint32),
-                                                   Hr_inv, Hr, zero, zero, s, x, seen))
-        del zero
-        order, rank, radii, xyz, cutoff, s0, x0 = _spatial_order(
-            s, x, self.user_radii, 0.5 * self.skin, *_bins(Hr, n))
+        s, x, seen = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 3))
+        m, w = np.zeros((n, 2)), np.zeros((n, 2))
+        _check_finite(kernels.wrap_into_cell(positions, Hr_inv, Hr, s, x, m, w, seen))
+        order, rank, radii, xyz, cutoff = _spatial_order(s, x, self.user_radii, 0.5 * self.skin,
+                                                         *_bins(Hr, n))
         cell = np.zeros((3, 3))
         cell[:2, :2] = Hr
         cell[2, 2] = 1.0
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
                                  cutoff=cutoff)
+        del xyz, cutoff
         self.pi, self.pj, self.image, self.lattice_shifts = _half_list(i, j, S)
+        del i, j, S    # before the arrays below: they set the peak memory
         self.order, self.rank = order, rank
         self.radii = radii
         self.build_cell, self.build_cell_inv = Hr, Hr_inv
         self._s_build_user = s   # fractional coordinates at the build, user order
-        self.s_build = s0
-        geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x)  # user order
-        geo._s = s0.copy()
-        geo.x[:] = x0
+        self._wraps = m          # lattice shifts from the user's images, user order
+        self.s_build = s[order]
+        geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x, w=w)  # user order
+        geo._s = self.s_build.copy()
+        geo.x[:] = x[order]
         self.geometry = geo
         self.positions = seen
         self.builds += 1
@@ -278,10 +285,10 @@ def _bins(H, n, per_bin=4.0):
 def _spatial_order(s, x, user_radii, half_skin, n1, n2):
     """Disc order by bins, row by row in the reduced cell (a stable counting sort).
 
-    ``s`` in [-1/2, 1/2] (user order).  Returns ``(order, rank, radii, xyz,
-    cutoff, s0, x0)``: the permutation (uint32) and its inverse, then radii,
-    matscipy's input positions (z = 0) and cutoffs ``r + skin/2``, ``s`` and
-    ``x``, all in the new order.
+    ``s`` in [-1/2, 1/2] (user order), ``x`` the Cartesian positions.  Returns
+    ``(order, rank, radii, xyz, cutoff)``: the permutation (uint32) and its
+    inverse, then radii, matscipy's input positions (z = 0) and cutoffs
+    ``r + skin/2``, all in the new order.
     """
     n = s.shape[0]
     start = np.zeros(n1 * n2 + 1, dtype=np.int64)
@@ -303,16 +310,12 @@ def _spatial_order(s, x, user_radii, half_skin, n1, n2):
     radii = np.empty(n)
     cutoff = np.empty(n)
     xyz = np.zeros((n, 3))
-    s0 = np.empty((n, 2))
-    x0 = np.empty((n, 2))
     for k in range(n):
         q = order[k]
         radii[k] = user_radii[q]
         cutoff[k] = user_radii[q] + half_skin
-        s0[k, 0], s0[k, 1] = s[q, 0], s[q, 1]
-        x0[k, 0], x0[k, 1] = x[q, 0], x[q, 1]
         xyz[k, 0], xyz[k, 1] = x[q, 0], x[q, 1]
-    return order, rank, radii, xyz, cutoff, s0, x0
+    return order, rank, radii, xyz, cutoff
 
 
 def _check_finite(umax2):
