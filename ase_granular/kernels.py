@@ -116,13 +116,16 @@ def cartesian(s, B, out):
 
 
 @numba.njit(cache=True, inline="always")
-def _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, s_out):
+def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen, s_out):
     """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones.
 
     Per user disc ``i`` (internal number ``k = rank[i]``), user order:
     ``x_ref[i]`` is where the disc was at the build, carried affinely into the
     current cell ``B``, and ``w[i] = m[i] @ B`` the lattice vector from the
-    user's periodic image of the disc to the list's (``m`` integers).  The
+    user's periodic image of the disc to the list's (``m`` integers).  If
+    ``s_ref`` (the fractional coordinates at the build) is not empty, both
+    are computed in this pass instead, ``x_ref[i] = s_ref[i] @ B`` (a new
+    cell), and stored only if ``keep``.  The
     displacement since the build is ``u = p_i - w_i - x_ref[i]``.  While
     ``|u|**2 < h2`` (``h2`` below a quarter of the squared smallest spacing of
     lattice lines, so that no other image is nearer) the disc is at
@@ -143,7 +146,8 @@ def _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, s_out):
     """
     umax2 = 0.0
     finite = True
-    keep_s = s_out.shape[0] > 0   # constant where inlined: the branches fold away
+    keep_s = s_out.shape[0] > 0   # constants where inlined: the branches fold away
+    new_cell = s_ref.shape[0] > 0
     # the matrices as locals: the compiler cannot tell they are not aliased
     # by the outputs and would reload them for every disc
     inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
@@ -155,10 +159,19 @@ def _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, s_out):
         seen[i, 0] = px
         seen[i, 1] = py
         seen[i, 2] = pz
-        xx = px - w[i, 0]
-        xy = py - w[i, 1]
-        ux = xx - x_ref[i, 0]
-        uy = xy - x_ref[i, 1]
+        if new_cell:
+            rx, ry = to_cartesian(s_ref[i, 0], s_ref[i, 1], cell)
+            wx, wy = to_cartesian(m[i, 0], m[i, 1], cell)
+            if keep:
+                x_ref[i, 0], x_ref[i, 1] = rx, ry
+                w[i, 0], w[i, 1] = wx, wy
+        else:
+            rx, ry = x_ref[i, 0], x_ref[i, 1]
+            wx, wy = w[i, 0], w[i, 1]
+        xx = px - wx
+        xy = py - wy
+        ux = xx - rx
+        uy = xy - ry
         r2 = ux * ux + uy * uy
         k = rank[i]
         # 0 * pz is NaN for a non-finite z: such a disc takes the checked path
@@ -176,8 +189,9 @@ def _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, s_out):
             finite &= np.isfinite(r2 + pz)
             m[i, 0] += nx
             m[i, 1] += ny
-            w[i, 0] += vx
-            w[i, 1] += vy
+            if keep or not new_cell:
+                w[i, 0] = wx + vx
+                w[i, 1] = wy + vy
             if keep_s:
                 s_out[k, 0] = tx - nx
                 s_out[k, 1] = ty - ny
@@ -190,21 +204,18 @@ def _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, s_out):
 @_jit
 def place_discs(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen):
     """:func:`_place` in the cell of ``x_ref`` and ``w``: a move of the discs, the common call."""
-    return _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, x_out[:0])
+    return _place(positions, rank, B_inv, B, x_out[:0], False, x_ref, w, m, h2, x_out, seen,
+                  x_out[:0])
 
 
 @_jit
-def place_discs_new_cell(positions, rank, B_inv, B, s_ref, x_ref, w, m, h2, x_out, seen):
-    """:func:`_place` in a new cell ``B``: first ``x_ref = s_ref @ B`` and ``w = m @ B``.
-
-    ``s_ref`` are the fractional coordinates of the discs at the build (user
-    order); ``x_ref`` and ``w`` are overwritten.
-    """
-    cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
-    for i in range(rank.shape[0]):
-        x_ref[i, 0], x_ref[i, 1] = to_cartesian(s_ref[i, 0], s_ref[i, 1], cell)
-        w[i, 0], w[i, 1] = to_cartesian(m[i, 0], m[i, 1], cell)
-    return _place(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen, x_out[:0])
+def place_discs_new_cell(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen):
+    """:func:`_place` in a new cell ``B``: ``x_ref = s_ref @ B`` and ``w = m @ B`` are
+    computed in the same pass (``s_ref``: fractional coordinates at the build,
+    user order) and stored if ``keep``.  Storing them costs about 5 % at large
+    N, wasted when the cell changes at every call (a shear)."""
+    return _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
+                  x_out[:0])
 
 
 @_jit
@@ -217,7 +228,8 @@ def wrap_into_cell(positions, B_inv, B, s_out, x_out, m, w, seen):
     """
     n = positions.shape[0]
     rank = np.arange(n, dtype=np.uint32)
-    return _place(positions, rank, B_inv, B, np.zeros((n, 2)), w, m, 0.0, x_out, seen, s_out)
+    return _place(positions, rank, B_inv, B, x_out[:0], False, np.zeros((n, 2)), w, m, 0.0,
+                  x_out, seen, s_out)
 
 
 @_jit

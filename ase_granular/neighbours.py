@@ -59,22 +59,30 @@ class ListGeometry:
     vectors from the user's images of the discs to the list's, and ``h2`` a
     squared displacement below which a disc cannot have changed image
     (``(0.45 h)**2``, ``h`` the smallest spacing of lattice lines; 0.5 would
-    be exact).  ``x_ref`` and ``w`` are computed at the first update in this
-    cell while ``new_cell`` is set.  The pair kernels read ``x`` and
+    be exact).  While ``new_cell`` is set they are not stored yet: every
+    update computes them, and the second update in a cell keeps them
+    (``updates`` counts the updates in this cell).  The pair kernels read ``x`` and
     ``offsets``; the arrays are overwritten by the next update of the list,
     so treat them as read-only snapshots.
     """
 
-    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets", "x_ref", "w", "h2", "new_cell")
+    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets", "x_ref", "w", "h2", "new_cell",
+                 "updates")
 
-    def __init__(self, n, B, B_inv, strain, lattice_shifts, x_ref=None, w=None):
+    def __init__(self, n, B, B_inv, strain, lattice_shifts, x_ref=None, w=None, reuse=None):
         self._s = None
-        self.x = np.empty((n, 2))
         self.B, self.B_inv, self.strain = B, B_inv, strain
         self.offsets = kernels.cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
         self.new_cell = x_ref is None
-        self.x_ref = np.empty((n, 2)) if x_ref is None else x_ref
-        self.w = np.empty((n, 2)) if w is None else w
+        self.updates = 0
+        if reuse is not None and self.new_cell:
+            # the arrays of the previous geometry (same list): at large N fresh
+            # ones would cost a page fault per 4 kB at every change of the cell
+            self.x, self.x_ref, self.w = reuse.x, reuse.x_ref, reuse.w
+        else:
+            self.x = np.empty((n, 2))
+            self.x_ref = np.empty((n, 2)) if x_ref is None else x_ref
+            self.w = np.empty((n, 2)) if w is None else w
         area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
         spacing = area / max(math.hypot(B[0, 0], B[0, 1]), math.hypot(B[1, 0], B[1, 1]))
         self.h2 = (0.45 * spacing) ** 2
@@ -138,10 +146,13 @@ class NeighbourList:
             if geo is not None:
                 geo._s = None      # s is derived from x when asked for
                 if geo.new_cell:
+                    # computed at every update in this cell, kept from the second on
+                    keep = geo.updates > 0
                     umax2 = kernels.place_discs_new_cell(
-                        positions, self.rank, geo.B_inv, geo.B, self._s_build_user, geo.x_ref,
-                        geo.w, self._wraps, geo.h2, geo.x, self.positions)
-                    geo.new_cell = False
+                        positions, self.rank, geo.B_inv, geo.B, self._s_build_user, keep,
+                        geo.x_ref, geo.w, self._wraps, geo.h2, geo.x, self.positions)
+                    geo.new_cell = not keep
+                    geo.updates += 1
                 else:
                     umax2 = kernels.place_discs(positions, self.rank, geo.B_inv, geo.B, geo.x_ref,
                                                 geo.w, self._wraps, geo.h2, geo.x, self.positions)
@@ -160,7 +171,8 @@ class NeighbourList:
         strain = deformation_in_basis(self.build_cell, self.build_cell_inv, H, B, B_inv)
         if not (0.0 <= strain and _within_reuse_bound(0.0, strain, self.reach, self.skin)):
             return None
-        return ListGeometry(len(self.order), B, B_inv, strain, self.lattice_shifts)
+        return ListGeometry(len(self.order), B, B_inv, strain, self.lattice_shifts,
+                            reuse=self.geometry)
 
     def _build(self, positions, H):
         n = len(positions)

@@ -154,3 +154,26 @@ def test_explicit_radii_parameter():
     got = all_properties(atoms)
     atoms.arrays["radius"] = radii
     assert_matches(got, reference_of(atoms, alpha=2.5))
+
+
+@pytest.mark.parametrize("moves_before_jump", [0, 1, 2, 3])
+def test_image_jumps_at_every_stage_after_a_cell_change(rng, moves_before_jump):
+    """A disc moved by a lattice vector (the user wrapping it) is not motion, whether
+    it happens at the first, second or a later update in a new cell."""
+    atoms = random_packing(60, 0.9, tilt=0.2, seed=9)
+    calc = atoms.calc = GranularCalculator(skin=0.3)
+    n = len(atoms)
+    atoms.get_forces()
+    for _ in range(3):
+        cell = atoms.cell.array.copy()
+        cell[1, 0] += 2e-3 * cell[0, 0]
+        atoms.set_cell(cell, scale_atoms=True)
+        for _ in range(moves_before_jump):
+            atoms.positions[:, :2] += rng.normal(scale=2e-4, size=(n, 2))
+            assert_matches(all_properties(atoms), reference_of(atoms))
+        jumped = rng.choice(n, size=10, replace=False)
+        atoms.positions[jumped, :2] += rng.integers(-2, 3, size=(10, 2)) @ cell[:2, :2]
+        assert_matches(all_properties(atoms), reference_of(atoms))
+        atoms.positions[:, :2] += rng.normal(scale=2e-4, size=(n, 2))
+        assert_matches(all_properties(atoms), reference_of(atoms))
+    assert calc.neighbour_list.builds == 1
