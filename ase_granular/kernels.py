@@ -232,13 +232,80 @@ def wrap_into_cell(positions, B_inv, B, s_out, x_out, m, w, seen):
                   x_out, seen, s_out)
 
 
+@numba.njit(cache=True, inline="always")
+def inner_count(image, offsets):
+    """How many leading entries pair discs directly, without an image vector.
+
+    The list keeps the entries of the zero lattice shift first, and that
+    shift is always ``lattice_shifts[0]`` (:class:`~ase_granular.neighbours.NeighbourList`):
+    for them ``D = x_j - x_i`` exactly, with no image vector to load or add.
+    A binary search for the first entry with another image.
+    """
+    if offsets.shape[0] == 0 or offsets[0, 0] != 0.0 or offsets[0, 1] != 0.0:
+        return 0
+    lo = 0
+    hi = image.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if image[mid] == 0:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@numba.njit(cache=True, inline="always")
+def _entry(p, pi, pj, image, offsets, x, shifted):
+    """:func:`pair_vector` of entry ``p``; ``shifted=False`` for an entry of the zero shift."""
+    if shifted:
+        return pair_vector(p, pi, pj, image, offsets, x)
+    i = pi[p]
+    j = pj[p]
+    return i, j, x[j, 0] - x[i, 0], x[j, 1] - x[i, 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _force_loop(lo, hi, shifted, pi, pj, image, offsets, x, radii, k, alpha, f):
+    """Entries ``lo..hi``: add their forces to ``f``; return ``(alpha * energy, Oxx, Oyy, Oxy)``.
+
+    ``O = sum (S B) (x) f`` is the part of the virial from the image vectors
+    (0 for the zero shift; dead code where unused).
+    """
+    e = 0.0
+    oxx = 0.0
+    oyy = 0.0
+    oxy = 0.0
+    for p in range(lo, hi):
+        i, j, dx, dy = _entry(p, pi, pj, image, offsets, x, shifted)
+        ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
+        e += ea
+        fx = c * dx
+        fy = c * dy
+        _add_pair_force(f, i, j, fx, fy)
+        if shifted:
+            o = image[p]
+            oxx += offsets[o, 0] * fx
+            oyy += offsets[o, 1] * fy
+            oxy += offsets[o, 0] * fy
+    return e, oxx, oyy, oxy
+
+
+@numba.njit(cache=True, inline="always")
+def _energy_loop(lo, hi, shifted, pi, pj, image, offsets, x, radii, k, alpha):
+    """``alpha`` times the energy of entries ``lo..hi``."""
+    e = 0.0
+    for p in range(lo, hi):
+        i, j, dx, dy = _entry(p, pi, pj, image, offsets, x, shifted)
+        e += _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)[0]
+    return e
+
+
 @_jit
 def energy(pi, pj, image, offsets, x, radii, k, alpha):
     """Total energy only."""
-    e = 0.0
-    for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
-        e += _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)[0]
+    inner = inner_count(image, offsets)
+    e = _energy_loop(0, inner, False, pi, pj, image, offsets, x, radii, k, alpha)
+    e += _energy_loop(inner, pi.shape[0], True, pi, pj, image, offsets, x, radii, k, alpha)
     return e / alpha
 
 
@@ -248,12 +315,9 @@ def accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f):
 
     The shared core of :func:`energy_forces` and the compiled minimisers.
     """
-    e = 0.0
-    for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
-        ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
-        e += ea
-        _add_pair_force(f, i, j, c * dx, c * dy)
+    inner = inner_count(image, offsets)
+    e = _force_loop(0, inner, False, pi, pj, image, offsets, x, radii, k, alpha, f)[0]
+    e += _force_loop(inner, pi.shape[0], True, pi, pj, image, offsets, x, radii, k, alpha, f)[0]
     return e / alpha
 
 
@@ -267,26 +331,30 @@ def energy_forces(pi, pj, image, offsets, x, radii, k, alpha, rank):
 
 @_jit
 def accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w):
-    """As :func:`accumulate_forces`, also adding the virial ``sum D (x) f`` to
-    ``w = [wxx, wyy, wxy]``; returns the energy."""
-    e = 0.0
+    """As :func:`accumulate_forces`, with ``f`` zero on entry, also adding the virial
+    ``W = sum D (x) f`` to ``w = [wxx, wyy, wxy]``; returns the energy.
+
+    With ``D = x_j - x_i + S B``, ``W = sum_k x_k (x) f_k + sum (S B) (x) f``:
+    a pass over the discs and, per pair, only the few entries with an image
+    vector (at N = 1024 about 3 %), instead of six operations for every pair.
+    The rounding of the first sum is about ``eps |x| |f_k|`` a disc, below
+    the precision floor ``eps |x| / delta`` of the pair forces themselves.
+    """
+    inner = inner_count(image, offsets)
+    e = _force_loop(0, inner, False, pi, pj, image, offsets, x, radii, k, alpha, f)[0]
+    es, oxx, oyy, oxy = _force_loop(inner, pi.shape[0], True, pi, pj, image, offsets, x, radii,
+                                    k, alpha, f)
     wxx = 0.0
     wyy = 0.0
     wxy = 0.0
-    for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
-        ea, c = _pair_terms(dx, dy, radii[i] + radii[j], k, alpha)
-        e += ea
-        fx = c * dx
-        fy = c * dy
-        _add_pair_force(f, i, j, fx, fy)
-        wxx += dx * fx
-        wyy += dy * fy
-        wxy += dx * fy
-    w[0] += wxx
-    w[1] += wyy
-    w[2] += wxy
-    return e / alpha
+    for q in range(f.shape[0]):
+        wxx += x[q, 0] * f[q, 0]
+        wyy += x[q, 1] * f[q, 1]
+        wxy += x[q, 0] * f[q, 1]
+    w[0] += wxx + oxx
+    w[1] += wyy + oyy
+    w[2] += wxy + oxy
+    return (e + es) / alpha
 
 
 @_jit

@@ -229,45 +229,56 @@ def _half_list(i, j, S):
     """The entries :func:`half_list_mask` keeps, as ``(pi, pj, image, lattice_shifts)``.
 
     ``lattice_shifts`` (K x 2 floats) are the distinct shifts of the kept
-    entries, sorted, and ``image`` the index of each entry's shift; indices
-    are uint32.  Branch-free: about half the entries are kept, in no pattern
-    a branch predictor could learn.
+    entries, the zero shift first (always present) and the others sorted;
+    ``image`` is the index of each entry's shift.  The entries of the zero
+    shift come first (the kernels loop over them without image vectors, see
+    :func:`~ase_granular.kernels.inner_count`), each part in matscipy's order.
+    Indices are uint32.  Branch-free: about half the entries are kept, in no
+    pattern a branch predictor could learn.
     """
     keep = half_list_mask(i, j, S)
     total = i.shape[0]
-    m = 0
     lo0 = lo1 = hi0 = hi1 = 0
     for p in range(total):       # bounds over all entries: the full list is symmetric
-        m += keep[p]
         lo0, hi0 = min(lo0, S[p, 0]), max(hi0, S[p, 0])
         lo1, hi1 = min(lo1, S[p, 1]), max(hi1, S[p, 1])
     span1 = hi1 - lo1 + 1
+    zero = -lo0 * span1 - lo1    # the code of the zero shift
     used = np.zeros((hi0 - lo0 + 1) * span1, dtype=np.int64)   # dense table of shifts
     code = np.empty(total, dtype=np.int64)
+    m = 0
+    m_zero = 0
     for p in range(total):
         code[p] = (S[p, 0] - lo0) * span1 + S[p, 1] - lo1
         used[code[p]] |= keep[p]
-    n_shifts = 0
+        m += keep[p]
+        m_zero += keep[p] & (code[p] == zero)
+    used[zero] = 1
+    n_shifts = 1
     for c in range(used.shape[0]):
-        if used[c]:
+        if used[c] and c != zero:
             used[c] = n_shifts + 1       # 1 + the shift's index
             n_shifts += 1
-    lattice_shifts = np.empty((n_shifts, 2))
+    lattice_shifts = np.zeros((n_shifts, 2))
     for c in range(used.shape[0]):
-        if used[c]:
+        if used[c] and c != zero:
             lattice_shifts[used[c] - 1, 0] = c // span1 + lo0
             lattice_shifts[used[c] - 1, 1] = c % span1 + lo1
     # unsigned: the kernels then index without numba's negative-index wraparound;
-    # one spare slot takes the unconditional write of a dropped last entry
+    # one spare slot, m, takes the unconditional writes of dropped entries
     pi = np.empty(m + 1, dtype=np.uint32)
     pj = np.empty(m + 1, dtype=np.uint32)
     image = np.empty(m + 1, dtype=np.uint32)
-    q = 0
+    q0 = 0           # next slot of a zero-shift entry
+    q1 = m_zero      # next slot of any other
     for p in range(total):
+        is_zero = code[p] == zero
+        q = (q0 if is_zero else q1) if keep[p] else m
         pi[q] = i[p]
         pj[q] = j[p]
-        image[q] = max(used[code[p]] - 1, 0)
-        q += keep[p]
+        image[q] = 0 if is_zero else max(used[code[p]] - 1, 0)
+        q0 += keep[p] & is_zero
+        q1 += keep[p] & (not is_zero)
     return pi[:m], pj[:m], image[:m], lattice_shifts
 
 

@@ -177,3 +177,21 @@ def test_image_jumps_at_every_stage_after_a_cell_change(rng, moves_before_jump):
         atoms.positions[:, :2] += rng.normal(scale=2e-4, size=(n, 2))
         assert_matches(all_properties(atoms), reference_of(atoms))
     assert calc.neighbour_list.builds == 1
+
+
+@pytest.mark.parametrize("n, phi", [(1, 0.9), (3, 0.95), (40, 0.9), (300, 0.85)])
+def test_direct_pairs_come_first(n, phi):
+    """The list's layout the kernels rely on: the zero shift is lattice_shifts[0] and
+    its entries (no image vector) lead the list; the kernels count them exactly."""
+    from ase_granular.kernels import inner_count
+    atoms = random_packing(n, phi, tilt=0.3, seed=n)
+    atoms.calc = GranularCalculator(skin=0.5)
+    atoms.get_forces()
+    nl = atoms.calc.neighbour_list
+    assert np.array_equal(nl.lattice_shifts[0], [0.0, 0.0])
+    assert len(np.unique(nl.lattice_shifts, axis=0)) == len(nl.lattice_shifts)
+    direct = nl.image == 0
+    count = int(direct.sum())
+    assert direct[:count].all() and not direct[count:].any()
+    assert inner_count.py_func(nl.image, atoms.calc._state.geometry.offsets) == count
+    assert (count == 0) == (n == 1)       # a single disc has only self-images

@@ -1,10 +1,13 @@
-"""Forces to the precision of the coordinates, against an extended-precision evaluation.
+"""Forces and stress to round-off, against an extended-precision evaluation.
 
 The reference is independent of the package: every pair and every image
 ``n1 a1 + n2 a2`` (|n| <= 2) in numpy's long double (80-bit on x86).  A pair
 vector in double precision cannot be better than about one ulp of the
 coordinates, so the force error is bounded by a few ulps of ``max |p|`` (k = 1,
-alpha = 2: the force is linear in the pair vector).
+alpha = 2: the force is linear in the pair vector).  The stress is a sum of
+terms ``D f``: its round-off is a few eps times ``sum |D| |f|`` (measured
+about 3; 7 to 9 before the positions stopped going through fractional
+coordinates and the virial through every pair).
 """
 import numpy as np
 import pytest
@@ -14,7 +17,8 @@ from ase_granular import GranularCalculator, random_packing
 LD = np.longdouble
 
 
-def long_double_forces(positions, cell, radii):
+def long_double_forces_virial(positions, cell, radii):
+    """Forces (N x 2) and the virial ``[Wxx, Wyy, Wxy]`` with ``sum |D| |f|``, in long double."""
     a1, a2 = np.asarray(cell[0, :2], dtype=LD), np.asarray(cell[1, :2], dtype=LD)
     p = np.asarray(positions[:, :2], dtype=LD)
     H = np.array([a1, a2])
@@ -22,6 +26,8 @@ def long_double_forces(positions, cell, radii):
     r = np.asarray(radii, dtype=LD)
     n = len(p)
     F = np.zeros((n, 2), dtype=LD)
+    W = np.zeros(3, dtype=LD)
+    scale = LD(0)
     sigma = r[:, None] + r[None, :]
     for n1 in range(-2, 3):
         for n2 in range(-2, 3):
@@ -30,12 +36,18 @@ def long_double_forces(positions, cell, radii):
             if n1 == 0 and n2 == 0:
                 d[np.arange(n), np.arange(n)] = np.inf
             delta = np.maximum(sigma - d, 0)
-            F -= ((delta / d)[:, :, None] * D).sum(1)   # force on i
-    return F
+            f = (delta / d)[:, :, None] * D                 # on the image of j
+            F -= f.sum(1)                                   # force on i
+            # each pair twice (i -> j and j -> i)
+            W += 0.5 * np.array([(D[..., 0] * f[..., 0]).sum(), (D[..., 1] * f[..., 1]).sum(),
+                                 (D[..., 0] * f[..., 1]).sum()])
+            with np.errstate(invalid="ignore"):   # the self-term: inf * 0
+                scale += 0.5 * np.where(delta > 0, d * delta, 0).sum()
+    return F, W, scale
 
 
 @pytest.mark.skipif(np.finfo(LD).eps >= np.finfo(float).eps, reason="no extended precision")
-def test_forces_to_a_few_ulps_of_the_coordinates(rng):
+def test_forces_and_stress_to_round_off(rng):
     atoms = random_packing(120, 0.92, tilt=0.3, seed=8)
     cell = atoms.cell.array
     # unwrapped coordinates: some discs several lattice vectors away
@@ -45,9 +57,14 @@ def test_forces_to_a_few_ulps_of_the_coordinates(rng):
     ulp = np.spacing(np.abs(atoms.positions[:, :2]).max())
     for step in range(4):
         got = atoms.get_forces()[:, :2]
-        want = long_double_forces(atoms.positions, cell, atoms.arrays["radius"])
+        want, W, scale = long_double_forces_virial(atoms.positions, cell, atoms.arrays["radius"])
         assert abs(want).max() > 1e-2      # discs in contact
         err = float(abs(got - want).max())
         assert err <= 8 * ulp, (step, err / ulp)
+        # stress: round-off of a sum of terms |D| |f| (about 1 each), relative to that sum
+        volume = abs(np.linalg.det(cell))
+        stress = atoms.get_stress()[[0, 1, 5]]
+        err = float(abs(stress + np.asarray(W / volume, dtype=float)).max())
+        assert err <= 64 * np.finfo(float).eps * float(scale / volume)
         atoms.positions[:, :2] += rng.normal(scale=1e-3, size=(len(atoms), 2))
     assert atoms.calc.neighbour_list.builds == 1   # the moves reused the list
