@@ -11,7 +11,9 @@ vectors ``S @ B`` of the list's distinct integer shifts ``S`` in the current
 cell ``B`` (:class:`~ase_granular.neighbours.ListGeometry`).  This is exact for
 any cell, however strained, so no minimum-image step is needed, and it costs
 one add per coordinate: the lattice arithmetic is done once per disc
-(:func:`place_discs`) and once per distinct shift, not once per pair.
+(:func:`place_discs`) and once per distinct shift, not once per pair.  The
+entries of the zero shift (all but the few pairs across the boundary of the
+list's cell) come first and skip even that add (:func:`inner_count`).
 
 Discs are numbered internally in a spatial order (``order[k]`` is the user's
 index of internal disc ``k``, ``rank[u]`` the internal number of user disc
@@ -23,7 +25,8 @@ For an overlapping pair, ``delta = r_i + r_j - |D| > 0``,
     energy  e = k delta**alpha / alpha
     force   f = k delta**(alpha - 1) D / |D|      (on j; -f on i)
 
-and the virial ``W = sum D (x) f`` gives the stress ``-W / V``.
+and the virial ``W = sum D (x) f`` gives the stress ``-W / V`` (summed per disc
+plus the image vectors of the boundary pairs: :func:`accumulate_forces_virial`).
 
 Two discs at exactly the same place (``|D| = 0``) keep their finite energy
 ``k sigma**alpha / alpha`` but get zero force and zero virial: the direction of

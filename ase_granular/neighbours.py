@@ -197,10 +197,8 @@ class NeighbourList:
         self.build_cell, self.build_cell_inv = Hr, Hr_inv
         self._s_build_user = s   # fractional coordinates at the build, user order
         self._wraps = m          # lattice shifts from the user's images, user order
-        self.s_build = s[order]
         geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x, w=w)  # user order
-        geo._s = self.s_build.copy()
-        geo.x[:] = x[order]
+        self.s_build, geo._s = _in_order(s, x, order, geo.x)
         self.geometry = geo
         self.positions = seen
         self.builds += 1
@@ -265,20 +263,24 @@ def _half_list(i, j, S):
             lattice_shifts[used[c] - 1, 0] = c // span1 + lo0
             lattice_shifts[used[c] - 1, 1] = c % span1 + lo1
     # unsigned: the kernels then index without numba's negative-index wraparound;
-    # one spare slot, m, takes the unconditional writes of dropped entries
+    # one spare slot, m, takes the unconditional writes of dropped entries at the end
     pi = np.empty(m + 1, dtype=np.uint32)
     pj = np.empty(m + 1, dtype=np.uint32)
     image = np.empty(m + 1, dtype=np.uint32)
-    q0 = 0           # next slot of a zero-shift entry
-    q1 = m_zero      # next slot of any other
+    # two branch-free passes: the zero-shift entries into slots 0.., the others
+    # into m_zero..; each pass overwrites the slot of an entry it drops, and the
+    # second pass rewrites the one slot (m_zero) the first may have spoilt
+    q = 0
     for p in range(total):
-        is_zero = code[p] == zero
-        q = (q0 if is_zero else q1) if keep[p] else m
         pi[q] = i[p]
         pj[q] = j[p]
-        image[q] = 0 if is_zero else max(used[code[p]] - 1, 0)
-        q0 += keep[p] & is_zero
-        q1 += keep[p] & (not is_zero)
+        image[q] = 0
+        q += keep[p] & (code[p] == zero)
+    for p in range(total):
+        pi[q] = i[p]
+        pj[q] = j[p]
+        image[q] = max(used[code[p]] - 1, 0)
+        q += keep[p] & (code[p] != zero)
     return pi[:m], pj[:m], image[:m], lattice_shifts
 
 
@@ -339,6 +341,20 @@ def _spatial_order(s, x, user_radii, half_skin, n1, n2):
         cutoff[k] = user_radii[q] + half_skin
         xyz[k, 0], xyz[k, 1] = x[q, 0], x[q, 1]
     return order, rank, radii, xyz, cutoff
+
+
+@numba.njit(cache=True)
+def _in_order(s, x, order, x_out):
+    """``x[order]`` into ``x_out``; returns ``s[order]`` twice (two arrays)."""
+    s0 = np.empty_like(s)
+    s1 = np.empty_like(s)
+    for k in range(order.shape[0]):
+        q = order[k]
+        s0[k, 0] = s1[k, 0] = s[q, 0]
+        s0[k, 1] = s1[k, 1] = s[q, 1]
+        x_out[k, 0] = x[q, 0]
+        x_out[k, 1] = x[q, 1]
+    return s0, s1
 
 
 def _check_finite(umax2):
