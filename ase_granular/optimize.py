@@ -85,9 +85,12 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
         else:
             energy = accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
         fm2 = max(g[0, 0] ** 2 + g[0, 1] ** 2, g[1, 0] ** 2 + g[1, 1] ** 2)
-        ff = np.sum(g * g)
-        vf = np.sum(vel_cell * g)
-        vv = np.sum(vel_cell * vel_cell)
+        ff = vf = vv = 0.0          # sums over the cell's 2 x 2 (no temporaries)
+        for r in range(2):
+            for c in range(2):
+                ff += g[r, c] * g[r, c]
+                vf += vel_cell[r, c] * g[r, c]
+                vv += vel_cell[r, c] * vel_cell[r, c]
         for q in range(n):
             f2 = f[q, 0] * f[q, 0] + f[q, 1] * f[q, 1]
             fm2 = max(fm2, f2)
