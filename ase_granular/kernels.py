@@ -325,6 +325,18 @@ def accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f):
 
 
 @_jit
+def add_forces(pi, pj, image, offsets, x, radii, k, alpha, f):
+    """Add the pair forces to ``f`` (internal order, N x 2), nothing else.
+
+    The minimisers' kernel: FIRE needs no energy, and not summing it saves
+    about 5 % of :func:`accumulate_forces` (the forces are the same bits).
+    """
+    inner = inner_count(image, offsets)
+    _force_loop(0, inner, False, pi, pj, image, offsets, x, radii, k, alpha, f)
+    _force_loop(inner, pi.shape[0], True, pi, pj, image, offsets, x, radii, k, alpha, f)
+
+
+@_jit
 def energy_forces(pi, pj, image, offsets, x, radii, k, alpha, rank):
     """Total energy and forces (N x 3 in the user's order, z = 0)."""
     f = np.zeros((rank.shape[0], 2))

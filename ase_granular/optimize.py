@@ -19,7 +19,7 @@ from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from .calculator import GranularCalculator
 from .cell import deformation_norm, inverse_2x2
-from .kernels import accumulate_forces, accumulate_forces_virial, cartesian, to_cartesian
+from .kernels import accumulate_forces_virial, add_forces, cartesian, to_cartesian
 from .neighbours import within_reuse_bound
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
@@ -40,7 +40,7 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
     ``state = [dt, a, Nsteps, started]`` (carried between calls),
     ``cell = (free, pressure, cell_factor, mask_xx, mask_yy, mask_xy)``.
     Stops early (LIST_EXPIRED) after a move past the list's reuse bound.
-    Returns ``(status, steps taken, energy at the last force evaluation)``.
+    Returns ``(status, steps taken)``; FIRE needs no energy, so none is summed.
     """
     dtmax, nmin, finc, fdec, astart, fa, maxstep = params
     dt, a, nsteps, started = state[0], state[1], state[2], state[3]
@@ -59,12 +59,11 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
     x_build = cartesian(s_build, B, np.empty((n, 2)))
     steps = 0
     status = OUT_OF_STEPS
-    energy = 0.0
     f[:] = 0.0                  # afterwards zeroed in the move pass, once used
     while True:
         w[:] = 0.0
         if free:
-            energy = accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
+            accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
             # d(E + pA)/dF = F^-T (p A I - W): W = sum D (x) f is -A times the stress
             area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
             Fi = inverse_2x2(F)
@@ -83,7 +82,7 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
                 f[q, 0] = fx * F[0, 0] + fy * F[0, 1]
                 f[q, 1] = fx * F[1, 0] + fy * F[1, 1]
         else:
-            energy = accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
+            add_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
         fm2 = max(g[0, 0] ** 2 + g[0, 1] ** 2, g[1, 0] ** 2 + g[1, 1] ** 2)
         ff = vf = vv = 0.0          # sums over the cell's 2 x 2 (no temporaries)
         for r in range(2):
@@ -162,7 +161,7 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
     if not free:
         cartesian(x, Bri, s)    # B_ref = B at fixed cell
     state[0], state[1], state[2], state[3] = dt, a, nsteps, started
-    return status, steps, energy
+    return status, steps
 
 
 @numba.njit(cache=True, inline="always")
@@ -336,7 +335,7 @@ class FIRE(Optimizer):
                            self.fa, self.maxstep], dtype=float)
         cell = np.array([free, self.pressure or 0.0, self.cell_factor, *self.cell_mask],
                         dtype=float)
-        status, done, _ = _fire_steps(
+        status, done = _fire_steps(
             nl.pi, nl.pj, nl.image, nl.lattice_shifts, s, B_ref, F, nl.radii,
             float(calc.parameters["k"]),
             float(calc.parameters["alpha"]), nl.s_build, nl.build_cell_inv,
