@@ -128,11 +128,10 @@ def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
     user's periodic image of the disc to the list's (``m`` integers).  If
     ``s_ref`` (the fractional coordinates at the build) is not empty, both
     are computed in this pass instead, ``x_ref[i] = s_ref[i] @ B`` (a new
-    cell), and stored only if ``keep``.  The
-    displacement since the build is ``u = p_i - w_i - x_ref[i]``.  While
-    ``|u|**2 < h2`` (``h2`` below a quarter of the squared smallest spacing of
-    lattice lines, so that no other image is nearer) the disc is at
-    ``x_out[k] = p_i - w_i``: no lattice arithmetic at all.  Otherwise (the
+    cell), and stored only if ``keep``.  The displacement since the build is
+    ``u = p_i - w_i - x_ref[i]``.  While ``|u|**2 < h2`` (``h2 < (h/2)**2``,
+    ``h`` the smallest spacing of lattice lines, so that no other image is
+    nearer) the disc is at ``x_out[k] = p_i - w_i``: no lattice arithmetic.  Otherwise (the
     user wrapped the disc, or it moved far) its image is found,
     ``n = rint(u @ B_inv)``, and kept: ``m_i += n``, ``w_i += n @ B``.  So
     wrapping, unwrapped coordinates and box flips never count as motion.
@@ -316,7 +315,7 @@ def energy(pi, pj, image, offsets, x, radii, k, alpha):
 def accumulate_forces(pi, pj, image, offsets, x, radii, k, alpha, f):
     """Add the pair forces to ``f`` (internal order, N x 2); return the energy.
 
-    The shared core of :func:`energy_forces` and the compiled minimisers.
+    The core of :func:`energy_forces`.
     """
     inner = inner_count(image, offsets)
     e = _force_loop(0, inner, False, pi, pj, image, offsets, x, radii, k, alpha, f)[0]

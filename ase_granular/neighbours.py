@@ -198,7 +198,7 @@ class NeighbourList:
         self._s_build_user = s   # fractional coordinates at the build, user order
         self._wraps = m          # lattice shifts from the user's images, user order
         geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x, w=w)  # user order
-        self.s_build, geo._s = _in_order(s, x, order, geo.x)
+        self.s_build = geo._s = _in_order(s, x, order, geo.x)   # both read-only
         self.geometry = geo
         self.positions = seen
         self.builds += 1
@@ -345,16 +345,15 @@ def _spatial_order(s, x, user_radii, half_skin, n1, n2):
 
 @numba.njit(cache=True)
 def _in_order(s, x, order, x_out):
-    """``x[order]`` into ``x_out``; returns ``s[order]`` twice (two arrays)."""
+    """``x[order]`` into ``x_out``; returns ``s[order]``."""
     s0 = np.empty_like(s)
-    s1 = np.empty_like(s)
     for k in range(order.shape[0]):
         q = order[k]
-        s0[k, 0] = s1[k, 0] = s[q, 0]
-        s0[k, 1] = s1[k, 1] = s[q, 1]
+        s0[k, 0] = s[q, 0]
+        s0[k, 1] = s[q, 1]
         x_out[k, 0] = x[q, 0]
         x_out[k, 1] = x[q, 1]
-    return s0, s1
+    return s0
 
 
 def _check_finite(umax2):
