@@ -65,6 +65,6 @@ def test_forces_and_stress_to_round_off(rng):
         volume = abs(np.linalg.det(cell))
         stress = atoms.get_stress()[[0, 1, 5]]
         err = float(abs(stress + np.asarray(W / volume, dtype=float)).max())
-        assert err <= 64 * np.finfo(float).eps * float(scale / volume)
+        assert err <= 16 * np.finfo(float).eps * float(scale / volume)
         atoms.positions[:, :2] += rng.normal(scale=1e-3, size=(len(atoms), 2))
     assert atoms.calc.neighbour_list.builds == 1   # the moves reused the list
