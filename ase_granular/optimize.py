@@ -23,6 +23,7 @@ from .kernels import accumulate_forces_virial, add_forces, cartesian, to_cartesi
 from .neighbours import within_reuse_bound
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
+_EPS = float(np.finfo(float).eps)
 
 
 @numba.njit(cache=True)
@@ -60,6 +61,13 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
     steps = 0
     status = OUT_OF_STEPS
     f[:] = 0.0                  # afterwards zeroed in the move pass, once used
+    strain = deformation_norm(H0_inv, B)   # at fixed cell, for every step
+    u_bound = np.inf            # a bound on the largest displacement since the build
+    exact = True
+    xabs = 0.0
+    for q in range(n):
+        xabs = max(xabs, abs(x[q, 0]), abs(x[q, 1]))
+    slack = 4.0 * _EPS * (xabs + skin)    # rounding of a position update, generously
     while True:
         w[:] = 0.0
         if free:
@@ -145,17 +153,33 @@ def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_b
                 ux, uy = to_cartesian(sx - s_build[q, 0], sy - s_build[q, 1], Bt)
                 umax2 = max(umax2, ux * ux + uy * uy)
         else:
-            for q in range(n):
-                vx, vy = _new_velocity(vel, f, q, c1, c2)
-                px = x[q, 0] + scale * vx
-                py = x[q, 1] + scale * vy
-                x[q, 0] = px
-                x[q, 1] = py
-                ux = px - x_build[q, 0]
-                uy = py - x_build[q, 1]
-                umax2 = max(umax2, ux * ux + uy * uy)
+            # no disc moves further than the whole move vector, scale |v|, plus
+            # the rounding of its new position: while the running sum of those
+            # bounds keeps the list valid, the exact largest displacement is
+            # not needed (near a minimum, most steps)
+            u_bound += scale * np.sqrt(v2) * (1.0 + 1e-12) + slack
+            exact = not within_reuse_bound(u_bound * u_bound, strain, reach, skin)
+            if exact:
+                for q in range(n):
+                    vx, vy = _new_velocity(vel, f, q, c1, c2)
+                    px = x[q, 0] + scale * vx
+                    py = x[q, 1] + scale * vy
+                    x[q, 0] = px
+                    x[q, 1] = py
+                    ux = px - x_build[q, 0]
+                    uy = py - x_build[q, 1]
+                    umax2 = max(umax2, ux * ux + uy * uy)
+                u_bound = np.sqrt(umax2)
+            else:
+                for q in range(n):
+                    vx, vy = _new_velocity(vel, f, q, c1, c2)
+                    x[q, 0] += scale * vx
+                    x[q, 1] += scale * vy
         steps += 1
-        if not within_reuse_bound(umax2, deformation_norm(H0_inv, B), reach, skin):
+        if not free and not exact:
+            continue                # within the bound, by the running sum
+        if not within_reuse_bound(umax2, strain if not free else deformation_norm(H0_inv, B),
+                                  reach, skin):
             status = LIST_EXPIRED
             break
     if not free:

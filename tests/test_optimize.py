@@ -165,3 +165,20 @@ def test_fixed_pressure_near_jamming_with_contact_time_steps():
         fmax=1e-7 * p, steps=200000)
     s = atoms.get_stress()
     assert -(s[0] + s[1]) / 2 == pytest.approx(p, rel=1e-4)
+
+
+@pytest.mark.parametrize("skin", [0.01, 0.05])
+def test_list_expiry_near_a_minimum_matches_ase(skin):
+    """Near a minimum the compiled loop skips the exact displacement check while a
+    running bound allows it; with a small skin the list still expires during the run,
+    at the same steps as under ASE's FIRE (same builds, same trajectory)."""
+    atoms = random_packing(128, 0.9, seed=3)
+    atoms.calc = GranularCalculator(skin=0.3)
+    FIRE(atoms, logfile=None).run(fmax=1e-6)
+    atoms.positions[:, :2] += np.random.default_rng(1).normal(scale=0.02, size=(128, 2))
+    a, b = atoms.copy(), atoms.copy()
+    a.calc, b.calc = GranularCalculator(skin=skin), GranularCalculator(skin=skin)
+    FIRE(a, logfile=None).run(fmax=1e-30, steps=300)
+    AseFIRE(b, logfile=None).run(fmax=1e-30, steps=300)
+    assert a.calc.neighbour_list.builds == b.calc.neighbour_list.builds > 3
+    assert np.abs(a.positions - b.positions).max() < 1e-11
