@@ -23,6 +23,8 @@ is built once, before timing.  The cases, timed interleaved (timing.py):
 """
 import time
 
+import numpy as np
+
 from matscipy.neighbours import neighbour_list
 
 from ase_granular.cell import reduce_lattice
@@ -126,26 +128,79 @@ def _builds(cases):
             if case.key.startswith("ase_")}
 
 
-def per_disc_scaling(n_small, n_large, rounds, batch_s):
+def per_disc_scaling(n_small, n_large, rounds, batch_s, spatial_numbering=False):
     """Cached E+F+S at two sizes timed interleaved (ASE and kernel), for the per-disc ratio.
 
     The per-N table measures each N minutes apart, so machine load can move
-    their ratio; here both sizes alternate in the same rounds.
+    their ratio; here both sizes alternate in the same rounds.  The stages of
+    a call are timed alongside (``stage_*``, same rounds), so that the report
+    can say which of them grows with N:
+
+    - ``place``: the list update after a move (the positions read in the
+      user's order and written in the list's spatial order, the snapshot
+      for change detection copied in the same pass);
+    - ``pairs``: the pair loop alone (``kernels.add_forces`` into a zeroed
+      array, internal order);
+    - ``to_user``: the forces put back into the user's order;
+    - ``check``: the exact change check on an unchanged configuration (what
+      ``get_stress()`` pays after ``get_forces()``).
+
+    The benchmark system numbers its discs in random order, as a packing
+    generator does.  ``spatial_numbering=True`` renumbers them once in the
+    list's spatial order first (``atoms[calc.neighbour_list.order]``, what a
+    user can do, as LAMMPS sorts its atoms): then the two conversions between
+    the orders read and write memory almost sequentially.
     """
     cases = []
     for n in (n_small, n_large):
-        atoms0 = packing(n)
+        atoms0 = spatially_numbered(packing(n)) if spatial_numbering else packing(n)
         frames = positions_frames(atoms0)
         cases.append(ase_case(f"ase_EFS_{n}", with_calculator(atoms0), ASE_CALLS["EFS"], frames))
         kernel = kernel_cases(atoms0)[0][2]
         kernel.key = f"kernel_EFS_{n}"
         cases.append(kernel)
+        cases += stage_cases(n, atoms0, frames)
     out = interleaved(cases, rounds, batch_s)
-    for what in ("ase_EFS", "kernel_EFS"):
+    for what in ("ase_EFS", "kernel_EFS") + tuple(f"stage_{s}" for s in STAGES):
         out[f"{what}_per_disc_ratio"] = ((out[f"{what}_{n_large}"]["median_s"] / n_large)
                                          / (out[f"{what}_{n_small}"]["median_s"] / n_small))
     out["sizes"] = [n_small, n_large]
+    out["stages"] = list(STAGES)
     return out
+
+
+STAGES = ("place", "pairs", "to_user", "check")
+
+
+def spatially_numbered(atoms):
+    """``atoms`` with its discs renumbered in the order of a fresh neighbour list."""
+    probe = with_calculator(atoms)
+    return atoms[probe.calc.kernel_arguments(probe)[0].order]
+
+
+def stage_cases(n, atoms0, frames):
+    """The stages of a cached E+F+S call at ``n`` discs, as separate cases (see above)."""
+    mover = with_calculator(atoms0)     # its own list: the moves change its snapshot
+    moving_list = mover.calc.kernel_arguments(mover)[0]
+    H = mover.calc._state.H
+    atoms = with_calculator(atoms0)
+    calc = atoms.calc
+    nl, geo = calc.kernel_arguments(atoms)
+    pi, pj, image, offsets, x, radii = nl.pairs(geo)
+    f = np.zeros((n, 2))
+    moved = [frame.copy() for frame in frames]
+
+    def zero_forces(_):
+        f[...] = 0.0
+    return [
+        Case(f"stage_place_{n}", lambda: moving_list.update(moved[0], H, same_cell=True),
+             lambda i: moved.reverse()),
+        Case(f"stage_pairs_{n}",
+             lambda: kernels.add_forces(pi, pj, image, offsets, x, radii, K, ALPHA, f),
+             zero_forces),
+        Case(f"stage_to_user_{n}", lambda: kernels._to_user_order(f, nl.rank)),
+        Case(f"stage_check_{n}", lambda: calc.check_state(atoms)),
+    ]
 
 
 def thousand_energies(n, rounds):

@@ -190,6 +190,34 @@ def compile_lines(results):
             f"import {cold['import_s']:.2f} s cold / {warm['import_s']:.2f} s warm")
 
 
+STAGE_LABELS = {"ase_EFS": "ASE get_forces() + get_stress()",
+                "kernel_EFS": "kernel energy_forces_stress",
+                "stage_place": "  list update after a move (user -> spatial order)",
+                "stage_pairs": "  pair loop alone (internal order)",
+                "stage_to_user": "  forces back into the user's order",
+                "stage_check": "  exact change check, nothing changed"}
+
+
+def scaling_lines(results):
+    """Per-disc cost of a cached E+F+S and of its stages at two sizes (timed interleaved)."""
+    parts = []
+    for key, numbering in (("scaling", "random numbering (the benchmark system)"),
+                           ("scaling_spatial", "discs renumbered in spatial order")):
+        sc = results.get(key)
+        if not sc or "stages" not in sc:
+            continue
+        small, large = sc["sizes"]
+        lines = [f"Per-disc cost at N={small} and N={large}, interleaved, {numbering} "
+                 "(ns per disc, median)",
+                 f"{'':<52}{'N=' + str(small):>10}{'N=' + str(large):>10}{'ratio':>8}"]
+        for case in ("ase_EFS", "kernel_EFS") + tuple(f"stage_{s}" for s in sc["stages"]):
+            a, b = (sc[f"{case}_{n}"]["median_s"] / n * 1e9 for n in (small, large))
+            lines.append(f"{STAGE_LABELS[case]:<52}{a:>10.3g}{b:>10.3g}"
+                         f"{sc[f'{case}_per_disc_ratio']:>8.2f}")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
+
+
 def hessian_lines(results):
     """Report lines for the ``hessian`` section."""
     h = results.get("hessian")
@@ -278,7 +306,8 @@ def context_line(results):
 
 
 def full_report(results):
-    parts = [main_table(results), targets_lines(results), skin_table(results),
+    parts = [main_table(results), targets_lines(results), scaling_lines(results),
+             skin_table(results),
              compile_lines(results), hessian_lines(results), context_line(results)]
     return "\n\n".join(p for p in parts if p)
 

@@ -141,6 +141,9 @@ def run_percall(settings, results):
         log(f"per-disc scaling, N=16384 and N={settings.sizes[-1]} interleaved")
         results["scaling"] = percall.per_disc_scaling(16384, settings.sizes[-1], settings.rounds,
                                                       settings.batch_s)
+        log("the same, discs numbered in spatial order")
+        results["scaling_spatial"] = percall.per_disc_scaling(
+            16384, settings.sizes[-1], settings.rounds, settings.batch_s, spatial_numbering=True)
     if 1024 in settings.sizes:
         log("1000 energy evaluations at N=1024")
         results["thousand_energies"] = percall.thousand_energies(1024, settings.rounds)
