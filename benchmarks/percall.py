@@ -133,8 +133,8 @@ def per_disc_scaling(n_small, n_large, rounds, batch_s, spatial_numbering=False)
 
     The per-N table measures each N minutes apart, so machine load can move
     their ratio; here both sizes alternate in the same rounds.  The stages of
-    a call are timed alongside (``stage_*``, same rounds), so that the report
-    can say which of them grows with N:
+    a call are timed next (``stage_*``, both sizes interleaved), so that the
+    report can say which of them grows with N:
 
     - ``place``: the list update after a move (the positions read in the
       user's order and written in the list's spatial order, the snapshot
@@ -151,16 +151,22 @@ def per_disc_scaling(n_small, n_large, rounds, batch_s, spatial_numbering=False)
     user can do, as LAMMPS sorts its atoms): then the two conversions between
     the orders read and write memory almost sequentially.
     """
+    atoms_by_n = {n: spatially_numbered(packing(n)) if spatial_numbering else packing(n)
+               for n in (n_small, n_large)}
     cases = []
-    for n in (n_small, n_large):
-        atoms0 = spatially_numbered(packing(n)) if spatial_numbering else packing(n)
+    for n, atoms0 in atoms_by_n.items():
         frames = positions_frames(atoms0)
         cases.append(ase_case(f"ase_EFS_{n}", with_calculator(atoms0), ASE_CALLS["EFS"], frames))
         kernel = kernel_cases(atoms0)[0][2]
         kernel.key = f"kernel_EFS_{n}"
         cases.append(kernel)
-        cases += stage_cases(n, atoms0, frames)
     out = interleaved(cases, rounds, batch_s)
+    # the stages afterwards, on their own (their arrays would otherwise share
+    # memory and cache with the calls above and change their figures)
+    del cases, kernel
+    stages = [case for n, atoms0 in atoms_by_n.items()
+              for case in stage_cases(n, atoms0, positions_frames(atoms0))]
+    out.update(interleaved(stages, rounds, batch_s))
     for what in ("ase_EFS", "kernel_EFS") + tuple(f"stage_{s}" for s in STAGES):
         out[f"{what}_per_disc_ratio"] = ((out[f"{what}_{n_large}"]["median_s"] / n_large)
                                          / (out[f"{what}_{n_small}"]["median_s"] / n_small))
