@@ -152,7 +152,7 @@ def per_disc_scaling(n_small, n_large, rounds, batch_s, spatial_numbering=False)
     the orders read and write memory almost sequentially.
     """
     atoms_by_n = {n: spatially_numbered(packing(n)) if spatial_numbering else packing(n)
-               for n in (n_small, n_large)}
+                  for n in (n_small, n_large)}
     cases = []
     for n, atoms0 in atoms_by_n.items():
         frames = positions_frames(atoms0)

@@ -10,7 +10,9 @@ Sections (``--only`` takes a comma list of these names):
 - ``compile``: Numba first-use time in fresh processes, cold then warm cache;
 - ``percall``: per-call time at each N through ASE, direct kernels, the
   numpy + matscipy cached baseline, ASE's default machinery, list rebuilds;
-  cached E+F+S at N=16384 and the largest N interleaved (per-disc scaling);
+  cached E+F+S at N=16384 and the largest N interleaved (per-disc scaling),
+  with each stage of a call timed at both sizes, then all again with the
+  discs numbered in spatial order;
   and 1000 energy evaluations of 1024 discs (percall.py);
 - ``fire``: FIRE time per step, ours vs ASE's (fire.py);
 - ``memory``: peak extra memory per disc of a first E+F+S in a fresh process;
