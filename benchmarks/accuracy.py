@@ -16,7 +16,10 @@ alone, the state load before it is not:
 2. ``cached``: GranularCalculator() (default skin, exact reuse bound);
 3. ``naive_tol0.1`` / ``naive_tol0.2``: :class:`naive.NaiveVerlet`, list cutoff
    sigma + 0.1 mean diameters, reuse while the largest displacement is under
-   0.1 / 0.2 mean diameters, minimum-image pair vectors.
+   0.1 / 0.2 mean diameters, minimum-image pair vectors;
+4. ``kernel64`` / ``float32``: :class:`single.Direct`, strategy 2's list with
+   the E+F+S kernel called directly, in float64 (the package's) or with the
+   pair arithmetic in float32.
 
 Errors are measured two ways: against tests/reference.py ``brute_force`` at
 ``refs`` evenly spaced snapshots per phase (independent of the package), and
@@ -32,6 +35,7 @@ from ase_granular import kernels
 from ase_granular.optimize import FIRE
 
 from naive import NaiveVerlet
+from single import Direct
 from systems import brute_force, mean_diameter, packing, pressure, shear_step, with_calculator
 
 MARGIN = 0.1            # naive list cutoff: sigma + MARGIN mean diameters
@@ -119,7 +123,8 @@ class Naive:
 
 def strategies(atoms0):
     return [Ours("rebuild", atoms0, skin=0.0), Ours("cached", atoms0)] + [
-        Naive(f"naive_tol{t}", atoms0, t) for t in TOLERANCES]
+        Naive(f"naive_tol{t}", atoms0, t) for t in TOLERANCES] + [
+        Direct("kernel64", atoms0, single=False), Direct("float32", atoms0, single=True)]
 
 
 # ------------------------------------------------------------ errors
