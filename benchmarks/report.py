@@ -243,7 +243,11 @@ def targets(results):
 
     if at:
         t = _median(at, "ase_EFS")
-        add("1024 discs, get_forces()+get_stress() via ASE <= 25 us", fmt_time_unit(t), t <= 25e-6)
+        # the 10th percentile beside the median: this machine has slow phases
+        # of a few seconds in which everything takes about 1.5 times as long
+        add("1024 discs, get_forces()+get_stress() via ASE <= 25 us",
+            f"{fmt_time_unit(t)} median (10th percentile {fmt_time_unit(at['ase_EFS']['p10_s'])})",
+            t <= 25e-6)
         ratio = _median(at, "numpy_EFS") / t
         add("... and >= 6x faster than numpy+matscipy cached E+F+S", fmt_ratio(ratio), ratio >= 6)
         add("(info) trivial ASE calculator get_forces()+get_stress()",
