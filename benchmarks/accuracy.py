@@ -17,9 +17,10 @@ alone, the state load before it is not:
 3. ``naive_tol0.1`` / ``naive_tol0.2``: :class:`naive.NaiveVerlet`, list cutoff
    sigma + 0.1 mean diameters, reuse while the largest displacement is under
    0.1 / 0.2 mean diameters, minimum-image pair vectors;
-4. ``kernel64`` / ``float32``: :class:`single.Direct`, strategy 2's list with
-   the E+F+S kernel called directly, in float64 (the package's) or with the
-   pair arithmetic in float32.
+4. ``kernel64`` / ``float32``: :class:`Direct`, strategy 2's list with the
+   E+F+S kernel called directly (no ASE property calls), in float64 (the
+   package's) or with the pair arithmetic in float32
+   (:func:`single.energy_forces_stress32`).
 
 Errors are measured two ways: against tests/reference.py ``brute_force`` at
 ``refs`` evenly spaced snapshots per phase (independent of the package), and
@@ -35,8 +36,9 @@ from ase_granular import kernels
 from ase_granular.optimize import FIRE
 
 from naive import NaiveVerlet
-from single import Direct
-from systems import brute_force, mean_diameter, packing, pressure, shear_step, with_calculator
+from single import energy_forces_stress32
+from systems import (ALPHA, K, brute_force, mean_diameter, packing, pressure, shear_step,
+                     with_calculator)
 
 MARGIN = 0.1            # naive list cutoff: sigma + MARGIN mean diameters
 TOLERANCES = (0.1, 0.2)  # naive reuse tolerances, mean diameters
@@ -94,6 +96,31 @@ class Ours:
     def builds(self):
         nl = self.atoms.calc.neighbour_list
         return 0 if nl is None else nl.builds
+
+
+class Direct(Ours):
+    """Strategy 2's list, then a kernel called directly: float64 or float32 pair arithmetic."""
+
+    def __init__(self, key, atoms0, single):
+        super().__init__(key, atoms0)
+        self.single = single
+
+    def _arguments(self):
+        """The kernels' list and geometry arguments, in float32 for ``single``."""
+        nl, geo = self.atoms.calc.kernel_arguments(self.atoms)
+        pi, pj, image, offsets, x, radii = nl.pairs(geo)
+        if self.single:
+            offsets, x, radii = (a.astype(np.float32) for a in (offsets, x, radii))
+        return nl, (pi, pj, image, offsets, x, radii)
+
+    def compute(self):
+        nl, args = self._arguments()
+        kernel = energy_forces_stress32 if self.single else kernels.energy_forces_stress
+        e, f, s = kernel(*args, K, ALPHA, nl.rank, self.atoms.calc._state.volume)
+        return f, s, e
+
+    def contacts(self):
+        return int(kernels.overlapping(*self._arguments()[1]).sum())
 
 
 class Naive:

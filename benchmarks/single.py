@@ -1,29 +1,21 @@
-"""Strategies (4) and (5) of the speed-versus-error study: float64 and float32 kernels.
+"""The E+F+S kernel with the pair arithmetic in float32, for the speed-versus-error study.
 
-Both take the calculator's neighbour list, built and reused exactly as in
-strategy 2 (in float64), through ``GranularCalculator.kernel_arguments``,
-and skip ASE's property calls, so they differ from each other only in the
-precision of the pair arithmetic:
-
-- ``kernel64``: ``kernels.energy_forces_stress`` on that list (the package's
-  kernel, called directly);
-- ``float32``: the same loops with the positions of the discs (at their list
-  images), the image vectors, the radii and the force array in float32:
-  pair vectors, distances, overlaps and forces in single precision, the
-  energy and the virial summed in float64.  The positions are converted at
-  every call (part of the timed call).
+The same loops as ``kernels.energy_forces_stress`` with the positions of
+the discs (at their list images), the image vectors, the radii and the
+force array in float32: pair vectors, distances, overlaps and forces in
+single precision, the energy and the virial summed in float64.
+``accuracy.Direct`` runs it on the calculator's list (built and reused in
+float64), converting positions, image vectors and radii at every call.
 
 A float32 pair vector ``x_j - x_i`` has an absolute error of about
 ``2**-24 |x|``, ``|x|`` up to the cell size, against an overlap that may be
-1e-3 diameters or less near jamming: this row shows what that costs.
+1e-3 diameters or less near jamming: the study's float32 row shows what
+that costs.
 """
 import numba
 import numpy as np
 
-from ase_granular import kernels
 from ase_granular.kernels import inner_count
-
-from systems import ALPHA, K, with_calculator
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False)
 F32 = np.float32
@@ -89,57 +81,3 @@ def energy_forces_stress32(pi, pj, image, offsets, x, radii, k, alpha, rank, vol
         out[u, 0] = f[rank[u], 0]
         out[u, 1] = f[rank[u], 1]
     return (e0 + e1) / alpha, out, stress
-
-
-class Direct:
-    """The calculator's list and geometry, then a kernel called directly (float64 or float32)."""
-
-    def __init__(self, key, atoms0, single):
-        self.key = key
-        self.single = single
-        self.atoms = with_calculator(atoms0)
-        self.radii32 = None
-
-    def load(self, positions, cell):
-        self.atoms.arrays["positions"][...] = positions
-        if not np.array_equal(self.atoms.cell.array, cell):
-            self.atoms.set_cell(cell)
-
-    def compute(self):
-        calc = self.atoms.calc
-        nl, geo = calc.kernel_arguments(self.atoms)
-        volume = calc._state.volume
-        if not self.single:
-            e, f, s = kernels.energy_forces_stress(*nl.pairs(geo), K, ALPHA, nl.rank, volume)
-            return f, s, e
-        if self.radii32 is None or self.radii32[1] is not nl.radii:
-            self.radii32 = (nl.radii.astype(np.float32), nl.radii)
-        e, f, s = energy_forces_stress32(nl.pi, nl.pj, nl.image, geo.offsets.astype(np.float32),
-                                         geo.x.astype(np.float32), self.radii32[0], K, ALPHA,
-                                         nl.rank, volume)
-        return f, s, e
-
-    def contacts(self):
-        nl, geo = self.atoms.calc.kernel_arguments(self.atoms)
-        if not self.single:
-            return int(kernels.overlapping(*nl.pairs(geo)).sum())
-        return int(_overlapping32(nl.pi, nl.pj, nl.image, geo.offsets.astype(np.float32),
-                                  geo.x.astype(np.float32), self.radii32[0]))
-
-    @property
-    def builds(self):
-        nl = self.atoms.calc.neighbour_list
-        return 0 if nl is None else nl.builds
-
-
-@_jit
-def _overlapping32(pi, pj, image, offsets, x, radii):
-    """Overlapping entries counted in float32 (the contacts the float32 kernel sees)."""
-    count = 0
-    for p in range(pi.shape[0]):
-        i, j, o = pi[p], pj[p], image[p]
-        dx = x[j, 0] - x[i, 0] + offsets[o, 0]
-        dy = x[j, 1] - x[i, 1] + offsets[o, 1]
-        sigma = radii[i] + radii[j]
-        count += dx * dx + dy * dy < sigma * sigma
-    return count
