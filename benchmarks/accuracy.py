@@ -104,13 +104,20 @@ class Direct(Ours):
     def __init__(self, key, atoms0, single):
         super().__init__(key, atoms0)
         self.single = single
+        self._radii = (None, None)     # (the list's radii, their float32 copy)
 
     def _arguments(self):
-        """The kernels' list and geometry arguments, in float32 for ``single``."""
+        """The kernels' list and geometry arguments, in float32 for ``single``.
+
+        The radii are converted once per list build, the positions and image
+        vectors at every call (a float32 design would keep them so).
+        """
         nl, geo = self.atoms.calc.kernel_arguments(self.atoms)
         pi, pj, image, offsets, x, radii = nl.pairs(geo)
         if self.single:
-            offsets, x, radii = (a.astype(np.float32) for a in (offsets, x, radii))
+            if self._radii[0] is not radii:
+                self._radii = (radii, radii.astype(np.float32))
+            offsets, x, radii = offsets.astype(np.float32), x.astype(np.float32), self._radii[1]
         return nl, (pi, pj, image, offsets, x, radii)
 
     def compute(self):

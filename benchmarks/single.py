@@ -5,7 +5,7 @@ the discs (at their list images), the image vectors, the radii and the
 force array in float32: pair vectors, distances, overlaps and forces in
 single precision, the energy and the virial summed in float64.
 ``accuracy.Direct`` runs it on the calculator's list (built and reused in
-float64), converting positions, image vectors and radii at every call.
+float64), converting the positions and image vectors at every call.
 
 A float32 pair vector ``x_j - x_i`` has an absolute error of about
 ``2**-24 |x|``, ``|x|`` up to the cell size, against an overlap that may be
