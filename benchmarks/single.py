@@ -15,7 +15,7 @@ that costs.
 import numba
 import numpy as np
 
-from ase_granular.kernels import inner_count
+from ase_granular.kernels import _to_user_order, inner_count
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False)
 F32 = np.float32
@@ -76,8 +76,4 @@ def energy_forces_stress32(pi, pj, image, offsets, x, radii, k, alpha, rank, vol
     stress[0] = -(wxx + oxx) / volume
     stress[1] = -(wyy + oyy) / volume
     stress[5] = -(wxy + oxy) / volume
-    out = np.zeros((n, 3))
-    for u in range(n):
-        out[u, 0] = f[rank[u], 0]
-        out[u, 1] = f[rank[u], 1]
-    return (e0 + e1) / alpha, out, stress
+    return (e0 + e1) / alpha, _to_user_order(f, rank), stress
