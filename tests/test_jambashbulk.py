@@ -31,7 +31,7 @@ from ase import Atoms
 from ase_granular import GranularCalculator
 from reference import brute_force
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "jambashbulk"
+DATA = Path(__file__).resolve().parent / "data" / "jambashbulk"   # with its MIT licence
 PACKING = DATA / "N16~P1e-3~0001.txt"
 LOG = DATA / "logN16~P1e-3~0001.txt"
 
@@ -76,8 +76,8 @@ def _parse_log(text):
 
 @pytest.fixture(scope="module")
 def jammed():
-    if not (PACKING.is_file() and LOG.is_file()):
-        pytest.skip(f"jamBashBulk fixture not found in {DATA}")
+    # shipped in tests/data: a missing file is a broken checkout, not a reason to skip
+    assert PACKING.is_file() and LOG.is_file(), f"jamBashBulk fixture missing from {DATA}"
     pk = _parse_packing(PACKING.read_text())
     log = _parse_log(LOG.read_text())
     n = pk["N"]
