@@ -1,5 +1,12 @@
 """Contact analysis of disc packings: contact network, rattlers, Z, phi, stresses.
 
+Layer: analysis, on top of the calculator's pairs.  Every function here reads
+the contacts from the attached calculator's neighbour list through its public
+:meth:`~ase_granular.GranularCalculator.pair_view`, with the same contact
+test as the energy (:mod:`ase_granular.contact`), so the contacts, the
+rattlers and the moduli of a packing all come from one source.  Nothing here
+imports the calculator.
+
 Conventions
 -----------
 - 2D quantities are per unit *area*: the 2D pressure is
@@ -10,18 +17,14 @@ Conventions
 - A contact is a pair of discs, or a disc and a periodic image of another,
   closer than the sum of their radii: overlap ``delta = r_i + r_j - d > 0``.
   Its repulsive normal force is ``k * delta**(alpha - 1)``.
-- Contacts are found here independently of the calculator (matscipy on the
-  reduced cell), so comparing :func:`contact_stress` with ``atoms.get_stress()``
-  is a real check of both.
 """
 from dataclasses import dataclass
 
 import numpy as np
-from matscipy.neighbours import neighbour_list
 
-from .calculator import GranularCalculator
-from .cell import planar_cell, reduce_lattice
-from .neighbours import half_list_mask
+from .cell import planar_cell
+from .contact import force_array
+from .kernels import contact_mask
 
 DIMENSION = 2
 # a disc needs d + 1 contacts to be held in place in d dimensions
@@ -29,14 +32,28 @@ MIN_CONTACTS = DIMENSION + 1
 
 
 # ------------------------------------------------------------------- basics
+def granular_calculator(atoms):
+    """The attached calculator, if it offers the pairs (a GranularCalculator); else ValueError."""
+    calc = atoms.calc
+    if calc is None or not hasattr(calc, "pair_view"):
+        raise ValueError("attach a GranularCalculator first: atoms.calc = GranularCalculator()")
+    return calc
+
+
 def disc_radii(atoms):
     """Radii of the discs: the calculator's ``radii`` if set, else ``atoms.arrays['radius']``."""
     calc = atoms.calc
-    if isinstance(calc, GranularCalculator) and calc.parameters.get("radii") is not None:
-        return np.asarray(calc.parameters["radii"], dtype=float)
+    given = getattr(calc, "parameters", {}).get("radii") if hasattr(calc, "pair_view") else None
+    if given is not None:
+        return np.asarray(given, dtype=float)
     if "radius" not in atoms.arrays:
         raise ValueError("no radii: set atoms.arrays['radius']")
     return np.asarray(atoms.arrays["radius"], dtype=float)
+
+
+def mean_diameter(atoms):
+    """Mean disc diameter (length)."""
+    return 2.0 * float(disc_radii(atoms).mean())
 
 
 def cell_area(atoms):
@@ -70,15 +87,10 @@ def shear_stress(atoms):
     return shear_stress_from_stress(atoms.get_stress(), atoms.cell.array[2, 2])
 
 
-def model_parameters(atoms, k=None, alpha=None):
-    """``(k, alpha)``: the given values, else those of the attached GranularCalculator."""
-    calc = atoms.calc
-    if k is None or alpha is None:
-        if not isinstance(calc, GranularCalculator):
-            raise ValueError("pass k and alpha, or attach a GranularCalculator")
-        k = calc.parameters["k"] if k is None else k
-        alpha = calc.parameters["alpha"] if alpha is None else alpha
-    return float(k), float(alpha)
+def model_parameters(atoms):
+    """``(k, alpha)`` of the attached GranularCalculator."""
+    params = granular_calculator(atoms).parameters
+    return float(params["k"]), float(params["alpha"])
 
 
 # --------------------------------------------------------- contact network
@@ -119,33 +131,24 @@ class ContactNetwork:
         return set(zip(self.i.tolist(), self.j.tolist()))
 
 
-def contact_network(atoms, k=None, alpha=None):
-    """All contacts of ``atoms`` (see :class:`ContactNetwork`).
+def contact_network(atoms):
+    """All contacts of ``atoms`` (see :class:`ContactNetwork`), from its calculator's list.
 
-    ``k`` and ``alpha`` default to those of the attached GranularCalculator.
-    Works for any tilt: the search runs in the reduced basis of the lattice.
+    Works for any tilt and for unwrapped positions; self-image contacts (a
+    cell narrower than a diameter) are included once.
     """
-    k, alpha = model_parameters(atoms, k, alpha)
-    radii = disc_radii(atoms)
-    H, _ = planar_cell(atoms.cell.array, atoms.pbc)
-    _, Hr = reduce_lattice(H)
-    s = atoms.positions[:, :2] @ np.linalg.inv(Hr)
-    s -= np.floor(s)
-    xyz = np.zeros((len(atoms), 3))
-    xyz[:, :2] = s @ Hr
-    cell = np.zeros((3, 3))
-    cell[:2, :2] = Hr
-    cell[2, 2] = 1.0
-    # per-atom cutoffs: matscipy pairs i, j when d < r_i + r_j
-    i, j, S, D, d = neighbour_list("ijSDd", positions=xyz, cell=cell,
-                                   pbc=[True, True, False], cutoff=radii)
-    keep = half_list_mask(i, j, S)   # each physical contact once
-    i, j, D, d = i[keep], j[keep], D[keep, :2], d[keep]
-    overlap = radii[i] + radii[j] - d
-    touching = overlap > 0.0
-    i, j, D, d, overlap = i[touching], j[touching], D[touching], d[touching], overlap[touching]
-    return ContactNetwork(n_discs=len(atoms), i=i, j=j, branch=D, distance=d,
-                          overlap=overlap, force=k * overlap ** (alpha - 1.0))
+    pairs = granular_calculator(atoms).pair_view(atoms)
+    touching = contact_mask(pairs)
+    i_n, j_n = pairs.i_p[touching], pairs.j_p[touching]
+    branch = pairs.branch_vectors()[touching]
+    i, j = pairs.order_n[i_n].astype(np.int64), pairs.order_n[j_n].astype(np.int64)
+    flip = i > j                       # each contact as (smaller, larger) user index
+    i[flip], j[flip] = j[flip], i[flip]
+    branch[flip] *= -1.0
+    distance = np.sqrt(np.einsum("pc,pc->p", branch, branch))
+    overlap = pairs.radius_n[i_n] + pairs.radius_n[j_n] - distance
+    return ContactNetwork(n_discs=len(atoms), i=i, j=j, branch=branch, distance=distance,
+                          overlap=overlap, force=force_array(overlap, pairs.k, pairs.alpha))
 
 
 def contact_stress(network, atoms):
@@ -158,6 +161,12 @@ def contact_stress(network, atoms):
     unit = network.branch / network.distance[:, None]
     virial = np.einsum("ca,cb->ab", network.branch, unit * network.force[:, None])
     return -virial / cell_area(atoms)
+
+
+def contacts(atoms):
+    """User indices ``(i, j)`` of the contacts (``delta > 0``), self-images included."""
+    network = contact_network(atoms)
+    return network.i, network.j
 
 
 # ------------------------------------------------------------------ rattlers
@@ -190,6 +199,11 @@ def rattlers(network):
     """
     other = network.i != network.j
     return find_rattlers(network.i[other], network.j[other], network.n_discs)
+
+
+def rattler_mask(atoms):
+    """Rattlers of ``atoms`` (boolean mask): :func:`rattlers` of its :func:`contact_network`."""
+    return rattlers(contact_network(atoms))
 
 
 def coordination(network, rattler=None):

@@ -1,11 +1,15 @@
-"""GranularCalculator: the ASE face of the package.
+"""GranularCalculator: the ASE face of the package (layer: ASE face).
 
 Energy, forces and stress of 2D soft discs on a periodic, possibly sheared
-cell.  Data flows one way: Atoms -> cell checks -> neighbour list -> kernel ->
-results.
+cell.  Data flows one way: Atoms -> cell checks (:mod:`~ase_granular.cell`)
+-> neighbour list (:mod:`~ase_granular.neighbours`) -> pair view -> kernel
+(:mod:`~ase_granular.kernels`) -> results.  The calculator owns the snapshot
+of the configuration its results belong to; consumers that need the pairs
+themselves (minimisers, Hessian, analysis) ask :meth:`GranularCalculator.pair_view`.
 """
 import numbers
 
+import numba
 import numpy as np
 from ase import Atoms
 from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
@@ -17,7 +21,7 @@ from .neighbours import NeighbourList
 
 # properties only the per-disc kernel computes
 _PER_DISC = frozenset(("energies", "stresses"))
-# kernels.changes() bit mask -> names of what changed
+# changes() bit mask -> names of what changed
 _CHANGES = tuple(tuple(name for bit, name in ((1, "positions"), (2, "cell"), (4, "pbc"),
                                                (8, "radius")) if mask & bit)
                  for mask in range(16))
@@ -146,8 +150,8 @@ class GranularCalculator(Calculator):
         old_radius = st.radii
         if radius is None or getattr(radius, "shape", None) != old_radius.shape:
             return list(all_changes) + ["radius"]
-        return _CHANGES[kernels.changes(pos, st.positions, atoms.cell.array, st.cell,
-                                        atoms.pbc, st.pbc, radius, old_radius)]
+        return _CHANGES[changes(pos, st.positions, atoms.cell.array, st.cell,
+                                atoms.pbc, st.pbc, radius, old_radius)]
 
     def get_property(self, name, atoms=None, allow_calculation=True):
         if name not in self.implemented_properties:
@@ -190,14 +194,15 @@ class GranularCalculator(Calculator):
         from .hessian import hessian_matrix
         return hessian_matrix(self, atoms, ndim)
 
-    def kernel_arguments(self, atoms):
-        """Bring the neighbour list up to date for ``atoms``; return ``(nlist, geometry)``.
+    def pair_view(self, atoms):
+        """The current pairs of ``atoms``: a read-only :class:`~ase_granular.neighbours.PairView`.
 
-        For compiled workflows (the minimisers, the Hessian) that call the
-        kernels directly: ``nlist.pairs(geometry)`` are the pair kernels'
-        arguments before ``k, alpha`` (see
-        :class:`~ase_granular.neighbours.ListGeometry`; do not modify its
-        arrays).  Validates the input like any property.
+        Brings the neighbour list up to date for ``atoms`` (validating the
+        input like any property) and returns the view every kernel takes:
+        indices, image vectors, positions and radii in the list's order, ``k``,
+        ``alpha`` and the order maps.  For compiled consumers (minimisers, the
+        Hessian, elastic terms, contact analysis).  Valid until the next
+        change of the configuration.
         """
         changes = self.check_state(atoms)
         if changes:
@@ -207,7 +212,7 @@ class GranularCalculator(Calculator):
             except Exception:
                 self.reset()
                 raise
-        return self._nlist, self._state.geometry
+        return self._state.view
 
     # -------------------------------------------------------------- the work
     def _compute(self, atoms, wanted, changes):
@@ -221,23 +226,20 @@ class GranularCalculator(Calculator):
         st = self._state
         if st is None or changes:
             st = self._update_state(atoms, st, changes)
-        nl = self._nlist
-        args = nl.pairs(st.geometry) + (float(self.parameters["k"]),
-                                        float(self.parameters["alpha"]))
+        view = st.view
         res = {}
         if wanted & _PER_DISC:
-            energies, res["forces"], virials = kernels.per_disc(*args, nl.rank)
+            energies, res["forces"], virials = kernels.per_disc(view)
             e = energies.sum()
             res["energies"] = energies
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            e, res["forces"], res["stress"] = kernels.energy_forces_stress(*args, nl.rank,
-                                                                           st.volume)
+            e, res["forces"], res["stress"] = kernels.energy_forces_stress(view, st.volume)
         elif "forces" in wanted:
-            e, res["forces"] = kernels.energy_forces(*args, nl.rank)
+            e, res["forces"] = kernels.energy_forces(view)
         else:
-            e = kernels.energy(*args)
+            e = kernels.energy(view)
         res["energy"] = res["free_energy"] = e
         self.results.update(res)
 
@@ -247,9 +249,8 @@ class GranularCalculator(Calculator):
         positions = atoms.arrays["positions"]
         if old is not None and changes == ("positions",):
             # the common case (a minimiser's or a user's move): update in place;
-            # the list copies the positions into the snapshot as it reads them
-            old.geometry = self._nlist.update(positions, old.H, same_cell=True)
-            old.positions = self._nlist.positions
+            # the list copies the positions into our snapshot as it reads them
+            old.set_view(self._nlist.update(positions, old.H, old.positions, same_cell=True))
             self._state = old
             return old
         if old is None or "cell" in changes or "pbc" in changes:
@@ -265,11 +266,13 @@ class GranularCalculator(Calculator):
             radii, from_atoms = old.radii, old.radii_from_atoms
         if nl is None:
             nl = self._nlist = NeighbourList(radii, self._skin(radii))
-        geometry = nl.update(positions, H, same_cell=old is not None and "cell" not in changes)
-        st = _State(nl.positions, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
-                    geometry)
+        snapshot = old.positions if old is not None and old.positions.shape == \
+            positions.shape else np.empty(positions.shape)
         p = self.parameters
-        st.model = (p["k"], p["alpha"], p["skin"])
+        st = _State(snapshot, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
+                    (p["k"], p["alpha"], p["skin"]))
+        st.set_view(nl.update(positions, H, snapshot,
+                              same_cell=old is not None and "cell" not in changes))
         self._state = st
         return st
 
@@ -296,20 +299,33 @@ class GranularCalculator(Calculator):
 
 
 class _State:
-    """The configuration the current results belong to (private copies)."""
+    """The configuration the current results belong to (the calculator's own copies).
+
+    ``positions`` is the snapshot for change detection, written by the
+    neighbour list in the pass that reads the positions; ``view`` the
+    :class:`~ase_granular.neighbours.PairView` with this calculator's ``k``
+    and ``alpha``.
+    """
 
     __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
-                 "volume", "geometry", "model")
+                 "volume", "model", "view", "_list_view")
 
-    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, geometry):
-        self.positions = positions      # the list's snapshot: not modified elsewhere
+    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, model):
+        self.positions = positions
         self.cell = np.array(cell, dtype=float)
         self.pbc = np.array(pbc, dtype=bool)
         self.radii = radii
         self.radii_from_atoms = radii_from_atoms
         self.H = H
         self.volume = volume
-        self.geometry = geometry
+        self.model = model            # (k, alpha, skin)
+        self.view = self._list_view = None
+
+    def set_view(self, view):
+        """The list's view with this model's ``k`` and ``alpha`` (made once per list view)."""
+        if view is not self._list_view:
+            self._list_view = view
+            self.view = view._replace(k=float(self.model[0]), alpha=float(self.model[1]))
 
 
 def _voigt(virials, volume):
@@ -353,3 +369,48 @@ def _check_radii(radii):
         raise ValueError("radii contain NaN or inf")
     if not np.all(radii > 0.0):
         raise ValueError("radii must be positive")
+
+
+# ------------------------------------------------------------------ change check
+@numba.njit(cache=True, inline="always")
+def _differ(a, b):
+    """Whether flat arrays ``a`` and ``b`` differ anywhere (NaN differs from itself).
+
+    Counts mismatches over fixed blocks of 256 without branching, which
+    vectorises, and stops after the first block with one: an unchanged array
+    is read at full speed, a changed one (a move of the discs) usually after
+    its first block.
+    """
+    n = a.shape[0]
+    whole = n - n % 256
+    for start in range(0, whole, 256):
+        count = 0
+        for q in range(256):
+            count += a[start + q] != b[start + q]
+        if count:
+            return True
+    count = 0
+    for q in range(whole, n):
+        count += a[q] != b[q]
+    return count != 0
+
+
+@numba.njit(cache=True, nogil=True)
+def changes(positions, old_positions, cell, old_cell, pbc, old_pbc, radius, old_radius):
+    """Exact comparison of a configuration with the last one, in one pass.
+
+    Returns a bit mask: 1 positions, 2 cell, 4 pbc, 8 radius changed.  NaN
+    compares unequal, so a NaN input is always seen as a change.  Shapes must
+    match.
+    """
+    changed = 0
+    if _differ(positions.ravel(), old_positions.ravel()):
+        changed |= 1
+    if _differ(cell.ravel(), old_cell.ravel()):
+        changed |= 2
+    for n in range(3):
+        if pbc[n] != old_pbc[n]:
+            changed |= 4
+    if _differ(radius, old_radius):
+        changed |= 8
+    return changed

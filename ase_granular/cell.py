@@ -9,6 +9,8 @@ The granular cell is ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]`` with
 import numba
 import numpy as np
 
+_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+
 
 def planar_cell(cell, pbc):
     """Check an ASE cell and pbc; return the in-plane 2x2 cell and the volume.
@@ -123,3 +125,48 @@ def deformation_norm(H0_inv, B):
     s1 = a * a + b * b + c * c + d * d
     s2 = np.hypot(a * a + b * b - c * c - d * d, 2.0 * (a * c + b * d))
     return np.sqrt(0.5 * (s1 + s2))
+
+
+# ------------------------------------------------------------------ coordinates
+@numba.njit(cache=True, inline="always")
+def to_cartesian(sx, sy, B):
+    """``(sx, sy) @ B``: the one place fractional coordinates become Cartesian.
+
+    ``B`` is a 2x2 array or a nested tuple ``((B00, B01), (B10, B11))`` (a
+    cell, its inverse, or any 2x2 map in the row convention).
+    """
+    return sx * B[0][0] + sy * B[1][0], sx * B[0][1] + sy * B[1][1]
+
+
+@_jit
+def cartesian(s, B, out):
+    """``out = s @ B`` row by row (with :func:`to_cartesian`); returns ``out``."""
+    for q in range(s.shape[0]):
+        out[q, 0], out[q, 1] = to_cartesian(s[q, 0], s[q, 1], B)
+    return out
+
+
+# ------------------------------------------------------------------ box flip, wrapping
+def box_flipped_cell(H):
+    """In-plane cell ``[a1, a2 - m a1]`` with ``m = round(a2.a1 / a1.a1)``.
+
+    The same lattice as ``H`` (2x2, rows = vectors) with the tilt brought
+    into [-1/2, 1/2] of ``a1`` (the Lees-Edwards box flip; ``a1`` is kept,
+    unlike :func:`reduce_lattice`, so a sheared cell stays a sheared cell).
+    """
+    H = np.asarray(H, dtype=float)
+    m = np.rint(H[1] @ H[0] / (H[0] @ H[0]))
+    return np.array([H[0], H[1] - m * H[0]])
+
+
+def wrapped_positions(positions, H):
+    """In-plane positions translated by lattice vectors into the cell ``H``.
+
+    ``positions`` (N x 2 or N x 3; only x, y are used), ``H`` the 2x2 cell
+    (rows).  Returns N x 2 Cartesian positions with fractional coordinates
+    in ``[0, 1)``: the same physical discs, each at its image in the cell.
+    """
+    H = np.asarray(H, dtype=float)
+    s = np.asarray(positions, dtype=float)[:, :2] @ np.linalg.inv(H)
+    s -= np.floor(s)
+    return s @ H

@@ -77,9 +77,9 @@ import numba
 import numpy as np
 import scipy.sparse.linalg
 
-from .analysis import find_rattlers
-from .hessian import _contact_stiffness, disc_index, hessian_matrix
-from .kernels import pair_vector, overlapping
+from .analysis import contacts, granular_calculator, rattler_mask  # noqa: F401 (re-export)
+from .hessian import contact_stiffness, disc_index, hessian_matrix
+from .kernels import pair_vector
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
@@ -94,7 +94,7 @@ class UnstablePacking(RuntimeError):
 
 
 @_jit
-def affine_terms(pi, pj, image, offsets, x, radii, k, alpha, order, index, n_kept):
+def affine_terms(pairs, index, n_kept):
     """Born sums, stress sums and the affine forces ``Xi`` over the contacts of kept discs.
 
     Returns ``(born, tau, xi)``: ``born`` the 5 distinct components
@@ -108,13 +108,14 @@ def affine_terms(pi, pj, image, offsets, x, radii, k, alpha, order, index, n_kep
     born = np.zeros(5)
     tau = np.zeros(3)
     xi = np.zeros((n_kept, 2, 3))
-    for p in range(pi.shape[0]):
-        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
+    order, radii, k, alpha = pairs.order_n, pairs.radius_n, pairs.k, pairs.alpha
+    for p in range(pairs.i_p.shape[0]):
+        i, j, dx, dy = pair_vector(pairs, p)
         a = index[order[i]]
         b = index[order[j]]
         if a < 0 or b < 0:
             continue
-        d, phi1, phi2 = _contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
+        d, phi1, phi2 = contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
         if d < 0.0:
             continue
         nx = dx / d
@@ -154,28 +155,6 @@ def affine_terms(pi, pj, image, offsets, x, radii, k, alpha, order, index, n_kep
         xi[a, 1, 1] -= y1
         xi[a, 1, 2] -= y2
     return born, tau, xi
-
-
-# ------------------------------------------------------------------ rattlers
-def contacts(atoms, calc=None):
-    """User indices ``(i, j)`` of the overlapping pairs (``delta > 0``), self-images included."""
-    calc = atoms.calc if calc is None else calc
-    nl, geometry = calc.kernel_arguments(atoms)
-    touching = overlapping(*nl.pairs(geometry))
-    i, j, _ = nl.user_pairs()
-    return i[touching], j[touching]
-
-
-def rattler_mask(atoms, calc=None):
-    """Rattlers: iteratively, discs with fewer than 3 contacts with other discs.
-
-    Contacts with the disc's own periodic image exert no force on it and do
-    not count.  Uses :func:`ase_granular.analysis.find_rattlers` on the
-    contacts of the calculator's neighbour list.  Returns a boolean mask.
-    """
-    i, j = contacts(atoms, calc)
-    other = i != j
-    return find_rattlers(i[other], j[other], len(atoms))
 
 
 # ------------------------------------------------------------------ tensors
@@ -359,7 +338,7 @@ def solve_translation_free(H, rhs, pin=0):
     return u
 
 
-def affine_part(atoms, calc=None, discs=None):
+def affine_part(atoms, discs=None):
     """The affine terms of the contacts between ``discs`` (default: all).
 
     Returns ``(born, sigma, xi)``: ``born`` the Born term ``(1/A) d2E / d eta2``
@@ -369,34 +348,31 @@ def affine_part(atoms, calc=None, discs=None):
     flattened ``(2 len(discs)) x 3`` matrix matches the Hessian's rows).
     Valid for any configuration, relaxed or not.
     """
-    calc = atoms.calc if calc is None else calc
     index, kept = disc_index(len(atoms), discs)
-    nl, geometry = calc.kernel_arguments(atoms)
-    area = abs(np.linalg.det(geometry.B))
-    born, tau, xi = affine_terms(*nl.pairs(geometry),
-                                 float(calc.parameters["k"]), float(calc.parameters["alpha"]),
-                                 nl.order, index, len(kept))
+    pairs = granular_calculator(atoms).pair_view(atoms)
+    area = abs(np.linalg.det(pairs.cell))
+    born, tau, xi = affine_terms(pairs, index, len(kept))
     sigma = np.array([[tau[0], tau[2]], [tau[2], tau[1]]]) / area
     return _born_voigt(born) / area, sigma, xi
 
 
-def elastic_constants(atoms, calc=None, *, remove_rattlers=True):
+def elastic_constants(atoms, *, remove_rattlers=True):
     """Elastic constants of the relaxed packing ``atoms`` (see :class:`ElasticConstants`).
 
-    ``calc`` defaults to ``atoms.calc`` (a GranularCalculator).  The packing
+    ``atoms.calc`` must be a GranularCalculator.  The packing
     should be in mechanical equilibrium (e.g. ``ase_granular.optimize.FIRE``
     to a small ``fmax``): the non-affine formula assumes it.  With
     ``remove_rattlers=False`` every disc is kept, which fails with
     :class:`UnstablePacking` if any disc rattles.  A packing whose discs are all
     rattlers (unjammed) has zero moduli.
     """
-    calc = atoms.calc if calc is None else calc
+    calc = granular_calculator(atoms)
     n = len(atoms)
-    rattlers = rattler_mask(atoms, calc) if remove_rattlers else np.zeros(n, dtype=bool)
+    rattlers = rattler_mask(atoms) if remove_rattlers else np.zeros(n, dtype=bool)
     keep = ~rattlers
-    born, sigma, xi = affine_part(atoms, calc, keep)
+    born, sigma, xi = affine_part(atoms, keep)
     n_kept = len(xi)
-    area = abs(np.linalg.det(calc.kernel_arguments(atoms)[1].B))
+    area = abs(np.linalg.det(calc.pair_view(atoms).cell))
     relaxation = np.zeros((3, 3))
     if n_kept > 1:
         H = hessian_matrix(calc, atoms, ndim=2, discs=keep)

@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import ProgressBar, write_packing
+from .io import write_packing
+from .progress import ProgressBar
 
 WORKFLOWS = ("jam", "shear", "moduli")
 RESULTS = "results.jsonl"

@@ -1,4 +1,7 @@
-"""Exact sparse Hessian (dynamical matrix) of the disc energy, and vibrational modes.
+"""Exact sparse Hessian (dynamical matrix) of the disc energy.
+
+Layer: analysis, on the calculator's pair view; the modes built on it are in
+:mod:`ase_granular.modes`.
 
 The Hessian
 -----------
@@ -54,19 +57,14 @@ import threading
 
 import numba
 import numpy as np
-import scipy.linalg
 import scipy.sparse
-import scipy.sparse.linalg
 
-from .kernels import pair_distance, force_magnitude, pair_vector
+from .contact import derivatives, in_contact
+from .kernels import pair_geometry, pair_vector
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 _DIAGONAL = (1 << 32) - 1          # contact number of a diagonal block in a row key
-
-#: most discs :func:`vibrational_modes` diagonalises densely (``n_modes=None``)
-DENSE_LIMIT = 2048
-
 
 _NETWORK = 8                       # keys sorted by the fixed network
 _LAST = np.int64(0x7FFFFFFFFFFFFFFF)  # sorts after every key
@@ -129,29 +127,28 @@ def _sort_network(keys, lo, hi):
 
 
 @numba.njit(cache=True, inline="always")
-def _contact_stiffness(dx, dy, sigma, k, alpha):
-    """``(d, phi'(d), phi''(d))`` of one pair, or d = -1 when it does not contribute."""
-    r2 = dx * dx + dy * dy
-    if not r2 < sigma * sigma:
+def contact_stiffness(dx, dy, sigma, k, alpha):
+    """``(d, phi'(d), phi''(d))`` of one pair, or d = -1 when it does not contribute.
+
+    A pair contributes when it is in contact by the energy's test
+    (:func:`ase_granular.contact.in_contact`) at a non-zero distance.
+    """
+    d, delta = pair_geometry(dx, dy, sigma)
+    if not (in_contact(delta) and d > 0.0):
         return -1.0, 0.0, 0.0
-    d = pair_distance(dx, dy, r2)
-    if not d > 0.0:
-        return -1.0, 0.0, 0.0
-    delta = sigma - d
-    fmag = force_magnitude(delta, k, alpha)
-    return d, -fmag, (alpha - 1.0) * fmag / delta
+    phi1, phi2 = derivatives(delta, k, alpha)
+    return d, phi1, phi2
 
 
 @_jit
-def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, ndim, work_i,
-                work_f):
+def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
     """The Hessian of the pair energy in CSR form, ``(data, indices, indptr)``.
 
     ``index[u]`` is the row-block number of the user's disc ``u`` (``-1``:
     left out, together with all its contacts) and ``kept`` the user indices
     of the row blocks (``index[kept[q]] = q``); ``ndim`` 2 or 3 coordinates per
     disc (the third row and column of each disc empty).  The other arguments
-    are the kernel arguments of :mod:`ase_granular.kernels`.  ``work_i``
+    are those of the :class:`~ase_granular.neighbours.PairView`.  ``work_i``
     (int64, at least ``14 N + 1 + 2 M`` for ``M`` listed pairs) and ``work_f``
     (float, at least ``3 (N + M)``) are scratch space, overwritten.  Indices
     are int32 (the caller checks the size).
@@ -161,6 +158,12 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
     each row sorted by column with repeated pairs summed.  Only the three
     output arrays are allocated.
     """
+    order = pairs.order_n
+    pi = pairs.i_p
+    pj = pairs.j_p
+    radii = pairs.radius_n
+    k = pairs.k
+    alpha = pairs.alpha
     n = order.shape[0]
     n_kept = kept.shape[0]
     m = pi.shape[0]
@@ -191,10 +194,10 @@ def hessian_csr(pi, pj, image, offsets, x, radii, k, alpha, order, index, kept, 
     diag[:] = 0.0
     nc = 0
     for p in range(m):
-        i, j, dx, dy = pair_vector(p, pi, pj, image, offsets, x)
+        i, j, dx, dy = pair_vector(pairs, p)
         if i == j or block[i] < 0 or block[j] < 0:   # self-image: no dependence on x
             continue
-        d, phi1, phi2 = _contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
+        d, phi1, phi2 = contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
         if d < 0.0:
             continue
         inv = 1.0 / d
@@ -351,137 +354,15 @@ def hessian_matrix(calc, atoms, ndim=2, discs=None):
     """
     if ndim not in (2, 3):
         raise ValueError(f"ndim must be 2 or 3, got {ndim!r}")
-    nl, geometry = calc.kernel_arguments(atoms)
+    pairs = calc.pair_view(atoms)
     index, kept = disc_index(len(atoms), discs)
     # upper bound of the entries: 4 per diagonal block and 8 per listed pair
-    if 4 * len(kept) + 8 * len(nl.pi) >= 2 ** 31 - 1:
+    if 4 * len(kept) + 8 * len(pairs.i_p) >= 2 ** 31 - 1:
         raise ValueError("the Hessian is too large for 32-bit sparse indices")
-    data, indices, indptr = hessian_csr(
-        *nl.pairs(geometry), float(calc.parameters["k"]),
-        float(calc.parameters["alpha"]), nl.order, index, kept, ndim,
-        *_workspace(len(nl.order), len(nl.pi)))
+    data, indices, indptr = hessian_csr(pairs, index, kept, ndim,
+                                        *_workspace(len(pairs.order_n), len(pairs.i_p)))
     size = ndim * len(kept)
     out = scipy.sparse.csr_matrix((data, indices, indptr), shape=(size, size), copy=False)
     out.has_sorted_indices = True
     out.has_canonical_format = True
     return out
-
-
-# ------------------------------------------------------------------ modes
-def translation_modes(n, ndim=2):
-    """Orthonormal columns (``ndim N x 2``) of the two in-plane rigid translations."""
-    t = np.zeros((ndim * n, 2))
-    t[0::ndim, 0] = 1.0
-    t[1::ndim, 1] = 1.0
-    return t / np.sqrt(max(n, 1))
-
-
-class Modes:
-    """Vibrational modes: ``eigenvalues`` (ascending, ``omega**2``), ``vectors`` (columns or None).
-
-    ``discs``: the user indices of the discs the rows refer to (``2 * len(discs)``
-    rows ``x, y`` per disc); ``frequencies``: ``sign(l) sqrt(|l|)`` (an
-    unstable mode has a negative frequency); ``dropped``: number of rigid
-    translations removed.
-    """
-
-    def __init__(self, eigenvalues, vectors, discs, dropped):
-        self.eigenvalues = eigenvalues
-        self.vectors = vectors
-        self.discs = discs
-        self.dropped = dropped
-
-    @property
-    def frequencies(self):
-        return np.sign(self.eigenvalues) * np.sqrt(np.abs(self.eigenvalues))
-
-    def __len__(self):
-        return len(self.eigenvalues)
-
-    def __repr__(self):
-        return (f"Modes({len(self)} modes of {len(self.discs)} discs, "
-                f"{self.dropped} translations dropped)")
-
-
-def vibrational_modes(atoms, n_modes=None, *, remove_rattlers=True, drop_translations=True,
-                      masses=None, vectors=False, sigma=None):
-    """Vibrational modes of a packing from its exact Hessian.
-
-    ``atoms.calc`` must be a GranularCalculator.  ``remove_rattlers`` drops
-    the rattlers (iteratively fewer than 3 contacts, see
-    :func:`ase_granular.elasticity.rattler_mask`) and their contacts; each
-    rattler would otherwise add zero modes.  ``masses`` None means unit masses
-    (eigenvalues = ``omega**2`` of the Hessian itself), else one mass per disc
-    (dynamical matrix ``M^-1/2 H M^-1/2``).
-
-    ``n_modes=None``: all eigenvalues by dense diagonalisation (refused above
-    ``DENSE_LIMIT`` discs).  An integer: the ``n_modes`` lowest by
-    ``scipy.sparse.linalg.eigsh`` in shift-invert mode around ``sigma``
-    (default slightly below 0: ``-1e-8`` times the largest diagonal entry, so
-    that ``H - sigma I`` is positive definite despite the translations).
-
-    ``drop_translations`` removes the two eigenpairs with the largest weight
-    on the rigid translations (exact zero modes of any periodic packing); the
-    count returned is then ``n_modes`` (or ``2 N' - 2``).
-    """
-    from .elasticity import rattler_mask   # late import: elasticity imports this module
-
-    n = len(atoms)
-    keep = ~rattler_mask(atoms) if remove_rattlers else np.ones(n, dtype=bool)
-    H = hessian_matrix(atoms.calc, atoms, ndim=2, discs=keep)
-    discs = np.flatnonzero(keep)
-    size = H.shape[0]
-    if masses is not None:
-        masses = np.asarray(masses, dtype=float)
-        if masses.shape != (n,) or not np.all(masses > 0):
-            raise ValueError(f"masses must be {n} positive numbers")
-        w = np.repeat(1.0 / np.sqrt(masses[discs]), 2)
-        H = scipy.sparse.diags(w) @ H @ scipy.sparse.diags(w)
-        trans = np.zeros((size, 2))
-        trans[0::2, 0] = 1.0 / w[0::2]
-        trans[1::2, 1] = 1.0 / w[1::2]
-        trans /= np.linalg.norm(trans, axis=0)
-    else:
-        trans = translation_modes(len(discs))
-    extra = 2 if drop_translations else 0
-    if size == 0:
-        return Modes(np.zeros(0), np.zeros((0, 0)) if vectors else None, discs, 0)
-    if n_modes is None:
-        if len(discs) > DENSE_LIMIT:
-            raise ValueError(f"{len(discs)} discs: too many for dense diagonalisation "
-                             f"(limit {DENSE_LIMIT}); pass n_modes")
-        if vectors or drop_translations:
-            values, vecs = scipy.linalg.eigh(H.toarray())
-        else:
-            values, vecs = scipy.linalg.eigh(H.toarray(), eigvals_only=True), None
-    else:
-        if not (isinstance(n_modes, (int, np.integer)) and 0 < n_modes):
-            raise ValueError(f"n_modes must be a positive integer, got {n_modes!r}")
-        want = int(n_modes) + extra
-        if want >= size:
-            raise ValueError(f"n_modes={n_modes} leaves no room for eigsh "
-                             f"(matrix size {size}); use n_modes=None")
-        if sigma is None:
-            sigma = -1e-8 * float(np.abs(H.diagonal()).max() or 1.0)
-        values, vecs = scipy.sparse.linalg.eigsh(H.tocsc(), k=want, sigma=sigma, which="LM")
-        order = np.argsort(values)
-        values, vecs = values[order], vecs[:, order]
-    dropped = 0
-    if drop_translations and len(values) >= 2:
-        weight = np.sum((trans.T @ vecs) ** 2, axis=0)
-        drop = np.argsort(weight)[-2:]
-        keep_modes = np.setdiff1d(np.arange(len(values)), drop)
-        values, vecs = values[keep_modes], vecs[:, keep_modes]
-        dropped = 2
-    return Modes(values, vecs if vectors else None, discs, dropped)
-
-
-def density_of_states(frequencies, bins=50, range=None):
-    """Histogram ``D(omega)`` of mode frequencies, normalised to unit area.
-
-    Returns ``(centres, density)``; ``bins`` and ``range`` as in
-    ``numpy.histogram``.  ``D`` integrates to 1 over the range.
-    """
-    frequencies = np.asarray(frequencies, dtype=float)
-    density, edges = np.histogram(frequencies, bins=bins, range=range, density=True)
-    return 0.5 * (edges[1:] + edges[:-1]), density

@@ -1,4 +1,4 @@
-"""Energy minimisation at fixed cell, and jammed packings at a target pressure.
+"""Jammed packings at a target pressure: the O'Hern protocol (layer: workflows).
 
 Protocol (O'Hern, Silbert, Liu and Nagel, PRE 68, 011306, 2003)
 ---------------------------------------------------------------
@@ -29,77 +29,19 @@ precision; :func:`jam` refuses a target whose force tolerance would fall below
 the rounding floor of the forces (``100 eps L`` times the contact stiffness,
 L the cell size).
 """
-import inspect
-
 import numpy as np
-from .optimize import FIRE
 
-from .analysis import (cell_area, contact_network, disc_radii, isostatic_coordination,
+from .analysis import (cell_area, contact_network, isostatic_coordination, mean_diameter,
                        model_parameters, packing_fraction, packing_summary, power_law_fit,
                        pressure, rattlers)
+from .contact import overlap_for_force, stiffness_array
+from .optimize import fire_parameters, relax  # noqa: F401 (fire_parameters: old home)
 
 FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
 PRESSURE_TOLERANCE = 1e-2   # relative
 SLOPE_GUESS = 0.5           # d x / d phi, measured for bidisperse discs, both alphas
 MAX_PHI_STEP = 0.05         # relative change of phi in one step
 COMPRESSION_STEP = 0.01     # first relative compression of an unjammed packing
-ADAPT_EVERY = 5000          # optimiser steps between checks of the FIRE time step
-
-
-# ------------------------------------------------------------------ minimising
-def mean_diameter(atoms):
-    """Mean disc diameter (length)."""
-    return 2.0 * float(disc_radii(atoms).mean())
-
-
-def fire_parameters(atoms):
-    """Time steps for FIRE-like optimisers (``dt``, ``dtmax``, ``maxstep``), from the contacts.
-
-    FIRE moves discs of unit mass; its step is stable below ~2/omega_max.  The
-    stiffest contact has stiffness ``(alpha - 1) k delta**(alpha - 2)`` at the
-    largest overlap, a few contacts per disc, so ``dtmax = 0.5 / sqrt(k_c)``
-    (0.5 for the harmonic model with ``k = 1``; larger for soft Hertzian
-    contacts near jamming).  ``maxstep`` caps the norm of the whole move of
-    one step at one mean diameter.
-    """
-    k, alpha = model_parameters(atoms)
-    network = contact_network(atoms)
-    if len(network) and alpha != 2.0:
-        delta = network.overlap.max() if alpha > 2.0 else np.median(network.overlap)
-        stiffness = (alpha - 1.0) * k * delta ** (alpha - 2.0)
-    else:
-        stiffness = (alpha - 1.0) * k
-    dtmax = 0.5 / float(np.sqrt(stiffness))
-    return {"dt": 0.2 * dtmax, "dtmax": dtmax, "maxstep": mean_diameter(atoms)}
-
-
-def relax(atoms, fmax, *, optimizer=FIRE, optimizer_kwargs=None, steps=1_000_000):
-    """Minimise the energy at fixed cell until every force is below ``fmax``.
-
-    ``optimizer`` is an ASE Optimizer class, run silently with ``fmax``
-    (energy / length) and ``optimizer_kwargs``.  For FIRE-like optimisers
-    (those taking ``dtmax``) without ``optimizer_kwargs``, the time steps come
-    from :func:`fire_parameters` and are renewed every ``ADAPT_EVERY`` steps
-    if the contacts have softened (Hertzian discs relaxing towards jamming)
-    by restarting the optimiser.  Returns the number of optimiser steps;
-    raises RuntimeError if it has not converged after ``steps``.
-    """
-    adaptive = optimizer_kwargs is None and "dtmax" in inspect.signature(optimizer).parameters
-    kwargs = fire_parameters(atoms) if adaptive else dict(optimizer_kwargs or {})
-    opt = optimizer(atoms, logfile=None, **kwargs)
-    done = 0   # steps of earlier, restarted optimisers
-    while True:
-        chunk = min(ADAPT_EVERY, steps - done - opt.nsteps) if adaptive else steps
-        if opt.run(fmax=fmax, steps=chunk):
-            return done + int(opt.nsteps)
-        if done + opt.nsteps >= steps:
-            raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
-                               f"in {steps} steps")
-        renewed = fire_parameters(atoms)
-        if not 0.7 < renewed["dtmax"] / kwargs["dtmax"] < 1.4:
-            done += int(opt.nsteps)
-            kwargs = renewed
-            opt = optimizer(atoms, logfile=None, **kwargs)
 
 
 # ------------------------------------------------------------------ jamming
@@ -112,12 +54,17 @@ def set_packing_fraction(atoms, phi):
 
 
 def reduced_overlap(p, k, alpha, diameter):
-    """``x = (p d / k)**(1/(alpha-1)) / d``: the overlap per diameter that gives pressure ``p``."""
-    return (max(p, 0.0) * diameter / k) ** (1.0 / (alpha - 1.0)) / diameter
+    """``x = (p d / k)**(1/(alpha-1)) / d``: the overlap per diameter that gives pressure ``p``.
+
+    In 2D the typical contact force at pressure ``p`` is ``p d``; ``x`` is
+    the overlap of that force (:func:`ase_granular.contact.overlap_for_force`)
+    per diameter.
+    """
+    return overlap_for_force(p * diameter, k, alpha) / diameter
 
 
 def jam(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_TOLERANCE,
-        optimizer=FIRE, optimizer_kwargs=None, max_iterations=60, steps=1_000_000):
+        optimizer=None, optimizer_kwargs=None, max_iterations=60, steps=1_000_000):
     """Bring ``atoms`` (with a GranularCalculator) to a jammed state at 2D pressure ``target_pressure``.
 
     Compresses or decompresses affinely at fixed cell shape and minimises the
@@ -254,7 +201,7 @@ def _safeguard(new_phi, phi, below, above):
 def _check_resolvable(atoms, fmax, overlap):
     """Refuse force tolerances below the rounding floor of the forces."""
     k, alpha = model_parameters(atoms)
-    stiffness = (alpha - 1.0) * k * overlap ** (alpha - 2.0)
+    stiffness = float(stiffness_array(overlap, k, alpha))
     floor = 100.0 * np.finfo(float).eps * np.sqrt(cell_area(atoms)) * stiffness
     if fmax < floor:
         raise ValueError(f"force tolerance {fmax:.3g} is below the double-precision floor "

@@ -36,45 +36,126 @@ back into the cell, unwrapped coordinates and a tilt changed by an integer
 (``e -> e +/- 1``, the same lattice) are not motion and cost nothing.
 """
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
 from matscipy.neighbours import neighbour_list
 
-from . import kernels
-from .cell import deformation_in_basis, inverse_2x2, reduce_lattice
+from .cell import cartesian, deformation_in_basis, deformation_norm, inverse_2x2, \
+    reduce_lattice, to_cartesian
+
+_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 
-class ListGeometry:
-    """Where the discs of a :class:`NeighbourList` are, in the list's terms.
+class PairView(NamedTuple):
+    """The current pairs, read-only: what every pair kernel takes.
+
+    Array names carry their rows in a suffix, written down once here:
+
+    - ``_p``: one row per list entry (a pair, or a disc and an image of a disc);
+    - ``_n``: one row per disc in the list's internal (spatial) order;
+    - ``_u``: one row per disc in the user's (Atoms) order;
+    - ``_s``: one row per distinct lattice shift of the list;
+    - ``_c``: the in-plane Cartesian components (x, y).
+
+    Entry ``p`` is the vector from disc ``i_p[p]`` to the image
+    ``shift_sc[image_p[p]]`` of disc ``j_p[p]``:
+
+        D = x_nc[j] - x_nc[i] + offset_sc[image_p[p]],   offset_sc = shift_sc @ cell
+
+    exact in the current cell however strained (no minimum image).  The
+    entries of the zero shift come first and ``shift_sc[0] = (0, 0)``.  Every
+    physical pair is listed once (a half list); every pair closer than
+    ``r_i + r_j`` is listed.  ``order_n[n]`` is the user index of internal
+    disc ``n``, ``rank_u[u]`` the internal index of user disc ``u``.  ``k`` and
+    ``alpha`` are the contact law's parameters (:mod:`ase_granular.contact`).
+    ``cell`` is the current in-plane cell in the list's lattice basis (rows;
+    the same lattice as the user's cell).  The arrays are read-only views of
+    the list's own, valid until the next update of the list.
+    """
+
+    i_p: np.ndarray          # uint32
+    j_p: np.ndarray          # uint32
+    image_p: np.ndarray      # uint32 index into shift_sc / offset_sc
+    shift_sc: np.ndarray     # integer lattice shifts (as floats), list basis
+    offset_sc: np.ndarray    # Cartesian image vectors in the current cell
+    x_nc: np.ndarray         # positions, each disc at its list image
+    radius_n: np.ndarray
+    cell: np.ndarray         # 2x2
+    k: float
+    alpha: float
+    order_n: np.ndarray      # uint32
+    rank_u: np.ndarray       # uint32
+
+    def user_pairs(self):
+        """``(i_p, j_p)`` of every entry in the user's disc numbering."""
+        return self.order_n[self.i_p], self.order_n[self.j_p]
+
+    def branch_vectors(self):
+        """``D`` of every entry (M x 2): from disc ``i`` to the image of disc ``j``."""
+        return self.x_nc[self.j_p] - self.x_nc[self.i_p] + self.offset_sc[self.image_p]
+
+
+class ReuseBound(NamedTuple):
+    """What a compiled minimiser needs to ask whether the list is still complete.
+
+    ``s_build_nc`` fractional coordinates at the build (internal order),
+    ``cell_inv`` the inverse of the build's cell, ``reach = 2 r_max + skin``
+    the longest listed distance, ``skin`` the Verlet skin.  Ask with
+    :func:`strain_since_build` and :func:`still_complete`; do not re-derive
+    the bound.
+    """
+
+    s_build_nc: np.ndarray
+    cell_inv: np.ndarray
+    reach: float
+    skin: float
+
+
+@numba.njit(cache=True, inline="always")
+def strain_since_build(bound, B):
+    """``|H0^-1 B - I|_2``: the deformation of cell ``B`` (list basis) since the build."""
+    return deformation_norm(bound.cell_inv, B)
+
+
+@numba.njit(cache=True, inline="always")
+def still_complete(bound, umax2, strain):
+    """The reuse bound ``2 max|u| + |E|_2 (2 r_max + skin) < skin`` (module docstring).
+
+    ``umax2`` is the largest squared displacement of a disc since the build
+    (in the current cell, each disc at its list image), ``strain`` the
+    :func:`strain_since_build`.
+    """
+    return within_reuse_bound(umax2, strain, bound.reach, bound.skin)
+
+
+class _Geometry:
+    """Where the discs of a :class:`NeighbourList` are in the current cell: private.
 
     ``x`` the Cartesian positions (internal order, each disc at the image
     nearest its build-time one), ``B`` the current cell in the list's lattice
     basis (rows), ``B_inv`` its inverse, ``strain`` the spectral norm of the
     deformation since the build, ``offsets = lattice_shifts @ B`` the
-    Cartesian image vectors, and ``s = x @ B_inv`` the fractional coordinates
-    (computed when first asked for).  For the next update
-    (:func:`~ase_granular.kernels.place_discs`), user order: ``x_ref`` the
-    build-time positions carried affinely into this cell, ``w`` the lattice
-    vectors from the user's images of the discs to the list's, and ``h2`` a
-    squared displacement below which a disc cannot have changed image
-    (``(0.45 h)**2``, ``h`` the smallest spacing of lattice lines; 0.5 would
-    be exact).  While ``new_cell`` is set they are not stored yet: every
-    update computes them, and the second update in a cell keeps them
-    (``updates`` counts the updates in this cell).  The pair kernels read ``x`` and
-    ``offsets``; the arrays are overwritten by the next update of the list,
-    so treat them as read-only snapshots.
+    Cartesian image vectors.  For the next update (:func:`_place`), user
+    order: ``x_ref`` the build-time positions carried affinely into this
+    cell, ``w`` the lattice vectors from the user's images of the discs to
+    the list's, and ``h2`` a squared displacement below which a disc cannot
+    have changed image (``(0.45 h)**2``, ``h`` the smallest spacing of
+    lattice lines; 0.5 would be exact).  While ``new_cell`` is set they are
+    not stored yet: every update computes them, and the second update in a
+    cell keeps them (``updates`` counts the updates in this cell).
     """
 
-    __slots__ = ("_s", "B", "B_inv", "strain", "x", "offsets", "x_ref", "w", "h2", "new_cell",
-                 "updates")
+    __slots__ = ("B", "B_inv", "strain", "x", "offsets", "x_ref", "w", "h2", "new_cell",
+                 "updates", "view")
 
     def __init__(self, n, B, B_inv, strain, lattice_shifts, x_ref=None, w=None, reuse=None):
-        self._s = None
         self.B, self.B_inv, self.strain = B, B_inv, strain
-        self.offsets = kernels.cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
+        self.offsets = cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
         self.new_cell = x_ref is None
         self.updates = 0
+        self.view = None
         if reuse is not None and self.new_cell:
             # the arrays of the previous geometry (same list): at large N fresh
             # ones would cost a page fault per 4 kB at every change of the cell
@@ -87,29 +168,25 @@ class ListGeometry:
         spacing = area / max(math.hypot(B[0, 0], B[0, 1]), math.hypot(B[1, 0], B[1, 1]))
         self.h2 = (0.45 * spacing) ** 2
 
-    @property
-    def s(self):
-        if self._s is None:
-            self._s = kernels.cartesian(self.x, self.B_inv, np.empty_like(self.x))
-        return self._s
+
+def _read_only(a):
+    v = a.view()
+    v.flags.writeable = False
+    return v
 
 
 class NeighbourList:
-    """Half list ``(pi, pj, image)`` over internal disc numbers, for one set of radii.
+    """Half list of disc pairs for one set of radii, reused while provably complete.
 
-    Entry ``p`` pairs internal discs ``pi[p]`` and ``pj[p]`` through the
-    integer lattice shift ``lattice_shifts[image[p]]`` (in the list's basis;
-    ``shifts`` gives it per entry).  ``update(positions, H)`` brings the list
-    up to date and returns the :class:`ListGeometry` of the discs;
-    ``pairs(geometry)`` is the argument tuple the pair kernels take before
-    ``k, alpha``.  ``order[k]`` is the user's index of internal disc ``k``
-    (``rank`` the inverse permutation); ``radii`` and ``s_build`` (fractional
-    coordinates at the build) are in internal order; ``build_cell`` is the
-    (reduced) cell of the build, ``build_cell_inv`` its inverse, and ``reach``
-    the longest listed distance ``2 r_max + skin``.  ``builds`` counts the
-    matscipy calls.  ``positions`` is a copy of the positions of the last
-    update, made in the same pass (the calculator's snapshot for change
-    detection).
+    ``update(positions, H, snapshot)`` brings the list up to date for the
+    positions (N x 3, user order) and in-plane cell ``H`` and returns the
+    :class:`PairView`; ``view`` is the view of the last update.
+    ``is_complete(positions, H)`` answers, without changing anything,
+    whether the list still holds every contact there;
+    ``reuse_bound`` gives compiled minimisers the same answer
+    (:func:`still_complete`).  ``builds`` counts the matscipy calls, and
+    ``order``/``rank`` are the maps between internal and user order
+    (``order[n]`` user index of internal disc ``n``).
     """
 
     def __init__(self, user_radii, skin):
@@ -117,71 +194,95 @@ class NeighbourList:
         self.skin = float(skin)
         self.reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
         self.builds = 0
-        self.pi = self.pj = self.image = self.lattice_shifts = None
+        self._pi = self._pj = self._image = self.lattice_shifts = None
         self.order = self.rank = np.arange(len(user_radii), dtype=np.uint32)
-        self.radii = user_radii
-        self.build_cell = self.build_cell_inv = None
-        self.s_build = None
+        self._radii = user_radii
+        self._cell = self._cell_inv = None        # the (reduced) cell of the build
+        self._s_build = None                      # fractional coordinates at the build
         self._s_build_user = self._wraps = None
-        self.geometry = None      # of the last update
-        self.positions = None     # the positions (N x 3, user order) of the last update
+        self._geometry = None      # of the last update
+
+    # ---------------------------------------------------------------- public
+    @property
+    def view(self):
+        """The :class:`PairView` of the last update (None before the first)."""
+        geo = self._geometry
+        return None if geo is None else self._view(geo)
 
     @property
-    def shifts(self):
-        """The integer lattice shift of every entry (M x 2 floats, the list's basis)."""
-        return self.lattice_shifts[self.image]
+    def n_pairs(self):
+        """Number of list entries."""
+        return 0 if self._pi is None else len(self._pi)
 
-    def pairs(self, geometry):
-        """``(pi, pj, image, offsets, x, radii)``: the kernels' arguments before ``k, alpha``."""
-        return self.pi, self.pj, self.image, geometry.offsets, geometry.x, self.radii
+    @property
+    def reuse_bound(self):
+        """The :class:`ReuseBound` of the current build."""
+        return ReuseBound(_read_only(self._s_build), self._cell_inv, self.reach, self.skin)
 
-    def update(self, positions, H, same_cell=False):
-        """Reuse the list if the bound allows it, else rebuild; return the geometry.
+    def update(self, positions, H, snapshot, same_cell=False):
+        """Reuse the list if the bound allows it, else rebuild; return the :class:`PairView`.
 
+        ``snapshot`` (N x 3, the caller's) receives a copy of ``positions`` in
+        the same pass (change detection for the calculator).
         ``same_cell=True`` promises that ``H`` equals the cell of the last
         update, which skips the deformation step.
         """
-        if self.pi is not None:
-            geo = self.geometry if same_cell and self.geometry is not None else self._deformed(H)
+        if self._pi is not None:
+            geo = self._geometry if same_cell and self._geometry is not None else \
+                self._deformed(H)
             if geo is not None:
-                geo._s = None      # s is derived from x when asked for
                 if geo.new_cell:
                     # computed at every update in this cell, kept from the second on
                     keep = geo.updates > 0
-                    umax2 = kernels.place_discs_new_cell(
+                    umax2 = place_discs_new_cell(
                         positions, self.rank, geo.B_inv, geo.B, self._s_build_user, keep,
-                        geo.x_ref, geo.w, self._wraps, geo.h2, geo.x, self.positions)
+                        geo.x_ref, geo.w, self._wraps, geo.h2, geo.x, snapshot)
                     geo.new_cell = not keep
                     geo.updates += 1
                 else:
-                    umax2 = kernels.place_discs(positions, self.rank, geo.B_inv, geo.B, geo.x_ref,
-                                                geo.w, self._wraps, geo.h2, geo.x, self.positions)
+                    umax2 = place_discs(positions, self.rank, geo.B_inv, geo.B, geo.x_ref,
+                                        geo.w, self._wraps, geo.h2, geo.x, snapshot)
                 if umax2 < 0.0:
                     # the arrays hold part of a bad update: the next one rebuilds
-                    self.geometry = self.pi = None
+                    self._geometry = self._pi = None
                     _check_finite(umax2)
                 if _within_reuse_bound(umax2, geo.strain, self.reach, self.skin):
-                    self.geometry = geo
-                    return geo
-        return self._build(positions, H)
+                    self._geometry = geo
+                    return self._view(geo)
+        return self.rebuild(positions, H, snapshot)
 
-    def _deformed(self, H):
-        """The geometry for cell ``H`` in the list's basis, or None if past the bound."""
+    def is_complete(self, positions, H):
+        """Whether the list still holds every pair in contact at ``positions`` in cell ``H``.
+
+        The reuse bound, evaluated without touching the list (a scratch
+        placement of the discs).  False before the first build.
+        """
+        if self._pi is None or self._geometry is None:
+            return False
         B, B_inv = np.empty((2, 2)), np.empty((2, 2))
-        strain = deformation_in_basis(self.build_cell, self.build_cell_inv, H, B, B_inv)
-        if not (0.0 <= strain and _within_reuse_bound(0.0, strain, self.reach, self.skin)):
-            return None
-        return ListGeometry(len(self.order), B, B_inv, strain, self.lattice_shifts,
-                            reuse=self.geometry)
+        strain = deformation_in_basis(self._cell, self._cell_inv, np.asarray(H, float), B,
+                                      B_inv)
+        if not 0.0 <= strain:
+            return False
+        n = len(self.order)
+        x = cartesian(self._s_build_user, B, np.empty((n, 2)))
+        w = cartesian(self._wraps, B, np.empty((n, 2)))
+        umax2 = place_discs(np.asarray(positions, float), self.rank, B_inv, B, x, w,
+                            self._wraps.copy(), 0.0, np.empty((n, 2)), np.empty((n, 3)))
+        return umax2 >= 0.0 and _within_reuse_bound(umax2, strain, self.reach, self.skin)
 
-    def _build(self, positions, H):
+    def rebuild(self, positions, H, snapshot):
+        """A new list from matscipy for ``positions`` in cell ``H``; return the view.
+
+        ``snapshot`` as in :meth:`update`.
+        """
         n = len(positions)
-        self.geometry = self.pi = self._s_build_user = self._wraps = None   # free them first
-        _, Hr = reduce_lattice(H)
+        self._geometry = self._pi = self._s_build_user = self._wraps = None   # free them first
+        _, Hr = reduce_lattice(np.asarray(H, dtype=float))
         Hr_inv = inverse_2x2(Hr)
-        s, x, seen = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 3))
+        s, x = np.empty((n, 2)), np.empty((n, 2))
         m, w = np.zeros((n, 2)), np.zeros((n, 2))
-        _check_finite(kernels.wrap_into_cell(positions, Hr_inv, Hr, s, x, m, w, seen))
+        _check_finite(wrap_into_cell(positions, Hr_inv, Hr, s, x, m, w, snapshot))
         order, rank, radii, xyz, cutoff = _spatial_order(s, x, self.user_radii, 0.5 * self.skin,
                                                          *_bins(Hr, n))
         cell = np.zeros((3, 3))
@@ -190,25 +291,161 @@ class NeighbourList:
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
                                  cutoff=cutoff)
         del xyz, cutoff
-        self.pi, self.pj, self.image, self.lattice_shifts = _half_list(i, j, S)
+        self._pi, self._pj, self._image, self.lattice_shifts = _half_list(i, j, S)
         del i, j, S    # before the arrays below: they set the peak memory
         self.order, self.rank = order, rank
-        self.radii = radii
-        self.build_cell, self.build_cell_inv = Hr, Hr_inv
+        self._radii = radii
+        self._cell, self._cell_inv = Hr, Hr_inv
         self._s_build_user = s   # fractional coordinates at the build, user order
         self._wraps = m          # lattice shifts from the user's images, user order
-        geo = ListGeometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x, w=w)  # user order
-        self.s_build = geo._s = _in_order(s, x, order, geo.x)   # both read-only
-        self.geometry = geo
-        self.positions = seen
+        geo = _Geometry(n, Hr, Hr_inv, 0.0, self.lattice_shifts, x_ref=x, w=w)  # user order
+        self._s_build = _in_order(s, x, order, geo.x)
+        self._geometry = geo
         self.builds += 1
-        return geo
+        return self._view(geo)
 
     def user_pairs(self):
         """``(i, j, shifts)`` in the user's disc numbering, shifts in the list's basis."""
-        return self.order[self.pi], self.order[self.pj], self.shifts
+        return self.order[self._pi], self.order[self._pj], self.lattice_shifts[self._image]
+
+    # ---------------------------------------------------------------- private
+    def _view(self, geo):
+        if geo.view is None:
+            geo.view = PairView(_read_only(self._pi), _read_only(self._pj),
+                                _read_only(self._image), _read_only(self.lattice_shifts),
+                                _read_only(geo.offsets), _read_only(geo.x),
+                                _read_only(self._radii), _read_only(geo.B), 0.0, 0.0,
+                                _read_only(self.order), _read_only(self.rank))
+        return geo.view
+
+    def _deformed(self, H):
+        """The geometry for cell ``H`` in the list's basis, or None if past the bound."""
+        B, B_inv = np.empty((2, 2)), np.empty((2, 2))
+        strain = deformation_in_basis(self._cell, self._cell_inv, H, B, B_inv)
+        if not (0.0 <= strain and _within_reuse_bound(0.0, strain, self.reach, self.skin)):
+            return None
+        return _Geometry(len(self.order), B, B_inv, strain, self.lattice_shifts,
+                         reuse=self._geometry)
 
 
+# ------------------------------------------------------------------ placement
+@numba.njit(cache=True, inline="always")
+def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen, s_out):
+    """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones.
+
+    Per user disc ``i`` (internal number ``k = rank[i]``), user order:
+    ``x_ref[i]`` is where the disc was at the build, carried affinely into the
+    current cell ``B``, and ``w[i] = m[i] @ B`` the lattice vector from the
+    user's periodic image of the disc to the list's (``m`` integers).  If
+    ``s_ref`` (the fractional coordinates at the build) is not empty, both
+    are computed in this pass instead, ``x_ref[i] = s_ref[i] @ B`` (a new
+    cell), and stored only if ``keep``.  The displacement since the build is
+    ``u = p_i - w_i - x_ref[i]``.  While ``|u|**2 < h2`` (``h2 < (h/2)**2``,
+    ``h`` the smallest spacing of lattice lines, so that no other image is
+    nearer) the disc is at ``x_out[k] = p_i - w_i``: no lattice arithmetic.  Otherwise (the
+    user wrapped the disc, or it moved far) its image is found,
+    ``n = rint(u @ B_inv)``, and kept: ``m_i += n``, ``w_i += n @ B``.  So
+    wrapping, unwrapped coordinates and box flips never count as motion.
+
+    ``seen`` (N x 3, user order) receives a copy of ``positions`` in the same
+    pass.  If ``s_out`` is not empty (0 x 2 means "do not store") it receives
+    ``u @ B_inv - n`` (internal order): the list build calls this with
+    ``x_ref = w = m = 0`` and ``h2 = 0``, which wraps every disc into
+    ``[-1/2, 1/2]`` of the cell and fills ``m``, ``w``.  Reads in the user's
+    order and scatters the writes (see the performance notes in the docs).
+    Returns the largest ``|u|**2``, or -1.0 if a position (z included) is
+    not finite or too large to have a fractional coordinate (``m``, ``w``
+    are then unreliable).
+    """
+    umax2 = 0.0
+    finite = True
+    keep_s = s_out.shape[0] > 0   # constants where inlined: the branches fold away
+    new_cell = s_ref.shape[0] > 0
+    # the matrices as locals: the compiler cannot tell they are not aliased
+    # by the outputs and would reload them for every disc
+    inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
+    cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
+    for i in range(rank.shape[0]):
+        px = positions[i, 0]
+        py = positions[i, 1]
+        pz = positions[i, 2]
+        seen[i, 0] = px
+        seen[i, 1] = py
+        seen[i, 2] = pz
+        if new_cell:
+            rx, ry = to_cartesian(s_ref[i, 0], s_ref[i, 1], cell)
+            wx, wy = to_cartesian(m[i, 0], m[i, 1], cell)
+            if keep:
+                x_ref[i, 0], x_ref[i, 1] = rx, ry
+                w[i, 0], w[i, 1] = wx, wy
+        else:
+            rx, ry = x_ref[i, 0], x_ref[i, 1]
+            wx, wy = w[i, 0], w[i, 1]
+        xx = px - wx
+        xy = py - wy
+        ux = xx - rx
+        uy = xy - ry
+        r2 = ux * ux + uy * uy
+        k = rank[i]
+        # 0 * pz is NaN for a non-finite z: such a disc takes the checked path
+        if not r2 + 0.0 * pz < h2:
+            tx, ty = to_cartesian(ux, uy, inv)
+            nx = np.rint(tx)
+            ny = np.rint(ty)
+            vx, vy = to_cartesian(nx, ny, cell)
+            xx -= vx
+            xy -= vy
+            ux -= vx
+            uy -= vy
+            r2 = ux * ux + uy * uy
+            # NaN or inf in, or too large for the cell, all end as a non-finite r2
+            finite &= np.isfinite(r2 + pz)
+            m[i, 0] += nx
+            m[i, 1] += ny
+            if keep or not new_cell:
+                w[i, 0] = wx + vx
+                w[i, 1] = wy + vy
+            if keep_s:
+                s_out[k, 0] = tx - nx
+                s_out[k, 1] = ty - ny
+        x_out[k, 0] = xx
+        x_out[k, 1] = xy
+        umax2 = max(umax2, r2)
+    return umax2 if finite else -1.0
+
+
+@_jit
+def place_discs(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen):
+    """:func:`_place` in the cell of ``x_ref`` and ``w``: a move of the discs, the common call."""
+    return _place(positions, rank, B_inv, B, x_out[:0], False, x_ref, w, m, h2, x_out, seen,
+                  x_out[:0])
+
+
+@_jit
+def place_discs_new_cell(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen):
+    """:func:`_place` in a new cell ``B``: ``x_ref = s_ref @ B`` and ``w = m @ B`` are
+    computed in the same pass (``s_ref``: fractional coordinates at the build,
+    user order) and stored if ``keep`` (wasted when the cell changes at every
+    call, as in a shear)."""
+    return _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
+                  x_out[:0])
+
+
+@_jit
+def wrap_into_cell(positions, B_inv, B, s_out, x_out, m, w, seen):
+    """The build's placement: every disc into ``[-1/2, 1/2]`` of cell ``B``, user order.
+
+    ``s_out`` the fractional and ``x_out`` the Cartesian coordinates there,
+    ``m`` and ``w = m @ B`` the lattice shift taking the user's image of each
+    disc there (arrays of zeros on input).  Returns as :func:`_place`.
+    """
+    n = positions.shape[0]
+    rank = np.arange(n, dtype=np.uint32)
+    return _place(positions, rank, B_inv, B, x_out[:0], False, np.zeros((n, 2)), w, m, 0.0,
+                  x_out, seen, s_out)
+
+
+# ------------------------------------------------------------------ building
 @numba.njit(cache=True)
 def half_list_mask(i, j, S):
     """Which entries of matscipy's full list (both directions) to keep: each pair once.
@@ -359,3 +596,14 @@ def _in_order(s, x, order, x_out):
 def _check_finite(umax2):
     if umax2 < 0.0:
         raise ValueError("positions contain NaN or inf (or values too large for the cell)")
+
+
+@numba.njit(cache=True, inline="always")
+def moved(pairs, x_nc, offset_sc, cell):
+    """The same list entries with other positions, image vectors and cell.
+
+    For compiled minimisers that move the discs (and the cell) between
+    kernel calls on their own copies of ``x_nc`` and ``offset_sc``.
+    """
+    return PairView(pairs.i_p, pairs.j_p, pairs.image_p, pairs.shift_sc, offset_sc, x_nc,
+                    pairs.radius_n, cell, pairs.k, pairs.alpha, pairs.order_n, pairs.rank_u)

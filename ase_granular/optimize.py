@@ -1,197 +1,137 @@
-"""FIRE with its inner loop compiled, for discs under GranularCalculator.
+"""Minimisers for discs under GranularCalculator: compiled FIRE, and relaxation.
 
-ASE's ``ase.optimize.FIRE`` spends about 180 us of Python per step before any
-physics; here the steps run inside one compiled loop that calls the pair kernel
-directly and leaves it only to rebuild the neighbour list, to log, or to call
-observers (trajectories).
+Layer: minimisers, on the calculator's public seams (its
+:class:`~ase_granular.neighbours.PairView` and the list's
+:class:`~ase_granular.neighbours.ReuseBound`).
 
-At fixed pressure the cell joins the degrees of freedom the way ASE's
-``UnitCellFilter`` adds it: the cell is ``H = H_ref F`` with a deformation
-gradient ``F`` (rows convention, ``a1`` kept along x, so ``F[0, 1] = 0``), discs
-move with it affinely plus their own displacements, and FIRE minimises the
-enthalpy ``E + p A`` (``p`` the 2D pressure, energy per area; ``A`` the cell
-area) over both, with ``cell_factor * F`` as the cell coordinates.
+FIRE (Bitzek, Koskinen, Gähler, Moseler and Gumbsch, PRL 97, 170201, 2006)
+runs here as two compiled loops, as JAX-MD separates ``fire_descent`` and
+``fire_descent_box``:
+
+- :func:`fire_fixed_cell` moves the discs at fixed cell;
+- :func:`fire_free_cell` moves discs and cell at a fixed 2D pressure ``p``,
+  minimising the enthalpy ``E + p A``.  The cell joins the degrees of
+  freedom the way ASE's ``UnitCellFilter`` adds it: ``H = H_ref F`` with a
+  deformation gradient ``F`` (rows convention, ``a1`` kept along x, so
+  ``F[0, 1] = 0``), discs move with it affinely plus their own
+  displacements, and ``cell_factor * F`` are the cell coordinates.  The
+  generalised force on them is ``F^-T (p A I - W) / cell_factor`` (``W`` the
+  virial), on the discs ``f F^T``.
+
+Both take the step of ``ase.optimize.FIRE`` (without downhill check): forces,
+convergence test (every generalised force row below ``fmax``), velocity
+mixing (:func:`fire_mix`), a move capped at ``maxstep`` (global norm), and
+leave the loop only when converged, out of steps, or past the list's reuse
+bound (:func:`~ase_granular.neighbours.still_complete`), for the calculator
+to rebuild the list.  FIRE needs no energy, so none is summed.
 """
+import inspect
+from typing import NamedTuple
+
 import numba
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
+from .analysis import contact_network, mean_diameter, model_parameters
 from .calculator import GranularCalculator
-from .cell import deformation_norm, inverse_2x2
-from .kernels import accumulate_forces_virial, add_forces, cartesian, to_cartesian
-from .neighbours import within_reuse_bound
+from .cell import cartesian, inverse_2x2, to_cartesian
+from .contact import stiffness_array
+from .kernels import accumulate_forces_virial, add_forces
+from .neighbours import moved, still_complete, strain_since_build
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 _EPS = float(np.finfo(float).eps)
 
 
-@numba.njit(cache=True)
-def _fire_steps(pi, pj, image, lattice_shifts, s, B_ref, F, radii, k, alpha, s_build, H0_inv,
-                reach, skin, vel, vel_cell, params, state, cell, fmax2, max_steps):
-    """Up to ``max_steps`` FIRE steps, in place on ``s``, ``F`` and the velocities.
+class FireParameters(NamedTuple):
+    """FIRE's constants (ASE's names): largest time step, steps before it may grow,
+    its growth and cut factors, the initial mixing and its decay, the cap on a move."""
 
-    The same algorithm, step for step, as ``ase.optimize.FIRE`` (without
-    downhill check): forces at the current positions, convergence test (every
-    generalised force row ``< fmax``), velocity mixing, a move capped at
-    ``maxstep`` (global norm over all coordinates).  The cell in the list's
-    basis is ``B = B_ref F``; ``s`` are fractional coordinates in it (the
-    kernels read ``x = s B`` and the image vectors ``lattice_shifts B``).
-    ``params = (dtmax, Nmin, finc, fdec, astart, fa, maxstep)``,
-    ``state = [dt, a, Nsteps, started]`` (carried between calls),
-    ``cell = (free, pressure, cell_factor, mask_xx, mask_yy, mask_xy)``.
-    Stops early (LIST_EXPIRED) after a move past the list's reuse bound.
-    Returns ``(status, steps taken)``; FIRE needs no energy, so none is summed.
+    dtmax: float
+    n_min: int
+    finc: float
+    fdec: float
+    astart: float
+    fa: float
+    maxstep: float
+
+
+class FireState(NamedTuple):
+    """FIRE's state between steps: time step ``dt``, mixing ``a``, downhill steps
+    since the last restart ``n_pos``, and whether a first step was taken."""
+
+    dt: float
+    a: float
+    n_pos: int
+    started: bool
+
+
+class CellParameters(NamedTuple):
+    """Fixed-pressure relaxation: 2D ``pressure`` (energy per area), the scale
+    ``cell_factor`` of the cell coordinates, and which strains are free."""
+
+    pressure: float
+    cell_factor: float
+    free_xx: bool
+    free_yy: bool
+    free_xy: bool
+
+
+# ------------------------------------------------------------------ one FIRE step
+@numba.njit(cache=True, inline="always")
+def fire_mix(state, params, vf, vv, ff):
+    """FIRE's velocity update ``v <- c1 v + c2 f`` (mixing, then ``v += dt f``).
+
+    ``vf = v . f``, ``vv = |v|^2``, ``ff = |f|^2`` over all coordinates.
+    Returns ``(c1, c2, new state)``.
     """
-    dtmax, nmin, finc, fdec, astart, fa, maxstep = params
-    dt, a, nsteps, started = state[0], state[1], state[2], state[3]
-    free, pressure, cell_factor = cell[0] != 0.0, cell[1], cell[2]
-    n = s.shape[0]
-    f = np.empty((n, 2))        # generalised forces on the discs
-    g = np.zeros((2, 2))        # generalised force on cell_factor * F
-    w = np.empty(3)
-    B = _matmul_2x2(B_ref, F)
-    x = cartesian(s, B, np.empty((n, 2)))
-    offsets = cartesian(lattice_shifts, B, np.empty_like(lattice_shifts))
-    Bri = inverse_2x2(B_ref)
-    Brit = ((Bri[0, 0], Bri[0, 1]), (Bri[1, 0], Bri[1, 1]))
-    # at fixed cell the discs move in Cartesian coordinates (s is brought back
-    # once, at the end); x_build are the build-time positions in this cell
-    x_build = cartesian(s_build, B, np.empty((n, 2)))
-    steps = 0
-    status = OUT_OF_STEPS
-    f[:] = 0.0                  # afterwards zeroed in the move pass, once used
-    strain = deformation_norm(H0_inv, B)   # at fixed cell, for every step
-    u_bound = np.inf            # a bound on the largest displacement since the build
-    exact = True
-    xabs = 0.0
-    for q in range(n):
-        xabs = max(xabs, abs(x[q, 0]), abs(x[q, 1]))
-    slack = 4.0 * _EPS * (xabs + skin)    # rounding of a position update, generously
-    while True:
-        w[:] = 0.0
-        if free:
-            accumulate_forces_virial(pi, pj, image, offsets, x, radii, k, alpha, f, w)
-            # d(E + pA)/dF = F^-T (p A I - W): W = sum D (x) f is -A times the stress
-            area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
-            Fi = inverse_2x2(F)
-            pa = pressure * area
-            # g = F^-T [[wxx - pA, wxy], [wxy, wyy - pA]] / cell_factor
-            g[0, 0] = (Fi[0, 0] * (w[0] - pa) + Fi[1, 0] * w[2]) / cell_factor
-            g[0, 1] = (Fi[0, 0] * w[2] + Fi[1, 0] * (w[1] - pa)) / cell_factor
-            g[1, 0] = (Fi[0, 1] * (w[0] - pa) + Fi[1, 1] * w[2]) / cell_factor
-            g[1, 1] = (Fi[0, 1] * w[2] + Fi[1, 1] * (w[1] - pa)) / cell_factor
-            g[0, 0] *= cell[3]
-            g[1, 1] *= cell[4]
-            g[1, 0] *= cell[5]
-            g[0, 1] = 0.0          # a1 stays along x: no rotation of the cell
-            for q in range(n):     # force on the reference positions x F^-1: f F^T
-                fx, fy = f[q, 0], f[q, 1]
-                f[q, 0] = fx * F[0, 0] + fy * F[0, 1]
-                f[q, 1] = fx * F[1, 0] + fy * F[1, 1]
+    dt, a, n_pos = state.dt, state.a, state.n_pos
+    c1, c2 = 1.0, 0.0
+    if state.started:
+        if vf > 0.0:
+            c1, c2 = 1.0 - a, a * np.sqrt(vv) / np.sqrt(ff)
+            if n_pos > params.n_min:
+                dt = min(dt * params.finc, params.dtmax)
+                a *= params.fa
+            n_pos += 1
         else:
-            add_forces(pi, pj, image, offsets, x, radii, k, alpha, f)
-        fm2 = max(g[0, 0] ** 2 + g[0, 1] ** 2, g[1, 0] ** 2 + g[1, 1] ** 2)
-        ff = vf = vv = 0.0          # sums over the cell's 2 x 2 (no temporaries)
-        for r in range(2):
-            for c in range(2):
-                ff += g[r, c] * g[r, c]
-                vf += vel_cell[r, c] * g[r, c]
-                vv += vel_cell[r, c] * vel_cell[r, c]
-        for q in range(n):
-            f2 = f[q, 0] * f[q, 0] + f[q, 1] * f[q, 1]
-            fm2 = max(fm2, f2)
-            ff += f2
-            vf += vel[q, 0] * f[q, 0] + vel[q, 1] * f[q, 1]
-            vv += vel[q, 0] * vel[q, 0] + vel[q, 1] * vel[q, 1]
-        if fm2 < fmax2:
-            status = CONVERGED
-            break
-        if steps >= max_steps:
-            break
-        # FIRE's velocity update, v <- c1 v + c2 f, then v += dt f, in one pass
-        c1, c2 = 1.0, 0.0
-        if started:
-            if vf > 0.0:
-                c1, c2 = 1.0 - a, a * np.sqrt(vv) / np.sqrt(ff)
-                if nsteps > nmin:
-                    dt = min(dt * finc, dtmax)
-                    a *= fa
-                nsteps += 1
-            else:
-                c1 = 0.0
-                a = astart
-                dt *= fdec
-                nsteps = 0
-        started = 1.0
-        c2 += dt
-        # |v_new|^2 of v_new = c1 v + c2 f follows from the sums above, so the
-        # move can be capped at maxstep in the same pass that updates v
-        v2 = max(c1 * c1 * vv + 2.0 * c1 * c2 * vf + c2 * c2 * ff, 0.0)
-        for r in range(2):
-            for c in range(2):
-                vel_cell[r, c] = c1 * vel_cell[r, c] + c2 * g[r, c]
-        step_norm = dt * np.sqrt(v2)
-        scale = dt if step_norm <= maxstep else dt * maxstep / step_norm
-        if free:
-            F += scale * vel_cell / cell_factor
-            B = _matmul_2x2(B_ref, F)
-            cartesian(lattice_shifts, B, offsets)
-        umax2 = 0.0
-        if free:
-            # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1);
-            # in the same pass, x = s B and the largest move since the build
-            Bt = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))   # locals, not reloaded
-            for q in range(n):
-                vx, vy = _new_velocity(vel, f, q, c1, c2)
-                sx, sy = to_cartesian(scale * vx, scale * vy, Brit)
-                sx += s[q, 0]
-                sy += s[q, 1]
-                s[q, 0] = sx
-                s[q, 1] = sy
-                x[q, 0], x[q, 1] = to_cartesian(sx, sy, Bt)
-                ux, uy = to_cartesian(sx - s_build[q, 0], sy - s_build[q, 1], Bt)
-                umax2 = max(umax2, ux * ux + uy * uy)
-        else:
-            # no disc moves further than the whole move vector, scale |v|, plus
-            # the rounding of its new position: while the running sum of those
-            # bounds keeps the list valid, the exact largest displacement is
-            # not needed (near a minimum, most steps)
-            u_bound += scale * np.sqrt(v2) * (1.0 + 1e-12) + slack
-            exact = not within_reuse_bound(u_bound * u_bound, strain, reach, skin)
-            if exact:
-                for q in range(n):
-                    vx, vy = _new_velocity(vel, f, q, c1, c2)
-                    px = x[q, 0] + scale * vx
-                    py = x[q, 1] + scale * vy
-                    x[q, 0] = px
-                    x[q, 1] = py
-                    ux = px - x_build[q, 0]
-                    uy = py - x_build[q, 1]
-                    umax2 = max(umax2, ux * ux + uy * uy)
-                u_bound = np.sqrt(umax2)
-            else:
-                for q in range(n):
-                    vx, vy = _new_velocity(vel, f, q, c1, c2)
-                    x[q, 0] += scale * vx
-                    x[q, 1] += scale * vy
-        steps += 1
-        if not free and not exact:
-            continue                # within the bound, by the running sum
-        if not within_reuse_bound(umax2, strain if not free else deformation_norm(H0_inv, B),
-                                  reach, skin):
-            status = LIST_EXPIRED
-            break
-    if not free:
-        cartesian(x, Bri, s)    # B_ref = B at fixed cell
-    state[0], state[1], state[2], state[3] = dt, a, nsteps, started
-    return status, steps
+            c1 = 0.0
+            a = params.astart
+            dt *= params.fdec
+            n_pos = 0
+    return c1, c2 + dt, FireState(dt, a, n_pos, True)
+
+
+@numba.njit(cache=True, inline="always")
+def _move_scale(c1, c2, vv, vf, ff, dt, maxstep):
+    """``(scale, |v_new|)``: the move is ``scale * v_new``, capped at ``maxstep``.
+
+    ``|v_new|^2`` of ``v_new = c1 v + c2 f`` follows from the sums, so the cap
+    is known before the pass that updates ``v``.
+    """
+    speed = np.sqrt(max(c1 * c1 * vv + 2.0 * c1 * c2 * vf + c2 * c2 * ff, 0.0))
+    step = dt * speed
+    return (dt if step <= maxstep else dt * maxstep / step), speed
+
+
+@numba.njit(cache=True, inline="always")
+def _disc_sums(f, vel):
+    """``(max |f_i|^2, |f|^2, v . f, |v|^2)`` over the discs."""
+    fm2 = ff = vf = vv = 0.0
+    for q in range(f.shape[0]):
+        f2 = f[q, 0] * f[q, 0] + f[q, 1] * f[q, 1]
+        fm2 = max(fm2, f2)
+        ff += f2
+        vf += vel[q, 0] * f[q, 0] + vel[q, 1] * f[q, 1]
+        vv += vel[q, 0] * vel[q, 0] + vel[q, 1] * vel[q, 1]
+    return fm2, ff, vf, vv
 
 
 @numba.njit(cache=True, inline="always")
 def _new_velocity(vel, f, q, c1, c2):
-    """FIRE's ``v <- c1 v + c2 f`` for disc ``q``, in place; its force is then
-    zeroed, ready for the next step's force pass.  Returns the new velocity."""
+    """``v <- c1 v + c2 f`` for disc ``q``, in place; its force is then zeroed,
+    ready for the next step's force pass.  Returns the new velocity."""
     vx = c1 * vel[q, 0] + c2 * f[q, 0]
     vy = c1 * vel[q, 1] + c2 * f[q, 1]
     vel[q, 0] = vx
@@ -199,6 +139,146 @@ def _new_velocity(vel, f, q, c1, c2):
     f[q, 0] = 0.0
     f[q, 1] = 0.0
     return vx, vy
+
+
+# ------------------------------------------------------------------ the two loops
+@numba.njit(cache=True)
+def fire_fixed_cell(pairs, bound, vel, params, state, fmax2, max_steps):
+    """Up to ``max_steps`` FIRE steps at fixed cell from the positions of ``pairs``.
+
+    ``vel`` (N x 2, internal order) is updated in place.  Returns
+    ``(status, steps, state, x_nc)`` with the new positions (internal order,
+    each disc at its list image).
+
+    No disc moves further in a step than the whole move vector, ``scale |v|``,
+    plus the rounding of its new position; while the running sum of those
+    bounds keeps the list complete, the exact largest displacement is not
+    needed (near a minimum, most steps).
+    """
+    n = pairs.x_nc.shape[0]
+    x = pairs.x_nc.copy()
+    pairs = moved(pairs, x, pairs.offset_sc, pairs.cell)
+    f = np.zeros((n, 2))          # zeroed again in each move pass, once used
+    strain = strain_since_build(bound, pairs.cell)
+    x_build = cartesian(bound.s_build_nc, pairs.cell, np.empty((n, 2)))
+    xabs = 0.0
+    for q in range(n):
+        xabs = max(xabs, abs(x[q, 0]), abs(x[q, 1]))
+    slack = 4.0 * _EPS * (xabs + bound.skin)    # rounding of a position update, generously
+    u_bound = np.inf            # a bound on the largest displacement since the build
+    steps = 0
+    status = OUT_OF_STEPS
+    while True:
+        add_forces(pairs, f)
+        fm2, ff, vf, vv = _disc_sums(f, vel)
+        if fm2 < fmax2:
+            status = CONVERGED
+            break
+        if steps >= max_steps:
+            break
+        c1, c2, state = fire_mix(state, params, vf, vv, ff)
+        scale, speed = _move_scale(c1, c2, vv, vf, ff, state.dt, params.maxstep)
+        u_bound += scale * speed * (1.0 + 1e-12) + slack
+        steps += 1
+        if still_complete(bound, u_bound * u_bound, strain):
+            for q in range(n):
+                vx, vy = _new_velocity(vel, f, q, c1, c2)
+                x[q, 0] += scale * vx
+                x[q, 1] += scale * vy
+            continue
+        umax2 = 0.0              # the exact largest displacement since the build
+        for q in range(n):
+            vx, vy = _new_velocity(vel, f, q, c1, c2)
+            px = x[q, 0] + scale * vx
+            py = x[q, 1] + scale * vy
+            x[q, 0] = px
+            x[q, 1] = py
+            ux = px - x_build[q, 0]
+            uy = py - x_build[q, 1]
+            umax2 = max(umax2, ux * ux + uy * uy)
+        u_bound = np.sqrt(umax2)
+        if not still_complete(bound, umax2, strain):
+            status = LIST_EXPIRED
+            break
+    return status, steps, state, x
+
+
+@numba.njit(cache=True)
+def fire_free_cell(pairs, bound, s, B_ref, F, vel, vel_cell, params, state, cellp, fmax2,
+                   max_steps):
+    """Up to ``max_steps`` FIRE steps at fixed 2D pressure, in place on ``s``, ``F``, velocities.
+
+    The cell in the list's basis is ``B = B_ref F``; ``s`` are the discs'
+    fractional coordinates in it (internal order), ``vel_cell`` the velocity
+    of ``cell_factor * F``.  Returns ``(status, steps, state)``.
+    """
+    n = s.shape[0]
+    f = np.zeros((n, 2))        # generalised forces on the discs
+    g = np.zeros((2, 2))        # generalised force on cell_factor * F
+    w = np.empty(3)
+    B = _matmul_2x2(B_ref, F)
+    x = cartesian(s, B, np.empty((n, 2)))
+    offsets = cartesian(pairs.shift_sc, B, np.empty_like(pairs.shift_sc))
+    Bri = inverse_2x2(B_ref)
+    Brit = ((Bri[0, 0], Bri[0, 1]), (Bri[1, 0], Bri[1, 1]))
+    cf = cellp.cell_factor
+    steps = 0
+    status = OUT_OF_STEPS
+    while True:
+        w[:] = 0.0
+        accumulate_forces_virial(moved(pairs, x, offsets, B), f, w)
+        # d(E + pA)/dF = F^-T (p A I - W): W = sum D (x) f is -A times the stress
+        area = abs(B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0])
+        Fi = inverse_2x2(F)
+        pa = cellp.pressure * area
+        g[0, 0] = (Fi[0, 0] * (w[0] - pa) + Fi[1, 0] * w[2]) / cf if cellp.free_xx else 0.0
+        g[1, 1] = (Fi[0, 1] * w[2] + Fi[1, 1] * (w[1] - pa)) / cf if cellp.free_yy else 0.0
+        g[1, 0] = (Fi[0, 1] * (w[0] - pa) + Fi[1, 1] * w[2]) / cf if cellp.free_xy else 0.0
+        g[0, 1] = 0.0              # a1 stays along x: no rotation of the cell
+        for q in range(n):         # force on the reference positions x F^-1: f F^T
+            fx, fy = f[q, 0], f[q, 1]
+            f[q, 0] = fx * F[0, 0] + fy * F[0, 1]
+            f[q, 1] = fx * F[1, 0] + fy * F[1, 1]
+        fm2, ff, vf, vv = _disc_sums(f, vel)
+        fm2 = max(fm2, g[0, 0] ** 2 + g[0, 1] ** 2, g[1, 0] ** 2 + g[1, 1] ** 2)
+        for r in range(2):
+            for c in range(2):
+                ff += g[r, c] * g[r, c]
+                vf += vel_cell[r, c] * g[r, c]
+                vv += vel_cell[r, c] * vel_cell[r, c]
+        if fm2 < fmax2:
+            status = CONVERGED
+            break
+        if steps >= max_steps:
+            break
+        c1, c2, state = fire_mix(state, params, vf, vv, ff)
+        scale, _ = _move_scale(c1, c2, vv, vf, ff, state.dt, params.maxstep)
+        for r in range(2):
+            for c in range(2):
+                vel_cell[r, c] = c1 * vel_cell[r, c] + c2 * g[r, c]
+        F += scale * vel_cell / cf
+        B = _matmul_2x2(B_ref, F)
+        cartesian(pairs.shift_sc, B, offsets)
+        # positions: x_ref += dx  <=>  s += dx B_ref^-1 (s = x_ref B_ref^-1);
+        # in the same pass, x = s B and the largest move since the build
+        Bt = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))   # locals, not reloaded
+        umax2 = 0.0
+        s_build = bound.s_build_nc
+        for q in range(n):
+            vx, vy = _new_velocity(vel, f, q, c1, c2)
+            sx, sy = to_cartesian(scale * vx, scale * vy, Brit)
+            sx += s[q, 0]
+            sy += s[q, 1]
+            s[q, 0] = sx
+            s[q, 1] = sy
+            x[q, 0], x[q, 1] = to_cartesian(sx, sy, Bt)
+            ux, uy = to_cartesian(sx - s_build[q, 0], sy - s_build[q, 1], Bt)
+            umax2 = max(umax2, ux * ux + uy * uy)
+        steps += 1
+        if not still_complete(bound, umax2, strain_since_build(bound, B)):
+            status = LIST_EXPIRED
+            break
+    return status, steps, state
 
 
 @numba.njit(cache=True)
@@ -238,7 +318,7 @@ class FIRE(Optimizer):
     stiff contacts (``k = 1`` discs of unit mass: the largest vibration
     frequency is about 2) and makes FIRE restart over and over; at fixed
     pressure below about 1e-4 the cell then barely converges.
-    ``FIRE(atoms, **ase_granular.jamming.fire_parameters(atoms))`` takes
+    ``FIRE(atoms, **ase_granular.optimize.fire_parameters(atoms))`` takes
     ``dt``, ``dtmax`` and ``maxstep`` from the contact stiffness (at p = 1e-5,
     N = 256: 21,000 steps, 0.1 s, instead of no convergence in 300,000).
     """
@@ -345,75 +425,140 @@ class FIRE(Optimizer):
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):
             raise RuntimeError("the cell was changed outside the optimiser")
-        nl, geometry = calc.kernel_arguments(atoms)
-        s_old, B_old = geometry.s.copy(), geometry.B.copy()
-        s = s_old.copy()
-        F = self._F.copy()
-        B_ref = B_old @ np.linalg.inv(F)
+        pairs = calc.pair_view(atoms)
+        nl = calc.neighbour_list
+        bound = nl.reuse_bound
         if self._vel_list is nl and self._vel_builds == nl.builds:
             vel = self._vel_internal       # same list, same order: no reordering
         else:
             vel = np.zeros((len(atoms), 2)) if self.vel is None else self.vel[nl.order]
-        state = np.array([self.dt, self.a, self.Nsteps, float(self._started)])
-        params = np.array([self.dtmax, self.Nmin, self.finc, self.fdec, self.astart,
-                           self.fa, self.maxstep], dtype=float)
-        cell = np.array([free, self.pressure or 0.0, self.cell_factor, *self.cell_mask],
-                        dtype=float)
-        status, done = _fire_steps(
-            nl.pi, nl.pj, nl.image, nl.lattice_shifts, s, B_ref, F, nl.radii,
-            float(calc.parameters["k"]),
-            float(calc.parameters["alpha"]), nl.s_build, nl.build_cell_inv,
-            nl.reach, nl.skin, vel, self.vel_cell, params, state, cell, fmax2, max_steps)
-        self.dt, self.a, self.Nsteps = float(state[0]), float(state[1]), int(state[2])
-        self._started = bool(state[3])
+        state = FireState(self.dt, self.a, self.Nsteps, self._started)
+        params = FireParameters(float(self.dtmax), int(self.Nmin), float(self.finc),
+                                float(self.fdec), float(self.astart), float(self.fa),
+                                float(self.maxstep))
+        x_old = pairs.x_nc
+        if free:
+            B_old = pairs.cell
+            s = x_old @ np.linalg.inv(B_old)
+            F = self._F.copy()
+            B_ref = B_old @ np.linalg.inv(F)
+            cellp = CellParameters(float(self.pressure), self.cell_factor, *self.cell_mask)
+            status, done, state = fire_free_cell(pairs, bound, s, B_ref, F, vel,
+                                                 self.vel_cell, params, state, cellp, fmax2,
+                                                 max_steps)
+        else:
+            status, done, state, x_new = fire_fixed_cell(pairs, bound, vel, params, state,
+                                                         fmax2, max_steps)
+        self.dt, self.a, self.Nsteps = float(state.dt), float(state.a), int(state.n_pos)
+        self._started = bool(state.started)
         self._vel_internal, self._vel_list, self._vel_builds = vel, nl, nl.builds
         self._vel_order = nl.order
         self._vel_stale = True
         if done:
-            self._write_back(nl, s_old, B_old, s, B_ref @ F, F)
+            positions = atoms.arrays["positions"]   # in place, as Atoms.set_positions does
+            if free:
+                H_new = self._H_ref @ F
+                M = np.linalg.solve(atoms.cell.array[:2, :2], H_new)
+                _write_free_cell(positions, nl.order, x_old, s @ (B_ref @ F), M)
+                cell = atoms.cell.array.copy()
+                cell[:2, :2] = H_new
+                atoms.set_cell(cell)
+                self._F = F
+            else:
+                _write_fixed_cell(positions, nl.order, x_old, x_new)
         if self.restart is not None:
             self.dump((self.vel, self.dt))
         return status, done
 
-    def _write_back(self, nl, s_old, B_old, s_new, B_new, F):
-        """New positions (and cell), each disc kept at the user's periodic image.
 
-        ``x_old - s_old B_old`` is the lattice vector from the list's image of a
-        disc to the user's; it deforms with the cell.
-        """
-        atoms = self.atoms
-        positions = atoms.arrays["positions"]   # in place, as Atoms.set_positions does
-        if self.pressure is None:
-            _write_positions(positions, nl.order, s_old, B_old, s_new, B_new, np.eye(2), False)
-        else:
-            H_old = atoms.cell.array[:2, :2]
-            H_new = self._H_ref @ F
-            _write_positions(positions, nl.order, s_old, B_old, s_new, B_new,
-                             np.linalg.solve(H_old, H_new), True)
-            cell = atoms.cell.array.copy()
-            cell[:2, :2] = H_new
-            atoms.set_cell(cell)
-            self._F = F
+@numba.njit(cache=True)
+def _write_fixed_cell(positions, order, x_old, x_new):
+    """The optimiser's moves into the user's positions, in place (z untouched):
+    ``p_u += x_new - x_old``, which keeps every disc at the user's periodic image."""
+    for k in range(order.shape[0]):
+        u = order[k]
+        positions[u, 0] += x_new[k, 0] - x_old[k, 0]
+        positions[u, 1] += x_new[k, 1] - x_old[k, 1]
 
 
 @numba.njit(cache=True)
-def _write_positions(positions, order, s_old, B_old, s_new, B_new, M, free):
-    """The optimiser's result into the user's positions (in place, z untouched).
+def _write_free_cell(positions, order, x_old, x_new, M):
+    """Free cell: ``p_u = x_new + (p_u - x_old) M``.
 
-    Fixed cell: ``x += (s_new - s_old) B_new``.  Free cell: ``x = s_new B_new +
-    (x - s_old B_old) M``, where ``x - s_old B_old`` is the lattice vector from
-    the list's image of a disc to the user's and ``M = H_old^-1 H_new`` deforms
-    it with the cell.
+    ``p_u - x_old`` is the lattice vector from the list's image of a disc to
+    the user's, and ``M = H_old^-1 H_new`` deforms it with the cell.
     """
     for k in range(order.shape[0]):
         u = order[k]
-        if free:
-            lx, ly = to_cartesian(s_old[k, 0], s_old[k, 1], B_old)
-            ix, iy = to_cartesian(positions[u, 0] - lx, positions[u, 1] - ly, M)
-            nx, ny = to_cartesian(s_new[k, 0], s_new[k, 1], B_new)
-            positions[u, 0] = nx + ix
-            positions[u, 1] = ny + iy
-        else:
-            dx, dy = to_cartesian(s_new[k, 0] - s_old[k, 0], s_new[k, 1] - s_old[k, 1], B_new)
-            positions[u, 0] += dx
-            positions[u, 1] += dy
+        ix, iy = to_cartesian(positions[u, 0] - x_old[k, 0], positions[u, 1] - x_old[k, 1], M)
+        positions[u, 0] = x_new[k, 0] + ix
+        positions[u, 1] = x_new[k, 1] + iy
+
+
+# ------------------------------------------------------------------ relaxation
+def fire_parameters(atoms):
+    """Time steps for FIRE-like optimisers (``dt``, ``dtmax``, ``maxstep``), from the contacts.
+
+    FIRE moves discs of unit mass; its step is stable below ~2/omega_max.  The
+    stiffest contact has stiffness ``phi''`` (:mod:`ase_granular.contact`) at
+    the largest overlap (the median one for ``alpha < 2``, where ``phi''``
+    diverges as contacts open), a few contacts per disc, so
+    ``dtmax = 0.5 / sqrt(phi'')`` (0.5 for the harmonic model with ``k = 1``;
+    larger for soft Hertzian contacts near jamming).  ``maxstep`` caps the
+    norm of the whole move of one step at one mean diameter.
+    """
+    k, alpha = model_parameters(atoms)
+    network = contact_network(atoms)
+    delta = 1.0                # no contacts, or alpha = 2: the prefactor (alpha - 1) k
+    if len(network) and alpha != 2.0:
+        delta = network.overlap.max() if alpha > 2.0 else np.median(network.overlap)
+    dtmax = 0.5 / float(np.sqrt(stiffness_array(delta, k, alpha)))
+    return {"dt": 0.2 * dtmax, "dtmax": dtmax, "maxstep": mean_diameter(atoms)}
+
+
+#: optimiser steps between checks of the FIRE time step in :func:`relax`
+ADAPT_EVERY = 5000
+
+
+def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000):
+    """Minimise the energy at fixed cell until every force is below ``fmax``.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a GranularCalculator attached; changed in place.
+    fmax : float
+        Force tolerance (energy / length).
+    optimizer : ase.optimize.Optimizer subclass, optional
+        Run silently; default :class:`FIRE`.  For FIRE-like optimisers (those
+        taking ``dtmax``) without ``optimizer_kwargs`` the time steps come from
+        :func:`fire_parameters` and are renewed every ``ADAPT_EVERY`` steps if
+        the contacts have softened (Hertzian discs relaxing towards jamming),
+        by restarting the optimiser.
+    optimizer_kwargs : dict, optional
+    steps : int
+        Most optimiser steps.
+
+    Returns
+    -------
+    int
+        The number of optimiser steps.  Raises RuntimeError if not converged
+        after ``steps``.
+    """
+    optimizer = FIRE if optimizer is None else optimizer
+    adaptive = optimizer_kwargs is None and "dtmax" in inspect.signature(optimizer).parameters
+    kwargs = fire_parameters(atoms) if adaptive else dict(optimizer_kwargs or {})
+    opt = optimizer(atoms, logfile=None, **kwargs)
+    done = 0   # steps of earlier, restarted optimisers
+    while True:
+        chunk = min(ADAPT_EVERY, steps - done - opt.nsteps) if adaptive else steps
+        if opt.run(fmax=fmax, steps=chunk):
+            return done + int(opt.nsteps)
+        if done + opt.nsteps >= steps:
+            raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
+                               f"in {steps} steps")
+        renewed = fire_parameters(atoms)
+        if not 0.7 < renewed["dtmax"] / kwargs["dtmax"] < 1.4:
+            done += int(opt.nsteps)
+            kwargs = renewed
+            opt = optimizer(atoms, logfile=None, **kwargs)

@@ -9,7 +9,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from .analysis import contact_network, disc_radii, rattlers
-from .shear import box_flipped_cell
+from .cell import box_flipped_cell, wrapped_positions
 
 SMALL_COLOUR = "#9ecae1"
 LARGE_COLOUR = "#fdae6b"
@@ -36,8 +36,7 @@ def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
         fig = ax.figure
     radii = disc_radii(atoms)
     Hf = box_flipped_cell(atoms.cell.array[:2, :2])
-    s = atoms.positions[:, :2] @ np.linalg.inv(Hf)
-    centres = (s - np.floor(s)) @ Hf
+    centres = wrapped_positions(atoms.positions, Hf)
     images = np.array([n1 * Hf[0] + n2 * Hf[1] for n1 in (-1, 0, 1) for n2 in (-1, 0, 1)])
 
     corners = np.array([[0, 0], Hf[0], Hf[0] + Hf[1], Hf[1]])

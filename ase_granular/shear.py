@@ -1,4 +1,4 @@
-"""Athermal quasistatic simple shear (AQS) through the cell tilt.
+"""Athermal quasistatic simple shear (AQS) through the cell tilt (layer: workflows).
 
 Simple shear of strain ``gamma`` maps ``x -> x + gamma * y``: the cell
 ``[[L, 0, 0], [e0 L, H, 0], [0, 0, Lz]]`` becomes
@@ -14,32 +14,20 @@ non-rattlers (as in van Deen et al., PRE 90, 020202, 2014): rattlers carry
 forces below the relaxation tolerance and their contacts are noise.
 """
 import numpy as np
-from .optimize import FIRE
 
-from .analysis import contact_network, packing_summary, pressure, rattlers
-from .io import ProgressBar, RecordWriter
-from .jamming import FORCE_TOLERANCE, mean_diameter, relax
+from .analysis import contact_network, mean_diameter, packing_summary, pressure, rattlers
+from .cell import box_flipped_cell, wrapped_positions
+from .io import RecordWriter
+from .jamming import FORCE_TOLERANCE
+from .optimize import relax
+from .progress import ProgressBar
 
 
 # ------------------------------------------------------------------ geometry
-def box_flipped_cell(H):
-    """In-plane cell ``[a1, a2 - m a1]`` with ``m = round(a2.a1 / a1.a1)``.
-
-    The same lattice as ``H`` (2x2, rows = vectors) with the tilt brought
-    into [-1/2, 1/2] of ``a1`` (the Lees-Edwards box flip).
-    """
-    H = np.asarray(H, dtype=float)
-    m = np.rint(H[1] @ H[0] / (H[0] @ H[0]))
-    return np.array([H[0], H[1] - m * H[0]])
-
-
 def wrap_positions(atoms):
     """Translate every disc by a lattice vector into the box-flipped cell (cell unchanged)."""
-    Hf = box_flipped_cell(atoms.cell.array[:2, :2])
-    s = atoms.positions[:, :2] @ np.linalg.inv(Hf)
-    s -= np.floor(s)
     positions = atoms.positions.copy()
-    positions[:, :2] = s @ Hf
+    positions[:, :2] = wrapped_positions(positions, box_flipped_cell(atoms.cell.array[:2, :2]))
     atoms.positions = positions
 
 
@@ -73,7 +61,7 @@ def default_fmax(atoms, ftol=FORCE_TOLERANCE):
 
 
 # ------------------------------------------------------------------ AQS
-def quasistatic_shear(atoms, max_strain, strain_step, *, fmax=None, optimizer=FIRE,
+def quasistatic_shear(atoms, max_strain, strain_step, *, fmax=None, optimizer=None,
                       optimizer_kwargs=None, records=None, progress=True, callback=None,
                       steps=1_000_000):
     """Shear ``atoms`` quasistatically to ``max_strain`` in increments of ``strain_step``.
@@ -134,7 +122,7 @@ def quasistatic_shear(atoms, max_strain, strain_step, *, fmax=None, optimizer=FI
 
 
 def first_contact_change(atoms, strain_step, max_strain, *, tolerance=1e-6, fmax=None,
-                         optimizer=FIRE, optimizer_kwargs=None, steps=1_000_000):
+                         optimizer=None, optimizer_kwargs=None, steps=1_000_000):
     """Strain of the first change of the non-rattler contact set under AQS, by bisection.
 
     Shears in steps of ``strain_step`` until the contact set differs from the

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.io import ProgressBar, RecordWriter
+from ase_granular.io import RecordWriter
+from ase_granular.progress import ProgressBar
 from ase_granular.jamming import jamming_scaling, pressure_series
 from ase_granular.plotting import plot_jamming_scaling
 

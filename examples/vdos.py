@@ -36,9 +36,9 @@ import numpy as np
 
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
-from ase_granular.hessian import density_of_states, hessian_matrix, vibrational_modes
-from ase_granular.jamming import fire_parameters
-from ase_granular.optimize import FIRE
+from ase_granular.hessian import hessian_matrix
+from ase_granular.modes import density_of_states, vibrational_modes
+from ase_granular.optimize import FIRE, fire_parameters
 
 PUBLISHED_EXPONENT = 0.5
 

@@ -11,7 +11,8 @@ from ase_granular import GranularCalculator, random_packing
 from ase_granular.analysis import (contact_network, contact_stress, coordination, find_rattlers,
                                    isostatic_coordination, packing_fraction, packing_summary,
                                    power_law_fit, pressure, rattlers, shear_stress)
-from ase_granular.io import ProgressBar, RecordWriter, read_packing, read_records, write_packing
+from ase_granular.io import RecordWriter, read_packing, read_records, write_packing
+from ase_granular.progress import ProgressBar
 from ase_granular.jamming import jam
 from ase_granular.plotting import FORCE_COLOUR, plot_packing, plot_stress_strain
 

@@ -122,7 +122,7 @@ def test_explicit_radii_changed_in_place_are_seen():
 @pytest.mark.parametrize("n", [1, 85, 86, 171, 300])
 def test_change_detection_sees_any_single_change(n):
     """The exact comparison reads in blocks: a change in any element is seen, NaN too."""
-    from ase_granular.kernels import changes
+    from ase_granular.calculator import changes
     rng = np.random.default_rng(n)
     pos, cell, pbc, rad = rng.random((n, 3)), rng.random((3, 3)), np.array([1, 1, 0], bool), \
         rng.random(n)

@@ -8,7 +8,8 @@ from ase_granular import GranularCalculator, random_packing
 from ase_granular.elasticity import (UnstablePacking, affine_part, contacts, elastic_constants,
                                      rattler_mask, stress_strain_tensor, tensor_to_voigt,
                                      voigt_to_tensor)
-from ase_granular.hessian import hessian_matrix, translation_modes
+from ase_granular.hessian import hessian_matrix
+from ase_granular.modes import translation_modes
 from ase_granular.optimize import FIRE
 
 FMAX = 1e-12

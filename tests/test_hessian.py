@@ -6,8 +6,8 @@ from ase import Atoms
 
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.elasticity import rattler_mask
-from ase_granular.hessian import (density_of_states, hessian_matrix, translation_modes,
-                                  vibrational_modes)
+from ase_granular.hessian import hessian_matrix
+from ase_granular.modes import density_of_states, translation_modes, vibrational_modes
 from ase_granular.optimize import FIRE
 
 
@@ -32,10 +32,11 @@ def numerical_hessian(atoms, h=1e-6):
 def overlaps(atoms):
     """``r_i + r_j - d`` of every listed pair with i != j (any sign)."""
     calc = atoms.calc
-    nl, geo = calc.kernel_arguments(atoms)
-    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
-    other = nl.pi != nl.pj
-    return (nl.radii[nl.pi] + nl.radii[nl.pj] - np.linalg.norm(D, axis=1))[other]
+    pv = calc.pair_view(atoms)
+    s = pv.x_nc @ np.linalg.inv(pv.cell)
+    D = (s[pv.j_p] - s[pv.i_p] + pv.shift_sc[pv.image_p]) @ pv.cell
+    other = pv.i_p != pv.j_p
+    return (pv.radius_n[pv.i_p] + pv.radius_n[pv.j_p] - np.linalg.norm(D, axis=1))[other]
 
 
 def relaxed_packing(n, phi, seed, alpha=2.0):
@@ -71,12 +72,13 @@ def test_tangential_term_is_included():
     dense = hessian_matrix(atoms.calc, atoms).toarray()
     numeric = numerical_hessian(atoms)
     # harmonic: the normal part alone is k n n^T per contact; rebuild it from the list
-    nl, geo = atoms.calc.kernel_arguments(atoms)
+    pv = atoms.calc.pair_view(atoms)
     normal_only = np.zeros_like(dense)
-    i_u, j_u, _ = nl.user_pairs()
-    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
+    i_u, j_u = pv.user_pairs()
+    s = pv.x_nc @ np.linalg.inv(pv.cell)
+    D = (s[pv.j_p] - s[pv.i_p] + pv.shift_sc[pv.image_p]) @ pv.cell
     d = np.linalg.norm(D, axis=1)
-    for a, b, vec, dist, sig in zip(i_u, j_u, D, d, nl.radii[nl.pi] + nl.radii[nl.pj]):
+    for a, b, vec, dist, sig in zip(i_u, j_u, D, d, pv.radius_n[pv.i_p] + pv.radius_n[pv.j_p]):
         if a == b or dist >= sig:
             continue
         K = np.outer(vec, vec) / dist ** 2
@@ -107,10 +109,11 @@ def test_canonical_csr_and_repeated_pairs_through_two_images():
                   cell=[[1.0, 0, 0], [0.3, 2.0, 0], [0, 0, 1]], pbc=(True, True, False))
     atoms.arrays["radius"] = np.array([0.5, 0.6, 0.55])
     atoms.calc = GranularCalculator(alpha=2.5, skin=0.1)
-    nl, geo = atoms.calc.kernel_arguments(atoms)
-    i_u, j_u, _ = nl.user_pairs()
-    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
-    touching = np.linalg.norm(D, axis=1) < nl.radii[nl.pi] + nl.radii[nl.pj]
+    pv = atoms.calc.pair_view(atoms)
+    i_u, j_u = pv.user_pairs()
+    s = pv.x_nc @ np.linalg.inv(pv.cell)
+    D = (s[pv.j_p] - s[pv.i_p] + pv.shift_sc[pv.image_p]) @ pv.cell
+    touching = np.linalg.norm(D, axis=1) < pv.radius_n[pv.i_p] + pv.radius_n[pv.j_p]
     pairs = [tuple(sorted(p)) for p in zip(i_u[touching], j_u[touching])]
     assert any(a == b for a, b in pairs)                       # a self-image contact
     assert len(set(p for p in pairs if p[0] != p[1])) < sum(p[0] != p[1] for p in pairs)

@@ -153,10 +153,11 @@ def test_contacts(jammed):
     # independently, from the calculator's own half list: every listed pair
     # (i, j, S) with |D| < r_i + r_j, D = (s_j - s_i + S) @ B, in the list's
     # internal disc order (radii too), mapped back with user_pairs()
-    nl, geo = atoms.calc.kernel_arguments(atoms)
-    D = (geo.s[nl.pj] - geo.s[nl.pi] + nl.shifts) @ geo.B
+    pv = atoms.calc.pair_view(atoms)
+    s = pv.x_nc @ np.linalg.inv(pv.cell)
+    D = (s[pv.j_p] - s[pv.i_p] + pv.shift_sc[pv.image_p]) @ pv.cell
     dist = np.linalg.norm(D, axis=1)
-    sigma = nl.radii[nl.pi] + nl.radii[nl.pj]
+    sigma = pv.radius_n[pv.i_p] + pv.radius_n[pv.j_p]
     touching = dist < sigma
     assert touching.sum() == 33
     # not a borderline count: smallest overlap 8.3e-5, smallest gap 2.7e-3
@@ -164,7 +165,7 @@ def test_contacts(jammed):
     assert (dist - sigma)[~touching].min() > 1e-3
     # per disc (user numbering): every disc has >= 3 contacts (d + 1 in 2D),
     # so there are no rattlers, as the log says
-    ui, uj, _ = nl.user_pairs()
+    ui, uj = pv.user_pairs()
     per_disc = (np.bincount(ui[touching], minlength=16)
                 + np.bincount(uj[touching], minlength=16))
     assert per_disc.sum() == 66 and per_disc.min() >= 3

@@ -87,7 +87,7 @@ def test_bound_motion_edge():
     skin, eps = 0.2, 1e-9
     atoms = _two_discs(1.0 + skin + eps)
     calc = atoms.calc = GranularCalculator(skin=skin)
-    assert atoms.get_potential_energy() == 0.0 and len(calc.neighbour_list.pi) == 0
+    assert atoms.get_potential_energy() == 0.0 and calc.neighbour_list.n_pairs == 0
     u = 0.5 * (skin + 3 * eps)   # each disc moves towards the other: contact by eps
     atoms.positions[0, 0] += u
     atoms.positions[1, 0] -= u
@@ -190,8 +190,9 @@ def test_direct_pairs_come_first(n, phi):
     nl = atoms.calc.neighbour_list
     assert np.array_equal(nl.lattice_shifts[0], [0.0, 0.0])
     assert len(np.unique(nl.lattice_shifts, axis=0)) == len(nl.lattice_shifts)
-    direct = nl.image == 0
+    pv = atoms.calc.pair_view(atoms)
+    direct = pv.image_p == 0
     count = int(direct.sum())
     assert direct[:count].all() and not direct[count:].any()
-    assert inner_count.py_func(nl.image, atoms.calc._state.geometry.offsets) == count
+    assert inner_count.py_func(pv.image_p, pv.offset_sc) == count
     assert (count == 0) == (n == 1)       # a single disc has only self-images

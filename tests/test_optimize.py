@@ -17,10 +17,10 @@ def relaxed_pair(n, phi, seed, optimizer, fmax=1e-10, **kw):
 
 
 def contact_set(atoms):
-    nl, geo = atoms.calc.kernel_arguments(atoms)
-    from ase_granular.kernels import overlapping
-    mask = overlapping(*nl.pairs(geo))
-    i, j, S = nl.user_pairs()
+    pv = atoms.calc.pair_view(atoms)
+    from ase_granular.kernels import contact_mask
+    mask = contact_mask(pv)
+    i, j = pv.user_pairs()
     return {(min(a, b), max(a, b)) for a, b in zip(i[mask], j[mask])}
 
 
@@ -156,7 +156,7 @@ def test_fixed_pressure_with_a_fixed_shape():
 def test_fixed_pressure_near_jamming_with_contact_time_steps():
     """p = 1e-5 converges with time steps from the contact stiffness (see FIRE's docs)."""
     from ase_granular import jam
-    from ase_granular.jamming import fire_parameters
+    from ase_granular.optimize import fire_parameters
     atoms = random_packing(64, 0.86, seed=3)
     atoms.calc = GranularCalculator()
     jam(atoms, 1e-4)

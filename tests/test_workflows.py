@@ -6,9 +6,10 @@ from ase_granular import GranularCalculator, random_packing
 from ase_granular.analysis import (cell_area, contact_network, find_rattlers,
                                    isostatic_coordination, pressure, shear_stress)
 from ase_granular.io import read_records
-from ase_granular.jamming import jam, jamming_scaling, pressure_series, relax
-from ase_granular.shear import (box_flipped_cell, default_fmax, first_contact_change,
-                                quasistatic_shear)
+from ase_granular.jamming import jam, jamming_scaling, pressure_series
+from ase_granular.optimize import relax
+from ase_granular.cell import box_flipped_cell
+from ase_granular.shear import default_fmax, first_contact_change, quasistatic_shear
 
 
 def packing(n, phi=0.86, seed=0, alpha=2.0):

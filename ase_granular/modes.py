@@ -1,0 +1,136 @@
+"""Vibrational modes and the density of states of a packing, from its exact Hessian.
+
+Layer: analysis.  With unit masses the eigenvalues of the Hessian
+(:func:`ase_granular.hessian.hessian_matrix`) are the squared angular
+frequencies ``omega**2``; with masses ``m_i`` those of the dynamical matrix
+``M^-1/2 H M^-1/2``.  Rattlers add zero modes and are removed by default,
+and the two rigid translations of a periodic packing are exact zero modes,
+dropped by default.
+"""
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from .analysis import rattler_mask
+from .hessian import hessian_matrix
+
+#: most discs :func:`vibrational_modes` diagonalises densely (``n_modes=None``)
+DENSE_LIMIT = 2048
+
+
+def translation_modes(n, ndim=2):
+    """Orthonormal columns (``ndim N x 2``) of the two in-plane rigid translations."""
+    t = np.zeros((ndim * n, 2))
+    t[0::ndim, 0] = 1.0
+    t[1::ndim, 1] = 1.0
+    return t / np.sqrt(max(n, 1))
+
+
+class Modes:
+    """Vibrational modes: ``eigenvalues`` (ascending, ``omega**2``), ``vectors`` (columns or None).
+
+    ``discs``: the user indices of the discs the rows refer to (``2 * len(discs)``
+    rows ``x, y`` per disc); ``frequencies``: ``sign(l) sqrt(|l|)`` (an
+    unstable mode has a negative frequency); ``dropped``: number of rigid
+    translations removed.
+    """
+
+    def __init__(self, eigenvalues, vectors, discs, dropped):
+        self.eigenvalues = eigenvalues
+        self.vectors = vectors
+        self.discs = discs
+        self.dropped = dropped
+
+    @property
+    def frequencies(self):
+        return np.sign(self.eigenvalues) * np.sqrt(np.abs(self.eigenvalues))
+
+    def __len__(self):
+        return len(self.eigenvalues)
+
+    def __repr__(self):
+        return (f"Modes({len(self)} modes of {len(self.discs)} discs, "
+                f"{self.dropped} translations dropped)")
+
+
+def vibrational_modes(atoms, n_modes=None, *, remove_rattlers=True, drop_translations=True,
+                      masses=None, vectors=False, sigma=None):
+    """Vibrational modes of a packing from its exact Hessian.
+
+    ``atoms.calc`` must be a GranularCalculator.  ``remove_rattlers`` drops
+    the rattlers (iteratively fewer than 3 contacts, see
+    :func:`ase_granular.analysis.rattler_mask`) and their contacts; each
+    rattler would otherwise add zero modes.  ``masses`` None means unit masses
+    (eigenvalues = ``omega**2`` of the Hessian itself), else one mass per disc
+    (dynamical matrix ``M^-1/2 H M^-1/2``).
+
+    ``n_modes=None``: all eigenvalues by dense diagonalisation (refused above
+    ``DENSE_LIMIT`` discs).  An integer: the ``n_modes`` lowest by
+    ``scipy.sparse.linalg.eigsh`` in shift-invert mode around ``sigma``
+    (default slightly below 0: ``-1e-8`` times the largest diagonal entry, so
+    that ``H - sigma I`` is positive definite despite the translations).
+
+    ``drop_translations`` removes the two eigenpairs with the largest weight
+    on the rigid translations (exact zero modes of any periodic packing); the
+    count returned is then ``n_modes`` (or ``2 N' - 2``).
+    """
+    n = len(atoms)
+    keep = ~rattler_mask(atoms) if remove_rattlers else np.ones(n, dtype=bool)
+    H = hessian_matrix(atoms.calc, atoms, ndim=2, discs=keep)
+    discs = np.flatnonzero(keep)
+    size = H.shape[0]
+    if masses is not None:
+        masses = np.asarray(masses, dtype=float)
+        if masses.shape != (n,) or not np.all(masses > 0):
+            raise ValueError(f"masses must be {n} positive numbers")
+        w = np.repeat(1.0 / np.sqrt(masses[discs]), 2)
+        H = scipy.sparse.diags(w) @ H @ scipy.sparse.diags(w)
+        trans = np.zeros((size, 2))
+        trans[0::2, 0] = 1.0 / w[0::2]
+        trans[1::2, 1] = 1.0 / w[1::2]
+        trans /= np.linalg.norm(trans, axis=0)
+    else:
+        trans = translation_modes(len(discs))
+    extra = 2 if drop_translations else 0
+    if size == 0:
+        return Modes(np.zeros(0), np.zeros((0, 0)) if vectors else None, discs, 0)
+    if n_modes is None:
+        if len(discs) > DENSE_LIMIT:
+            raise ValueError(f"{len(discs)} discs: too many for dense diagonalisation "
+                             f"(limit {DENSE_LIMIT}); pass n_modes")
+        if vectors or drop_translations:
+            values, vecs = scipy.linalg.eigh(H.toarray())
+        else:
+            values, vecs = scipy.linalg.eigh(H.toarray(), eigvals_only=True), None
+    else:
+        if not (isinstance(n_modes, (int, np.integer)) and 0 < n_modes):
+            raise ValueError(f"n_modes must be a positive integer, got {n_modes!r}")
+        want = int(n_modes) + extra
+        if want >= size:
+            raise ValueError(f"n_modes={n_modes} leaves no room for eigsh "
+                             f"(matrix size {size}); use n_modes=None")
+        if sigma is None:
+            sigma = -1e-8 * float(np.abs(H.diagonal()).max() or 1.0)
+        values, vecs = scipy.sparse.linalg.eigsh(H.tocsc(), k=want, sigma=sigma, which="LM")
+        order = np.argsort(values)
+        values, vecs = values[order], vecs[:, order]
+    dropped = 0
+    if drop_translations and len(values) >= 2:
+        weight = np.sum((trans.T @ vecs) ** 2, axis=0)
+        drop = np.argsort(weight)[-2:]
+        keep_modes = np.setdiff1d(np.arange(len(values)), drop)
+        values, vecs = values[keep_modes], vecs[:, keep_modes]
+        dropped = 2
+    return Modes(values, vecs if vectors else None, discs, dropped)
+
+
+def density_of_states(frequencies, bins=50, range=None):
+    """Histogram ``D(omega)`` of mode frequencies, normalised to unit area.
+
+    Returns ``(centres, density)``; ``bins`` and ``range`` as in
+    ``numpy.histogram``.  ``D`` integrates to 1 over the range.
+    """
+    frequencies = np.asarray(frequencies, dtype=float)
+    density, edges = np.histogram(frequencies, bins=bins, range=range, density=True)
+    return 0.5 * (edges[1:] + edges[:-1]), density
