@@ -73,3 +73,39 @@ def brute_force(positions, cell, radii, k=1.0, alpha=2.0):
     stress = np.array([stress3[0, 0], stress3[1, 1], 0.0, 0.0, 0.0, stress3[0, 1]])
     return {"energy": energies.sum(), "energies": energies, "forces": forces,
             "stress": stress, "stresses": stresses, "contacts": contacts // 2}
+
+
+def matscipy_contacts(positions, cell, radii):
+    """Contacts found independently of ase_granular: matscipy's search on the reduced cell.
+
+    The test oracle for the package's contact analysis (which reads the
+    calculator's own list).  Returns ``(i, j, D)`` with ``i < j`` (self-image
+    contacts once, ``i == j``), ``D`` the branch vector from ``i`` to the
+    touching image of ``j``.  The lattice is reduced here by repeated
+    Lagrange-Gauss steps in plain numpy.
+    """
+    from matscipy.neighbours import neighbour_list
+
+    positions = np.asarray(positions, dtype=float)
+    radii = np.asarray(radii, dtype=float)
+    H = np.array(cell, dtype=float)[:2, :2]
+    for _ in range(100):                          # Lagrange-Gauss reduction
+        if H[1] @ H[1] < H[0] @ H[0]:
+            H = H[::-1].copy()
+        m = np.rint(H[0] @ H[1] / (H[0] @ H[0]))
+        if m == 0:
+            break
+        H[1] -= m * H[0]
+    s = positions[:, :2] @ np.linalg.inv(H)
+    s -= np.floor(s)
+    xyz = np.zeros((len(positions), 3))
+    xyz[:, :2] = s @ H
+    cell3 = np.zeros((3, 3))
+    cell3[:2, :2] = H
+    cell3[2, 2] = 1.0
+    i, j, S, D, d = neighbour_list("ijSDd", positions=xyz, cell=cell3,
+                                   pbc=[True, True, False], cutoff=radii)
+    # each physical contact once: i < j, and of a self-image pair +S / -S the positive S
+    keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
+    touching = keep & (d < radii[i] + radii[j])
+    return i[touching], j[touching], D[touching, :2]

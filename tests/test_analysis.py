@@ -180,3 +180,32 @@ def test_stress_strain_picture(tmp_path, jammed):
     path = tmp_path / "stress_strain.png"
     plot_stress_strain(records, path)
     assert path.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("tilt, n, phi, seed", [(0.0, 64, 0.9, 1), (2.7, 40, 0.95, 3),
+                                                (-0.4, 128, 0.86, 5), (0.3, 3, 1.2, 7)])
+def test_contact_network_matches_an_independent_search(tilt, n, phi, seed):
+    """The network read from the calculator's list against matscipy's own search, after
+    moves that reuse the list, wrapped and unwrapped positions."""
+    from reference import matscipy_contacts
+    atoms = random_packing(n, phi, tilt=tilt, seed=seed)
+    atoms.calc = GranularCalculator(k=1.3, alpha=2.5)
+    rng = np.random.default_rng(seed)
+    for step in range(4):
+        net = contact_network(atoms)
+        i, j, D = matscipy_contacts(atoms.positions, atoms.cell.array, atoms.arrays["radius"])
+        assert len(net) == len(i) and net.pairs() == set(zip(i.tolist(), j.tolist()))
+        # every contact of the oracle has its twin (same discs, same branch vector up
+        # to rounding of positions ~10: 1e-12; a self-image contact as +D or -D)
+        for a, b, v in zip(i.tolist(), j.tolist(), D):
+            same = (net.i == a) & (net.j == b)
+            gap = np.abs(net.branch[same] - v).max(axis=1)
+            if a == b:
+                gap = np.minimum(gap, np.abs(net.branch[same] + v).max(axis=1))
+            assert gap.min() < 1e-12
+        np.testing.assert_allclose(np.sort(net.distance), np.sort(np.linalg.norm(D, axis=1)),
+                                   atol=1e-12)
+        positions = atoms.positions.copy()
+        positions[:, :2] += rng.normal(scale=0.01, size=(n, 2))
+        positions[::3, :2] += 2 * atoms.cell.array[0, :2]       # unwrapped images
+        atoms.positions = positions
