@@ -17,7 +17,7 @@ from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
 
 from . import kernels
 from .cell import planar_cell
-from .neighbours import NeighbourList
+from .neighbours import NeighbourList, PairView
 
 # properties only the per-disc kernel computes
 _PER_DISC = frozenset(("energies", "stresses"))
@@ -34,49 +34,49 @@ class GranularCalculator(Calculator):
     distance between the discs or between a disc and any periodic image of the
     other, or of itself) counts once; non-overlapping pairs cost nothing.
     ``alpha = 2`` is the harmonic model, ``alpha = 2.5`` Hertzian; any
-    ``alpha > 1`` works.
+    ``alpha > 1`` works.  The law itself is :mod:`ase_granular.contact`.
 
     Parameters
     ----------
-    k : float > 0
-        Stiffness (energy / length**alpha).
-    alpha : float > 1
-        Exponent of the overlap.
-    radii : None or array of N positive floats
-        Disc radii.  None reads ``atoms.arrays['radius']`` at every call.
-    skin : None or float >= 0
-        Verlet skin of the neighbour list (length).  None uses 0.2 times the
-        mean disc diameter: the least total time over a FIRE relaxation and a
-        quasistatic shear in the benchmark's skin study (a relaxation from
-        random positions alone is fastest near 0.5).  0 rebuilds the list at
-        every call.
+    k : float
+        Stiffness, positive (energy / length**alpha).
+    alpha : float
+        Exponent of the overlap, above 1.
+    radii : array of N positive floats, optional
+        Disc radii.  None (default) reads ``atoms.arrays['radius']`` at every
+        call.
+    skin : float, optional
+        Verlet skin of the neighbour list (length, >= 0).  None uses 0.2 times
+        the mean disc diameter (the benchmarks' skin study); 0 rebuilds the
+        list at every call.
 
-    Cell and units
-    --------------
-    ``cell = [[L, 0, 0], [e L, H, 0], [0, 0, Lz]]`` (any in-plane basis works),
-    ``pbc = (True, True, False)``; z positions are ignored.  Properties, in
-    ASE's units of the inputs:
+    Notes
+    -----
+    **Cell.** ``cell = [[L, 0, 0], [e L, H, 0], [0, 0, Lz]]`` (any in-plane
+    basis works, and any tilt: the lattice is reduced internally),
+    ``pbc = (True, True, False)``; z positions are ignored.
+
+    **Properties**, in ASE's units of the inputs:
 
     - ``energy`` (= ``free_energy``) and ``energies`` (per disc, half of each
       pair);
     - ``forces`` (N x 3, z = 0);
-    - ``stress``: ASE Voigt ``[xx, yy, zz, yz, xz, xy]``, energy per volume with
-      ``V = |det(cell)| = area * |Lz|``, sign ``(1/V) dE/d(strain)``, so it is
-      negative under compression (2D pressure in energy per area is
-      ``-(s_xx + s_yy) / 2 * |Lz|``); zz, yz, xz are 0.  ``stresses``: per disc,
-      same convention, summing to ``stress``.
+    - ``stress``: ASE Voigt ``[xx, yy, zz, yz, xz, xy]``, energy per volume
+      with ``V = |det(cell)| = area * |Lz|``, sign ``(1/V) dE/d(strain)``,
+      so it is negative under compression (the 2D pressure in energy per area
+      is ``-(s_xx + s_yy) / 2 * |Lz|``); zz, yz, xz are 0.  ``stresses``: per
+      disc, same convention, summing to ``stress``.
 
     Coincident discs (distance exactly 0) have their finite energy
     ``k sigma**alpha / alpha`` but exert no force and no stress on each other.
 
-    Cost
-    ----
-    Only what is asked is computed, in one compiled pass.  The calculator
-    remembers which properties were asked for the previous configuration and
-    computes those together at the next one (ASE asks for forces and stress in
-    separate calls), so an optimiser that asks only for forces never pays for
-    stress.  State changes are detected by exact comparison of positions, cell,
-    pbc, number of discs and radii, without ASE's ``atoms.copy()``.
+    **Cost.** Only what is asked is computed, in one compiled pass.  The
+    calculator remembers which properties were asked for the previous
+    configuration and computes those together at the next one (ASE asks for
+    forces and stress in separate calls), so an optimiser that asks only for
+    forces never pays for stress.  State changes are detected by exact
+    comparison of positions, cell, pbc, number of discs and radii, without
+    ASE's ``atoms.copy()``.
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces",
@@ -84,7 +84,8 @@ class GranularCalculator(Calculator):
     default_parameters = {"k": 1.0, "alpha": 2.0, "radii": None, "skin": None}
     nolabel = True
 
-    def __init__(self, k=1.0, alpha=2.0, radii=None, skin=None, **kwargs):
+    def __init__(self, k: float = 1.0, alpha: float = 2.0, radii=None,
+                 skin: float | None = None, **kwargs):
         self._state = None      # the configuration the results belong to
         self._nlist = None
         self._asked = set()     # properties asked for the current configuration
@@ -185,16 +186,25 @@ class GranularCalculator(Calculator):
             self.results = {}
         self._compute(atoms, set(properties), changes)
 
-    def get_hessian(self, atoms, ndim=2):
-        """The exact Hessian of the energy (scipy.sparse CSR, ``ndim N x ndim N``).
+    def get_hessian(self, atoms: Atoms, ndim: int = 2):
+        """The exact Hessian of the energy.
 
-        Rows and columns x0, y0, x1, y1, ... (``ndim=3`` adds empty z rows and
-        columns for ASE tools); see :mod:`ase_granular.hessian`.
+        Parameters
+        ----------
+        atoms : ase.Atoms
+        ndim : {2, 3}
+            Coordinates per disc: rows and columns ``x0, y0, x1, y1, ...``, or
+            with an empty z row and column per disc for ASE tools.
+
+        Returns
+        -------
+        scipy.sparse.csr_matrix
+            ``ndim N x ndim N``, energy / length**2; see :mod:`ase_granular.hessian`.
         """
         from .hessian import hessian_matrix
         return hessian_matrix(self, atoms, ndim)
 
-    def pair_view(self, atoms):
+    def pair_view(self, atoms: Atoms) -> PairView:
         """The current pairs of ``atoms``: a read-only :class:`~ase_granular.neighbours.PairView`.
 
         Brings the neighbour list up to date for ``atoms`` (validating the

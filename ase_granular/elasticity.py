@@ -356,15 +356,24 @@ def affine_part(atoms, discs=None):
     return _born_voigt(born) / area, sigma, xi
 
 
-def elastic_constants(atoms, *, remove_rattlers=True):
-    """Elastic constants of the relaxed packing ``atoms`` (see :class:`ElasticConstants`).
+def elastic_constants(atoms, *, remove_rattlers: bool = True) -> "ElasticConstants":
+    """Elastic constants of the relaxed packing ``atoms``.
 
-    ``atoms.calc`` must be a GranularCalculator.  The packing
-    should be in mechanical equilibrium (e.g. ``ase_granular.optimize.FIRE``
-    to a small ``fmax``): the non-affine formula assumes it.  With
-    ``remove_rattlers=False`` every disc is kept, which fails with
-    :class:`UnstablePacking` if any disc rattles.  A packing whose discs are all
-    rattlers (unjammed) has zero moduli.
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a GranularCalculator, in mechanical equilibrium (for example
+        :class:`ase_granular.optimize.FIRE` to a small ``fmax``): the
+        non-affine formula assumes it.
+    remove_rattlers : bool
+        Remove the rattlers and their contacts.  False keeps every disc,
+        which fails with :class:`UnstablePacking` if any disc rattles.
+
+    Returns
+    -------
+    ElasticConstants
+        Energy per area.  A packing whose discs are all rattlers (unjammed)
+        has zero moduli.
     """
     calc = granular_calculator(atoms)
     n = len(atoms)

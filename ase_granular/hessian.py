@@ -52,6 +52,15 @@ kernel reuses per-thread scratch arrays between calls (see ``_workspace``) and
 allocates only the three CSR arrays.
 Energies are in the calculator's units, so entries are energy / length**2;
 with unit masses the eigenvalues are the squared angular frequencies.
+
+Performance notes
+-----------------
+A simpler assembly (compiled COO triplets in user numbering, then scipy's
+conversion to CSR) gives the same matrix bit for bit but costs about twice as
+much: scipy's conversion alone, a scatter of eight triplets per contact into
+random user rows and a sort of every row, costs more than this whole kernel
+(measured in ``docs/performance.md``).  Hence the gather in spatial order,
+the sorting network and the reused scratch arrays.
 """
 import threading
 

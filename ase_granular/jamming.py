@@ -30,6 +30,7 @@ the rounding floor of the forces (``100 eps L`` times the contact stiffness,
 L the cell size).
 """
 import numpy as np
+from ase import Atoms
 
 from .analysis import (cell_area, contact_network, isostatic_coordination, mean_diameter,
                        model_parameters, packing_fraction, packing_summary, power_law_fit,
@@ -63,19 +64,42 @@ def reduced_overlap(p, k, alpha, diameter):
     return overlap_for_force(p * diameter, k, alpha) / diameter
 
 
-def jam(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_TOLERANCE,
-        optimizer=None, optimizer_kwargs=None, max_iterations=60, steps=1_000_000):
-    """Bring ``atoms`` (with a GranularCalculator) to a jammed state at 2D pressure ``target_pressure``.
+def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
+        rtol: float = PRESSURE_TOLERANCE, optimizer=None, optimizer_kwargs=None,
+        max_iterations: int = 60, steps: int = 1_000_000) -> dict:
+    """Bring ``atoms`` to a jammed state at the 2D pressure ``target_pressure``.
 
     Compresses or decompresses affinely at fixed cell shape and minimises the
     energy after each step (see the module docstring for the protocol and the
-    tolerances).  ``atoms`` is changed in place.  On success every residual
-    force is below ``ftol * target_pressure * dbar`` and the 2D pressure
-    (energy / area) is within ``rtol`` of the target.  Returns
-    :func:`~ase_granular.analysis.packing_summary` plus ``target_pressure``,
-    ``iterations``, ``steps`` (optimiser steps), ``fmax_tolerance`` and
-    ``rattlers`` (mask).
-    Raises RuntimeError after ``max_iterations`` minimisations.
+    tolerances).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a GranularCalculator attached; changed in place.
+    target_pressure : float
+        2D pressure, energy per area, positive.
+    ftol : float
+        Residual force tolerance in units of ``target_pressure * dbar``
+        (``dbar`` the mean diameter).
+    rtol : float
+        Relative tolerance of the pressure.
+    optimizer, optimizer_kwargs
+        As in :func:`ase_granular.optimize.relax` (default: the compiled FIRE).
+    max_iterations : int
+        Most minimisations.
+    steps : int
+        Most optimiser steps per minimisation.
+
+    Returns
+    -------
+    dict
+        :func:`~ase_granular.analysis.packing_summary` plus
+        ``target_pressure``, ``iterations``, ``steps`` (optimiser steps),
+        ``fmax_tolerance`` and ``rattlers`` (mask).  On success every residual
+        force is below ``ftol * target_pressure * dbar`` and the pressure is
+        within ``rtol`` of the target; RuntimeError after ``max_iterations``
+        minimisations.
     """
     if not target_pressure > 0.0:
         raise ValueError(f"target_pressure must be positive, got {target_pressure}")

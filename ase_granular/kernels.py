@@ -1,12 +1,12 @@
 """Compiled pair kernels (numba) on a :class:`~ase_granular.neighbours.PairView`.
 
 Every kernel walks the half list of the view and forms the pair vector from
-Cartesian positions in the current cell,
+Cartesian positions in the current cell::
 
     D = x_nc[j] - x_nc[i] + offset_sc[image]      (from disc i to an image of disc j)
 
 which is exact for any cell, however strained: no minimum-image step.  For a
-pair in contact (:mod:`ase_granular.contact`: ``delta = r_i + r_j - |D| > 0``)
+pair in contact (:mod:`ase_granular.contact`: ``delta = r_i + r_j - |D| > 0``)::
 
     energy  phi = k delta**alpha / alpha
     force   f   = k delta**(alpha - 1) D / |D|      (on j; -f on i)
@@ -46,9 +46,9 @@ _UP, _DOWN = 2.0 ** 600, 2.0 ** -600     # exact scalings for tiny pair vectors
 
 @_inline
 def pair_distance(dx, dy, r2):
-    """|D| from r2 = dx^2 + dy^2, accurate even where r2 is subnormal or underflows.
+    """``|D|`` from ``r2 = dx^2 + dy^2``, accurate even where r2 is subnormal or underflows.
 
-    Below |D| ~ 1e-100, r2 has lost digits; there the components are scaled
+    Below ``|D| ~ 1e-100``, r2 has lost digits; there the components are scaled
     by 2**600 (exactly) first.  The branch is never taken in practice.
     """
     if r2 < 1e-200:
@@ -309,7 +309,7 @@ def contact_mask(pairs):
 def to_user_order(f_nc, rank_u):
     """Forces in internal order (N x 2) -> N x 3 in the user's order, z = 0.
 
-    Gathers (sequential writes): at large N a third faster than scattering.
+    Gathers (sequential writes), which at large N beats scattering.
     """
     out = np.empty((rank_u.shape[0], 3))
     for u in range(rank_u.shape[0]):

@@ -58,22 +58,35 @@ def vibrational_modes(atoms, n_modes=None, *, remove_rattlers=True, drop_transla
                       masses=None, vectors=False, sigma=None):
     """Vibrational modes of a packing from its exact Hessian.
 
-    ``atoms.calc`` must be a GranularCalculator.  ``remove_rattlers`` drops
-    the rattlers (iteratively fewer than 3 contacts, see
-    :func:`ase_granular.analysis.rattler_mask`) and their contacts; each
-    rattler would otherwise add zero modes.  ``masses`` None means unit masses
-    (eigenvalues = ``omega**2`` of the Hessian itself), else one mass per disc
-    (dynamical matrix ``M^-1/2 H M^-1/2``).
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a GranularCalculator attached.
+    n_modes : int, optional
+        None: all eigenvalues by dense diagonalisation (refused above
+        ``DENSE_LIMIT`` discs).  An integer: the ``n_modes`` lowest by
+        ``scipy.sparse.linalg.eigsh`` in shift-invert mode around ``sigma``.
+    remove_rattlers : bool
+        Drop the rattlers (iteratively fewer than 3 contacts, see
+        :func:`ase_granular.analysis.rattler_mask`) and their contacts; each
+        rattler would otherwise add zero modes.
+    drop_translations : bool
+        Remove the two eigenpairs with the largest weight on the rigid
+        translations (exact zero modes of any periodic packing); the count
+        returned is then ``n_modes`` (or ``2 N' - 2``).
+    masses : array of N positive floats, optional
+        None: unit masses (the eigenvalues are ``omega**2`` of the Hessian
+        itself); else the dynamical matrix ``M^-1/2 H M^-1/2``.
+    vectors : bool
+        Keep the eigenvectors.
+    sigma : float, optional
+        Shift of the shift-invert mode; default slightly below 0 (``-1e-8``
+        times the largest diagonal entry), so that ``H - sigma I`` is positive
+        definite despite the translations.
 
-    ``n_modes=None``: all eigenvalues by dense diagonalisation (refused above
-    ``DENSE_LIMIT`` discs).  An integer: the ``n_modes`` lowest by
-    ``scipy.sparse.linalg.eigsh`` in shift-invert mode around ``sigma``
-    (default slightly below 0: ``-1e-8`` times the largest diagonal entry, so
-    that ``H - sigma I`` is positive definite despite the translations).
-
-    ``drop_translations`` removes the two eigenpairs with the largest weight
-    on the rigid translations (exact zero modes of any periodic packing); the
-    count returned is then ``n_modes`` (or ``2 N' - 2``).
+    Returns
+    -------
+    Modes
     """
     n = len(atoms)
     keep = ~rattler_mask(atoms) if remove_rattlers else np.ones(n, dtype=bool)

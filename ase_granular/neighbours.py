@@ -16,15 +16,15 @@ Let the list be built with cell ``H0`` (rows = lattice vectors) and fractional
 positions ``s0``, and let the current cell, in the same lattice basis, be ``B``
 with fractional positions ``s`` (each disc taken at the image nearest its
 build-time one).  For an entry ``(i, j, S)`` the pair vector is
-``D = (s_j - s_i + S) B`` and at build time ``D0 = (s0_j - s0_i + S) H0``, so
+``D = (s_j - s_i + S) B`` and at build time ``D0 = (s0_j - s0_i + S) H0``, so::
 
     D - D0 = (u_j - u_i) + D0 E,   u_i = (s_i - s0_i) B,   E = H0^-1 B - I.
 
-A pair absent from the list had ``|D0| >= sigma_ij + skin`` and therefore
+A pair absent from the list had ``|D0| >= sigma_ij + skin`` and therefore::
 
     |D| >= |D0| (1 - |E|_2) - 2 max|u| >= (sigma_ij + skin)(1 - |E|_2) - 2 max|u|.
 
-It cannot be in contact (``|D| < sigma_ij``) while
+It cannot be in contact (``|D| < sigma_ij``) while::
 
     2 max_i |u_i| + |E|_2 (2 r_max + skin) < skin,
 

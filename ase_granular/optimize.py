@@ -302,9 +302,7 @@ class FIRE(Optimizer):
     them, it returns after every step so that they see every step.
     ``irun`` yields once per such return.
 
-    Fixed pressure
-    --------------
-    ``pressure=p`` (2D pressure, energy per area, i.e. ``-(s_xx + s_yy)/2 * Lz``
+    **Fixed pressure.** ``pressure=p`` (2D pressure, energy per area, i.e. ``-(s_xx + s_yy)/2 * Lz``
     in ASE stress units) relaxes the cell in the plane too, minimising
     ``E + p A``: ``cell_mask = (xx, yy, xy)`` chooses which strains are free
     (``xy`` is the simple shear that changes the tilt), ``cell_factor``
@@ -314,13 +312,28 @@ class FIRE(Optimizer):
     ``-p`` on the diagonal and 0 off it to within ``fmax * cell_factor / A``.
     The log shows the energy, not the enthalpy.
 
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a GranularCalculator and no constraints.
+    restart, logfile, trajectory, dt, maxstep, dtmax, Nmin, finc, fdec, astart, fa, a
+        As ``ase.optimize.FIRE``.
+    pressure : float, optional
+        2D pressure (energy per area): relax the cell in the plane too.
+    cell_mask : (bool, bool, bool)
+        Which strains ``(xx, yy, xy)`` are free at fixed pressure.
+    cell_factor : float, optional
+        Scale of the cell coordinates (default N).
+
+    Notes
+    -----
     Time steps: the defaults are ASE's (``dtmax = 1``), which is unstable for
     stiff contacts (``k = 1`` discs of unit mass: the largest vibration
     frequency is about 2) and makes FIRE restart over and over; at fixed
     pressure below about 1e-4 the cell then barely converges.
     ``FIRE(atoms, **ase_granular.optimize.fire_parameters(atoms))`` takes
-    ``dt``, ``dtmax`` and ``maxstep`` from the contact stiffness (at p = 1e-5,
-    N = 256: 21,000 steps, 0.1 s, instead of no convergence in 300,000).
+    ``dt``, ``dtmax`` and ``maxstep`` from the contact stiffness, which
+    converges where the defaults restart over and over.
     """
 
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, dt=0.1,

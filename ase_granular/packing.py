@@ -3,14 +3,31 @@ import numpy as np
 from ase import Atoms
 
 
-def random_packing(n, phi, *, ratio=1.4, radius=0.5, tilt=0.0, lz=1.0, seed=None):
+def random_packing(n: int, phi: float, *, ratio: float = 1.4, radius: float = 0.5,
+                   tilt: float = 0.0, lz: float = 1.0, seed=None) -> Atoms:
     """Uniformly random disc centres in a square (optionally sheared) cell.
 
-    Half the discs (the first ``ceil(n/2)``) have radius ``radius`` and the
-    rest ``ratio * radius``.  The cell ``[[L, 0, 0], [tilt L, L, 0], [0, 0, lz]]``
-    is sized so that the packing fraction ``sum(pi r^2) / L^2`` is ``phi``.
-    Returns an Atoms with ``arrays['radius']``, ``pbc = (True, True, False)``,
-    symbols 'X' and all z at ``lz / 2``.
+    Parameters
+    ----------
+    n : int
+        Number of discs; the first ``ceil(n/2)`` are small.
+    phi : float
+        Packing fraction ``sum(pi r^2) / L^2`` that sizes the cell.
+    ratio : float
+        Radius of the large discs over that of the small ones.
+    radius : float
+        Radius of the small discs (length).
+    tilt : float
+        The cell is ``[[L, 0, 0], [tilt L, L, 0], [0, 0, lz]]``.
+    lz : float
+        Thickness of the cell (ASE divides the stress by ``area * lz``).
+    seed : int or numpy Generator seed, optional
+
+    Returns
+    -------
+    ase.Atoms
+        With ``arrays['radius']``, ``pbc = (True, True, False)``, symbols
+        'X' and all z at ``lz / 2``.
     """
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")

@@ -14,6 +14,7 @@ non-rattlers (as in van Deen et al., PRE 90, 020202, 2014): rattlers carry
 forces below the relaxation tolerance and their contacts are noise.
 """
 import numpy as np
+from ase import Atoms
 
 from .analysis import contact_network, mean_diameter, packing_summary, pressure, rattlers
 from .cell import box_flipped_cell, wrapped_positions
@@ -61,28 +62,52 @@ def default_fmax(atoms, ftol=FORCE_TOLERANCE):
 
 
 # ------------------------------------------------------------------ AQS
-def quasistatic_shear(atoms, max_strain, strain_step, *, fmax=None, optimizer=None,
-                      optimizer_kwargs=None, records=None, progress=True, callback=None,
-                      steps=1_000_000):
+def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
+                      fmax: float | None = None, optimizer=None, optimizer_kwargs=None,
+                      records=None, progress: bool = True, callback=None,
+                      steps: int = 1_000_000) -> list:
     """Shear ``atoms`` quasistatically to ``max_strain`` in increments of ``strain_step``.
 
     Each step applies the strain increment affinely through the cell tilt
     (:func:`apply_shear`) and minimises the energy at fixed cell until every
-    force is below ``fmax`` (default :func:`default_fmax` of the initial state).
-    The initial state is relaxed first and recorded as step 0.
+    force is below ``fmax``.  The initial state is relaxed first and recorded
+    as step 0.
 
-    Records (one dict per step, also returned as a list): ``step``,
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A packing with a GranularCalculator; left at ``max_strain``.
+    max_strain, strain_step : float
+        Final simple-shear strain (>= 0) and increment (> 0).
+    fmax : float, optional
+        Force tolerance (energy / length); default :func:`default_fmax` of the
+        initial state.
+    optimizer, optimizer_kwargs
+        As in :func:`ase_granular.optimize.relax`.
+    records : str or path, optional
+        A ``.csv`` or ``.jsonl`` file that receives each record as soon as it
+        is computed.
+    progress : bool
+        A progress bar on stderr.
+    callback : callable, optional
+        ``callback(record, atoms)`` after every step.
+    steps : int
+        Most optimiser steps per relaxation.
+
+    Returns
+    -------
+    list of dict
+        One record per step (below).
+
+    Notes
+    -----
+    Records: ``step``,
     ``strain`` (from the initial cell), ``shear_stress`` and ``pressure``
     (2D, energy / area, from ``atoms.get_stress()``), ``energy``, ``phi``,
     ``energy_per_disc``, ``n_contacts``, ``Z``,
     ``Z_stable``, ``n_rattlers``, ``fmax`` (largest residual force),
     ``contacts_made`` and ``contacts_broken`` (changes of the non-rattler
     contact set since the previous step), ``optimizer_steps``.
-
-    ``records``: path of a ``.csv`` or ``.jsonl`` file that receives each
-    record as soon as it is computed.  ``progress``: show a progress bar on
-    stderr.  ``callback(record, atoms)`` is called after every step.
-    ``atoms`` is left at ``max_strain``.
     """
     if not (strain_step > 0 and max_strain >= 0):
         raise ValueError("need strain_step > 0 and max_strain >= 0")
