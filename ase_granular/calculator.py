@@ -17,6 +17,7 @@ from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
 
 from . import kernels
 from .cell import planar_cell
+from .hessian import hessian_matrix
 from .neighbours import NeighbourList, PairView
 
 # properties only the per-disc kernel computes
@@ -201,7 +202,6 @@ class GranularCalculator(Calculator):
         scipy.sparse.csr_matrix
             ``ndim N x ndim N``, energy / length**2; see :mod:`ase_granular.hessian`.
         """
-        from .hessian import hessian_matrix
         return hessian_matrix(self, atoms, ndim)
 
     def pair_view(self, atoms: Atoms) -> PairView:

@@ -41,6 +41,7 @@ from .kernels import accumulate_forces_virial, add_forces
 from .neighbours import moved, still_complete, strain_since_build
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
+GO_ON = -1                  # fire_step: take the step
 _EPS = float(np.finfo(float).eps)
 
 
@@ -116,6 +117,25 @@ def _move_scale(c1, c2, vv, vf, ff, dt, maxstep):
 
 
 @numba.njit(cache=True, inline="always")
+def fire_step(state, params, fm2, ff, vf, vv, fmax2, steps, max_steps):
+    """The part of a FIRE step both loops share, after the forces.
+
+    ``fm2`` is the largest squared generalised force row, ``ff, vf, vv`` the
+    sums of :func:`fire_mix`.  Returns ``(status, c1, c2, scale, |v_new|,
+    state)``: ``CONVERGED`` or ``OUT_OF_STEPS`` (then stop), or ``GO_ON``
+    with the velocity update ``v <- c1 v + c2 f`` and the move
+    ``scale * v_new`` (:func:`_move_scale`).
+    """
+    if fm2 < fmax2:
+        return CONVERGED, 0.0, 0.0, 0.0, 0.0, state
+    if steps >= max_steps:
+        return OUT_OF_STEPS, 0.0, 0.0, 0.0, 0.0, state
+    c1, c2, state = fire_mix(state, params, vf, vv, ff)
+    scale, speed = _move_scale(c1, c2, vv, vf, ff, state.dt, params.maxstep)
+    return GO_ON, c1, c2, scale, speed, state
+
+
+@numba.njit(cache=True, inline="always")
 def _disc_sums(f, vel):
     """``(max |f_i|^2, |f|^2, v . f, |v|^2)`` over the discs."""
     fm2 = ff = vf = vv = 0.0
@@ -167,17 +187,13 @@ def fire_fixed_cell(pairs, bound, vel, params, state, fmax2, max_steps):
     slack = 4.0 * _EPS * (xabs + bound.skin)    # rounding of a position update, generously
     u_bound = np.inf            # a bound on the largest displacement since the build
     steps = 0
-    status = OUT_OF_STEPS
     while True:
         add_forces(pairs, f)
         fm2, ff, vf, vv = _disc_sums(f, vel)
-        if fm2 < fmax2:
-            status = CONVERGED
+        status, c1, c2, scale, speed, state = fire_step(state, params, fm2, ff, vf, vv, fmax2,
+                                                        steps, max_steps)
+        if status != GO_ON:
             break
-        if steps >= max_steps:
-            break
-        c1, c2, state = fire_mix(state, params, vf, vv, ff)
-        scale, speed = _move_scale(c1, c2, vv, vf, ff, state.dt, params.maxstep)
         u_bound += scale * speed * (1.0 + 1e-12) + slack
         steps += 1
         if still_complete(bound, u_bound * u_bound, strain):
@@ -223,7 +239,6 @@ def fire_free_cell(pairs, bound, s, B_ref, F, vel, vel_cell, params, state, cell
     Brit = ((Bri[0, 0], Bri[0, 1]), (Bri[1, 0], Bri[1, 1]))
     cf = cellp.cell_factor
     steps = 0
-    status = OUT_OF_STEPS
     while True:
         w[:] = 0.0
         accumulate_forces_virial(moved(pairs, x, offsets, B), f, w)
@@ -246,13 +261,10 @@ def fire_free_cell(pairs, bound, s, B_ref, F, vel, vel_cell, params, state, cell
                 ff += g[r, c] * g[r, c]
                 vf += vel_cell[r, c] * g[r, c]
                 vv += vel_cell[r, c] * vel_cell[r, c]
-        if fm2 < fmax2:
-            status = CONVERGED
+        status, c1, c2, scale, _, state = fire_step(state, params, fm2, ff, vf, vv, fmax2,
+                                                    steps, max_steps)
+        if status != GO_ON:
             break
-        if steps >= max_steps:
-            break
-        c1, c2, state = fire_mix(state, params, vf, vv, ff)
-        scale, _ = _move_scale(c1, c2, vv, vf, ff, state.dt, params.maxstep)
         for r in range(2):
             for c in range(2):
                 vel_cell[r, c] = c1 * vel_cell[r, c] + c2 * g[r, c]
