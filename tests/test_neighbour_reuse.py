@@ -196,3 +196,35 @@ def test_direct_pairs_come_first(n, phi):
     assert direct[:count].all() and not direct[count:].any()
     assert inner_count.py_func(pv.image_p, pv.offset_sc) == count
     assert (count == 0) == (n == 1)       # a single disc has only self-images
+
+
+def test_is_complete_answers_what_the_next_update_does(rng):
+    """The list's one validity question, asked without changing anything, agrees with
+    whether the next update reuses the list, under moves, wraps, shears and flips."""
+    atoms = random_packing(64, 0.9, tilt=0.3, seed=21)
+    calc = atoms.calc = GranularCalculator(skin=0.2)
+    atoms.get_forces()
+    nl = calc.neighbour_list
+    answers = set()
+    for step in range(80):
+        kind = rng.random()
+        if kind < 0.5:
+            atoms.positions[:, :2] += rng.normal(scale=0.02, size=(len(atoms), 2))
+        elif kind < 0.7:
+            cell = atoms.cell.array.copy()
+            cell[1, 0] += rng.normal(scale=0.03) * cell[0, 0]
+            atoms.set_cell(cell, scale_atoms=True)
+        elif kind < 0.85:
+            atoms.wrap()
+        else:
+            cell = atoms.cell.array.copy()
+            cell[1, 0] += rng.choice([-1, 1]) * cell[0, 0]   # the same lattice
+            atoms.set_cell(cell)
+        expected = nl.is_complete(atoms.positions, atoms.cell.array[:2, :2])
+        assert nl.is_complete(atoms.positions, atoms.cell.array[:2, :2]) == expected
+        before = nl.builds
+        got = all_properties(atoms)
+        assert (nl.builds == before) == expected, step
+        assert_matches(got, reference_of(atoms))
+        answers.add(expected)
+    assert answers == {True, False}      # both answers were exercised
