@@ -236,20 +236,21 @@ class GranularCalculator(Calculator):
         st = self._state
         if st is None or changes:
             st = self._update_state(atoms, st, changes)
-        view = st.view
+        view = st.view     # spread out: see the performance notes of the kernels
         res = {}
         if wanted & _PER_DISC:
-            energies, res["forces"], virials = kernels.per_disc(view)
+            energies, res["forces"], virials = kernels.per_disc_spread(*view)
             e = energies.sum()
             res["energies"] = energies
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            e, res["forces"], res["stress"] = kernels.energy_forces_stress(view, st.volume)
+            e, res["forces"], res["stress"] = kernels.energy_forces_stress_spread(st.volume,
+                                                                                 *view)
         elif "forces" in wanted:
-            e, res["forces"] = kernels.energy_forces(view)
+            e, res["forces"] = kernels.energy_forces_spread(*view)
         else:
-            e = kernels.energy(view)
+            e = kernels.energy_spread(*view)
         res["energy"] = res["free_energy"] = e
         self.results.update(res)
 

@@ -33,11 +33,16 @@ instead of six operations for every pair; its rounding, about
 ``eps |x| |f_n|`` a disc, is below the precision floor of the pair forces.
 The contact test is branch-free (``max(delta, 0)``): in a list with a skin
 it is about as likely to fail as to pass, so a branch would often mispredict.
+Numba types a named tuple argument in Python but plain arguments in C, so the
+calculator's hot path calls the ``*_spread`` entry points with the view's
+fields spread out (``energy_forces_spread(*view)``); they rebuild the view
+inside the compiled code and cost a fraction of a microsecond less a call.
 """
 import numba
 import numpy as np
 
 from .contact import energy_times_alpha, force_magnitude, in_contact
+from .neighbours import PairView
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 _inline = numba.njit(cache=True, inline="always")
@@ -324,3 +329,28 @@ def to_user_order(f_nc, rank_u):
 def forces_to_user_order(f_nc, rank_u):
     """:func:`to_user_order`, callable from Python."""
     return to_user_order(f_nc, rank_u)
+
+
+# ------------------------------------------------------------------ Python entry points
+@_jit
+def energy_spread(*fields):
+    """:func:`energy` of ``PairView(*fields)``."""
+    return energy(PairView(*fields))
+
+
+@_jit
+def energy_forces_spread(*fields):
+    """:func:`energy_forces` of ``PairView(*fields)``."""
+    return energy_forces(PairView(*fields))
+
+
+@_jit
+def energy_forces_stress_spread(volume, *fields):
+    """:func:`energy_forces_stress` of ``PairView(*fields)``."""
+    return energy_forces_stress(PairView(*fields), volume)
+
+
+@_jit
+def per_disc_spread(*fields):
+    """:func:`per_disc` of ``PairView(*fields)``."""
+    return per_disc(PairView(*fields))

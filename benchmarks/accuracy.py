@@ -37,8 +37,7 @@ from ase_granular.optimize import FIRE
 
 from naive import NaiveVerlet
 from single import energy_forces_stress32
-from systems import (ALPHA, K, brute_force, mean_diameter, packing, pressure, shear_step,
-                     with_calculator)
+from systems import brute_force, mean_diameter, packing, pressure, shear_step, with_calculator
 
 MARGIN = 0.1            # naive list cutoff: sigma + MARGIN mean diameters
 TOLERANCES = (0.1, 0.2)  # naive reuse tolerances, mean diameters
@@ -89,8 +88,7 @@ class Ours:
         return a.get_forces(), a.get_stress(), a.get_potential_energy()
 
     def contacts(self):
-        nl, geo = self.atoms.calc.kernel_arguments(self.atoms)
-        return int(kernels.overlapping(*nl.pairs(geo)).sum())
+        return int(kernels.contact_mask(self.atoms.calc.pair_view(self.atoms)).sum())
 
     @property
     def builds(self):
@@ -104,30 +102,36 @@ class Direct(Ours):
     def __init__(self, key, atoms0, single):
         super().__init__(key, atoms0)
         self.single = single
-        self._radii = (None, None)     # (the list's radii, their float32 copy)
+        self._radii = (None, None)     # ((the list, its build count), float32 radii)
+        self.volume = abs(np.linalg.det(self.atoms.cell.array))
 
-    def _arguments(self):
-        """The kernels' list and geometry arguments, in float32 for ``single``.
+    def load(self, positions, cell):
+        super().load(positions, cell)
+        self.volume = abs(np.linalg.det(self.atoms.cell.array))   # untimed, as the load
+
+    def _view(self):
+        """The calculator's pair view, with float32 positions, images and radii for ``single``.
 
         The radii are converted once per list build, the positions and image
         vectors at every call (a float32 design would keep them so).
         """
-        nl, geo = self.atoms.calc.kernel_arguments(self.atoms)
-        pi, pj, image, offsets, x, radii = nl.pairs(geo)
+        calc = self.atoms.calc
+        view = calc.pair_view(self.atoms)
         if self.single:
-            if self._radii[0] is not radii:
-                self._radii = (radii, radii.astype(np.float32))
-            offsets, x, radii = offsets.astype(np.float32), x.astype(np.float32), self._radii[1]
-        return nl, (pi, pj, image, offsets, x, radii)
+            nl = calc.neighbour_list
+            if self._radii[0] != (nl, nl.builds):
+                self._radii = ((nl, nl.builds), view.radius_n.astype(np.float32))
+            view = view._replace(offset_sc=view.offset_sc.astype(np.float32),
+                                 x_nc=view.x_nc.astype(np.float32), radius_n=self._radii[1])
+        return view
 
     def compute(self):
-        nl, args = self._arguments()
         kernel = energy_forces_stress32 if self.single else kernels.energy_forces_stress
-        e, f, s = kernel(*args, K, ALPHA, nl.rank, self.atoms.calc._state.volume)
+        e, f, s = kernel(self._view(), self.volume)
         return f, s, e
 
     def contacts(self):
-        return int(kernels.overlapping(*self._arguments()[1]).sum())
+        return int(kernels.contact_mask(self._view()).sum())
 
 
 class Naive:
@@ -235,12 +239,14 @@ def replay(snaps, shear_start, atoms0, refs):
     return out
 
 
-def measure(n, strain_steps, fire_steps, refs):
-    snaps, shear_start, force_scale = record(n, strain_steps, fire_steps)
+def measure(n, strain_steps, fire_steps, refs, max_relax_steps=50_000):
+    snaps, shear_start, force_scale = record(n, strain_steps, fire_steps,
+                                             max_relax_steps=max_relax_steps)
     atoms0 = packing(n, tilt=0.0)
     result = replay(snaps, shear_start, atoms0, refs)
     result["setup"] = {"n": n, "strain_steps": strain_steps, "fire_steps_per_strain": fire_steps,
                        "reference_snapshots_per_phase": refs, "naive_margin": MARGIN,
                        "typical_contact_force": force_scale,
-                       "naive_tolerances": list(TOLERANCES)}
+                       "naive_tolerances": list(TOLERANCES),
+                       "max_relax_steps": max_relax_steps}
     return result

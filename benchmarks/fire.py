@@ -53,11 +53,14 @@ def relaxed_packing(n):
     return relaxed_packing(TILE_FROM).repeat((k, k, 1))
 
 
-def near_minimum(n, rounds, quick):
-    """``{'ours': summary, 'ase': summary, 'steps_per_round', 'builds_while_timing'}``."""
+def near_minimum(n, rounds, quick, steps=None):
+    """``{'ours': summary, 'ase': summary, 'steps_per_round', 'builds_while_timing'}``.
+
+    ``steps`` per round, default :func:`steps_for`.
+    """
     start = relaxed_packing(n).copy()
     start.positions = jiggled(start.positions, 1e-3 * mean_diameter(start), seed=7)
-    steps = steps_for(n, quick)
+    steps = steps_for(n, quick) if steps is None else int(steps)
     optimisers, builds0 = {}, {}
     for key, cls in OPTIMISERS:
         atoms = with_calculator(start)

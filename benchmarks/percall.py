@@ -10,14 +10,16 @@ is built once, before timing.  The cases, timed interleaved (timing.py):
   ``get_forces()``, ``get_forces() + get_stress()``;
 - ``kernel_E``, ``kernel_EF``, ``kernel_EFS``: the compiled kernels
   ``energy``, ``energy_forces``, ``energy_forces_stress`` called directly on
-  the calculator's list (no state check, no list update);
+  the calculator's pair view (``calc.pair_view(atoms)``; no state check, no
+  list update);
 - ``numpy_E``, ``numpy_EF``, ``numpy_EFS``: the peers' numpy + matscipy
   cached-pairs baseline (baseline.NumpyCached), same skin as ours;
 - ``trivial_E``, ``trivial_EFS``: ASE's default machinery around no physics;
-- rebuild cases (fewer rounds): ``build`` = ``NeighbourList._build`` alone,
+- rebuild cases (fewer rounds): ``build`` = ``NeighbourList.rebuild`` alone,
   ``matscipy_user`` = ``neighbour_list('ijS')`` with the same cutoffs on the
   user's positions and cell, ``matscipy_sorted`` = the same call on the
-  spatially ordered, reduced-cell input that ``_build`` hands to matscipy,
+  spatially ordered, reduced-cell input that ``rebuild`` hands to matscipy
+  (read from the view a rebuild returns: ``x_nc``, ``cell``, ``radius_n``),
   ``ase_EFS_skin0`` = ``get_forces() + get_stress()`` with skin = 0 (a
   rebuild at every call).
 """
@@ -27,7 +29,7 @@ import numpy as np
 
 from matscipy.neighbours import neighbour_list
 
-from ase_granular.cell import reduce_lattice
+from ase_granular.cell import planar_cell
 from ase_granular.neighbours import NeighbourList
 from ase_granular import kernels
 
@@ -64,14 +66,14 @@ def ase_cases(atoms0, frames):
 
 
 def kernel_cases(atoms0):
-    """The compiled kernels on a calculator's list and geometry."""
+    """The compiled kernels on a calculator's pair view; also returns the calculator's list."""
     atoms = with_calculator(atoms0)
-    nl, geo = atoms.calc.kernel_arguments(atoms)
-    args = nl.pairs(geo) + (K, ALPHA)
-    rank = nl.rank
-    return [Case("kernel_E", lambda: kernels.energy(*args)),
-            Case("kernel_EF", lambda: kernels.energy_forces(*args, rank)),
-            Case("kernel_EFS", lambda: kernels.energy_forces_stress(*args, rank, 1.0))], nl
+    view = atoms.calc.pair_view(atoms)
+    volume = abs(np.linalg.det(atoms.cell.array))
+    return [Case("kernel_E", lambda: kernels.energy(view)),
+            Case("kernel_EF", lambda: kernels.energy_forces(view)),
+            Case("kernel_EFS", lambda: kernels.energy_forces_stress(view, volume))], \
+        atoms.calc.neighbour_list
 
 
 def numpy_cases(atoms0, frames, skin):
@@ -88,17 +90,19 @@ def rebuild_cases(atoms0, frames, skin):
     """Our list build, matscipy alone (user order and sorted input), and skin = 0 via ASE."""
     radii = atoms0.arrays["radius"]
     positions, cell, pbc = atoms0.positions, atoms0.cell.array, atoms0.pbc
-    H = cell[:2, :2]
+    H = planar_cell(cell, pbc)[0]
     nl = NeighbourList(radii.copy(), skin)
-    nl._build(positions, H)
-    Hr = reduce_lattice(H)[1]
-    sorted_xyz = positions.copy()
-    sorted_xyz[:, :2] = nl.s_build @ Hr
+    snapshot = np.empty(positions.shape)
+    view = nl.rebuild(positions, H, snapshot)
+    # matscipy's input in a rebuild: the discs in the list's order, each wrapped
+    # into the reduced cell (the view right after a build), z = 0
+    sorted_xyz = np.zeros((len(positions), 3))
+    sorted_xyz[:, :2] = view.x_nc
     sorted_cell = cell.copy()
-    sorted_cell[:2, :2] = Hr
-    cutoff, sorted_cutoff = radii + 0.5 * skin, nl.radii + 0.5 * skin
+    sorted_cell[:2, :2] = view.cell
+    cutoff, sorted_cutoff = radii + 0.5 * skin, view.radius_n + 0.5 * skin
     return [
-        Case("build", lambda: nl._build(positions, H)),
+        Case("build", lambda: nl.rebuild(positions, H, snapshot)),
         Case("matscipy_user", lambda: neighbour_list("ijS", positions=positions, cell=cell,
                                                      pbc=pbc, cutoff=cutoff)),
         Case("matscipy_sorted", lambda: neighbour_list("ijS", positions=sorted_xyz,
@@ -117,7 +121,7 @@ def measure(n, rounds, batch_s, rebuild_rounds):
     cases = ase_cases(atoms0, frames) + kcases + numpy_cases(atoms0, frames, skin)
     out = interleaved(cases, rounds, batch_s)
     out.update(interleaved(rebuild_cases(atoms0, frames, skin), rebuild_rounds, batch_s))
-    out["facts"] = {"n": n, "skin": skin, "pairs_per_disc": len(nl.pi) / n,
+    out["facts"] = {"n": n, "skin": skin, "pairs_per_disc": nl.n_pairs / n,
                     "builds_while_timing_cached": _builds(cases)}
     return out
 
@@ -181,30 +185,30 @@ STAGES = ("place", "pairs", "to_user", "check")
 def spatially_numbered(atoms):
     """``atoms`` with its discs renumbered in the order of a fresh neighbour list."""
     probe = with_calculator(atoms)
-    return atoms[probe.calc.kernel_arguments(probe)[0].order]
+    return atoms[probe.calc.pair_view(probe).order_n]
 
 
 def stage_cases(n, atoms0, frames):
     """The stages of a cached E+F+S call at ``n`` discs, as separate cases (see above)."""
-    mover = with_calculator(atoms0)     # its own list: the moves change its snapshot
-    moving_list = mover.calc.kernel_arguments(mover)[0]
-    H = mover.calc._state.H
+    mover = with_calculator(atoms0)     # its own list: the moves below change it
+    mover.calc.pair_view(mover)
+    moving_list = mover.calc.neighbour_list
+    H = planar_cell(mover.cell.array, mover.pbc)[0]
+    snapshot = np.empty((n, 3))         # as the calculator's, written in the same pass
     atoms = with_calculator(atoms0)
     calc = atoms.calc
-    nl, geo = calc.kernel_arguments(atoms)
-    pi, pj, image, offsets, x, radii = nl.pairs(geo)
+    view = calc.pair_view(atoms)
     f = np.zeros((n, 2))
     moved = [frame.copy() for frame in frames]
 
     def zero_forces(_):
         f[...] = 0.0
     return [
-        Case(f"stage_place_{n}", lambda: moving_list.update(moved[0], H, same_cell=True),
+        Case(f"stage_place_{n}",
+             lambda: moving_list.update(moved[0], H, snapshot, same_cell=True),
              lambda i: moved.reverse()),
-        Case(f"stage_pairs_{n}",
-             lambda: kernels.add_forces(pi, pj, image, offsets, x, radii, K, ALPHA, f),
-             zero_forces),
-        Case(f"stage_to_user_{n}", lambda: kernels._to_user_order(f, nl.rank)),
+        Case(f"stage_pairs_{n}", lambda: kernels.add_forces(view, f), zero_forces),
+        Case(f"stage_to_user_{n}", lambda: kernels.forces_to_user_order(f, view.rank_u)),
         Case(f"stage_check_{n}", lambda: calc.check_state(atoms)),
     ]
 

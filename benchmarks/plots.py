@@ -10,7 +10,7 @@ SCALING = [  # (section, key, label, style)
     ("percall", "kernel_EFS", "ours, kernel energy_forces_stress", "o--"),
     ("percall", "numpy_EFS", "numpy+matscipy cached E+F+S", "s-"),
     ("percall", "trivial_EFS", "trivial ASE Calculator (no physics)", "x:"),
-    ("percall", "build", "NeighbourList._build", "^-"),
+    ("percall", "build", "NeighbourList.rebuild", "^-"),
     ("percall", "matscipy_user", "matscipy neighbour_list('ijS')", "v--"),
     ("fire", "ours", "FIRE step, ase_granular.optimize", "D-"),
     ("fire", "ase", "FIRE step, ase.optimize", "D--"),

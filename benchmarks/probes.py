@@ -140,19 +140,32 @@ def _run(args, env=None):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def compile_cold_warm():
-    """The compile probe with a fresh empty NUMBA_CACHE_DIR (cold), then again (warm)."""
+def compile_cold_warm(fresh_cache=True):
+    """The compile probe with a fresh empty NUMBA_CACHE_DIR (cold), then again (warm).
+
+    ``fresh_cache=False`` (the smoke run) runs it once on the existing cache
+    instead: the same code path without minutes of compilation; ``cold`` and
+    ``warm`` are then that one run and ``cache_files_written`` is None.
+    """
+    if not fresh_cache:
+        once = _run(["compile"])
+        return {"cold": once, "warm": once, "cache_files_written": None, "fresh_cache": False}
     with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         cold = _run(["compile"], env)
         files = sum(len(f) for _, _, f in os.walk(cache))
         warm = _run(["compile"], env)
-    return {"cold": cold, "warm": warm, "cache_files_written": files}
+    return {"cold": cold, "warm": warm, "cache_files_written": files, "fresh_cache": True}
 
 
-def peak_memory(n, what):
-    """Peak extra RSS per disc of a first E+F+S (``ours``) or matscipy's list alone."""
-    _run(["warm"])
+def peak_memory(n, what, warm_first=True):
+    """Peak extra RSS per disc of a first E+F+S (``ours``) or matscipy's list alone.
+
+    ``warm_first=False`` skips the separate warming process (the smoke run:
+    the memory probe warms the kernels itself, and its figure does not matter).
+    """
+    if warm_first:
+        _run(["warm"])
     return _run(["memory", str(n), what])
 
 

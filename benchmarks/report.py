@@ -23,10 +23,10 @@ PER_CALL_ROWS = [
     ("trivial ASE Calculator, get_forces() + get_stress()", ("percall", "trivial_EFS"), "time"),
 ]
 REBUILD_ROWS = [
-    ("NeighbourList._build", ("percall", "build"), "time"),
+    ("NeighbourList.rebuild", ("percall", "build"), "time"),
     ("matscipy neighbour_list('ijS'), user order", ("percall", "matscipy_user"), "time"),
-    ("matscipy neighbour_list('ijS'), _build's input", ("percall", "matscipy_sorted"), "time"),
-    ("  _build / matscipy user order", ("percall", "build", "matscipy_user"), "ratio"),
+    ("matscipy neighbour_list('ijS'), rebuild's input", ("percall", "matscipy_sorted"), "time"),
+    ("  rebuild / matscipy user order", ("percall", "build", "matscipy_user"), "ratio"),
     ("ASE get_forces() + get_stress(), skin=0", ("percall", "ase_EFS_skin0"), "time"),
 ]
 FIRE_ROWS = [
@@ -184,6 +184,10 @@ def compile_lines(results):
         return ""
     cold, warm = c["cold"], c["warm"]
     parts = ", ".join(f"{k} {v:.2f}" for k, v in cold["first_use_s"].items())
+    if not c.get("fresh_cache", True):
+        return (f"Numba first use (fresh process, 64 discs; first minus second call), one "
+                f"run on the existing cache (smoke run, not a cold start): "
+                f"{cold['first_use_total_s']:.2f} s ({parts}); import {cold['import_s']:.2f} s")
     return (f"Numba first use (fresh process, 64 discs; first minus second call): cold cache "
             f"{cold['first_use_total_s']:.1f} s ({parts}); warm cache "
             f"{warm['first_use_total_s']:.2f} s; {c['cache_files_written']} cache files written; "
@@ -255,10 +259,12 @@ def targets(results):
     loop = results.get("thousand_energies")
     if loop:
         s = loop["ours_ase_E"]["median_s"]
-        add("1000 x (new positions + get_potential_energy()), 1024 discs <= 0.02 s",
+        n_loop = loop.get("n", 1024)
+        add(f"1000 x (new positions + get_potential_energy()), {n_loop} discs <= 0.02 s",
             f"{s:.4f} s median, {loop['ours_ase_E']['min_s']:.4f} s best of "
             f"{loop['ours_ase_E']['calls']} (numpy {loop['numpy_E']['median_s']:.3f} s, "
-            f"trivial ASE {loop['trivial_E']['median_s']:.3f} s)", s <= 0.02)
+            f"trivial ASE {loop['trivial_E']['median_s']:.3f} s)",
+            s <= 0.02 if n_loop == 1024 else None)
     scaling = results.get("scaling")
     for kind, label in (("ase_EFS", "via ASE"), ("kernel_EFS", "kernel")):
         name = f"per-disc E+F+S {label}, N=1048576 / N=16384 <= 1.5"
@@ -271,7 +277,7 @@ def targets(results):
         entry = pc.get(str(n))
         if entry and n >= 16384:
             r = _median(entry, "build") / _median(entry, "matscipy_user")
-            add(f"rebuild N={n}: _build / matscipy neighbour_list alone <= 1.2", f"{r:.2f}",
+            add(f"rebuild N={n}: rebuild / matscipy neighbour_list alone <= 1.2", f"{r:.2f}",
                 r <= 1.2)
     memory = results.get("memory")
     if memory:
@@ -299,11 +305,23 @@ def targets_lines(results):
     return "\n".join(lines)
 
 
+def errors_lines(results):
+    """The sections that raised (the run's exit status is then 1)."""
+    errors = results.get("errors")
+    if not errors:
+        return ""
+    return "\n".join(["FAILED sections (traceback on stderr):"] +
+                     [f"  {name}: {message}" for name, message in errors.items()])
+
+
 def context_line(results):
     m = results["meta"]
     start, end = m.get("load_average_start"), m.get("load_average_end")
     load = f"load average {start[0]:.2f} at start, {end[0]:.2f} at end" if end else ""
-    return (f"Machine: {m['cpu_count']} CPUs, {load}; BLAS threads {m['blas_threads']}; "
+    mode = m.get("settings", {}).get("mode")
+    smoke = ("SMOKE RUN (every path once at N <= 256; the figures mean nothing). "
+             if mode == "smoke" else "")
+    return (f"{smoke}Machine: {m['cpu_count']} CPUs, {load}; BLAS threads {m['blas_threads']}; "
             f"git {str(m.get('git_commit'))[:10]}"
             f"{' + uncommitted package changes' if m.get('package_uncommitted_changes') else ''}; "
             f"{m.get('total_seconds', 0):.0f} s in all")
@@ -312,6 +330,7 @@ def context_line(results):
 def full_report(results):
     parts = [main_table(results), targets_lines(results), scaling_lines(results),
              skin_table(results),
-             compile_lines(results), hessian_lines(results), context_line(results)]
+             compile_lines(results), hessian_lines(results), errors_lines(results),
+             context_line(results)]
     return "\n\n".join(p for p in parts if p)
 

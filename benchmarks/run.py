@@ -1,5 +1,6 @@
 """Benchmark suite of ase_granular (issue #3): one entry point, one table.
 
+    python benchmarks/run.py --smoke      # every code path once, N <= 256 (well under a minute)
     python benchmarks/run.py --quick      # about a minute: N <= 16384, shorter studies
     python benchmarks/run.py              # full: N up to 1,048,576
     python benchmarks/run.py --max-n 262144 --only percall,fire
@@ -28,6 +29,15 @@ multithreaded OpenBLAS makes some numpy calls (``np.vdot`` in ASE's FIRE)
 wait milliseconds for its worker thread, which would dominate ASE's figures.
 Results go to ``<out>/results.json`` (rewritten after every section, so an
 interrupted run keeps what it measured) and PNG plots in ``<out>``.
+
+A section that raises is reported (traceback on stderr, its name under
+``errors`` in the JSON and in the report) and the run goes on with the next
+one; the exit status is then 1.  ``--smoke`` runs every section's code path
+once at tiny sizes (N <= 256, two rounds, short studies, the compile and
+memory probes once each on the existing Numba cache), writes to
+``benchmarks/results/smoke`` unless ``--out`` is given, and is a check that
+everything runs, not a measurement: its figures mean nothing and nothing in
+it asserts on a time.
 """
 import argparse
 import os
@@ -38,16 +48,26 @@ BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--quick", action="store_true", help="about a minute: N <= 16384")
-    p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)),
-                                                 "results"), help="output directory")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="about a minute: N <= 16384")
+    mode.add_argument("--smoke", action="store_true",
+                      help="every code path once at N <= 256, no meaningful figures; "
+                           "exit status 1 if anything raises")
+    p.add_argument("--out", default=None, help="output directory (default "
+                   "benchmarks/results, benchmarks/results/smoke with --smoke)")
     p.add_argument("--max-n", type=int, default=None, help="largest N (default 16384 quick, "
-                   "1048576 full)")
+                   "1048576 full; not with --smoke)")
     p.add_argument("--only", default=None, help="comma list of sections to run")
     p.add_argument("--blas-threads", default="1", help="BLAS threads (default 1)")
     p.add_argument("--report", default=None,
                    help="print the report of a results.json, redraw its plots, and exit")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.smoke and args.max_n is not None:
+        p.error("--max-n does not apply to --smoke (N <= 256)")
+    if args.out is None:
+        args.out = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                *(["smoke"] if args.smoke else []))
+    return args
 
 
 ARGS = parse_args()
@@ -58,6 +78,7 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
 import time  # noqa: E402
+import traceback  # noqa: E402
 from importlib import metadata  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -76,10 +97,14 @@ SKIN_FRACTIONS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
 
 
 class Settings:
-    """Sizes, repetitions and study lengths of a quick or a full run."""
+    """Sizes, repetitions and study lengths of a smoke, quick or full run."""
 
-    def __init__(self, quick, max_n):
-        self.quick = quick
+    def __init__(self, quick, max_n, smoke=False):
+        self.mode = "smoke" if smoke else "quick" if quick else "full"
+        self.quick = quick or smoke
+        if smoke:
+            self._smoke()
+            return
         top = max_n or (16384 if quick else 1048576)
         self.sizes = [n for n in (256, 1024, 4096, 16384, 65536, 262144, 1048576) if n <= top]
         self.rounds = 7 if quick else 15
@@ -87,21 +112,52 @@ class Settings:
         self.memory_n = 65536 if quick else min(top, 1048576)
         self.full_relaxation_sizes = [n for n in (256, 1024, 4096)
                                       if n <= (1024 if quick else 4096) and n <= top]
+        self.fire_steps = None            # fire.steps_for(n, quick)
+        self.scaling_sizes = (16384, self.sizes[-1]) if self.sizes[-1] > 16384 else None
+        self.thousand_n = 1024 if 1024 in self.sizes else None
         self.skin_n = 1024
+        self.skin_fractions = SKIN_FRACTIONS
         self.shear_steps = 20 if quick else 200
         self.accuracy = dict(n=256, strain_steps=50 if quick else 200, fire_steps=20,
                              refs=8 if quick else 40)
+        self.hessian_n, self.hessian_rounds = (4096, 5) if quick else (16384, 9)
+        self.compile_fresh_cache = True
+        self._rebuild_rounds = None
+        self._fire_rounds = None
+
+    def _smoke(self):
+        """Every path once at tiny sizes: a check that it runs, not a measurement."""
+        self.sizes = [256]
+        self.rounds = 2
+        self.batch_s = 0.0005
+        self.memory_n = 256
+        self.full_relaxation_sizes = [256]
+        self.fire_steps = 10
+        self.scaling_sizes = (64, 256)
+        self.thousand_n = 256
+        self.skin_n = 256
+        self.skin_fractions = (0.1, 0.5)
+        self.shear_steps = 2
+        self.accuracy = dict(n=256, strain_steps=3, fire_steps=5, refs=2, max_relax_steps=300)
+        self.hessian_n, self.hessian_rounds = 256, 2
+        self.compile_fresh_cache = False  # a cold compile alone takes minutes
+        self._rebuild_rounds = 2
+        self._fire_rounds = 2
 
     def rebuild_rounds(self, n):
+        if self._rebuild_rounds is not None:
+            return self._rebuild_rounds
         if self.quick:
             return 5
         return 9 if n <= 65536 else 5
 
     def fire_rounds(self, n):
+        if self._fire_rounds is not None:
+            return self._fire_rounds
         return 3 if self.quick or n > 65536 else 7
 
     def as_dict(self):
-        return dict(vars(self))
+        return {k: v for k, v in vars(self).items() if not k.startswith("_")}
 
 
 def log(message):
@@ -130,7 +186,7 @@ def meta(settings):
 
 # ------------------------------------------------------------ sections
 def run_compile(settings, results):
-    results["compile"] = probes.compile_cold_warm()
+    results["compile"] = probes.compile_cold_warm(fresh_cache=settings.compile_fresh_cache)
 
 
 def run_percall(settings, results):
@@ -139,35 +195,41 @@ def run_percall(settings, results):
         log(f"percall N={n}")
         results["percall"][str(n)] = percall.measure(n, settings.rounds, settings.batch_s,
                                                      settings.rebuild_rounds(n))
-    if settings.sizes[-1] > 16384:
-        log(f"per-disc scaling, N=16384 and N={settings.sizes[-1]} interleaved")
-        results["scaling"] = percall.per_disc_scaling(16384, settings.sizes[-1], settings.rounds,
+    if settings.scaling_sizes:
+        small, large = settings.scaling_sizes
+        log(f"per-disc scaling, N={small} and N={large} interleaved")
+        results["scaling"] = percall.per_disc_scaling(small, large, settings.rounds,
                                                       settings.batch_s)
         log("the same, discs numbered in spatial order")
         results["scaling_spatial"] = percall.per_disc_scaling(
-            16384, settings.sizes[-1], settings.rounds, settings.batch_s, spatial_numbering=True)
-    if 1024 in settings.sizes:
-        log("1000 energy evaluations at N=1024")
-        results["thousand_energies"] = percall.thousand_energies(1024, settings.rounds)
+            small, large, settings.rounds, settings.batch_s, spatial_numbering=True)
+    if settings.thousand_n:
+        log(f"1000 energy evaluations at N={settings.thousand_n}")
+        results["thousand_energies"] = percall.thousand_energies(settings.thousand_n,
+                                                                 settings.rounds)
+        results["thousand_energies"]["n"] = settings.thousand_n
 
 
 def run_fire(settings, results):
     results["fire"], results["fire_relaxation"] = {}, {}
     for n in settings.sizes:
         log(f"FIRE near a minimum, N={n}")
-        results["fire"][str(n)] = fire.near_minimum(n, settings.fire_rounds(n), settings.quick)
+        results["fire"][str(n)] = fire.near_minimum(n, settings.fire_rounds(n), settings.quick,
+                                                    steps=settings.fire_steps)
     for n in settings.full_relaxation_sizes:
         log(f"FIRE full relaxation, N={n}")
         results["fire_relaxation"][str(n)] = fire.full_relaxation(n)
 
 
 def run_memory(settings, results):
-    results["memory"] = {what: probes.peak_memory(settings.memory_n, what)
+    results["memory"] = {what: probes.peak_memory(settings.memory_n, what,
+                                                  warm_first=settings.mode != "smoke")
                          for what in ("ours", "matscipy")}
 
 
 def run_skin(settings, results):
-    results["skin"] = skin.measure(settings.skin_n, SKIN_FRACTIONS, settings.shear_steps)
+    results["skin"] = skin.measure(settings.skin_n, settings.skin_fractions,
+                                   settings.shear_steps)
 
 
 def run_accuracy(settings, results):
@@ -175,8 +237,7 @@ def run_accuracy(settings, results):
 
 
 def run_hessian(settings, results):
-    results["hessian"] = hessian.measure(4096 if settings.quick else 16384,
-                                         5 if settings.quick else 9)
+    results["hessian"] = hessian.measure(settings.hessian_n, settings.hessian_rounds)
 
 
 RUNNERS = {"compile": run_compile, "percall": run_percall, "fire": run_fire,
@@ -199,21 +260,28 @@ def main():
         print(report.full_report(results))
         for png in plots.write_all(results, path.parent):
             print(f"wrote {png}")
-        return
-    settings = Settings(ARGS.quick, ARGS.max_n)
+        return 0
+    settings = Settings(ARGS.quick, ARGS.max_n, smoke=ARGS.smoke)
     chosen = SECTIONS if ARGS.only is None else tuple(ARGS.only.split(","))
     unknown = set(chosen) - set(SECTIONS)
     if unknown:
         sys.exit(f"unknown sections: {sorted(unknown)} (known: {', '.join(SECTIONS)})")
     out_dir = Path(ARGS.out)
     results = {"meta": meta(settings), "sizes": settings.sizes}
+    errors = {}
     t_start = time.perf_counter()
     for name in chosen:
-        if name != "compile":
-            systems.warm_up()       # compiled paths loaded before anything is timed
         log(f"section {name}")
         t0 = time.perf_counter()
-        RUNNERS[name](settings, results)
+        try:
+            if name != "compile":
+                systems.warm_up()       # compiled paths loaded before anything is timed
+            RUNNERS[name](settings, results)
+        except Exception as error:      # noqa: BLE001 -- reported, and the exit status
+            traceback.print_exc()
+            errors[name] = f"{type(error).__name__}: {error}"
+            results["errors"] = errors
+            log(f"section {name} FAILED: {errors[name]}")
         results.setdefault("section_seconds", {})[name] = time.perf_counter() - t0
         results.setdefault("section_load_average", {})[name] = os.getloadavg()
         save(results, out_dir)
@@ -224,7 +292,11 @@ def main():
     pngs = plots.write_all(results, out_dir)
     print(report.full_report(results))
     print(f"\nwrote {path}" + "".join(f"\nwrote {p}" for p in pngs))
+    if errors:
+        log(f"{len(errors)} section(s) failed: {', '.join(errors)}")
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

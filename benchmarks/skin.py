@@ -13,8 +13,8 @@ Every skin has its own Atoms and calculator.  The skins are interleaved:
 (a) runs all of them in chunks of ``chunk`` FIRE steps in turn, (b) applies
 each strain step to all of them in turn, so that machine noise hits every
 skin alike.  Reported per skin: list builds, FIRE steps, wall time, the part
-of it spent in ``NeighbourList._build`` (instrumented on the instance) and
-the list length per disc.
+of it spent in ``NeighbourList.rebuild`` (instrumented on the instance:
+``update`` calls ``self.rebuild``) and the list length per disc.
 """
 import time
 
@@ -35,17 +35,19 @@ class SkinRun:
         self.builds0 = self.nl.builds
         self.seconds = self.build_seconds = 0.0
         self.steps = 0
+        self.timed_builds = 0
         self._instrument_builds()
 
     def _instrument_builds(self):
-        build = self.nl._build
+        build = self.nl.rebuild
 
-        def timed_build(*args):
+        def timed_build(*args, **kwargs):
             t0 = time.perf_counter()
-            out = build(*args)
+            out = build(*args, **kwargs)
             self.build_seconds += time.perf_counter() - t0
+            self.timed_builds += 1
             return out
-        self.nl._build = timed_build
+        self.nl.rebuild = timed_build
 
     def optimiser(self):
         return FIRE(self.atoms, logfile=None)
@@ -56,11 +58,14 @@ class SkinRun:
 
     def summary(self):
         builds = self.nl.builds - self.builds0
+        if self.atoms.calc.neighbour_list is not self.nl or builds != self.timed_builds:
+            raise RuntimeError(f"the build instrumentation missed builds: {builds} builds, "
+                               f"{self.timed_builds} timed")
         return {"skin_over_mean_diameter": self.fraction, "builds": builds,
                 "fire_steps": self.steps, "seconds": self.seconds,
                 "build_seconds": self.build_seconds,
                 "steps_per_build": self.steps / max(1, builds),
-                "pairs_per_disc": len(self.nl.pi) / len(self.atoms)}
+                "pairs_per_disc": self.nl.n_pairs / len(self.atoms)}
 
 
 def relax_all(runs, fmax, chunk, max_steps=200_000):
