@@ -3,10 +3,14 @@ they mean nothing (unrelaxed, perturbed, saddles)."""
 import ase.io
 import numpy as np
 import pytest
+import scipy.linalg
 from ase import Atoms
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.analysis import rattler_mask
+from ase_granular.hessian import hessian_matrix
 from ase_granular.io import read_packing, write_packing
+from ase_granular.modes import translation_modes, vibrational_modes
 
 
 # ------------------------------------------------------------------ extxyz (item 10)
@@ -118,3 +122,90 @@ def test_read_packing_makes_an_integer_radius_column_float(tmp_path):
     np.testing.assert_array_equal(atoms.arrays["radius"], [1.0, 2.0])
     atoms.calc = GranularCalculator()
     assert np.isfinite(atoms.get_potential_energy())
+
+
+# ------------------------------------------------------------------ saddles (item 5)
+def square_lattice(n=6, a=0.95, radius=0.5):
+    """An n x n square lattice of touching-and-compressed discs (overlap 2 r - a).
+
+    Force-balanced by symmetry but a saddle: with only the 4 nearest contacts
+    (the diagonal a sqrt(2) exceeds a diameter) a transverse shift of a row or
+    column meets only the contacts' negative tangential stiffness phi'/d, so
+    the Hessian has negative eigenvalues (the lattice buckles).
+    """
+    x, y = np.meshgrid(np.arange(n), np.arange(n))
+    positions = np.c_[x.ravel(), y.ravel(), np.zeros(n * n)] * a + 0.1
+    atoms = Atoms(numbers=[0] * (n * n), positions=positions, cell=[n * a, n * a, 1.0],
+                  pbc=(True, True, False))
+    atoms.arrays["radius"] = np.full(n * n, radius)
+    atoms.calc = GranularCalculator()
+    return atoms
+
+
+def force_balanced_saddle(n=6, seed=0):
+    """A generic saddle: a square lattice with radii spread by +-2 % and positions jiggled by
+    1 % of a diameter, brought back to force balance by Newton's method on F = 0 (steps
+    H^+ F, which converge to the nearby stationary point, a saddle, since H is regular there
+    apart from the translations).  Its negative eigenvalues are no longer degenerate."""
+    rng = np.random.default_rng(seed)
+    atoms = square_lattice(n)
+    atoms.arrays["radius"] = 0.5 * (1.0 + 0.02 * rng.uniform(-1, 1, n * n))
+    atoms.positions += 0.01 * rng.uniform(-1, 1, atoms.positions.shape) * [1, 1, 0]
+    for _ in range(30):
+        forces = atoms.get_forces()[:, :2].ravel()
+        if np.abs(forces).max() < 1e-14:
+            break
+        H = hessian_matrix(atoms.calc, atoms).toarray()
+        step = scipy.linalg.lstsq(H, forces)[0].reshape(-1, 2)
+        atoms.positions = atoms.positions + np.c_[step, np.zeros(n * n)]
+    assert np.abs(atoms.get_forces()).max() < 1e-13
+    assert not rattler_mask(atoms).any()
+    return atoms
+
+
+def _dense_spectrum_without_translations(atoms):
+    values = scipy.linalg.eigh(hessian_matrix(atoms.calc, atoms).toarray(), eigvals_only=True)
+    translations = np.argsort(np.abs(values))[:2]
+    assert np.sort(np.abs(values))[2] > 1e-6 * np.abs(values).max()   # no other zero mode
+    return np.delete(values, translations)
+
+
+@pytest.mark.parametrize("k", [1, 3, 9, 10, 11, 14])
+def test_vibrational_modes_returns_the_lowest_modes_of_a_saddle(k):
+    atoms = force_balanced_saddle()
+    reference = _dense_spectrum_without_translations(atoms)
+    negative = np.count_nonzero(reference < 0)
+    assert negative >= 4
+    low = vibrational_modes(atoms, n_modes=k, vectors=True)
+    assert len(low) == k and low.dropped == 2
+    scale = np.abs(reference).max()
+    np.testing.assert_allclose(low.eigenvalues, reference[:k], rtol=0, atol=1e-10 * scale)
+    H = hessian_matrix(atoms.calc, atoms, discs=low.discs)
+    assert np.abs(H @ low.vectors - low.vectors * low.eigenvalues).max() < 1e-9 * scale
+    # the translations are not among them, whatever k
+    assert np.abs(translation_modes(len(atoms)).T @ low.vectors).max() < 1e-6
+
+
+def test_vibrational_modes_lowest_with_translations_and_masses():
+    atoms = force_balanced_saddle(seed=1)
+    H = hessian_matrix(atoms.calc, atoms).toarray()
+    values = scipy.linalg.eigh(H, eigvals_only=True)
+    negative = np.count_nonzero(values < -1e-10)
+    # translations kept: the zero modes follow the negative ones
+    low = vibrational_modes(atoms, n_modes=negative + 2, drop_translations=False)
+    np.testing.assert_allclose(low.eigenvalues, values[:negative + 2], atol=1e-10)
+    assert np.abs(low.eigenvalues[-2:]).max() < 1e-10
+    masses = np.linspace(1.0, 3.0, len(atoms))
+    w = np.repeat(masses ** -0.5, 2)
+    dynamical = scipy.linalg.eigh(w[:, None] * H * w[None, :], eigvals_only=True)
+    heavy = vibrational_modes(atoms, n_modes=3, masses=masses)
+    np.testing.assert_allclose(heavy.eigenvalues, dynamical[:3], atol=1e-10)
+
+
+def test_vibrational_modes_of_the_buckling_square_lattice():
+    """Degenerate negative eigenvalues (the symmetric lattice): still the lowest ones."""
+    atoms = square_lattice(8)
+    reference = _dense_spectrum_without_translations(atoms)
+    low = vibrational_modes(atoms, n_modes=6)
+    np.testing.assert_allclose(low.eigenvalues, reference[:6], atol=1e-10)
+    assert low.eigenvalues[0] < 0
