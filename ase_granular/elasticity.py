@@ -70,16 +70,51 @@ iterations for a modest accuracy; the 3 strain columns share one
 factorisation.  A packing with floppy modes beyond the translations (not
 relaxed, or not jammed) makes the system singular: ``solve`` raises
 :class:`UnstablePacking` when the residual shows it.
+
+When the numbers mean something: the checks
+-------------------------------------------
+The formulas above hold for a stable equilibrium, and nothing in them fails
+loudly elsewhere: an unrelaxed packing, a relaxed one moved slightly, or a
+force-balanced saddle all give finite "moduli" (a negative G, or one far
+off).  So :func:`elastic_constants` checks both conditions first (``check=True``,
+the default; ``check=False`` computes the numbers anyway):
+
+- *force balance*: the residual force on every backbone disc, summed over
+  its contacts with other backbone discs (the contacts the formulas keep),
+  must be below ``force_tolerance`` (default :data:`FORCE_BALANCE_TOLERANCE`
+  ``= 1e-3``) times the median contact force of the backbone, the packing's
+  own force scale (about ``p dbar`` in 2D).  Otherwise :class:`NotRelaxed`
+  (a ``ValueError``) with the figure and the fix.  Packings of 64 to 128
+  discs at ``p = 1e-6 ... 3e-2`` moved off their minimum at random kept G to
+  a relative ``1e-4`` up to a residual of about ``1e-2`` median forces; from
+  ``0.07`` on, the error was anything from ``1e-4`` to several times G
+  (when contacts open or close), and at ``1`` always tens of per cent or
+  more.  The default ``1e-3`` keeps a margin; :func:`ase_granular.jamming.jam`
+  with its default ``ftol = 1e-4`` leaves about ``1.2e-4``.  A rattler that
+  still carries force (it would not be a rattler in equilibrium) shows up
+  here too: its contacts are removed, and the backbone discs they pushed are
+  left out of balance.
+- *stability*: the pinned backbone Hessian must be positive definite, a
+  minimum and not a saddle.  Its sparse LU has diagonal pivots in a symmetric
+  order, so by Sylvester's law of inertia its negative pivots count its
+  negative eigenvalues (:func:`ase_granular.modes.negative_pivots`); pinning a
+  disc removes exactly the two translations, as every displacement differs
+  from one with the pinned disc at rest by a translation, which costs no
+  energy.  A negative pivot raises :class:`UnstablePacking` with the count
+  and the lowest eigenvalue (computed then, on the error path only).  The
+  count reads the diagonal of the factor that the solve needs anyway.
 """
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-import scipy.sparse.linalg
+import scipy.linalg
 
 from .analysis import contacts, granular_calculator, rattler_mask  # noqa: F401 (re-export)
+from .analysis import contact_network, rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .kernels import pair_vector
+from .modes import lowest_eigenpairs, negative_pivots, symmetric_lu
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
@@ -87,10 +122,62 @@ _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 VOIGT = ((0, 0), (1, 1), (0, 1))
 #: residual ||H u - Xi|| / ||Xi|| above which the backbone is declared unstable
 RESIDUAL_TOLERANCE = 1e-6
+#: largest residual force on a backbone disc, in units of the backbone's median contact
+#: force, for which :func:`elastic_constants` computes moduli (see the module docstring)
+FORCE_BALANCE_TOLERANCE = 1e-3
+#: most rows for which the lowest eigenvalue of an unstable backbone is found densely
+_DENSE_EIGENVALUE_LIMIT = 4000
 
 
 class UnstablePacking(RuntimeError):
-    """The backbone Hessian has zero modes beyond the two translations."""
+    """The backbone Hessian has zero modes beyond the two translations, or negative eigenvalues."""
+
+
+class NotRelaxed(ValueError):
+    """The packing is not in mechanical equilibrium: its moduli would mean nothing."""
+
+
+@dataclass(frozen=True)
+class ForceBalance:
+    """Residual forces of a set of discs from their contacts with each other.
+
+    ``ratio = residual / median_force``: ``residual`` the largest residual
+    force on one of the discs (on ``disc``, a user index, -1 if none),
+    ``median_force`` the median force of the contacts counted (0 if none,
+    then ``ratio = 0``).
+    """
+
+    ratio: float
+    residual: float
+    disc: int
+    median_force: float
+
+
+def force_balance(network, keep=None) -> ForceBalance:
+    """How far the discs ``keep`` (mask, default all) are from balance under their own contacts.
+
+    Sums, for each kept disc, the forces of its contacts with kept discs in
+    ``network`` (a :class:`~ase_granular.analysis.ContactNetwork`); contacts
+    with a left-out disc are not counted (the moduli leave them out), a
+    contact with a disc's own image adds nothing.  See :class:`ForceBalance`.
+    """
+    n = network.n_discs
+    keep = np.ones(n, dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
+    counted = keep[network.i] & keep[network.j]
+    if not counted.any():
+        return ForceBalance(0.0, 0.0, -1, 0.0)
+    i, j, force = network.i[counted], network.j[counted], network.force[counted]
+    distance = network.distance[counted]
+    scale = np.divide(force, distance, out=np.zeros_like(force), where=distance > 0.0)
+    push = network.branch[counted] * scale[:, None]          # the force on j
+    total = np.empty((n, 2))
+    for c in range(2):
+        total[:, c] = (np.bincount(j, push[:, c], minlength=n)
+                       - np.bincount(i, push[:, c], minlength=n))
+    magnitude = np.where(keep, np.hypot(total[:, 0], total[:, 1]), 0.0)
+    disc = int(np.argmax(magnitude))
+    median = float(np.median(force))
+    return ForceBalance(float(magnitude[disc]) / median, float(magnitude[disc]), disc, median)
 
 
 @_jit
@@ -307,14 +394,17 @@ class ElasticConstants:
 
 
 # ------------------------------------------------------------------ the solve
-def solve_translation_free(H, rhs, pin=0):
+def solve_translation_free(H, rhs, pin=0, *, check_stable=True):
     """Solve ``H u = rhs`` for a Hessian whose null space is the two translations.
 
     ``rhs`` (``2n x m``) must be orthogonal to the translations.  Disc
     ``pin`` is held fixed (its two rows and columns deleted); the rest is
-    factorised once by SuperLU.  Returns ``u`` with ``u[pin] = 0``.  Raises
-    :class:`UnstablePacking` if the residual ``|H u - rhs| / |rhs|`` exceeds
-    ``RESIDUAL_TOLERANCE`` (zero modes besides the translations).
+    factorised once by SuperLU (:func:`ase_granular.modes.symmetric_lu`).
+    Returns ``u`` with ``u[pin] = 0``.  Raises :class:`UnstablePacking` if the
+    residual ``|H u - rhs| / |rhs|`` exceeds ``RESIDUAL_TOLERANCE`` (zero
+    modes besides the translations) and, with ``check_stable``, if the
+    factor has a negative pivot: ``H`` has that many negative eigenvalues
+    (a saddle, see the module docstring).
     """
     size = H.shape[0]
     rhs = np.asarray(rhs, dtype=float).reshape(size, -1)
@@ -324,10 +414,11 @@ def solve_translation_free(H, rhs, pin=0):
     u = np.zeros_like(rhs)
     if Hr.shape[0]:
         try:
-            lu = scipy.sparse.linalg.splu(Hr, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                          options={"SymmetricMode": True})
+            lu = symmetric_lu(Hr)
         except RuntimeError as err:   # "Factor is exactly singular"
             raise UnstablePacking(f"the backbone Hessian is singular: {err}") from None
+        if check_stable:
+            _check_positive_definite(H, lu)
         u[free] = lu.solve(rhs[free])
     norm = np.linalg.norm(rhs)
     residual = np.linalg.norm(H @ u - rhs)
@@ -336,6 +427,39 @@ def solve_translation_free(H, rhs, pin=0):
                               f"{residual / max(norm, 1e-300):.2e}): the backbone has zero modes "
                               "beyond the translations (not relaxed, or not jammed)")
     return u
+
+
+def _check_positive_definite(H, lu):
+    """UnstablePacking unless ``H`` is positive definite but for the translations.
+
+    ``lu`` factorises ``H`` with one disc pinned; its negative pivots count the
+    negative eigenvalues of ``H`` (module docstring).  The lowest eigenvalue,
+    of ``H`` itself, is computed for the message only.
+    """
+    negative = negative_pivots(lu)
+    if negative == 0:
+        return
+    scale = float(np.abs(H.diagonal()).max())
+    if H.shape[0] <= _DENSE_EIGENVALUE_LIMIT:
+        values = scipy.linalg.eigh(H.toarray(), eigvals_only=True)
+    else:
+        values = lowest_eigenpairs(H, 3)[0]
+    lowest = float(values.min())
+    if negative is None:      # SuperLU left the diagonal: judge by the eigenvalues
+        negative = int(np.count_nonzero(values < -1e-10 * scale))
+        if negative == 0:
+            return
+    if lowest < -1e-10 * scale:
+        raise UnstablePacking(
+            f"the backbone Hessian has {negative} negative eigenvalue(s), the lowest "
+            f"{lowest:.3e} ({lowest / scale:.2e} of its largest diagonal entry): the packing "
+            "is a saddle of the energy, not a minimum, and its moduli mean nothing. Relax it "
+            "to a minimum (perturb it slightly, then e.g. FIRE(atoms).run(fmax=...)), or pass "
+            "check=False to compute the numbers anyway")
+    raise UnstablePacking(
+        f"the backbone Hessian is singular to rounding (lowest eigenvalue {lowest:.3e}, "
+        f"{lowest / scale:.2e} of its largest diagonal entry): zero modes beyond the "
+        "translations (not relaxed, not jammed, or rattlers kept)")
 
 
 def affine_part(atoms, discs=None):
@@ -356,29 +480,60 @@ def affine_part(atoms, discs=None):
     return _born_voigt(born) / area, sigma, xi
 
 
-def elastic_constants(atoms, *, remove_rattlers: bool = True) -> "ElasticConstants":
+def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True,
+                      force_tolerance: float = FORCE_BALANCE_TOLERANCE) -> "ElasticConstants":
     """Elastic constants of the relaxed packing ``atoms``.
 
     Parameters
     ----------
     atoms : ase.Atoms
-        With a GranularCalculator, in mechanical equilibrium (for example
-        :class:`ase_granular.optimize.FIRE` to a small ``fmax``): the
-        non-affine formula assumes it.
+        With a GranularCalculator, in stable mechanical equilibrium (for
+        example :class:`ase_granular.optimize.FIRE` to a small ``fmax``, or
+        :func:`ase_granular.jamming.jam`): the formulas assume it.
     remove_rattlers : bool
         Remove the rattlers and their contacts.  False keeps every disc,
         which fails with :class:`UnstablePacking` if any disc rattles.
+    check : bool
+        Check that the backbone is in force balance (:class:`NotRelaxed`
+        otherwise) and that its Hessian is positive definite
+        (:class:`UnstablePacking` otherwise), see the module docstring.
+        False skips both and returns whatever the formulas give.
+    force_tolerance : float
+        Largest residual force on a backbone disc, in units of the
+        backbone's median contact force (:func:`force_balance`).
 
     Returns
     -------
     ElasticConstants
         Energy per area.  A packing whose discs are all rattlers (unjammed)
         has zero moduli.
+
+    Raises
+    ------
+    NotRelaxed
+        ``check`` and a residual force above ``force_tolerance``.
+    UnstablePacking
+        The backbone has zero modes beyond the translations, or (``check``)
+        negative eigenvalues: a saddle.
     """
     calc = granular_calculator(atoms)
     n = len(atoms)
-    rattlers = rattler_mask(atoms) if remove_rattlers else np.zeros(n, dtype=bool)
+    network = contact_network(atoms)
+    rattlers = network_rattlers(network) if remove_rattlers else np.zeros(n, dtype=bool)
     keep = ~rattlers
+    if check:
+        if not force_tolerance > 0.0:
+            raise ValueError(f"force_tolerance must be positive, got {force_tolerance!r}")
+        balance = force_balance(network, keep)
+        if balance.ratio > force_tolerance:
+            fmax = 0.1 * force_tolerance * balance.median_force
+            raise NotRelaxed(
+                f"the packing is not in mechanical equilibrium: the residual force on "
+                f"backbone disc {balance.disc} is {balance.residual:.3e}, {balance.ratio:.3g} "
+                f"times the median contact force {balance.median_force:.3e} (tolerance "
+                f"force_tolerance={force_tolerance:g}), and the moduli assume equilibrium. "
+                f"Relax the packing first, e.g. FIRE(atoms).run(fmax={fmax:.1e}) with "
+                "ase_granular.optimize.FIRE, or pass check=False to compute them anyway")
     born, sigma, xi = affine_part(atoms, keep)
     n_kept = len(xi)
     area = abs(np.linalg.det(calc.pair_view(atoms).cell))
@@ -388,7 +543,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True) -> "ElasticConstan
         X = xi.reshape(2 * n_kept, 3)
         # pin the best-connected disc: the reduced matrix is then best conditioned
         pin = int(np.argmax(np.diff(H.indptr)[0::2]))
-        u = solve_translation_free(H, X, pin=pin)
+        u = solve_translation_free(H, X, pin=pin, check_stable=check)
         relaxation = X.T @ u / area
         relaxation = 0.5 * (relaxation + relaxation.T)
     return ElasticConstants(born=born, relaxation=relaxation, sigma=sigma, area=float(area),

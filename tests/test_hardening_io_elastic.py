@@ -7,10 +7,14 @@ import scipy.linalg
 from ase import Atoms
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.analysis import rattler_mask
+from ase_granular.analysis import contact_network, rattler_mask, rattlers
+from ase_granular.elasticity import (FORCE_BALANCE_TOLERANCE, NotRelaxed, UnstablePacking,
+                                     elastic_constants, force_balance)
 from ase_granular.hessian import hessian_matrix
 from ase_granular.io import read_packing, write_packing
-from ase_granular.modes import translation_modes, vibrational_modes
+from ase_granular.modes import (negative_pivots, symmetric_lu, translation_modes,
+                                vibrational_modes)
+from ase_granular.optimize import FIRE
 
 
 # ------------------------------------------------------------------ extxyz (item 10)
@@ -209,3 +213,94 @@ def test_vibrational_modes_of_the_buckling_square_lattice():
     low = vibrational_modes(atoms, n_modes=6)
     np.testing.assert_allclose(low.eigenvalues, reference[:6], atol=1e-10)
     assert low.eigenvalues[0] < 0
+
+
+# ------------------------------------------------------------------ moduli (item 5)
+def _relaxed(n=64, phi=0.9, seed=0, fmax=1e-12):
+    atoms = random_packing(n, phi, seed=seed)
+    atoms.calc = GranularCalculator()
+    assert FIRE(atoms, logfile=None).run(fmax=fmax, steps=10 ** 6)
+    return atoms
+
+
+def _moved(atoms, scale, seed=0):
+    out = atoms.copy()
+    out.calc = GranularCalculator(**atoms.calc.parameters)
+    out.positions += scale * np.random.default_rng(seed).normal(size=out.positions.shape) \
+        * [1, 1, 0]
+    return out
+
+
+def test_elastic_constants_refuses_an_unrelaxed_packing():
+    atoms = random_packing(64, 0.9, seed=0)
+    atoms.calc = GranularCalculator()
+    with pytest.raises(NotRelaxed, match=r"not in mechanical equilibrium.*median contact "
+                                         r"force.*Relax the packing first, e\.g\. FIRE"):
+        elastic_constants(atoms)
+    assert issubclass(NotRelaxed, ValueError)
+    elastic_constants(atoms, check=False)           # the numbers, if asked for
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e-4])
+def test_elastic_constants_refuses_a_perturbed_packing(scale):
+    atoms = _relaxed()
+    moved = _moved(atoms, scale)
+    network = contact_network(moved)
+    balance = force_balance(network, ~rattlers(network))
+    assert balance.ratio > FORCE_BALANCE_TOLERANCE
+    with pytest.raises(NotRelaxed, match=f"{balance.ratio:.3g} times the median"):
+        elastic_constants(moved)
+    # the tolerance is the user's: loose enough, the numbers come
+    elastic_constants(moved, force_tolerance=2 * balance.ratio)
+
+
+def test_force_balance_is_the_calculators_force_over_the_median_contact_force():
+    atoms = _moved(_relaxed(32, 0.88, seed=3), 1e-4, seed=1)
+    network = contact_network(atoms)
+    balance = force_balance(network)                # every disc, every contact
+    forces = np.linalg.norm(atoms.get_forces(), axis=1)
+    np.testing.assert_allclose(balance.residual, forces.max(), rtol=1e-10)
+    assert balance.disc == int(np.argmax(forces))
+    assert balance.median_force == np.median(network.force)
+
+
+def test_well_relaxed_packings_pass_the_checks():
+    atoms = _relaxed()
+    reference = elastic_constants(atoms)
+    # a tiny residual (1e-9 of a diameter) passes and barely moves the moduli
+    close = elastic_constants(_moved(atoms, 1e-9))
+    assert abs(close.G / reference.G - 1) < 1e-5
+    # a residual of 1e-4 of the typical contact force, as jam() leaves, passes
+    loose = random_packing(64, 0.9, seed=0)
+    loose.calc = GranularCalculator()
+    median = np.median(contact_network(atoms).force)
+    assert FIRE(loose, logfile=None).run(fmax=1e-4 * median, steps=10 ** 6)
+    assert abs(elastic_constants(loose).G / reference.G - 1) < 1e-3
+
+
+@pytest.mark.parametrize("build", [square_lattice, force_balanced_saddle],
+                         ids=["square_lattice", "newton_saddle"])
+def test_elastic_constants_refuses_a_force_balanced_saddle(build):
+    atoms = build()
+    assert np.abs(atoms.get_forces()).max() < 1e-13          # balanced: passes that check
+    values = _dense_spectrum_without_translations(atoms)
+    negative = int(np.count_nonzero(values < 0))
+    assert negative > 0
+    with pytest.raises(UnstablePacking, match=rf"has {negative} negative eigenvalue\(s\), the "
+                                              rf"lowest {values.min():.3e}.*saddle"):
+        elastic_constants(atoms)
+    assert elastic_constants(atoms, check=False).G < 0       # what it returned before
+
+
+def test_lowest_pivots_count_the_negative_eigenvalues_with_a_disc_pinned():
+    """Sylvester: the pinned LU's negative pivots = the negative eigenvalues of H."""
+    for atoms in (force_balanced_saddle(seed=2), _relaxed(32, 0.9, seed=1)):
+        keep = ~rattler_mask(atoms)
+        H = hessian_matrix(atoms.calc, atoms, discs=keep)
+        values = scipy.linalg.eigh(H.toarray(), eigvals_only=True)
+        scale = np.abs(values).max()
+        for pin in (0, 5):
+            free = np.ones(H.shape[0], dtype=bool)
+            free[2 * pin:2 * pin + 2] = False
+            lu = symmetric_lu(H[free][:, free])
+            assert negative_pivots(lu) == np.count_nonzero(values < -1e-10 * scale)
