@@ -7,6 +7,7 @@ cell.  Data flows one way: Atoms -> cell checks (:mod:`~ase_granular.cell`)
 of the configuration its results belong to; consumers that need the pairs
 themselves (minimisers, Hessian, analysis) ask :meth:`GranularCalculator.pair_view`.
 """
+import copy
 import numbers
 
 import numba
@@ -93,6 +94,11 @@ class GranularCalculator(Calculator):
         self._anticipated = set()
         super().__init__(k=k, alpha=alpha, radii=radii, skin=skin, **kwargs)
 
+    def __copy__(self):
+        """An independent calculator: a shallow copy would share the cached list and
+        snapshot, so the copy's next configuration would change the original's results."""
+        return copy.deepcopy(self)
+
     # ---------------------------------------------------------------- parameters
     def set(self, **kwargs):
         merged = dict(self.parameters or {}, **kwargs)
@@ -140,8 +146,8 @@ class GranularCalculator(Calculator):
         if st is None:
             return list(all_changes) + ["radius"]
         pos = atoms.arrays["positions"]
-        if pos.shape != st.positions.shape:
-            return list(all_changes) + ["radius"]
+        if pos.shape != st.positions.shape or pos.dtype != np.float64:
+            return list(all_changes) + ["radius"]     # validated by the update
         p = self.parameters
         if (p["k"], p["alpha"], p["skin"]) != st.model:
             # changed in place, not through set(): check and start afresh
@@ -150,7 +156,8 @@ class GranularCalculator(Calculator):
             return list(all_changes) + ["radius"]
         radius = atoms.arrays.get("radius") if st.radii_from_atoms else p["radii"]
         old_radius = st.radii
-        if radius is None or getattr(radius, "shape", None) != old_radius.shape:
+        if radius is None or getattr(radius, "shape", None) != old_radius.shape or \
+                radius.dtype != np.float64:
             return list(all_changes) + ["radius"]
         return _CHANGES[changes(pos, st.positions, atoms.cell.array, st.cell,
                                 atoms.pbc, st.pbc, radius, old_radius)]
@@ -257,7 +264,7 @@ class GranularCalculator(Calculator):
     def _update_state(self, atoms, old, changes):
         """Check what changed, bring the neighbour list up to date, snapshot."""
         self._state = None
-        positions = atoms.arrays["positions"]
+        positions = _checked_positions(atoms)
         if old is not None and changes == ("positions",):
             # the common case (a minimiser's or a user's move): update in place;
             # the list copies the positions into our snapshot as it reads them
@@ -297,7 +304,7 @@ class GranularCalculator(Calculator):
             radii = atoms.arrays["radius"]
         else:
             radii = given
-        radii = np.array(radii, dtype=float)  # own copy: later changes are detected
+        radii = _real_array("radii", radii)   # own copy: later changes are detected
         if radii.shape != (len(atoms),):
             raise ValueError(f"radii must have one entry per disc: expected shape "
                              f"({len(atoms)},), got {radii.shape}")
@@ -358,6 +365,26 @@ def _real(name, value):
     return value
 
 
+def _real_array(name, values):
+    """A float copy of an array of real numbers; TypeError for bool, complex, text, objects."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be an array of numbers (real, not {array.dtype})")
+    return np.array(array, dtype=float)
+
+
+def _checked_positions(atoms):
+    """``atoms.arrays['positions']``, if it is the N x 3 float64 array ASE keeps."""
+    positions = atoms.arrays["positions"]
+    if positions.dtype != np.float64:
+        raise TypeError(f"positions must be float64, got dtype {positions.dtype}: set them "
+                        "with atoms.set_positions(...)")
+    if positions.shape != (len(atoms), 3):
+        raise ValueError(f"positions must have shape ({len(atoms)}, 3), got "
+                         f"{positions.shape}: set them with atoms.set_positions(...)")
+    return positions
+
+
 def _check_parameters(p):
     if _real("k", p.get("k")) <= 0.0:
         raise ValueError(f"k must be positive, got {p['k']}")
@@ -367,9 +394,9 @@ def _check_parameters(p):
         raise ValueError(f"skin must be >= 0, got {p['skin']}")
     if p.get("radii") is not None:
         radii = p["radii"]
-        if isinstance(radii, (str, bytes)) or not np.issubdtype(np.asarray(radii).dtype, np.number):
-            raise TypeError("radii must be an array of numbers")
-        radii = np.asarray(radii, dtype=float)
+        if isinstance(radii, (str, bytes)):
+            raise TypeError("radii must be an array of numbers, not a string")
+        radii = _real_array("radii", radii)
         if radii.ndim != 1:
             raise ValueError(f"radii must be a 1D array (one per disc), got shape {radii.shape}")
         _check_radii(radii)

@@ -223,10 +223,16 @@ def _safeguard(new_phi, phi, below, above):
 
 
 def _check_resolvable(atoms, fmax, overlap):
-    """Refuse force tolerances below the rounding floor of the forces."""
+    """Refuse targets below the rounding floor: of the positions for the overlap, of the
+    forces for the force tolerance."""
     k, alpha = model_parameters(atoms)
+    resolution = 100.0 * np.finfo(float).eps * np.sqrt(cell_area(atoms))
+    if not overlap > resolution:
+        raise ValueError(f"the contact overlap at this pressure, {overlap:.3g} (alpha = "
+                         f"{alpha:g}), is below the double-precision resolution {resolution:.3g} "
+                         "of the positions: raise the pressure or alpha")
     stiffness = float(stiffness_array(overlap, k, alpha))
-    floor = 100.0 * np.finfo(float).eps * np.sqrt(cell_area(atoms)) * stiffness
+    floor = resolution * stiffness
     if fmax < floor:
         raise ValueError(f"force tolerance {fmax:.3g} is below the double-precision floor "
                          f"{floor:.3g} of this packing: raise the pressure or ftol")

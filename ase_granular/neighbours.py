@@ -279,15 +279,21 @@ class NeighbourList:
         n = len(positions)
         self._geometry = self._pi = self._s_build_user = self._wraps = None   # free them first
         _, Hr = reduce_lattice(np.asarray(H, dtype=float))
+        _check_list_size(self.user_radii, self.skin, Hr)
         Hr_inv = inverse_2x2(Hr)
         s, x = np.empty((n, 2)), np.empty((n, 2))
         m, w = np.zeros((n, 2)), np.zeros((n, 2))
         _check_finite(wrap_into_cell(positions, Hr_inv, Hr, s, x, m, w, snapshot))
         order, rank, radii, xyz, cutoff = _spatial_order(s, x, self.user_radii, 0.5 * self.skin,
                                                          *_bins(Hr, n))
+        # matscipy sees lengths in a unit of about one cutoff, a power of two (exact),
+        # so that its bins and its z extent (1) fit the discs at any length scale
+        unit = np.ldexp(1.0, int(np.frexp(float(cutoff.mean()))[1]))
         cell = np.zeros((3, 3))
-        cell[:2, :2] = Hr
+        cell[:2, :2] = Hr / unit
         cell[2, 2] = 1.0
+        xyz /= unit
+        cutoff /= unit
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
                                  cutoff=cutoff)
         del xyz, cutoff
@@ -336,7 +342,8 @@ def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
     Per user disc ``i`` (internal number ``k = rank[i]``), user order:
     ``x_ref[i]`` is where the disc was at the build, carried affinely into the
     current cell ``B``, and ``w[i] = m[i] @ B`` the lattice vector from the
-    user's periodic image of the disc to the list's (``m`` integers).  If
+    user's periodic image of the disc to the list's (``m`` integers, ``w``
+    always formed from them).  If
     ``s_ref`` (the fractional coordinates at the build) is not empty, both
     are computed in this pass instead, ``x_ref[i] = s_ref[i] @ B`` (a new
     cell), and stored only if ``keep``.  The displacement since the build is
@@ -344,7 +351,7 @@ def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
     ``h`` the smallest spacing of lattice lines, so that no other image is
     nearer) the disc is at ``x_out[k] = p_i - w_i``: no lattice arithmetic.  Otherwise (the
     user wrapped the disc, or it moved far) its image is found,
-    ``n = rint(u @ B_inv)``, and kept: ``m_i += n``, ``w_i += n @ B``.  So
+    ``n = rint(u @ B_inv)``, and kept: ``m_i += n``, ``w_i = m_i @ B``.  So
     wrapping, unwrapped coordinates and box flips never count as motion.
 
     ``seen`` (N x 3, user order) receives a copy of ``positions`` in the same
@@ -392,19 +399,23 @@ def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
             tx, ty = to_cartesian(ux, uy, inv)
             nx = np.rint(tx)
             ny = np.rint(ty)
-            vx, vy = to_cartesian(nx, ny, cell)
-            xx -= vx
-            xy -= vy
-            ux -= vx
-            uy -= vy
+            # the image from the integers, not a running float sum: a disc that
+            # went far and came back keeps no rounding of its excursion
+            mx = m[i, 0] + nx
+            my = m[i, 1] + ny
+            wx, wy = to_cartesian(mx, my, cell)
+            xx = px - wx
+            xy = py - wy
+            ux = xx - rx
+            uy = xy - ry
             r2 = ux * ux + uy * uy
             # NaN or inf in, or too large for the cell, all end as a non-finite r2
             finite &= np.isfinite(r2 + pz)
-            m[i, 0] += nx
-            m[i, 1] += ny
+            m[i, 0] = mx
+            m[i, 1] = my
             if keep or not new_cell:
-                w[i, 0] = wx + vx
-                w[i, 1] = wy + vy
+                w[i, 0] = wx
+                w[i, 1] = wy
             if keep_s:
                 s_out[k, 0] = tx - nx
                 s_out[k, 1] = ty - ny
@@ -591,6 +602,35 @@ def _in_order(s, x, order, x_out):
         x_out[k, 0] = x[q, 0]
         x_out[k, 1] = x[q, 1]
     return s0
+
+
+#: the most list entries per disc (images included) a build may hold, on average
+MAX_ENTRIES_PER_DISC = 2000
+
+
+def estimated_entries(radii, skin, H):
+    """Expected entries of matscipy's full list for discs spread over cell ``H``.
+
+    A disc sees every disc (and image, its own included) whose centre is
+    within ``r_i + r_j + skin``, so on average
+    ``N pi <(r_i + r_j + skin)**2> / A`` entries per disc, with
+    ``<(r_i + r_j + s)**2> = (2 <r> + s)**2 + 2 var(r)``.
+    """
+    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    mean, var = float(np.mean(radii)), float(np.var(radii))
+    per_disc = len(radii) * np.pi * ((2.0 * mean + skin) ** 2 + 2.0 * var) / area
+    return per_disc * len(radii), per_disc
+
+
+def _check_list_size(radii, skin, H):
+    """Refuse a build whose list would hold absurdly many images (memory and time)."""
+    total, per_disc = estimated_entries(radii, skin, H)
+    if not per_disc <= MAX_ENTRIES_PER_DISC:
+        raise ValueError(
+            f"the neighbour list would hold about {per_disc:.3g} entries per disc "
+            f"({total:.3g} in all; the limit is {MAX_ENTRIES_PER_DISC} per disc): the discs "
+            f"(mean radius {float(np.mean(radii)):.3g}) or the skin ({skin:.3g}) are large "
+            "against the cell; use a smaller skin, or a larger cell with more discs")
 
 
 def _check_finite(umax2):

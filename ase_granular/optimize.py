@@ -359,7 +359,8 @@ class FIRE(Optimizer):
             raise TypeError("ase_granular.optimize.FIRE needs atoms.calc to be a "
                             "GranularCalculator")
         if atoms.constraints:
-            raise ValueError("ase_granular.optimize.FIRE does not support constraints")
+            raise ValueError("ase_granular.optimize.FIRE does not support constraints "
+                             f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
         if pressure is not None and not np.isfinite(pressure):
             raise ValueError(f"pressure must be finite, got {pressure}")
         if len(cell_mask) != 3:
@@ -427,10 +428,19 @@ class FIRE(Optimizer):
             if done and per_step:
                 self.log(self.optimizable.get_gradient())
                 self.call_observers()
-            converged = status == CONVERGED
+            # converged as the user measures it: at the written-back positions
+            # (rounding can lift a force over an fmax near the precision floor)
+            converged = status == CONVERGED and (done == 0 or self._user_converged(fmax))
             yield converged
             if converged or self.nsteps >= self.max_steps:
                 return
+
+    def _user_converged(self, fmax):
+        """Whether ``atoms.get_forces()`` (and at fixed pressure the cell's force) meet ``fmax``."""
+        if self.pressure is not None:
+            return True          # the generalised forces were tested; see the class notes
+        forces = self.atoms.get_forces()
+        return bool(np.einsum("ij,ij->i", forces, forces).max(initial=0.0) < fmax * fmax)
 
     def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
         converged = False
@@ -446,6 +456,12 @@ class FIRE(Optimizer):
         """
         atoms = self.atoms
         calc = atoms.calc
+        if atoms.constraints:      # checked at every run and step: they may come later
+            raise ValueError("ase_granular.optimize.FIRE does not support constraints "
+                             f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
+        if not isinstance(calc, GranularCalculator):
+            raise TypeError("ase_granular.optimize.FIRE needs atoms.calc to be a "
+                            "GranularCalculator")
         free = self.pressure is not None
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):

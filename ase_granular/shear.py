@@ -109,8 +109,9 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     ``contacts_made`` and ``contacts_broken`` (changes of the non-rattler
     contact set since the previous step), ``optimizer_steps``.
     """
-    if not (strain_step > 0 and max_strain >= 0):
-        raise ValueError("need strain_step > 0 and max_strain >= 0")
+    if not (0 < strain_step < np.inf and 0 <= max_strain < np.inf):
+        raise ValueError(f"need a finite strain_step > 0 and max_strain >= 0, got "
+                         f"strain_step={strain_step!r}, max_strain={max_strain!r}")
     reference = atoms.cell.array.copy()
     fmax = default_fmax(atoms) if fmax is None else fmax
     strains = _strain_grid(max_strain, strain_step)

@@ -1,0 +1,233 @@
+"""Defects an adversarial pass found (issue 13), each as a general property."""
+import copy
+
+import numpy as np
+import pytest
+from ase import Atoms
+from ase.constraints import FixAtoms, FixedLine
+from conftest import all_properties, assert_matches, reference_of
+
+from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing
+from ase_granular.analysis import contact_network, rattlers
+from ase_granular.modes import vibrational_modes
+from ase_granular.optimize import FIRE, fire_parameters
+
+
+def scaled(atoms, s):
+    """The same packing in a unit of length ``1/s``: in-plane cell, positions, radii."""
+    out = atoms.copy()
+    cell = out.cell.array.copy()
+    cell[:2] *= s
+    out.set_cell(cell, scale_atoms=True)
+    out.arrays["radius"] = atoms.arrays["radius"] * s
+    return out
+
+
+# ------------------------------------------------------------------ 1. length scale
+@pytest.mark.parametrize("alpha", [2.0, 2.5])
+def test_answers_do_not_depend_on_the_unit_of_length(alpha):
+    """E(s) = s^alpha E(1) at fixed k, F(s) = s^(alpha-1) F(1), from 1e-12 to 1e12, and
+    the very same list (so the same work) at every scale."""
+    base = random_packing(50, 0.9, tilt=0.3, seed=3)
+    base.calc = GranularCalculator(alpha=alpha)
+    e1, f1, s1 = base.get_potential_energy(), base.get_forces(), base.get_stress()
+    pairs1 = sorted(zip(*base.calc.neighbour_list.user_pairs()[:2]))
+    assert e1 > 0
+    for exponent in range(-12, 13, 2):
+        s = 10.0 ** exponent
+        atoms = scaled(base, s)
+        atoms.calc = GranularCalculator(alpha=alpha)
+        e = atoms.get_potential_energy()
+        assert e == pytest.approx(s ** alpha * e1, rel=1e-12), s
+        np.testing.assert_allclose(atoms.get_forces(), s ** (alpha - 1) * f1,
+                                   rtol=0, atol=1e-11 * s ** (alpha - 1) * np.abs(f1).max())
+        # the stress is energy per volume; Lz is not scaled: s^(alpha - 2)
+        np.testing.assert_allclose(atoms.get_stress(), s ** (alpha - 2) * s1, rtol=0,
+                                   atol=1e-11 * s ** (alpha - 2) * np.abs(s1).max())
+        assert sorted(zip(*atoms.calc.neighbour_list.user_pairs()[:2])) == pairs1
+
+
+def test_one_huge_disc_overlapping_another_has_its_energy():
+    atoms = Atoms(numbers=[0, 0], positions=[[0, 0, 0], [1.5e9, 0, 0]],
+                  cell=[[1e10, 0, 0], [0, 1e10, 0], [0, 0, 1]], pbc=(True, True, False))
+    atoms.arrays["radius"] = np.array([1e9, 1e9])
+    atoms.calc = GranularCalculator()
+    assert atoms.get_potential_energy() == pytest.approx(0.5e9 ** 2 / 2, rel=1e-12)
+
+
+# ------------------------------------------------------------------ 2. exact contact
+def lattice(kind, spacing, cols=6, rows=6, tilt=0.0):
+    """Touching equal discs (diameter = spacing): triangular or square, optionally sheared."""
+    h = spacing * np.sqrt(3) / 2 if kind == "triangular" else spacing
+    shift = 0.5 if kind == "triangular" else 0.0
+    pos = [((c + shift * (r % 2)) * spacing + tilt * r * h, r * h, 0.0)
+           for r in range(rows) for c in range(cols)]
+    cell = [[cols * spacing, 0, 0], [tilt * rows * h, rows * h, 0], [0, 0, 1.0]]
+    atoms = Atoms(numbers=[0] * len(pos), positions=pos, cell=cell, pbc=(True, True, False))
+    atoms.arrays["radius"] = np.full(len(pos), spacing / 2)
+    return atoms
+
+
+@pytest.mark.parametrize("kind", ["triangular", "square"])
+@pytest.mark.parametrize("spacing", [1.4, 0.9, 1.0, 1 / 3, 7.3])
+@pytest.mark.parametrize("alpha", [2.0, 2.5, 1.5])
+def test_lattices_at_exact_contact(kind, spacing, alpha):
+    """Pairs at contact within rounding: every consumer applies the energy's contact test,
+    so nothing divides by a zero overlap and every count agrees."""
+    atoms = lattice(kind, spacing)
+    atoms.calc = GranularCalculator(alpha=alpha)
+    energy = atoms.get_potential_energy()
+    H = atoms.calc.get_hessian(atoms)
+    assert np.all(np.isfinite(H.data))
+    network = contact_network(atoms)
+    assert np.all(network.overlap > 0) and np.all(np.isfinite(network.force))
+    assert (energy > 0) == (len(network) > 0)
+    # each contact of the network stores energy, and nothing else does
+    e_contacts = np.sum(network.overlap ** alpha / alpha)
+    assert energy == pytest.approx(e_contacts, rel=1e-9, abs=1e-300)
+    modes = vibrational_modes(atoms)
+    assert np.all(np.isfinite(modes.eigenvalues))
+    assert len(modes.discs) == np.count_nonzero(~rattlers(network))
+
+
+def test_random_pairs_within_ulps_of_contact(rng):
+    for _ in range(300):
+        sigma = rng.uniform(0.5, 2.0)
+        angle = rng.uniform(0, 2 * np.pi)
+        d = sigma * (1 + rng.integers(-3, 4) * np.finfo(float).eps)
+        positions = [[5.0, 5.0, 0.0], [5.0 + d * np.cos(angle), 5.0 + d * np.sin(angle), 0.0]]
+        atoms = Atoms(numbers=[0, 0], positions=positions, pbc=(True, True, False),
+                      cell=[[10, 0, 0], [0, 10, 0], [0, 0, 1]])
+        atoms.arrays["radius"] = np.array([0.5 * sigma, 0.5 * sigma])
+        atoms.calc = GranularCalculator(alpha=rng.choice([1.5, 2.0, 2.5]))
+        H = atoms.calc.get_hessian(atoms)
+        assert np.all(np.isfinite(H.data))
+        touching = len(contact_network(atoms)) > 0
+        assert touching == (atoms.get_potential_energy() > 0)
+        assert touching == (abs(H).sum() > 0)
+
+
+# ------------------------------------------------------------------ 3. constraints, fmax
+@pytest.mark.parametrize("constraint", [FixAtoms([0]), FixedLine(1, [1, 0, 0])])
+def test_fire_refuses_constraints_added_after_construction(constraint):
+    atoms = random_packing(30, 0.9, seed=1)
+    atoms.calc = GranularCalculator()
+    opt = FIRE(atoms, logfile=None)
+    atoms.set_constraint(constraint)
+    before = atoms.positions.copy()
+    with pytest.raises(ValueError, match="constraints"):
+        opt.run(fmax=1e-6)
+    with pytest.raises(ValueError, match="constraints"):
+        opt.step()
+    assert np.array_equal(atoms.positions, before)
+
+
+def test_fire_converges_as_the_user_measures_it():
+    """At the floor of the forces, the written-back state meets fmax by atoms.get_forces()."""
+    for seed in range(4):
+        atoms = random_packing(256, 0.88, seed=seed)
+        atoms.calc = GranularCalculator()
+        fmax = 1e-13
+        assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=fmax, steps=100000)
+        forces = atoms.get_forces()
+        assert np.sqrt((forces ** 2).sum(axis=1)).max() < fmax
+
+
+# ------------------------------------------------------------------ 6. copies
+def test_a_shallow_copy_of_the_calculator_is_independent():
+    atoms = random_packing(40, 0.9, seed=2)
+    atoms.calc = GranularCalculator()
+    forces = atoms.get_forces()
+    other = atoms.copy()
+    other.positions[:, :2] += np.random.default_rng(0).normal(scale=0.05, size=(40, 2))
+    other.calc = copy.copy(atoms.calc)
+    assert_matches(all_properties(other), reference_of(other))
+    assert np.array_equal(atoms.get_forces(), forces)
+    assert_matches(all_properties(atoms), reference_of(atoms))
+
+
+# ------------------------------------------------------------------ 7. far excursions
+@pytest.mark.parametrize("jump", [1e3, 1e6, 1e9, 1e12])
+def test_far_excursions_leave_no_rounding_in_a_cached_list(jump):
+    """A disc translated by many lattice vectors and back: the cached calculator gives
+    the same bits as a fresh one on the same input."""
+    atoms = random_packing(30, 0.9, tilt=0.2, seed=2)
+    atoms.calc = GranularCalculator()
+    atoms.get_forces()
+    a1, a2 = atoms.cell.array[0], atoms.cell.array[1]
+    for vector in (a1, a2, a1 - 3 * a2):
+        positions = atoms.positions.copy()
+        positions[3] += jump * vector
+        atoms.positions = positions
+        atoms.get_forces()
+        positions = atoms.positions.copy()
+        positions[3] -= jump * vector
+        positions[:, :2] += 1e-3
+        atoms.positions = positions
+        cached = all_properties(atoms)
+        fresh = atoms.copy()
+        fresh.calc = GranularCalculator()
+        for name, value in all_properties(fresh).items():
+            assert np.array_equal(cached[name], value), name
+    assert atoms.calc.neighbour_list.builds == 1
+
+
+# ------------------------------------------------------------------ 9. dtypes, shapes
+@pytest.mark.parametrize("radius", [np.array(["0.5"] * 8), np.full(8, 0.5 + 0j),
+                                    np.ones(8, dtype=bool), np.array([0.5] * 8, dtype=object)])
+def test_radii_of_odd_dtype_are_refused(radius):
+    atoms = random_packing(8, 0.9, seed=1)
+    atoms.arrays["radius"] = radius
+    atoms.calc = GranularCalculator()
+    with pytest.raises(TypeError, match="radii must be an array of numbers"):
+        atoms.get_potential_energy()
+    with pytest.raises(TypeError, match="radii must be an array of numbers"):
+        GranularCalculator(radii=radius)
+
+
+@pytest.mark.parametrize("shape", [(8, 1), (8, 2), (8, 4)])
+def test_positions_of_odd_shape_are_refused(shape):
+    atoms = random_packing(8, 0.9, seed=1)
+    atoms.calc = GranularCalculator()
+    energy = atoms.get_potential_energy()
+    good = atoms.arrays["positions"]
+    atoms.arrays["positions"] = np.zeros(shape)
+    with pytest.raises(ValueError, match="positions must have shape"):
+        atoms.get_potential_energy()
+    atoms.arrays["positions"] = good.astype(np.float32)
+    with pytest.raises(TypeError, match="positions must be float64"):
+        atoms.get_potential_energy()
+    atoms.arrays["positions"] = good
+    assert atoms.get_potential_energy() == energy
+
+
+# ------------------------------------------------------------------ 11. workflow edges
+def test_jam_refuses_an_overlap_below_the_resolution():
+    atoms = random_packing(16, 0.85, seed=1)
+    atoms.calc = GranularCalculator(alpha=1.001)
+    with pytest.raises(ValueError, match="below the double-precision resolution"):
+        jam(atoms, 1e-3)
+
+
+@pytest.mark.parametrize("max_strain, step", [(np.inf, 0.01), (0.1, np.inf), (np.nan, 0.01),
+                                              (0.1, 0.0), (-0.1, 0.01)])
+def test_shear_refuses_non_finite_strains(max_strain, step):
+    atoms = random_packing(16, 0.9, seed=1)
+    atoms.calc = GranularCalculator()
+    with pytest.raises(ValueError, match="strain"):
+        quasistatic_shear(atoms, max_strain, step, fmax=1e-6, progress=False)
+
+
+# ------------------------------------------------------------------ 12. image counts
+@pytest.mark.parametrize("skin, radius", [(1e6, None), (5000.0, None), (0.1, 2000.0)])
+def test_absurd_image_counts_are_refused_at_once(skin, radius):
+    atoms = random_packing(20, 0.9, seed=1)
+    cell = np.diag([5.0, 5.0, 1.0])
+    atoms.set_cell(cell, scale_atoms=True)
+    if radius is not None:
+        atoms.arrays["radius"][0] = radius
+    atoms.calc = GranularCalculator(skin=skin)
+    with pytest.raises(ValueError, match="entries per disc"):
+        atoms.get_potential_energy()
+    assert atoms.calc.neighbour_list.builds == 0     # refused before matscipy ran
+    assert atoms.calc.results == {}
