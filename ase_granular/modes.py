@@ -116,7 +116,7 @@ def _lowest_estimate(A):
     v0 = np.random.default_rng(0).standard_normal(size)
     try:
         values = scipy.sparse.linalg.eigsh(A, k=1, which="SA", v0=v0, tol=1e-6,
-                                           maxiter=max(100, 10 * size),
+                                           maxiter=1000,
                                            return_eigenvectors=False)
         return float(values.min())
     except scipy.sparse.linalg.ArpackNoConvergence as err:
