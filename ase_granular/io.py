@@ -29,8 +29,8 @@ import numpy as np
 from ase import Atoms
 from ase.io.extxyz import key_val_dict_to_str
 
-#: per-disc array names the Properties header carries: no ':', whitespace, quotes or '='
-_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.+-]*")
+#: per-disc array names written to the Properties header (which ':' and white space split)
+_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 # ------------------------------------------------------------------ packings
@@ -53,10 +53,11 @@ def write_packing(path, atoms):
         kind = {"f": "R", "i": "I", "u": "I"}.get(values.dtype.kind)
         if kind is None:
             raise ValueError(f"cannot write per-disc array {name!r} of dtype {values.dtype}")
-        if not (isinstance(name, str) and _COLUMN_NAME.fullmatch(name)) or name == "species":
+        if not (isinstance(name, str) and _COLUMN_NAME.fullmatch(name)) \
+                or name in ("species", "pos"):
             raise ValueError(f"cannot write per-disc array {name!r}: the extxyz Properties "
                              "header needs a name of letters, digits and _ (no ':', spaces, "
-                             "quotes or '='); rename it")
+                             "quotes or '='), other than 'species' and 'pos'; rename it")
         values = values.reshape(n, int(np.prod(values.shape[1:], dtype=int)))
         columns.append((name, kind, values.shape[1], values))
     lattice = " ".join(repr(float(x)) for x in atoms.cell.array.ravel())

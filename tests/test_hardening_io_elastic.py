@@ -318,3 +318,13 @@ def test_lowest_modes_do_not_trust_the_estimate_of_the_lowest_eigenvalue(monkeyp
     shift, lu, below = modes.shift_below_spectrum(hessian_matrix(atoms.calc, atoms), -1e-8)
     assert shift < reference[0] and below == np.count_nonzero(reference < 0)
     assert modes.negative_pivots(lu) == 0
+
+
+@pytest.mark.parametrize("name", ["my column", "a:b", 'q"', "pos"])
+def test_write_packing_refuses_a_column_name_the_header_cannot_carry(tmp_path, name):
+    atoms = _small_packing()
+    atoms.arrays[name] = np.arange(len(atoms), dtype=float)
+    path = tmp_path / "p.extxyz"
+    with pytest.raises(ValueError, match="per-disc array"):
+        write_packing(path, atoms)
+    assert not path.exists()
