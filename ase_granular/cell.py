@@ -38,11 +38,42 @@ def planar_cell(cell, pbc):
     if cell[2, 0] != 0.0 or cell[2, 1] != 0.0 or cell[2, 2] == 0.0:
         raise ValueError("the third cell vector must be along z: (0, 0, Lz) with Lz != 0")
     H = cell[:2, :2].copy()
-    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    area = abs(dot2(H[0, 0], H[1, 1], -H[0, 1], H[1, 0]))
     scale = np.linalg.norm(H[0]) * np.linalg.norm(H[1])
     if not area > 1e-12 * scale:
         raise ValueError("the cell is singular: its in-plane vectors are (nearly) parallel or zero")
     return H, area * abs(cell[2, 2])
+
+
+# ------------------------------------------------------------------ exact arithmetic
+@numba.njit(cache=True, inline="always")
+def _two_product(a, b):
+    """``(p, e)`` with ``p = fl(a b)`` and ``p + e = a b`` exactly (Dekker's split)."""
+    p = a * b
+    t = 134217729.0 * a            # 2**27 + 1
+    ah = t - (t - a)
+    al = a - ah
+    t = 134217729.0 * b
+    bh = t - (t - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@numba.njit(cache=True, inline="always")
+def dot2(a, b, c, d):
+    """``a b + c d`` as if computed in twice the working precision, then rounded.
+
+    Error-free products and sum (Ogita, Rump and Oishi, SIAM J. Sci. Comput.
+    26, 1955, 2005): the result is within about one ulp of the exact value
+    however much the two terms cancel, as they do when a skewed cell basis is
+    reduced (``M @ H`` with large integers ``M``) or its determinant formed.
+    """
+    p, ep = _two_product(a, b)
+    q, eq = _two_product(c, d)
+    s = p + q
+    z = s - p
+    es = (p - (s - z)) + (q - z)
+    return s + (ep + eq + es)
 
 
 @numba.njit(cache=True)
@@ -64,17 +95,18 @@ def reduce_lattice(H):
         m = np.rint((b[0, 0] * b[1, 0] + b[0, 1] * b[1, 1]) / (b[0, 0] ** 2 + b[0, 1] ** 2))
         if m == 0.0:
             break
-        b[1] -= m * b[0]
         M[1] -= np.int64(m) * M[0]
-    det_b = b[0, 0] * b[1, 1] - b[0, 1] * b[1, 0]
-    det_h = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+        for c in range(2):   # the new vector from the integers, not a running sum
+            b[1, c] = dot2(float(M[1, 0]), H[0, c], float(M[1, 1]), H[1, c])
+    det_b = dot2(b[0, 0], b[1, 1], -b[0, 1], b[1, 0])
+    det_h = dot2(H[0, 0], H[1, 1], -H[0, 1], H[1, 0])
     if det_b * det_h < 0:  # keep the handedness of the user's cell
         b[1] = -b[1]
         M[1] = -M[1]
     Hr = np.empty((2, 2))
-    for r in range(2):
-        for c in range(2):
-            Hr[r, c] = M[r, 0] * H[0, c] + M[r, 1] * H[1, c]
+    for r in range(2):      # once, from the integers, compensated: no digits lost
+        for c in range(2):  # to the cancellation of a skewed basis
+            Hr[r, c] = dot2(float(M[r, 0]), H[0, c], float(M[r, 1]), H[1, c])
     return M, Hr
 
 
@@ -97,8 +129,8 @@ def deformation_in_basis(H0, H0_inv, H, B, B_inv):
     if abs(m00 * m11 - m01 * m10) != 1.0:
         return -1.0
     for r, (ma, mb) in enumerate(((m00, m01), (m10, m11))):
-        B[r, 0] = ma * H[0, 0] + mb * H[1, 0]
-        B[r, 1] = ma * H[0, 1] + mb * H[1, 1]
+        B[r, 0] = dot2(ma, H[0, 0], mb, H[1, 0])
+        B[r, 1] = dot2(ma, H[0, 1], mb, H[1, 1])
     B_inv[:] = inverse_2x2(B)
     return deformation_norm(H0_inv, B)
 

@@ -6,6 +6,7 @@ import pytest
 from ase import Atoms
 from ase.constraints import FixAtoms, FixedLine
 from conftest import all_properties, assert_matches, reference_of
+from test_precision import LD, long_double_forces_virial
 
 from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing
 from ase_granular.analysis import contact_network, rattlers
@@ -137,12 +138,14 @@ def test_fire_converges_as_the_user_measures_it():
 def test_a_shallow_copy_of_the_calculator_is_independent():
     atoms = random_packing(40, 0.9, seed=2)
     atoms.calc = GranularCalculator()
-    forces = atoms.get_forces()
+    atoms.get_forces()
     other = atoms.copy()
     other.positions[:, :2] += np.random.default_rng(0).normal(scale=0.05, size=(40, 2))
     other.calc = copy.copy(atoms.calc)
     assert_matches(all_properties(other), reference_of(other))
-    assert np.array_equal(atoms.get_forces(), forces)
+    # the original, moved to where the copy went, must not take the copy's snapshot
+    # for its own (with its old results)
+    atoms.positions = other.positions
     assert_matches(all_properties(atoms), reference_of(atoms))
 
 
@@ -231,3 +234,58 @@ def test_absurd_image_counts_are_refused_at_once(skin, radius):
         atoms.get_potential_energy()
     assert atoms.calc.neighbour_list.builds == 0     # refused before matscipy ran
     assert atoms.calc.results == {}
+
+
+# ------------------------------------------------------------------ 8. skewed bases
+def _unimodular(rng, size, steps):
+    M = np.eye(2, dtype=np.int64)
+    for _ in range(steps):
+        E = np.eye(2, dtype=np.int64)
+        r = rng.integers(2)
+        E[r, 1 - r] = rng.integers(-size, size + 1)
+        M = E @ M
+    return M
+
+
+def _exactly_reduced(H):
+    """A reduced basis of the lattice of ``H`` (2x2 doubles), formed exactly (fractions)."""
+    from fractions import Fraction
+    b, M = np.array(H, dtype=float), np.eye(2, dtype=np.int64)
+    for _ in range(500):
+        if b[1] @ b[1] < b[0] @ b[0]:
+            b, M = b[::-1].copy(), M[::-1].copy()
+        m = int(np.rint(b[0] @ b[1] / (b[0] @ b[0])))
+        if m == 0:
+            break
+        M[1] -= m * M[0]
+        b[1] = M[1] @ H
+    exact = [[sum(int(M[r, k]) * Fraction(float(H[k, c])) for k in range(2)) for c in range(2)]
+             for r in range(2)]
+    return np.array([[LD(x.numerator) / LD(x.denominator) for x in row] for row in exact])
+
+
+@pytest.mark.skipif(np.finfo(LD).eps >= np.finfo(float).eps, reason="no extended precision")
+def test_skewed_cell_bases_keep_forces_to_round_off(rng):
+    """Random unimodular rebasings (entries up to ~1e3, condition up to ~1e6) of a rotated
+    cell: forces within a few ulps of max|p| of an extended-precision evaluation of the
+    lattice the user gave (reduced exactly)."""
+    base = random_packing(64, 0.9, seed=4)
+    for trial in range(12):
+        angle = rng.uniform(0, 2 * np.pi)
+        R = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+        H = base.cell.array[:2, :2] @ R
+        user = _unimodular(rng, 6, 6) @ H           # a1 not along x, far from reduced
+        atoms = base.copy()
+        cell = np.eye(3)
+        cell[:2, :2] = user
+        atoms.set_cell(cell)
+        atoms.positions[:, :2] = rng.random((64, 2)) @ H
+        atoms.calc = GranularCalculator()
+        reduced = np.eye(3, dtype=LD)
+        reduced[:2, :2] = _exactly_reduced(user)
+        want, _, _ = long_double_forces_virial(atoms.positions.astype(LD), reduced,
+                                               atoms.arrays["radius"])
+        ulp = np.spacing(np.abs(atoms.positions[:, :2]).max())
+        assert abs(want).max() > 1e-2
+        err = float(abs(atoms.get_forces()[:, :2] - want).max())
+        assert err <= 8 * ulp, (trial, np.linalg.cond(user), err / ulp)
