@@ -76,7 +76,8 @@ def shift_below_spectrum(A, sigma):
     lowest eigenvalue ``l`` is estimated (Lanczos, smallest algebraic) and
     ``s = l - gap`` tried with ``gap`` growing tenfold until the count is 0,
     ending at the Gershgorin bound.  Returns ``(s, lu, n_below)`` with
-    ``n_below`` the number of eigenvalues found below ``sigma``.
+    ``n_below`` the number of eigenvalues below ``sigma`` (None if ``A - sigma
+    I`` is exactly singular).
     """
     size = A.shape[0]
     identity = scipy.sparse.identity(size, format="csc")
@@ -86,7 +87,7 @@ def shift_below_spectrum(A, sigma):
     floor = gershgorin_lower_bound(A) - 1e-8 * scale
     n_below, estimate, gap = None, None, max(abs(sigma), 1e-8 * scale)
     shift = sigma
-    for _ in range(40):
+    for attempt in range(40):
         try:
             lu = symmetric_lu(A - shift * identity)
             count = negative_pivots(lu)
@@ -95,7 +96,7 @@ def shift_below_spectrum(A, sigma):
         if count is None:
             raise RuntimeError("the symmetric factorisation pivoted off the diagonal: "
                                "cannot count the eigenvalues below the shift")
-        if n_below is None and count >= 0:
+        if attempt == 0 and count >= 0:
             n_below = count
         if count == 0:
             return shift, lu, n_below
