@@ -22,7 +22,7 @@ workflows; everything else lives in namespaces, one module a room, in layers
 from . import analysis, cell, contact, elasticity, hessian, io, jamming, kernels, modes, \
     neighbours, optimize, packing, shear
 from .calculator import GranularCalculator
-from .elasticity import ElasticConstants, elastic_constants
+from .elasticity import ElasticConstants, NotRelaxed, UnstablePacking, elastic_constants
 from .jamming import jam, jamming_scaling, pressure_series
 from .modes import density_of_states, vibrational_modes
 from .optimize import relax
@@ -32,7 +32,8 @@ from .shear import first_contact_change, quasistatic_shear
 __all__ = ["GranularCalculator", "random_packing",
            "jam", "jamming_scaling", "pressure_series", "relax",
            "quasistatic_shear", "first_contact_change",
-           "elastic_constants", "ElasticConstants", "vibrational_modes", "density_of_states",
+           "elastic_constants", "ElasticConstants", "NotRelaxed", "UnstablePacking",
+           "vibrational_modes", "density_of_states",
            "analysis", "cell", "contact", "elasticity", "hessian", "io", "jamming", "kernels",
            "modes", "neighbours", "optimize", "packing", "shear"]
 __version__ = "0.1.0"
