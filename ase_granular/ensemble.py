@@ -15,9 +15,11 @@ Tasks are identified by their parameters (a hash), and each task's random
 seed is its ``seed`` parameter: the same sweep gives the same numbers, on any
 number of workers.
 """
+import fcntl
 import hashlib
 import itertools
 import json
+import math
 import os
 import time
 import traceback
@@ -100,7 +102,7 @@ def run_task(task, store):
         figures, atoms = _WORKFLOW_FUNCTIONS[task["workflow"]](task)
         packing = Path(store) / "packings" / f"{task['id']}.extxyz"
         _write_atomically(packing, lambda path: write_packing(path, atoms))
-        record.update(status="ok", figures=figures, packing=str(packing))
+        record.update(status="ok", figures=_json_safe(figures), packing=str(packing))
     except Exception as error:  # a failed task must not stop the sweep
         record.update(status="error", error=f"{type(error).__name__}: {error}",
                       traceback=traceback.format_exc(limit=5))
@@ -156,6 +158,20 @@ def _plain(summary):
             if isinstance(v, (int, float, np.generic))}
 
 
+def _json_safe(value):
+    """``value`` with numpy scalars made Python ones and non-finite floats made None
+    (the store writes strict JSON: a figure that is NaN or infinite is recorded as null)."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _write_atomically(path, write):
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
@@ -164,26 +180,150 @@ def _write_atomically(path, write):
 
 
 # ---------------------------------------------------------------- the store
-def read_results(store):
-    """The records in ``<store>/results.jsonl`` (a torn last line is ignored)."""
-    path = Path(store) / RESULTS
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
+# What a store promises (the JSON-lines store below; a later store on another
+# backend, e.g. an ASE database, keeps the same promises through the same
+# methods, and can reuse :func:`_parse_record`, :func:`_merge_record` and
+# :class:`_Claims`):
+#
+# 1. ``append(record)`` returns only once the record is durable (fsync), and a
+#    record whose append returned is read back by every later read, exactly once.
+# 2. Appends from any number of processes never interleave: each record is one
+#    ``os.write`` of one line on an ``O_APPEND`` descriptor, under an exclusive
+#    ``fcntl.flock`` of the file.
+# 3. A torn line (a writer killed mid-write) is never glued to a good one: under
+#    the lock, an append that finds the file not ending in a newline writes one
+#    first, so the torn piece stays a line of its own, and is skipped.
+# 4. Reading never raises on the content: a line that is not UTF-8, not JSON, or
+#    JSON that is not a record (a dict with a string ``id`` and ``status``) is
+#    not a record and is skipped.
+# 5. One record per task id (see :func:`_merge_record`).
+# 6. Claims (see :class:`_Claims`): a task is run by one run at a time.
+def _parse_record(line):
+    """The record on one line (bytes), or None if the line is not a record."""
+    try:
+        value = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    return value if _is_record(value) else None
+
+
+def _is_record(value):
+    return (isinstance(value, dict) and isinstance(value.get("id"), str) and value["id"] != ""
+            and isinstance(value.get("status"), str))
+
+
+def _encode_record(record):
+    """One line of strict JSON (no NaN or Infinity tokens), newline-terminated."""
+    if not _is_record(record):
+        raise ValueError(f"not a record (a dict with a string id and status): {record!r:.200}")
+    return (json.dumps(record, allow_nan=False) + "\n").encode("ascii")
+
+
+def _merge_record(records, record):
+    """Merge ``record`` into ``records`` (a dict id -> record, in order of first appearance).
+
+    One record per task id: an "ok" record is kept over a later record that is
+    not ok, and otherwise the last one written wins.  Why: a sweep re-runs a
+    task only when its record is not ok (``retry_failed``, or a timeout), so a
+    later ok record supersedes an earlier failure, and a later record of the
+    same kind is a deliberate re-run; a failure written after a result can only
+    come from a duplicated line or a race, and must not hide the computed result.
+    """
+    old = records.get(record["id"])
+    if old is None or record["status"] == "ok" or old["status"] != "ok":
+        records[record["id"]] = record
+
+
+class JsonlStore:
+    """The records of a sweep in ``<root>/results.jsonl``, one JSON line each.
+
+    :meth:`records` reads incrementally (only the bytes appended since the last
+    read, unless the file was truncated or replaced), so a run can check the
+    store before each task at no cost growing with its size.
+    """
+
+    def __init__(self, root):
+        self.root = Path(root)
+        self.path = self.root / RESULTS
+        self._forget()
+
+    def _forget(self):
+        self._records = {}
+        self._offset = 0       # bytes consumed: up to and including the last newline read
+        self._mark = b""       # the bytes just before the offset, to detect a rewrite
+        self._inode = None
+
+    def append(self, record):
+        """Append one record, durably, never glued to a torn line (see the promises above)."""
+        line = _encode_record(record)
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
         try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue  # the last line of a run killed mid-write
-    return out
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            size = os.fstat(fd).st_size
+            if size and os.pread(fd, 1, size - 1) != b"\n":
+                line = b"\n" + line          # terminate a torn last line first
+            while line:
+                line = line[os.write(fd, line):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)                    # and with it the lock
+
+    def records(self):
+        """All records, one per task id (a dict id -> record, in order of first appearance)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except FileNotFoundError:
+            self._forget()
+            return {}
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH)     # no half-written line of a live writer
+            status = os.fstat(fd)
+            if (status.st_ino != self._inode or status.st_size < self._offset
+                    or os.pread(fd, len(self._mark), self._offset - len(self._mark)) != self._mark):
+                self._forget()                 # truncated or rewritten: read it all again
+                self._inode = status.st_ino
+            new = _read_from(fd, self._offset, status.st_size)
+        finally:
+            os.close(fd)
+        *lines, tail = new.split(b"\n")
+        for line in lines:
+            record = _parse_record(line)
+            if record is not None:
+                _merge_record(self._records, record)
+        if lines:
+            self._offset += len(new) - len(tail)
+            self._mark = (self._mark + new[:len(new) - len(tail)])[-64:]
+        out = dict(self._records)
+        record = _parse_record(tail) if tail else None
+        if record is not None:                # complete, but its newline was torn off
+            _merge_record(out, record)
+        return out
+
+
+def _read_from(fd, offset, size):
+    chunks = []
+    while offset < size:
+        chunk = os.pread(fd, min(size - offset, 1 << 24), offset)
+        if not chunk:
+            break
+        chunks.append(chunk)
+        offset += len(chunk)
+    return b"".join(chunks)
+
+
+def read_results(store):
+    """The records in ``<store>/results.jsonl``, one per task id, in order of first appearance.
+
+    Lines that are not records (torn by a kill, junk, not UTF-8) are skipped;
+    of several records of one task, an ok one is kept over one that is not, and
+    otherwise the last one (see :func:`_merge_record`).
+    """
+    return list(JsonlStore(store).records().values())
 
 
 def _append(store, record):
-    path = Path(store) / RESULTS
-    with open(path, "a") as f:
-        f.write(json.dumps(record) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+    JsonlStore(store).append(record)
 
 
 # ---------------------------------------------------------------- running

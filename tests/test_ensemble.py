@@ -99,3 +99,91 @@ def test_sweep_file_round_trip(tmp_path):
         Sweep("jam", {"sed": [1]})
     with pytest.raises(ValueError, match="workflow must be one of"):
         Sweep("melt", {"seed": [1]})
+
+
+# ---------------------------------------------------------------- the store (issue 13, item 4)
+TINY = Sweep("jam", {"seed": [0, 1, 2, 3, 4]}, {"n": 8})
+
+
+def raw_records(store):
+    """Every line of the results file that is a record, duplicates included."""
+    out = []
+    for line in (store / "results.jsonl").read_bytes().split(b"\n"):
+        try:
+            value = json.loads(line.decode())
+        except (ValueError, RecursionError):
+            continue
+        if (isinstance(value, dict) and isinstance(value.get("id"), str) and value["id"]
+                and isinstance(value.get("status"), str)):
+            out.append(value)
+    return out
+
+
+def test_a_torn_last_line_does_not_swallow_the_next_record(tmp_path):
+    first = Sweep("jam", {"seed": [0, 1]}, {"n": 8})
+    run_sweep(first, tmp_path, client="serial", progress=False)
+    with open(tmp_path / "results.jsonl", "ab") as f:       # a run killed mid-write
+        f.write(b'{"id": "0123456789abcdef", "params": {"n": 8, "se')
+    records = run_sweep(TINY, tmp_path, client="serial", progress=False)
+    assert len(records) == 5 and all(r["status"] == "ok" for r in records)
+    stored = read_results(tmp_path)
+    assert sorted(r["id"] for r in stored) == sorted(t["id"] for t in TINY.tasks())
+    assert len(raw_records(tmp_path)) == 5                  # each written once, none lost
+    # and again, with a record torn just before its newline: it is complete, so it counts
+    path = tmp_path / "results.jsonl"
+    path.write_bytes(path.read_bytes()[:-1])
+    assert len(read_results(tmp_path)) == 5
+    more = Sweep("jam", {"seed": [0, 1, 2, 3, 4, 5]}, {"n": 8})
+    assert len(run_sweep(more, tmp_path, client="serial", progress=False)) == 6
+    assert len(read_results(tmp_path)) == len(raw_records(tmp_path)) == 6
+
+
+JUNK = [b"42", b"null", b"{}", b"[]", b'"x"', b"true", b"NaN", b'{"id": 7, "status": "ok"}',
+        b'{"status": "ok"}', b'{"id": "abc"}', b'{"id": "", "status": "ok"}', b"\xff\xfe\x80 not utf-8",
+        b'{"id": "caf\xc3', b"[" * 100_000, b"", b"   ", b'{"id": "0123", "stat']
+
+
+def test_junk_lines_are_skipped_and_the_sweep_resumes(tmp_path):
+    run_sweep(Sweep("jam", {"seed": [0, 1]}, {"n": 8}), tmp_path, client="serial", progress=False)
+    path = tmp_path / "results.jsonl"
+    kept = path.read_bytes()
+    path.write_bytes(b"\n".join(JUNK[:8]) + b"\n" + kept + b"\n".join(JUNK[8:]))   # ends torn
+    before = read_results(tmp_path)
+    assert [r["id"] for r in before] == [t["id"] for t in TINY.tasks()[:2]]
+    records = run_sweep(TINY, tmp_path, client="serial", progress=False)
+    assert len(records) == 5 and all(r["status"] == "ok" for r in records)
+    assert records[:2] == before                            # not computed again
+    assert len(raw_records(tmp_path)) == 5
+
+
+def test_duplicated_lines_come_back_once_and_ok_wins(tmp_path):
+    records = run_sweep(Sweep("jam", {"seed": [0, 1]}, {"n": 8}), tmp_path, client="serial",
+                        progress=False)
+    path = tmp_path / "results.jsonl"
+    lines = path.read_bytes().splitlines(keepends=True)
+    failed = json.dumps(dict(records[0], status="error", error="late duplicate")).encode()
+    path.write_bytes(lines[0] + lines[1] + lines[0] + lines[1] + lines[1] + failed + b"\n")
+    assert read_results(tmp_path) == records
+    # a failure superseded by a later result: the result
+    retried = dict(records[1], figures={"x": 1.0})
+    path.write_bytes(failed + b"\n" + lines[1] + json.dumps(retried).encode() + b"\n")
+    got = {r["id"]: r for r in read_results(tmp_path)}
+    assert len(got) == len(read_results(tmp_path)) == 2
+    assert got[records[0]["id"]]["status"] == "error"       # nothing better was recorded
+    assert got[records[1]["id"]] == retried                 # the last of the ok ones
+
+
+def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch):
+    from ase_granular import ensemble
+
+    def jam_with_nan(task):
+        figures, atoms = ensemble._jam_task(task)
+        return dict(figures, odd=float("nan"), big=float("inf")), atoms
+
+    monkeypatch.setitem(ensemble._WORKFLOW_FUNCTIONS, "jam", jam_with_nan)
+    records = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), tmp_path, client="serial",
+                        progress=False)
+    assert records[0]["status"] == "ok"
+    assert records[0]["figures"]["odd"] is None and records[0]["figures"]["big"] is None
+    text = (tmp_path / "results.jsonl").read_text()
+    json.loads(text, parse_constant=lambda token: pytest.fail(f"non-JSON token {token}"))
