@@ -15,14 +15,18 @@ Tasks are identified by their parameters (a hash), and each task's random
 seed is its ``seed`` parameter: the same sweep gives the same numbers, on any
 number of workers.
 """
+import contextlib
 import fcntl
 import hashlib
 import itertools
 import json
 import math
 import os
+import socket
+import threading
 import time
 import traceback
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +37,8 @@ from .progress import ProgressBar
 
 WORKFLOWS = ("jam", "shear", "moduli")
 RESULTS = "results.jsonl"
+CLAIM_STALE_AFTER = 120.0   # seconds without a heartbeat after which a claim is stale
+_HOST = socket.gethostname()
 
 
 @dataclass
@@ -242,10 +248,22 @@ class JsonlStore:
     store before each task at no cost growing with its size.
     """
 
-    def __init__(self, root):
+    def __init__(self, root, *, stale_after=CLAIM_STALE_AFTER):
         self.root = Path(root)
         self.path = self.root / RESULTS
+        self.claims = _Claims(self.root / "claims", stale_after)
         self._forget()
+
+    def claim(self, task_id):
+        """Claim a task for this run (False if a live other run has it); see :class:`_Claims`."""
+        return self.claims.acquire(task_id)
+
+    def release(self, task_id):
+        self.claims.release(task_id)
+
+    def close(self):
+        """Release this run's claims."""
+        self.claims.close()
 
     def _forget(self):
         self._records = {}
@@ -312,6 +330,135 @@ def _read_from(fd, offset, size):
     return b"".join(chunks)
 
 
+# ---------------------------------------------------------------- claims
+
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:     # alive, someone else's
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+class _Claims:
+    """Claims on tasks, so that each is run by one run at a time.
+
+    A claim is a file ``<folder>/<task id>`` created with ``O_CREAT | O_EXCL``
+    (atomic: one creator wins), holding the owner's pid, host, time and a
+    token naming the run.  The owner refreshes the files' modification time (a
+    heartbeat every ``stale_after / 4`` seconds, from a thread) while it holds
+    them, and removes them when the task's record is written.  A claim is
+    stale, and taken over, when its owner is a process of this host that no
+    longer exists, when its heartbeat is older than ``stale_after`` (a
+    process on another host, or a reused pid), or when it is unreadable.
+    Taking over and releasing happen under an exclusive ``flock`` of
+    ``<folder>/.lock``, so two runs never both take over one stale claim, and a
+    run never removes a claim that is no longer its own.
+    """
+
+    def __init__(self, folder, stale_after=CLAIM_STALE_AFTER):
+        self.folder = Path(folder)
+        self.stale_after = float(stale_after)
+        self.token = uuid.uuid4().hex
+        self._held = set()
+        self._stop = threading.Event()
+        self._heartbeat = None
+
+    @contextlib.contextmanager
+    def _locked(self):
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)
+
+    def acquire(self, name):
+        """Claim ``name``; False if a live other run holds it."""
+        path = self.folder / name
+        with self._locked():
+            if not self._create(path):
+                owner = self._owner(path)
+                if owner is None or owner.get("token") != self.token:
+                    if not self._is_stale(path, owner):
+                        return False
+                    path.unlink(missing_ok=True)
+                    if not self._create(path):
+                        return False
+        self._held.add(name)
+        if self._heartbeat is None:
+            self._heartbeat = threading.Thread(target=self._beat, daemon=True,
+                                               name="ase-granular claims heartbeat")
+            self._heartbeat.start()
+        return True
+
+    def release(self, name):
+        """Give up the claim on ``name`` (if it is still this run's)."""
+        self._held.discard(name)
+        path = self.folder / name
+        with self._locked():
+            owner = self._owner(path)
+            if owner is not None and owner.get("token") == self.token:
+                path.unlink(missing_ok=True)
+
+    def close(self):
+        """Release every claim still held, and stop the heartbeat."""
+        for name in list(self._held):
+            self.release(name)
+        self._stop.set()
+        if self._heartbeat is not None:
+            self._heartbeat.join()
+            self._heartbeat = None
+        self._stop.clear()
+
+    def _create(self, path):
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            return False
+        try:
+            os.write(fd, json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time(),
+                                     "token": self.token}).encode())
+        except BaseException:
+            os.close(fd)
+            path.unlink(missing_ok=True)
+            raise
+        os.close(fd)
+        return True
+
+    @staticmethod
+    def _owner(path):
+        try:
+            owner = json.loads(path.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            return None
+        return owner if isinstance(owner, dict) else None
+
+    def _is_stale(self, path, owner):
+        try:
+            age = time.time() - path.stat().st_mtime
+        except FileNotFoundError:
+            return True
+        if owner is None or age > self.stale_after:   # unreadable: its writer died mid-write
+            return True
+        pid = owner.get("pid")
+        return owner.get("host") == _HOST and isinstance(pid, int) and not _pid_alive(pid)
+
+    def _beat(self):
+        while not self._stop.wait(self.stale_after / 4):
+            for name in list(self._held):
+                try:
+                    os.utime(self.folder / name)
+                except OSError:
+                    pass
+
+
 def read_results(store):
     """The records in ``<store>/results.jsonl``, one per task id, in order of first appearance.
 
@@ -334,49 +481,94 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     this process, no Dask), or None (a LocalCluster of ``workers`` processes,
     one thread each; default one per core).  Finished tasks are appended to
     ``<store>/results.jsonl`` as they finish.  ``retry_failed`` runs again the
-    tasks whose record is an error.
+    tasks whose record is not ok (an error or a timeout).
+
+    Several runs may share a store at once (processes, hosts on a shared file
+    system): each task is claimed before it runs (``<store>/claims/<id>``), a
+    task claimed by a live other run is left to it, and a claim is released
+    once the task's record is written; see :class:`_Claims` for when a claim of
+    a dead run is taken over.  A serial run claims one task at a time, so two
+    serial runs share the work; a Dask run claims all its tasks before it
+    submits them.  The records returned are those in the store at the end, of
+    this run and of others.
     """
-    store = Path(store)
-    store.mkdir(parents=True, exist_ok=True)
+    results = JsonlStore(store)
+    results.root.mkdir(parents=True, exist_ok=True)
     tasks = sweep.tasks()
-    done = {r["id"]: r for r in read_results(store)
-            if r["status"] == "ok" or not retry_failed}
-    todo = [t for t in tasks if t["id"] not in done]
+
+    def settled(record):
+        return record is not None and (record["status"] == "ok" or not retry_failed)
+
+    recorded = results.records()
+    todo = [t for t in tasks if not settled(recorded.get(t["id"]))]
     bar = ProgressBar(len(todo), label=f"sweep {sweep.workflow}", enabled=progress)
     try:
         if client == "serial":
             for task in todo:
-                _finish(store, run_task(task, str(store)), done, bar)
+                if _claim(results, task, settled):
+                    try:
+                        record = run_task(task, str(results.root))
+                        results.append(record)
+                    finally:
+                        results.release(task["id"])
+                    bar.update(1, f"{record['status']} {task['id'][:8]}")
+                else:
+                    bar.update(1, f"elsewhere {task['id'][:8]}")
         elif todo:
-            _run_on_dask(todo, store, client, workers, done, bar)
+            _run_on_dask(todo, results, client, workers, settled, bar)
     finally:
         bar.close()
-    return [done[t["id"]] for t in tasks if t["id"] in done]
+        results.close()
+    recorded = JsonlStore(results.root).records()    # a fresh, full read
+    return [recorded[t["id"]] for t in tasks if t["id"] in recorded]
 
 
-def _run_on_dask(todo, store, client, workers, done, bar):
+def _claim(results, task, settled):
+    """Claim ``task`` if no other run has it and no record settles it since the run began."""
+    if not results.claim(task["id"]):
+        return False
+    if settled(results.records().get(task["id"])):   # another run finished it meanwhile
+        results.release(task["id"])
+        return False
+    return True
+
+
+def _run_on_dask(todo, results, client, workers, settled, bar):
     from dask.distributed import Client, LocalCluster, as_completed
+    todo = [t for t in todo if _claim(results, t, settled)]
+    bar.update(0, f"{len(todo)} claimed")
+    if not todo:
+        return
     owned = None
     if client is None:
         owned = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1,
                              processes=True, dashboard_address=None)
         client = Client(owned)
+    futures = {}
     try:
         client.run(warm_up)   # compile (or load the cache of) the kernels once per worker
-        futures = [client.submit(run_task, task, str(store), key=f"task-{task['id']}",
-                                 pure=False) for task in todo]
+        futures = {client.submit(run_task, task, str(results.root), key=f"task-{task['id']}",
+                                 pure=False): task for task in todo}
         for future in as_completed(futures):
-            _finish(store, future.result(), done, bar)
+            task = futures[future]
+            try:
+                record = future.result()
+            except Exception as error:   # e.g. the worker died: record it, go on
+                record = _failed_record(task, "error", f"{type(error).__name__}: {error}", None)
+            results.append(record)
+            results.release(task["id"])
+            bar.update(1, f"{record['status']} {task['id'][:8]}")
     finally:
+        if futures and owned is None:
+            client.cancel(list(futures))
         if owned is not None:
             client.close()
             owned.close()
 
 
-def _finish(store, record, done, bar):
-    _append(store, record)
-    done[record["id"]] = record
-    bar.update(1, f"{record['status']} {record['id'][:8]}")
+def _failed_record(task, status, error, seconds):
+    return {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"},
+            "status": status, "error": error, "seconds": seconds}
 
 
 def warm_up():

@@ -2,6 +2,7 @@
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -187,3 +188,67 @@ def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch):
     assert records[0]["figures"]["odd"] is None and records[0]["figures"]["big"] is None
     text = (tmp_path / "results.jsonl").read_text()
     json.loads(text, parse_constant=lambda token: pytest.fail(f"non-JSON token {token}"))
+
+
+# ---------------------------------------------------------------- claims: one run per task
+RACE = """
+import pathlib, sys, time
+from ase_granular.ensemble import Sweep, run_sweep, warm_up
+warm_up()
+store, me, other = sys.argv[1:]
+pathlib.Path(me).touch()
+while not pathlib.Path(other).exists():        # start together
+    time.sleep(0.002)
+sweep = Sweep("jam", {"seed": list(range(40))}, {"n": 8})
+print(len(run_sweep(sweep, store, client="serial", progress=False)))
+"""
+
+
+def test_two_sweeps_on_one_store_run_each_task_once(tmp_path):
+    store = tmp_path / "store"
+    flags = [tmp_path / "a", tmp_path / "b"]
+    procs = [subprocess.Popen([sys.executable, "-c", RACE, str(store), str(me), str(other)],
+                              stdout=subprocess.PIPE, text=True)
+             for me, other in (flags, flags[::-1])]
+    outs = [p.communicate(timeout=120)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    lines = raw_records(store)
+    ids = [r["id"] for r in lines]
+    assert len(ids) == len(set(ids)) == 40                # each computed and recorded once
+    assert all(r["status"] == "ok" for r in lines)
+    assert sorted(int(o) for o in outs)[-1] == 40         # the last to finish sees them all
+    assert [p.name for p in (store / "claims").iterdir()] == [".lock"]   # all released
+
+
+def _claim_file(store, task, **owner):
+    (store / "claims").mkdir(parents=True, exist_ok=True)
+    path = store / "claims" / task["id"]
+    path.write_text(json.dumps(dict({"host": socket.gethostname(), "time": time.time(),
+                                     "token": "another run"}, **owner)))
+    return path
+
+
+def test_claims_of_live_runs_are_left_and_stale_ones_taken_over(tmp_path):
+    sweep = Sweep("jam", {"seed": [0, 1, 2, 3]}, {"n": 8})
+    t = sweep.tasks()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        _claim_file(tmp_path, t[0], pid=alive.pid)                       # live: left to it
+        _claim_file(tmp_path, t[1], pid=dead.pid)                        # owner died: taken
+        old = _claim_file(tmp_path, t[2], pid=alive.pid)                 # no heartbeat: taken
+        os.utime(old, (time.time() - 1000, time.time() - 1000))
+        (tmp_path / "claims" / t[3]["id"]).write_bytes(b'{"pid": ')      # torn: taken
+        records = run_sweep(sweep, tmp_path, client="serial", progress=False)
+        assert [r["id"] for r in records] == [task["id"] for task in t[1:]]
+        assert all(r["status"] == "ok" for r in records)
+        assert sorted(p.name for p in (tmp_path / "claims").iterdir()) == [".lock", t[0]["id"]]
+        # the live run's claim is still its own (not removed by the other run)
+        assert json.loads((tmp_path / "claims" / t[0]["id"]).read_text())["pid"] == alive.pid
+    finally:
+        alive.kill()
+        alive.wait()
+    # once its owner is gone, the next run takes it over
+    records = run_sweep(sweep, tmp_path, client="serial", progress=False)
+    assert len(records) == 4 and len(raw_records(tmp_path)) == 4
