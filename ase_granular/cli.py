@@ -1,4 +1,5 @@
-"""Command line: ``ase-granular sweep sweep.toml [--workers N | --scheduler ADDRESS]``."""
+"""Command line: ``ase-granular sweep sweep.toml [--workers N | --scheduler ADDRESS | --serial]
+[--timeout SECONDS]``."""
 import argparse
 import sys
 from pathlib import Path
@@ -16,7 +17,10 @@ def main(argv=None):
     where.add_argument("--scheduler", help="address of a running Dask scheduler")
     where.add_argument("--serial", action="store_true", help="run in this process, no Dask")
     sweep.add_argument("--retry-failed", action="store_true",
-                       help="run again the tasks recorded as errors")
+                       help="run again the tasks recorded as errors or timeouts")
+    sweep.add_argument("--timeout", type=_seconds, metavar="SECONDS",
+                       help="stop a task that runs longer and record it as a timeout "
+                            "(default: no limit)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
@@ -30,12 +34,23 @@ def main(argv=None):
         from dask.distributed import Client
         client = Client(args.scheduler)
     records = run_sweep(description, store, client=client, workers=args.workers,
-                        retry_failed=args.retry_failed, progress=not args.quiet)
+                        retry_failed=args.retry_failed, progress=not args.quiet,
+                        timeout=args.timeout)
     failed = [r for r in records if r["status"] != "ok"]
     print(f"{len(records)} tasks recorded in {store / 'results.jsonl'}, {len(failed)} failed")
+    left = len(description.tasks()) - len(records)
+    if left:
+        print(f"{left} tasks not recorded yet: claimed by another run on this store")
     for r in failed:
-        print(f"  {r['id']}: {r['error']}")
+        print(f"  {r['id']}: {r['status']}: {r.get('error', '')}")
     return 1 if failed else 0
+
+
+def _seconds(text):
+    value = float(text)
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
 
 
 if __name__ == "__main__":

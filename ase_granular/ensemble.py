@@ -21,8 +21,16 @@ import hashlib
 import itertools
 import json
 import math
+import numbers
 import os
+import pickle
+import re
+import select
+import signal
 import socket
+import struct
+import subprocess
+import sys
 import threading
 import time
 import traceback
@@ -101,11 +109,15 @@ def task_id(params):
 
 # ---------------------------------------------------------------- one task
 def run_task(task, store):
-    """Run one task and return its record (never raises: errors are recorded)."""
+    """Run one task in this process and return its record (never raises: errors are recorded)."""
+    return _run(_WORKFLOW_FUNCTIONS[task["workflow"]], task, store)
+
+
+def _run(function, task, store):
     start = time.perf_counter()
     record = {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"}}
     try:
-        figures, atoms = _WORKFLOW_FUNCTIONS[task["workflow"]](task)
+        figures, atoms = function(task)
         packing = Path(store) / "packings" / f"{task['id']}.extxyz"
         _write_atomically(packing, lambda path: write_packing(path, atoms))
         record.update(status="ok", figures=_json_safe(figures), packing=str(packing))
@@ -178,11 +190,228 @@ def _json_safe(value):
     return value
 
 
+_TEMP_NAME = re.compile(r".+\.tmp(?P<pid>\d+)(?:@(?P<host>.+))?")
+
+
 def _write_atomically(path, write):
+    """``write(temporary path)``, then rename it to ``path``; the temporary file is
+    named after the writer (``<name>.tmp<pid>@<host>``) and removed if the write fails."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
+    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}@{_HOST}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _remove_temp_files(folder, dead):
+    """Remove the temporary packing files in ``folder`` whose writer ``dead(host, pid)`` says is gone."""
+    try:
+        names = os.listdir(folder)
+    except FileNotFoundError:
+        return []
+    removed = []
+    for name in names:
+        match = _TEMP_NAME.fullmatch(name)
+        if match and dead(match["host"] or _HOST, int(match["pid"])):
+            try:
+                os.unlink(os.path.join(folder, name))
+                removed.append(name)
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+# ---------------------------------------------------------------- tasks that can be stopped
+_STARTUP_LIMIT = 600.0   # seconds a task process may take to start or to load a workflow
+
+
+class _TaskProcess:
+    """A child Python process that runs tasks one at a time, and is killed (and
+    replaced) when a task outlives its deadline.
+
+    A ``subprocess`` rather than ``multiprocessing``: Dask's worker processes
+    are daemonic and may not have multiprocessing children, and a fresh
+    interpreter inherits no threads or locks of its parent.  It talks to its
+    parent over two pipes (length-prefixed pickles).  Its start-up (imports and
+    loading the compiled kernels) and the loading of a workflow function's code
+    are not counted against a task's time: the deadline starts when the task
+    is handed over.  The workflow function is sent by reference (as pickle
+    does), so it must be importable in the child, which gets the parent's
+    ``sys.path``.  The child dies with its parent.
+    """
+
+    def __init__(self):
+        self._proc = None
+        self._functions = {}
+
+    def run(self, function, task, store, timeout):
+        """The record of ``task``: its own, or a "timeout" or "error" one."""
+        try:
+            if self._proc is None:
+                self._start()
+            key = self._functions.get(function)
+            if key is None:
+                key = len(self._functions)
+                reply = self._ask(("load", key, pickle.dumps(function)),
+                                  time.monotonic() + _STARTUP_LIMIT)
+                if reply != "loaded":
+                    return _failed_record(task, "error", reply, 0.0)
+                self._functions[function] = key
+        except (pickle.PicklingError, AttributeError, TypeError) as error:
+            return _failed_record(task, "error", "the workflow cannot be sent to a task process: "
+                                  f"{type(error).__name__}: {error}", 0.0)
+        except (EOFError, TimeoutError):
+            code = self._kill(store)
+            return _failed_record(task, "error", "the task process died or hung while starting "
+                                  f"or loading the workflow (exit code {code})", 0.0)
+        start = time.perf_counter()
+        try:
+            return self._ask(("run", key, task, store), time.monotonic() + timeout)
+        except TimeoutError:
+            self._kill(store)
+            return _failed_record(task, "timeout", f"TimeoutError: the task took longer than "
+                                  f"{timeout:g} s and was stopped", time.perf_counter() - start)
+        except EOFError:
+            code = self._kill(store)
+            return _failed_record(task, "error", f"the task process died (exit code {code})",
+                                  time.perf_counter() - start)
+
+    def close(self):
+        if self._proc is not None:
+            self._kill(None)
+
+    def _start(self):
+        task_r, task_w = os.pipe()
+        result_r, result_w = os.pipe()
+        code = (f"import sys; sys.path[:] = {list(sys.path)!r}; "
+                f"from ase_granular.ensemble import _serve; "
+                f"_serve({task_r}, {result_w}, {os.getpid()})")
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
+                                          pass_fds=(task_r, result_w))
+        except BaseException:
+            os.close(task_w)
+            os.close(result_r)
+            raise
+        finally:
+            os.close(task_r)
+            os.close(result_w)
+        self._to, self._from = task_w, result_r
+        self._functions = {}
+        if _receive(self._from, time.monotonic() + _STARTUP_LIMIT) != "ready":
+            raise EOFError
+
+    def _ask(self, message, deadline):
+        try:
+            _send(self._to, message)
+        except (BrokenPipeError, ConnectionResetError):
+            raise EOFError from None
+        return _receive(self._from, deadline)
+
+    def _kill(self, store):
+        """Kill the process (and remove what it was writing); its exit code."""
+        proc, self._proc = self._proc, None
+        os.close(self._to)
+        os.close(self._from)
+        self._functions = {}
+        if proc.poll() is None:
+            proc.kill()
+        code = proc.wait()
+        if store is not None:
+            _remove_temp_files(Path(store) / "packings", lambda host, pid: pid == proc.pid
+                               and host == _HOST)
+        return code
+
+
+def _send(fd, message):
+    data = pickle.dumps(message)
+    data = struct.pack(">Q", len(data)) + data
+    while data:
+        data = data[os.write(fd, data):]
+
+
+def _receive(fd, deadline):
+    """The next message on ``fd``: TimeoutError past ``deadline``, EOFError if the writer is gone."""
+    size, = struct.unpack(">Q", _read_exactly(fd, 8, deadline))
+    return pickle.loads(_read_exactly(fd, size, deadline))
+
+
+def _read_exactly(fd, size, deadline):
+    poller = select.poll()
+    poller.register(fd, select.POLLIN)
+    chunks = []
+    while size:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not poller.poll(math.ceil(left * 1000)):
+                raise TimeoutError
+        chunk = os.read(fd, min(size, 1 << 20))
+        if not chunk:
+            raise EOFError
+        chunks.append(chunk)
+        size -= len(chunk)
+    return b"".join(chunks)
+
+
+def _serve(task_fd, result_fd, parent):
+    """The loop of a task process (see :class:`_TaskProcess`)."""
+    _die_with(parent)
+    try:
+        warm_up()
+    except Exception:   # pragma: no cover - each task then reports its own error
+        pass
+    functions = {}
+    _send(result_fd, "ready")
+    while True:
+        try:
+            message = _receive(task_fd, None)
+        except EOFError:
+            return
+        if message[0] == "load":
+            _, key, blob = message
+            try:
+                functions[key] = pickle.loads(blob)
+                reply = "loaded"
+            except Exception as error:
+                reply = f"cannot load the workflow in a task process: {type(error).__name__}: {error}"
+        else:
+            _, key, task, store = message
+            reply = _run(functions[key], task, store)
+        _send(result_fd, reply)
+
+
+def _die_with(parent):
+    """End this process when ``parent`` ends (Linux: at once, by the kernel; else within 0.5 s)."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+_LOCAL = threading.local()   # one task process per thread of a Dask worker
+
+
+def _run_remote(function, task, store, timeout):
+    """Run one task where Dask put it: in the worker (no timeout), or in a task process."""
+    if timeout is None:
+        return _run(function, task, store)
+    runner = getattr(_LOCAL, "runner", None)
+    if runner is None:
+        runner = _LOCAL.runner = _TaskProcess()
+    return runner.run(function, task, store, timeout)
 
 
 # ---------------------------------------------------------------- the store
@@ -474,7 +703,8 @@ def _append(store, record):
 
 
 # ---------------------------------------------------------------- running
-def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, progress=True):
+def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, progress=True,
+              timeout=None):
     """Run the tasks of ``sweep`` not yet in ``store``; return all its records.
 
     ``client``: a ``dask.distributed.Client``, the string ``"serial"`` (run in
@@ -482,6 +712,14 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     one thread each; default one per core).  Finished tasks are appended to
     ``<store>/results.jsonl`` as they finish.  ``retry_failed`` runs again the
     tasks whose record is not ok (an error or a timeout).
+
+    ``timeout``: seconds a task may run (None: no limit).  A task past it is
+    stopped and recorded with status "timeout", and the sweep goes on.  With a
+    timeout each task runs in a child process (:class:`_TaskProcess`, started
+    once and replaced only when a task is stopped): in this process's child
+    for a serial run, and in a child of the Dask worker otherwise, so a stuck
+    task never holds a worker.  Without one, tasks run in this process
+    (serial) or in the workers' own processes, as before.
 
     Several runs may share a store at once (processes, hosts on a shared file
     system): each task is claimed before it runs (``<store>/claims/<id>``), a
@@ -492,6 +730,7 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     submits them.  The records returned are those in the store at the end, of
     this run and of others.
     """
+    timeout = _check_timeout(timeout)
     results = JsonlStore(store)
     results.root.mkdir(parents=True, exist_ok=True)
     tasks = sweep.tasks()
@@ -504,23 +743,45 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     bar = ProgressBar(len(todo), label=f"sweep {sweep.workflow}", enabled=progress)
     try:
         if client == "serial":
-            for task in todo:
-                if _claim(results, task, settled):
-                    try:
-                        record = run_task(task, str(results.root))
-                        results.append(record)
-                    finally:
-                        results.release(task["id"])
-                    bar.update(1, f"{record['status']} {task['id'][:8]}")
-                else:
-                    bar.update(1, f"elsewhere {task['id'][:8]}")
+            _run_serial(todo, results, timeout, settled, bar)
         elif todo:
-            _run_on_dask(todo, results, client, workers, settled, bar)
+            _run_on_dask(todo, results, client, workers, timeout, settled, bar)
     finally:
         bar.close()
         results.close()
     recorded = JsonlStore(results.root).records()    # a fresh, full read
     return [recorded[t["id"]] for t in tasks if t["id"] in recorded]
+
+
+def _check_timeout(timeout):
+    if timeout is None:
+        return None
+    if (isinstance(timeout, (bool, np.bool_)) or not isinstance(timeout, numbers.Real)
+            or not math.isfinite(timeout) or timeout <= 0):
+        raise ValueError(f"timeout must be a positive number of seconds or None, got {timeout!r}")
+    return float(timeout)
+
+
+def _run_serial(todo, results, timeout, settled, bar):
+    runner = _TaskProcess() if timeout is not None else None
+    try:
+        for task in todo:
+            if not _claim(results, task, settled):
+                bar.update(1, f"elsewhere {task['id'][:8]}")
+                continue
+            try:
+                function = _WORKFLOW_FUNCTIONS[task["workflow"]]
+                if runner is None:
+                    record = _run(function, task, str(results.root))
+                else:
+                    record = runner.run(function, task, str(results.root), timeout)
+                results.append(record)
+            finally:
+                results.release(task["id"])
+            bar.update(1, f"{record['status']} {task['id'][:8]}")
+    finally:
+        if runner is not None:
+            runner.close()
 
 
 def _claim(results, task, settled):
@@ -533,7 +794,7 @@ def _claim(results, task, settled):
     return True
 
 
-def _run_on_dask(todo, results, client, workers, settled, bar):
+def _run_on_dask(todo, results, client, workers, timeout, settled, bar):
     from dask.distributed import Client, LocalCluster, as_completed
     todo = [t for t in todo if _claim(results, t, settled)]
     bar.update(0, f"{len(todo)} claimed")
@@ -547,7 +808,10 @@ def _run_on_dask(todo, results, client, workers, settled, bar):
     futures = {}
     try:
         client.run(warm_up)   # compile (or load the cache of) the kernels once per worker
-        futures = {client.submit(run_task, task, str(results.root), key=f"task-{task['id']}",
+        # A timeout is kept where the task runs (a task process in the worker, see
+        # _run_remote): cancelling a Dask future cannot stop a running thread.
+        futures = {client.submit(_run_remote, _WORKFLOW_FUNCTIONS[task["workflow"]], task,
+                                 str(results.root), timeout, key=f"task-{task['id']}",
                                  pure=False): task for task in todo}
         for future in as_completed(futures):
             task = futures[future]

@@ -252,3 +252,63 @@ def test_claims_of_live_runs_are_left_and_stale_ones_taken_over(tmp_path):
     # once its owner is gone, the next run takes it over
     records = run_sweep(sweep, tmp_path, client="serial", progress=False)
     assert len(records) == 4 and len(raw_records(tmp_path)) == 4
+
+
+# ---------------------------------------------------------------- per-task timeout
+def hang_on_seed_1(task):
+    """A jam task that hangs for seed 1 (module level: task processes import it by name)."""
+    if task["seed"] == 1:
+        time.sleep(600)
+    from ase_granular.ensemble import _jam_task
+    return _jam_task(task)
+
+
+HANGS = Sweep("jam", {"seed": [0, 1, 2]}, {"n": 8})
+
+
+@pytest.fixture
+def hanging(monkeypatch):
+    from ase_granular import ensemble
+    monkeypatch.setitem(ensemble._WORKFLOW_FUNCTIONS, "jam", hang_on_seed_1)
+
+
+def check_one_timeout(records, timeout):
+    status = {r["params"]["seed"]: r["status"] for r in records}
+    assert status == {0: "ok", 1: "timeout", 2: "ok"}
+    late = next(r for r in records if r["status"] == "timeout")
+    assert f"longer than {timeout:g} s" in late["error"]
+    assert timeout <= late["seconds"] < timeout + 5
+
+
+def test_serial_a_task_past_its_timeout_is_stopped_and_the_rest_complete(tmp_path, hanging):
+    start = time.monotonic()
+    records = run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.5)
+    assert time.monotonic() - start < 30
+    check_one_timeout(records, 1.5)
+    ok = [r for r in records if r["status"] == "ok"]
+    assert all(read_packing(r["packing"]).get_global_number_of_atoms() == 8 for r in ok)
+    assert not list((tmp_path / "packings").glob("*.tmp*"))
+    # not run again unless asked
+    assert run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.5) == records
+
+
+def test_dask_a_stuck_task_does_not_stall_the_worker(tmp_path, hanging):
+    start = time.monotonic()
+    records = run_sweep(HANGS, tmp_path, workers=1, progress=False, timeout=1.5)
+    assert time.monotonic() - start < 60
+    check_one_timeout(records, 1.5)      # on one worker: the tasks after it ran too
+
+
+def test_timeout_is_validated_and_passed_on_by_the_cli(tmp_path, monkeypatch):
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "1"):
+        with pytest.raises(ValueError, match="timeout must be a positive number"):
+            run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=bad)
+    from ase_granular import cli, ensemble
+    seen = {}
+    monkeypatch.setattr(ensemble, "run_sweep", lambda *a, **k: seen.update(k) or [])
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps({"workflow": "jam", "grid": {"seed": [1]}}))
+    assert cli.main(["sweep", str(spec), "--serial", "--timeout", "2.5", "--quiet"]) == 0
+    assert seen["timeout"] == 2.5 and seen["client"] == "serial"
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", str(spec), "--timeout", "-3"])
