@@ -206,8 +206,30 @@ def _write_atomically(path, write):
         raise
 
 
+TEMP_STALE_AFTER = 3600.0   # seconds after which any temporary packing file is stale
+
+
+def _remove_stale_temp_files(folder):
+    """Remove the temporary packing files left by writers that died: a process of
+    this host that no longer exists, or any host's file older than
+    :data:`TEMP_STALE_AFTER` (a write takes milliseconds).  Files named in the
+    old way (``.tmp<pid>``, no host) are taken to be this host's."""
+    now = time.time()
+
+    def stale(host, pid, path):
+        if host == _HOST and pid != os.getpid() and not _pid_alive(pid):
+            return True
+        try:
+            return now - os.stat(path).st_mtime > TEMP_STALE_AFTER
+        except FileNotFoundError:
+            return False
+
+    return _remove_temp_files(folder, stale)
+
+
 def _remove_temp_files(folder, dead):
-    """Remove the temporary packing files in ``folder`` whose writer ``dead(host, pid)`` says is gone."""
+    """Remove the temporary packing files in ``folder`` whose writer ``dead(host, pid, path)``
+    says is gone; their names."""
     try:
         names = os.listdir(folder)
     except FileNotFoundError:
@@ -215,9 +237,10 @@ def _remove_temp_files(folder, dead):
     removed = []
     for name in names:
         match = _TEMP_NAME.fullmatch(name)
-        if match and dead(match["host"] or _HOST, int(match["pid"])):
+        path = os.path.join(folder, name)
+        if match and dead(match["host"] or _HOST, int(match["pid"]), path):
             try:
-                os.unlink(os.path.join(folder, name))
+                os.unlink(path)
                 removed.append(name)
             except FileNotFoundError:
                 pass
@@ -321,8 +344,8 @@ class _TaskProcess:
             proc.kill()
         code = proc.wait()
         if store is not None:
-            _remove_temp_files(Path(store) / "packings", lambda host, pid: pid == proc.pid
-                               and host == _HOST)
+            _remove_temp_files(Path(store) / "packings",
+                               lambda host, pid, path: pid == proc.pid and host == _HOST)
         return code
 
 
@@ -729,10 +752,16 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     serial runs share the work; a Dask run claims all its tasks before it
     submits them.  The records returned are those in the store at the end, of
     this run and of others.
+
+    A packing is written to a temporary file (``<id>.extxyz.tmp<pid>@<host>``)
+    and renamed; the temporary file is removed if the write fails, and those
+    of writers that died are removed when a sweep starts (see
+    :func:`_remove_stale_temp_files`).
     """
     timeout = _check_timeout(timeout)
     results = JsonlStore(store)
     results.root.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temp_files(results.root / "packings")
     tasks = sweep.tasks()
 
     def settled(record):

@@ -6,6 +6,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -312,3 +313,38 @@ def test_timeout_is_validated_and_passed_on_by_the_cli(tmp_path, monkeypatch):
     assert seen["timeout"] == 2.5 and seen["client"] == "serial"
     with pytest.raises(SystemExit):
         cli.main(["sweep", str(spec), "--timeout", "-3"])
+
+
+# ---------------------------------------------------------------- temporary packing files
+def test_stale_temporary_files_are_removed_when_a_sweep_starts(tmp_path):
+    sweep = Sweep("jam", {"seed": [0]}, {"n": 8})
+    run_sweep(sweep, tmp_path, client="serial", progress=False)
+    packings = tmp_path / "packings"
+    (packing,) = packings.iterdir()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    host = socket.gethostname()
+    stale = [f"{packing.name}.tmp{dead.pid}", f"{packing.name}.tmp{dead.pid}@{host}",
+             f"0123456789abcdef.extxyz.tmp{dead.pid}@{host}", f"x.extxyz.tmp{os.getpid()}@elsewhere"]
+    kept = [packing.name, f"x.extxyz.tmp{os.getpid()}@{host}",    # a live writer's
+            f"y.extxyz.tmp{dead.pid}@elsewhere", "notes.txt"]     # another host's, recent
+    for name in stale + kept[1:]:
+        (packings / name).write_text("half a packing")
+    old = time.time() - 2 * 3600
+    os.utime(packings / stale[-1], (old, old))
+    run_sweep(sweep, tmp_path, client="serial", progress=False)   # nothing to run: still cleans
+    assert sorted(p.name for p in packings.iterdir()) == sorted(kept)
+
+
+def test_a_failed_packing_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    from ase_granular import ensemble
+
+    def write_half(path, atoms):
+        Path(path).write_text("3\n")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ensemble, "write_packing", write_half)
+    (record,) = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), tmp_path, client="serial",
+                          progress=False)
+    assert record["status"] == "error" and "disk full" in record["error"]
+    assert list((tmp_path / "packings").iterdir()) == []
