@@ -67,12 +67,27 @@ class Sweep:
     def __post_init__(self):
         if self.workflow not in WORKFLOWS:
             raise ValueError(f"workflow must be one of {WORKFLOWS}, got {self.workflow!r}")
+        for what, value in (("grid", self.grid), ("fixed", self.fixed)):
+            if not isinstance(value, dict):
+                raise ValueError(f"{what} must be a dict of parameters, got {type(value).__name__}")
         for name, values in self.grid.items():
             if not isinstance(values, (list, tuple)) or not values:
                 raise ValueError(f"grid[{name!r}] must be a non-empty list")
         unknown = (set(self.grid) | set(self.fixed)) - set(DEFAULTS)
         if unknown:
             raise ValueError(f"unknown parameters: {sorted(unknown)}")
+        both = sorted(set(self.grid) & set(self.fixed))
+        if both:
+            raise ValueError(f"parameter {both[0]!r} is in both grid and fixed: keep it in one "
+                             f"(grid to sweep over a list of values, fixed for one value)")
+        self.grid = {name: [_check_parameter(name, v, f"grid[{name!r}]") for v in values]
+                     for name, values in self.grid.items()}
+        self.fixed = {name: _check_parameter(name, v, f"fixed[{name!r}]")
+                      for name, v in self.fixed.items()}
+        for name, values in self.grid.items():
+            repeated = [v for i, v in enumerate(values) if v in values[:i]]
+            if repeated:
+                raise ValueError(f"grid[{name!r}] repeats {repeated[0]!r}: each value once")
 
     @classmethod
     def from_file(cls, path):
@@ -99,6 +114,39 @@ class Sweep:
 
 DEFAULTS = {"n": 64, "alpha": 2.0, "pressure": 1e-3, "seed": 0, "phi0": 0.85, "ratio": 1.4,
             "max_strain": 0.1, "strain_step": 1e-2}
+
+
+INTEGER_PARAMETERS = ("n", "seed")   # the others are real numbers
+
+
+def _check_parameter(name, value, where):
+    """``value`` as a Python int or float, or a ValueError naming ``where`` and the fix.
+
+    ``n`` and ``seed`` must be integers, the others finite real numbers; a bool
+    is neither (``n = True`` must not run as n = 1).  Python ints and floats
+    are kept as given (so task ids do not change); numpy scalars become Python ones.
+    """
+    integer = name in INTEGER_PARAMETERS
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real)
+            or (integer and not isinstance(value, numbers.Integral))):
+        if integer:
+            fix = "an integer"
+            if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) \
+                    and math.isfinite(value):
+                near = sorted({math.floor(value), math.ceil(value)})
+                fix += f", e.g. {name} = {' or '.join(map(str, near))}"
+        else:
+            fix = "a finite real number"
+        if isinstance(value, (bool, np.bool_)):
+            fix += " (a bool is not a number here)"
+        raise ValueError(f"{where} = {value!r} ({type(value).__name__}): {name} must be {fix}")
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{where} = {value!r}: {name} must be a finite number, not NaN or "
+                         f"infinite")
+    return value
 
 
 def task_id(params):

@@ -348,3 +348,37 @@ def test_a_failed_packing_write_leaves_no_temporary_file(tmp_path, monkeypatch):
                           progress=False)
     assert record["status"] == "error" and "disk full" in record["error"]
     assert list((tmp_path / "packings").iterdir()) == []
+
+
+# ---------------------------------------------------------------- sweep parameters (item 11)
+@pytest.mark.parametrize("grid, fixed, message", [
+    ({"n": [16.5]}, {}, r"grid\['n'\] = 16.5 \(float\): n must be an integer, e.g. n = 16 or 17"),
+    ({"seed": [1]}, {"n": True}, r"fixed\['n'\] = True \(bool\): n must be an integer .*bool"),
+    ({"seed": [0, 2.0]}, {}, r"grid\['seed'\] = 2.0 \(float\): seed must be an integer, e.g. seed = 2"),
+    ({"seed": ["3"]}, {}, r"grid\['seed'\] = '3' \(str\): seed must be an integer"),
+    ({"pressure": [1e-3, float("nan")]}, {}, r"grid\['pressure'\] = nan: pressure must be a finite"),
+    ({"seed": [0]}, {"alpha": float("inf")}, r"fixed\['alpha'\] = inf: alpha must be a finite"),
+    ({"seed": [0]}, {"phi0": True}, r"fixed\['phi0'\] = True \(bool\): phi0 must be a finite real"),
+    ({"seed": [0]}, {"ratio": "1.4"}, r"fixed\['ratio'\] = '1.4' \(str\): ratio must be a finite"),
+    ({"seed": [0]}, {"seed": 1}, r"parameter 'seed' is in both grid and fixed: keep it in one"),
+    ({"seed": [0, 1, 0]}, {}, r"grid\['seed'\] repeats 0"),
+])
+def test_bad_sweep_parameters_name_the_parameter_and_the_fix(grid, fixed, message):
+    with pytest.raises(ValueError, match=message):
+        Sweep("jam", grid, fixed)
+
+
+def test_good_sweep_parameters_keep_their_ids_and_write_strict_json(tmp_path):
+    import numpy as np
+    sweep = Sweep("jam", {"seed": [np.int64(0), 1], "pressure": [np.float64(1e-2)]},
+                  {"n": np.int32(8), "alpha": 2})
+    tasks = sweep.tasks()
+    assert [type(t["n"]) for t in tasks] == [int, int] and type(tasks[0]["alpha"]) is int
+    same = Sweep("jam", {"seed": [0, 1], "pressure": [1e-2]}, {"n": 8, "alpha": 2})
+    assert [t["id"] for t in tasks] == [t["id"] for t in same.tasks()]
+    records = run_sweep(sweep, tmp_path, client="serial", progress=False)
+    assert [r["status"] for r in records] == ["ok", "ok"]
+    toml = tmp_path / "nan.toml"
+    toml.write_text('workflow = "jam"\n[grid]\nseed = [1]\n[fixed]\npressure = nan\n')
+    with pytest.raises(ValueError, match=r"fixed\['pressure'\] = nan"):
+        Sweep.from_file(toml)
