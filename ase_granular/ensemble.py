@@ -14,6 +14,11 @@ recorded with its error and the others go on.
 Tasks are identified by their parameters (a hash), and each task's random
 seed is its ``seed`` parameter: the same sweep gives the same numbers, on any
 number of workers.
+
+Several runs may share one store at once: each task is claimed before it runs,
+so it is computed and recorded once.  ``run_sweep(..., timeout=seconds)`` stops
+a task that runs longer and records it as a timeout.  What the store promises
+is in :class:`JsonlStore`.
 """
 import contextlib
 import fcntl
@@ -58,6 +63,9 @@ class Sweep:
     Parameters (defaults in :data:`DEFAULTS`): ``n`` (discs), ``alpha``,
     ``pressure`` (target 2D pressure), ``seed``, ``phi0`` (initial packing
     fraction), ``ratio``; for ``shear`` also ``max_strain`` and ``strain_step``.
+    ``n`` and ``seed`` must be integers, the others finite numbers (a bool is
+    neither); a parameter is in ``grid`` or in ``fixed``, not both; a
+    ValueError names the parameter and the fix.
     """
 
     workflow: str
@@ -486,24 +494,6 @@ def _run_remote(function, task, store, timeout):
 
 
 # ---------------------------------------------------------------- the store
-# What a store promises (the JSON-lines store below; a later store on another
-# backend, e.g. an ASE database, keeps the same promises through the same
-# methods, and can reuse :func:`_parse_record`, :func:`_merge_record` and
-# :class:`_Claims`):
-#
-# 1. ``append(record)`` returns only once the record is durable (fsync), and a
-#    record whose append returned is read back by every later read, exactly once.
-# 2. Appends from any number of processes never interleave: each record is one
-#    ``os.write`` of one line on an ``O_APPEND`` descriptor, under an exclusive
-#    ``fcntl.flock`` of the file.
-# 3. A torn line (a writer killed mid-write) is never glued to a good one: under
-#    the lock, an append that finds the file not ending in a newline writes one
-#    first, so the torn piece stays a line of its own, and is skipped.
-# 4. Reading never raises on the content: a line that is not UTF-8, not JSON, or
-#    JSON that is not a record (a dict with a string ``id`` and ``status``) is
-#    not a record and is skipped.
-# 5. One record per task id (see :func:`_merge_record`).
-# 6. Claims (see :class:`_Claims`): a task is run by one run at a time.
 def _parse_record(line):
     """The record on one line (bytes), or None if the line is not a record."""
     try:
@@ -541,11 +531,37 @@ def _merge_record(records, record):
 
 
 class JsonlStore:
-    """The records of a sweep in ``<root>/results.jsonl``, one JSON line each.
+    """The records of a sweep in ``<root>/results.jsonl``, one JSON line each,
+    and the claims of the runs on it in ``<root>/claims/``.
 
-    :meth:`records` reads incrementally (only the bytes appended since the last
-    read, unless the file was truncated or replaced), so a run can check the
-    store before each task at no cost growing with its size.
+    What the store promises (a later store on another backend, e.g. an ASE
+    database, keeps the same promises through the same methods: ``append``,
+    ``records``, ``claim``, ``release``, ``close``; it can reuse
+    :func:`_parse_record`, :func:`_merge_record` and :class:`_Claims`):
+
+    1. :meth:`append` returns once the record is on disk (fsync); every later
+       read returns it, once (unless the file is cut or edited by hand).
+    2. Appends from any number of processes never interleave: each record is
+       one ``os.write`` of one line on an ``O_APPEND`` descriptor, under an
+       exclusive ``fcntl.flock`` of the file.  Only strict JSON is written (no
+       NaN or Infinity tokens).
+    3. A torn line (a writer killed mid-write) is never glued to a good one:
+       under the lock, an append that finds the file not ending in a newline
+       writes one first, so the torn piece stays a line of its own.
+    4. Reading never raises on the content: the file is read as bytes and
+       decoded line by line; a line that is not UTF-8, not JSON, or JSON that
+       is not a record (a dict with a non-empty string ``id`` and a string
+       ``status``) is skipped.  A last line complete but for its newline counts.
+    5. One record per task id (see :func:`_merge_record`).
+    6. Each task is run by one run at a time (see :class:`_Claims`).
+
+    :meth:`records` reads incrementally: only the bytes appended since its last
+    read.  It notices a file that was replaced, or cut below the point it had
+    read (or changed just before it), and then reads it all again; a file cut
+    and then grown back past that point between two reads can escape it, which
+    appends alone never do.  :func:`read_results` always reads the whole file.
+    Locks are ``flock``: on a network file system they hold only if it
+    supports them (NFSv4, Lustre with ``flock`` mounts).
     """
 
     def __init__(self, root, *, stale_after=CLAIM_STALE_AFTER):
@@ -631,8 +647,6 @@ def _read_from(fd, offset, size):
 
 
 # ---------------------------------------------------------------- claims
-
-
 def _pid_alive(pid):
     try:
         os.kill(pid, 0)
@@ -769,10 +783,6 @@ def read_results(store):
     return list(JsonlStore(store).records().values())
 
 
-def _append(store, record):
-    JsonlStore(store).append(record)
-
-
 # ---------------------------------------------------------------- running
 def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, progress=True,
               timeout=None):
@@ -873,8 +883,9 @@ def _claim(results, task, settled):
 
 def _run_on_dask(todo, results, client, workers, timeout, settled, bar):
     from dask.distributed import Client, LocalCluster, as_completed
-    todo = [t for t in todo if _claim(results, t, settled)]
-    bar.update(0, f"{len(todo)} claimed")
+    claimed = [t for t in todo if _claim(results, t, settled)]
+    bar.update(len(todo) - len(claimed), "the rest claimed elsewhere or done")
+    todo = claimed
     if not todo:
         return
     owned = None
