@@ -283,21 +283,21 @@ def check_one_timeout(records, timeout):
 
 def test_serial_a_task_past_its_timeout_is_stopped_and_the_rest_complete(tmp_path, hanging):
     start = time.monotonic()
-    records = run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.5)
+    records = run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.0)
     assert time.monotonic() - start < 30
-    check_one_timeout(records, 1.5)
+    check_one_timeout(records, 1.0)
     ok = [r for r in records if r["status"] == "ok"]
     assert all(read_packing(r["packing"]).get_global_number_of_atoms() == 8 for r in ok)
     assert not list((tmp_path / "packings").glob("*.tmp*"))
     # not run again unless asked
-    assert run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.5) == records
+    assert run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.0) == records
 
 
 def test_dask_a_stuck_task_does_not_stall_the_worker(tmp_path, hanging):
     start = time.monotonic()
-    records = run_sweep(HANGS, tmp_path, workers=1, progress=False, timeout=1.5)
+    records = run_sweep(HANGS, tmp_path, workers=1, progress=False, timeout=1.0)
     assert time.monotonic() - start < 60
-    check_one_timeout(records, 1.5)      # on one worker: the tasks after it ran too
+    check_one_timeout(records, 1.0)      # on one worker: the tasks after it ran too
 
 
 def test_timeout_is_validated_and_passed_on_by_the_cli(tmp_path, monkeypatch):
@@ -382,3 +382,18 @@ def test_good_sweep_parameters_keep_their_ids_and_write_strict_json(tmp_path):
     toml.write_text('workflow = "jam"\n[grid]\nseed = [1]\n[fixed]\npressure = nan\n')
     with pytest.raises(ValueError, match=r"fixed\['pressure'\] = nan"):
         Sweep.from_file(toml)
+
+
+def test_a_dask_run_leaves_tasks_claimed_by_a_live_run(tmp_path):
+    sweep = Sweep("jam", {"seed": [0, 1]}, {"n": 8})
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        claims = [_claim_file(tmp_path, t, pid=alive.pid) for t in sweep.tasks()]
+        start = time.monotonic()
+        assert run_sweep(sweep, tmp_path, workers=1, progress=False) == []
+        assert time.monotonic() - start < 5            # no cluster started for nothing
+        assert all(json.loads(c.read_text())["pid"] == alive.pid for c in claims)
+        assert not (tmp_path / "results.jsonl").exists()
+    finally:
+        alive.kill()
+        alive.wait()
