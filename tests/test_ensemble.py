@@ -397,3 +397,24 @@ def test_a_dask_run_leaves_tasks_claimed_by_a_live_run(tmp_path):
     finally:
         alive.kill()
         alive.wait()
+
+
+def test_a_held_claim_is_kept_fresh_by_its_heartbeat(tmp_path):
+    from ase_granular.ensemble import _Claims
+    mine, theirs = _Claims(tmp_path, stale_after=0.4), _Claims(tmp_path, stale_after=0.4)
+    try:
+        assert mine.acquire("t") and not theirs.acquire("t")
+        os.utime(tmp_path / "t", (time.time() - 10, time.time() - 10))   # as if long ago...
+        time.sleep(0.3)                                                  # ...but it beats
+        assert time.time() - (tmp_path / "t").stat().st_mtime < 0.3
+        assert not theirs.acquire("t")
+        mine._stop.set()                                                 # the heartbeat stops
+        mine._heartbeat.join()
+        time.sleep(0.5)
+        assert theirs.acquire("t")                                       # silent: taken over
+        mine.release("t")                                                # not mine any more
+        assert json.loads((tmp_path / "t").read_text())["token"] == theirs.token
+    finally:
+        theirs.close()
+        mine.close()
+    assert not (tmp_path / "t").exists()
