@@ -10,7 +10,8 @@ workflows; everything else lives in namespaces, one module a room, in layers
   reuse bound, the pair view), :mod:`~ase_granular.cell` (2D cell geometry),
   :mod:`~ase_granular.contact` (the contact law and test),
   :mod:`~ase_granular.kernels` (compiled pair kernels);
-- minimisers: :mod:`~ase_granular.optimize`;
+- minimisers: :mod:`~ase_granular.optimize` (compiled FIRE, relaxation) and
+  :mod:`~ase_granular.newton` (Newton on the exact Hessian, fixed cell);
 - workflows: :mod:`~ase_granular.packing`, :mod:`~ase_granular.jamming`,
   :mod:`~ase_granular.shear`;
 - analysis: :mod:`~ase_granular.analysis`, :mod:`~ase_granular.hessian`,
@@ -20,7 +21,7 @@ workflows; everything else lives in namespaces, one module a room, in layers
   :mod:`~ase_granular.plotting` (matplotlib, optional).
 """
 from . import analysis, cell, contact, elasticity, hessian, io, jamming, kernels, modes, \
-    neighbours, optimize, packing, shear
+    neighbours, newton, optimize, packing, shear
 from .calculator import GranularCalculator
 from .elasticity import ElasticConstants, NotRelaxed, UnstablePacking, elastic_constants
 from .jamming import jam, jamming_scaling, pressure_series
@@ -35,5 +36,5 @@ __all__ = ["GranularCalculator", "random_packing",
            "elastic_constants", "ElasticConstants", "NotRelaxed", "UnstablePacking",
            "vibrational_modes", "density_of_states",
            "analysis", "cell", "contact", "elasticity", "hessian", "io", "jamming", "kernels",
-           "modes", "neighbours", "optimize", "packing", "shear"]
+           "modes", "neighbours", "newton", "optimize", "packing", "shear"]
 __version__ = "0.1.0"

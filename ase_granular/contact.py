@@ -79,6 +79,31 @@ def derivatives(delta, k, alpha):
     return -fmag, stiffness(delta, fmag, alpha)
 
 
+@_inline
+def energy(delta, k, alpha):
+    """``phi = k delta**alpha / alpha`` in contact, else 0."""
+    if not in_contact(delta):
+        return 0.0
+    return energy_times_alpha(delta, force_magnitude(delta, k, alpha)) / alpha
+
+
+@_inline
+def energy_difference(delta0, delta1, change, k, alpha):
+    """``phi(delta1) - phi(delta0)``, with ``change = delta1 - delta0`` computed apart.
+
+    When both are in contact the difference is formed without subtracting
+    the two energies, so it is accurate to the rounding of the change, not of
+    the energy: ``k change (2 delta0 + change) / 2`` for ``alpha = 2``, else
+    ``k delta0**alpha expm1(alpha log1p(change / delta0)) / alpha``.  (A line
+    search near a minimum compares changes far below the energy's rounding.)
+    """
+    if in_contact(delta0) and in_contact(delta1):
+        if alpha == 2.0:
+            return 0.5 * k * change * (2.0 * delta0 + change)
+        return k / alpha * delta0 ** alpha * np.expm1(alpha * np.log1p(change / delta0))
+    return energy(delta1, k, alpha) - energy(delta0, k, alpha)
+
+
 # ---------------------------------------------------------------- numpy twins
 def overlap_array(sigma, distance):
     """``delta = sigma - d`` (arrays); the contact test is ``delta > 0``."""

@@ -1,0 +1,1314 @@
+r"""Newton's method on the exact Hessian, globalised, with a FIRE fallback (fixed cell).
+
+Layer: minimisers, beside :mod:`ase_granular.optimize`, on the calculator's
+public seams (:meth:`~ase_granular.GranularCalculator.get_hessian`,
+:meth:`~ase_granular.GranularCalculator.pair_view`).
+
+One iteration
+-------------
+1. *Rattlers* (discs with, iteratively, fewer than 3 contacts) are moved off
+   their overlaps with the rest held fixed (below).
+2. *The backbone* (all other discs) takes a Newton step on its own energy,
+   the sum over contacts between backbone discs: with ``F_B`` those
+   contacts' forces and ``H_B`` the exact Hessian of their energy
+   (:mod:`ase_granular.hessian`, rows ``x0, y0, x1, y1, ...`` in the user's
+   order), the direction solves
+
+   .. math:: A p = F_B, \qquad A = H_B + c\,P_\text{pin} + m\,P_\text{rattlers},
+
+   and the discs move to ``x + t p`` with ``t`` from a line search on that
+   energy.
+
+The result is a minimum of the whole energy once the backbone's forces
+vanish and no rattler overlaps anything: a rattler's energy is zero in its
+cage, and the backbone's does not see it.
+
+Rattlers: removed, and relaxed apart
+------------------------------------
+Rattlers are read from the block pattern of ``H`` (the off-diagonal blocks
+of a disc's rows are its contacts), as
+:func:`ase_granular.analysis.rattler_mask` reads them from the contact list
+(a pair touching through two images counts once here; cells that small have
+no rattlers to speak of).  Their contact blocks are removed from ``A`` and
+their rows, decoupled, get a typical backbone stiffness ``m`` (the median
+diagonal entry; with a zero right-hand side they do not move in the backbone
+step, and a disc that joins or leaves the rattlers leaves a stale
+preconditioner's spectrum near 1), so the step and the inertia are those of
+the backbone alone: a
+rattler held by one or two stressed contacts has a negative tangential
+stiffness ``phi'/d < 0``, and Newton on it would climb (and every step would
+count a negative pivot).  Nor are they left where they are: after a strain
+increment the affine move pushes them into the backbone, and they then carry
+forces far above ``fmax``; and kept in the system they sit exactly at contact
+after each resolved step, right where the next backbone step bumps into them.
+
+So each rattler is relaxed on its own, in compiled code, against its
+neighbours held fixed (Gauss-Seidel sweeps over the rattlers): a Gauss-Newton
+step on its overlaps with the secant stiffness ``s = f / delta`` of each
+contact, ``(G + mu tr(G) I) u = (1 + o) F_r`` with ``G = sum s n n^T``
+(``n`` from the neighbour to the rattler, ``F_r`` its force): for ``o = 0``
+the step that closes every overlap at once (in the linearised geometry,
+for any ``alpha``: the exact ``phi''`` would only divide a Hertzian overlap by
+3 per iteration, the minimum being degenerate); ``o = rattler_overshoot``
+(default 1) lands it at a gap as wide as the overlap was, out of the way of
+the backbone's next step.  The move is halved until the rattler's own
+energy decreases, and capped at a quarter of the neighbour list's skin.
+
+The two translations
+--------------------
+``H_B`` has the two rigid translations as null space.  One backbone disc
+("the pin", the best connected) gets ``c I`` added to its diagonal block
+(``c`` its mean diagonal stiffness).  That is pinning it: with the pinned
+disc's rows first, ``A`` has the Schur complement
+``c I + (H_pp - H_pf H_ff^-1 H_fp) = c I`` (the bracket vanishes because
+``H_B`` has rank ``2 N_B - 2`` with ``H_ff`` regular), so ``A`` has the
+inertia of the pinned ``H_ff`` plus two positive eigenvalues, and for a
+right-hand side orthogonal to the translations (pair forces balance:
+``sum_i F_B,i = 0``) its solution is the pinned solution exactly.  No rows
+are deleted: the matrix keeps its size and pattern, and its CSR arrays are
+modified in place.
+
+Inertia and factorisations
+--------------------------
+``A`` is factorised by SuperLU with a symmetric ordering and diagonal pivots
+(:func:`ase_granular.modes.symmetric_lu`), so by Sylvester's law of inertia
+its negative pivots count the negative eigenvalues of the pinned backbone
+Hessian (:func:`ase_granular.modes.negative_pivots`).  A factor is reused:
+it preconditions conjugate gradients on the next iterations' ``A`` (inexact
+Newton; J. Nocedal and S. J. Wright, *Numerical Optimization*, 2nd ed.,
+Springer 2006, Algorithm 5.3 with the truncation of Algorithm 7.1, and the
+forcing term ``||A p - F_B|| <= eta ||F_B||`` of Eisenstat and Walker,
+choice 2, ``eta_k = 0.9 (||F_k|| / ||F_{k-1}||)**2`` at most 0.1).  Between
+iterations the contact set changes little, ``A`` by a low-rank term, and the
+preconditioned matrix is the identity plus that term: a few iterations.
+``A`` is factorised afresh when CG on a stale factor needs more than
+``cg_maxiter`` iterations, when the line search fails along a stale factor's
+direction, or when the pin joins the rattlers; CG stops early once every
+disc's residual is below ``fmax / 4`` (the residual is the next step's
+force, to first order).  Non-positive curvature met by CG counts as an
+indefinite Hessian.  The fill-reducing ordering of the first factorisation
+is kept and reused (the matrix permuted by it and factorised in that order,
+skipping SuperLU's ordering) until the fill has grown by a quarter; CG and
+the triangular solves with SuperLU's factors run in one compiled loop.
+
+Globalisation: a line search on the real energy
+-----------------------------------------------
+The step is capped (largest disc move ``maxstep``) and ``t`` is found by a
+line search for the strong Wolfe conditions (Nocedal and Wright,
+Algorithms 3.5 and 3.6, cubic interpolation, eq. 3.59):
+``E(x + t p) - E(x) <= -c1 t F . p`` and ``|F(t) . p| <= c2 F . p``,
+``t = 1`` first, on the energy with the rattlers relaxed: at each trial point
+the rattlers are moved off the backbone's way again (so the whole energy
+decreases from step to step, and its slope along ``p`` is ``-F . p`` with
+``F`` all the forces, the rattlers being at rest).  The energy is piecewise
+smooth (contacts open and close), so
+the quadratic model is never trusted: every step is checked against the
+energy itself.  Not plain backtracking: a contact that closes at
+``t_c < 1`` makes ``t = 1`` fail, a backtracked ``t < t_c`` leaves it out of
+the next Hessian, whose direction is then the same, and the iteration creeps
+towards ``t_c``; zooming onto the minimiser along the line crosses it.
+
+Near a minimum the energy change of a Newton step, ``~ F . p``, falls below
+the rounding of a sum of pair energies (``~ eps L sum_c f_c``) long before
+the forces reach their own floor.  So the change is summed pair by pair from
+the pair vectors ``D`` at ``x`` and the step ``Delta D = t (p_j - p_i)``:
+``d' - d = (2 D . Delta D + |Delta D|^2) / (d + d')`` and
+``phi(delta') - phi(delta) = (k / alpha) delta**alpha expm1(alpha log1p((delta' - delta) / delta))``
+(``alpha = 2``: ``(k / 2)(delta' - delta)(delta' + delta)``), accurate to the
+rounding of the change itself.  It needs the pairs of ``x`` to hold every
+contact of ``x + t p``: true when the calculator kept its list (it is then
+proved complete at ``x + t p``); otherwise (a long step) the plain difference
+of energies is used, which is then far above its rounding.  The rattlers'
+contacts add their own change, summed directly (their energy is small, and
+so is its rounding).  Where even the pairwise change is below its own
+rounding (``10 eps L ||F||_1``), a step is accepted if it lowers ``||F||``.
+
+Fallback to FIRE, and the start
+-------------------------------
+A negative pivot or non-positive curvature (the backbone Hessian is
+indefinite: past an instability, or far from a minimum), a singular factor,
+a rattler that cannot be moved, or a line search that fails along a fresh
+factor's direction hand the atoms to the package's compiled
+:class:`~ase_granular.optimize.FIRE` (with
+:func:`~ase_granular.optimize.fire_parameters`) until every force is a tenth
+of what it was where Newton failed (and below the start threshold, next),
+in FIRE runs of ``fire_steps`` steps doubling up to ``max_fire_steps``; then
+Newton tries again.  Each run also starts with FIRE while some force exceeds
+``newton_from`` times the median contact force (default ``1e-3``): far from
+a minimum the contact set changes at every step and Newton's model of it is
+wrong (after a strain increment the backbone Hessian is often indefinite),
+while FIRE gets there cheaply; ``newton_from=None`` starts with Newton.  If
+FIRE reaches ``fmax`` itself, the run is over.  One ``step()`` of this
+optimiser is one Newton iteration or one such FIRE run.
+
+Quasistatic shear: the linear-response predictor
+------------------------------------------------
+:meth:`Newton.shear_predictor` applies a simple-shear increment to a
+minimum as the affine strain plus the backbone's non-affine response
+``u = -A^-1 Xi d(gamma)`` (``Xi`` the affine forces of
+:func:`ase_granular.elasticity.affine_part`, the solve
+:func:`ase_granular.elasticity.elastic_constants` makes, here with the kept
+factor preconditioning CG), checked against the energy; the next run then
+starts with Newton.
+
+Convergence is ASE's: every ``|F_i|`` from ``atoms.get_forces()`` below
+``fmax``.  For harmonic packings this works down to ``fmax = 1e-12`` and
+below, towards the double-precision floor of the forces (``docs/theory.md``,
+"The precision floor").
+
+CG, quasi-Newton and preconditioned minimisers for these scenes (jammed
+soft discs, quasistatic shear): H. Wang and L. Zhang, Electronic Research
+Archive 28, 405 (2020), arXiv:1911.08305.
+"""
+import math
+
+import numba
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+from ase import Atoms
+from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
+
+from .analysis import contact_network, mean_diameter
+from .calculator import GranularCalculator
+from .contact import energy as contact_energy
+from .contact import energy_difference, force_magnitude, in_contact
+from .kernels import pair_geometry, pair_vector
+from .modes import negative_pivots, symmetric_lu
+from .optimize import FIRE, fire_parameters
+
+_EPS = float(np.finfo(float).eps)
+_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+
+#: what a ``step()`` did, in :attr:`Newton.last_method` and the log
+NEWTON_STEP, FIRE_STEPS, RATTLER_STEP = "newton", "fire", "rattlers"
+#: fewest contacts that hold a disc in 2D (rattlers have fewer, iteratively)
+_MIN_CONTACTS = 3
+
+
+# ------------------------------------------------------------------ kernels
+@_jit
+def backbone_rattlers(indptr, indices, n):
+    """Rattler mask from the block pattern of a 2D Hessian (CSR, ``2n`` rows, user order).
+
+    A disc's contacts are the off-diagonal blocks of its rows; discs with
+    fewer than 3 are removed, iteratively (their neighbours lose a contact),
+    as :func:`ase_granular.analysis.find_rattlers` does on the contact list.
+    """
+    count = np.empty(n, np.int64)
+    rattler = np.zeros(n, np.bool_)
+    stack = np.empty(n, np.int64)
+    top = 0
+    for q in range(n):
+        count[q] = (indptr[2 * q + 1] - indptr[2 * q]) // 2 - 1
+        if count[q] < _MIN_CONTACTS:
+            rattler[q] = True
+            stack[top] = q
+            top += 1
+    while top:
+        top -= 1
+        q = stack[top]
+        for w in range(indptr[2 * q], indptr[2 * q + 1], 2):
+            c = indices[w] >> 1
+            if c == q or rattler[c]:
+                continue
+            count[c] -= 1
+            if count[c] < _MIN_CONTACTS:
+                rattler[c] = True
+                stack[top] = c
+                top += 1
+    return rattler
+
+
+@_jit
+def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
+    """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (module docstring).
+
+    Blocks of contacts with a rattler on either side are zeroed (diagonal
+    blocks adjusted: what is left is the Hessian of the backbone's own
+    contacts), each rattler's diagonal gets ``floor``, and disc ``pin``
+    (-1: none) gets ``pin_value``.  Rows ``2q, 2q + 1`` hold the blocks of
+    disc ``q`` in the same columns, as
+    :func:`ase_granular.hessian.hessian_csr` writes them.
+    """
+    n = rattler.shape[0]
+    for q in range(n):
+        r0 = indptr[2 * q]
+        r1 = indptr[2 * q + 1]
+        diag = -1
+        axx = axy = ayy = 0.0
+        for w in range(0, r1 - r0, 2):
+            c = indices[r0 + w] >> 1
+            if c == q:
+                diag = w
+                continue
+            if not (rattler[q] or rattler[c]):
+                continue
+            axx += data[r0 + w]          # the block is -K: adding it removes +K
+            axy += data[r0 + w + 1]
+            ayy += data[r1 + w + 1]
+            data[r0 + w] = 0.0
+            data[r0 + w + 1] = 0.0
+            data[r1 + w] = 0.0
+            data[r1 + w + 1] = 0.0
+        if diag < 0:
+            continue
+        d0 = r0 + diag
+        d1 = r1 + diag
+        if rattler[q]:
+            data[d0] = floor
+            data[d0 + 1] = 0.0
+            data[d1] = 0.0
+            data[d1 + 1] = floor
+            continue
+        data[d0] += axx
+        data[d0 + 1] += axy
+        data[d1] += axy
+        data[d1 + 1] += ayy
+        if q == pin:
+            data[d0] += pin_value
+            data[d1 + 1] += pin_value
+
+
+@_jit
+def backbone_forces(pairs, keep_n):
+    """Forces (N x 2, internal order) of the contacts between discs with ``keep_n``."""
+    n = pairs.x_nc.shape[0]
+    f = np.zeros((n, 2))
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    for p in range(pairs.i_p.shape[0]):
+        i, j, dx, dy = pair_vector(pairs, p)
+        if i == j or not (keep_n[i] and keep_n[j]):
+            continue
+        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
+        if not (in_contact(delta) and d > 0.0):
+            continue
+        c = force_magnitude(delta, k, alpha) / d
+        f[j, 0] += c * dx
+        f[j, 1] += c * dy
+        f[i, 0] -= c * dx
+        f[i, 1] -= c * dy
+    return f
+
+
+@_jit
+def pair_vectors(pairs):
+    """``D`` of every list entry (M x 2, the pair view's order), as the kernels form it."""
+    m = pairs.i_p.shape[0]
+    out = np.empty((m, 2))
+    for p in range(m):
+        i, j, dx, dy = pair_vector(pairs, p)
+        out[p, 0] = dx
+        out[p, 1] = dy
+    return out
+
+
+@_jit
+def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
+    """``E(x + t u) - E(x)`` over the contacts between ``keep_n`` discs, summed pair by pair.
+
+    ``D`` the pair vectors at ``x`` (:func:`pair_vectors`), ``i_p, j_p`` the
+    entries' discs and ``radius_n`` their radii, ``u_n`` the step (internal
+    order).  Accurate to the rounding of the change, not of the energy (see
+    the module docstring); compensated (Neumaier) summation.
+    """
+    total = 0.0
+    comp = 0.0
+    for p in range(D.shape[0]):
+        i = i_p[p]
+        j = j_p[p]
+        if i == j or not (keep_n[i] and keep_n[j]):
+            continue
+        ex = t * (u_n[j, 0] - u_n[i, 0])
+        ey = t * (u_n[j, 1] - u_n[i, 1])
+        dx = D[p, 0]
+        dy = D[p, 1]
+        sigma = radius_n[i] + radius_n[j]
+        d0 = math.sqrt(dx * dx + dy * dy)
+        nx = dx + ex
+        ny = dy + ey
+        d1 = math.sqrt(nx * nx + ny * ny)
+        delta0 = sigma - d0
+        delta1 = sigma - d1
+        if not (in_contact(delta0) or in_contact(delta1)):
+            continue
+        # delta1 - delta0 = d0 - d1 = -(2 D.e + e.e) / (d0 + d1), without cancellation
+        change = -(2.0 * (dx * ex + dy * ey) + ex * ex + ey * ey) / (d0 + d1)
+        term = energy_difference(delta0, delta1, change, k, alpha)
+        s = total + term
+        if abs(total) >= abs(term):
+            comp += (total - s) + term
+        else:
+            comp += (term - s) + total
+        total = s
+    return total + comp
+
+
+@_jit
+def flagged_energy(pairs, flag_n):
+    """Energy of the contacts with a flagged disc (``flag_n``, internal order) on either side."""
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    total = 0.0
+    for p in range(pairs.i_p.shape[0]):
+        i, j, dx, dy = pair_vector(pairs, p)
+        if i == j or not (flag_n[i] or flag_n[j]):
+            continue
+        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
+        total += contact_energy(delta, k, alpha)
+    return total
+
+
+@numba.njit(cache=True, inline="always")
+def _rattler_terms(pairs, x, adjacency, start, r, px, py):
+    """Energy of disc ``r`` at ``(px, py)`` against its neighbours at ``x``, its force,
+    and the Gauss-Newton matrix ``sum (f / delta) n n^T`` of its overlaps."""
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    energy = fx = fy = gxx = gxy = gyy = 0.0
+    for w in range(start[r], start[r + 1]):
+        p = adjacency[w]
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        o = pairs.image_p[p]
+        if i == r:       # vector from the neighbour's (j's) image to r
+            vx = px - x[j, 0] - pairs.offset_sc[o, 0]
+            vy = py - x[j, 1] - pairs.offset_sc[o, 1]
+        else:
+            vx = px - x[i, 0] + pairs.offset_sc[o, 0]
+            vy = py - x[i, 1] + pairs.offset_sc[o, 1]
+        d, delta = pair_geometry(vx, vy, radii[i] + radii[j])
+        if not (in_contact(delta) and d > 0.0):
+            continue
+        f = force_magnitude(delta, k, alpha)
+        energy += contact_energy(delta, k, alpha)
+        nx = vx / d
+        ny = vy / d
+        fx += f * nx
+        fy += f * ny
+        s = f / delta
+        gxx += s * nx * nx
+        gxy += s * nx * ny
+        gyy += s * ny * ny
+    return energy, fx, fy, gxx, gxy, gyy
+
+
+@_jit
+def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
+    """Move each rattler off its overlaps, its neighbours held (module docstring).
+
+    Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
+    order, mask ``rattler_n``) while one of them has a force above ``ftol``.
+    Returns the displacements (N x 2, internal order; zero for the rest) and
+    the largest rattler force left.
+    """
+    n = pairs.x_nc.shape[0]
+    m = pairs.i_p.shape[0]
+    start = np.zeros(n + 1, np.int64)
+    for p in range(m):
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        if i != j and (rattler_n[i] or rattler_n[j]):
+            if rattler_n[i]:
+                start[i + 1] += 1
+            if rattler_n[j]:
+                start[j + 1] += 1
+    for q in range(n):
+        start[q + 1] += start[q]
+    fill = start[:-1].copy()
+    adjacency = np.empty(start[n], np.int64)
+    for p in range(m):
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        if i != j and (rattler_n[i] or rattler_n[j]):
+            if rattler_n[i]:
+                adjacency[fill[i]] = p
+                fill[i] += 1
+            if rattler_n[j]:
+                adjacency[fill[j]] = p
+                fill[j] += 1
+    x = pairs.x_nc.copy()
+    u = np.zeros((n, 2))
+    worst = 0.0
+    for sweep in range(sweeps):
+        worst = 0.0
+        for r in range(n):
+            if not rattler_n[r]:
+                continue
+            e0, fx, fy, gxx, gxy, gyy = _rattler_terms(pairs, x, adjacency, start, r,
+                                                       x[r, 0], x[r, 1])
+            force = math.sqrt(fx * fx + fy * fy)
+            worst = max(worst, force)
+            if force <= ftol:
+                continue
+            mu = shift * (gxx + gyy)
+            axx = gxx + mu
+            ayy = gyy + mu
+            det = axx * ayy - gxy * gxy
+            if not det > 0.0:
+                continue
+            sx = (1.0 + overshoot) * (ayy * fx - gxy * fy) / det
+            sy = (1.0 + overshoot) * (axx * fy - gxy * fx) / det
+            length = math.sqrt(sx * sx + sy * sy)
+            if length > cap:
+                sx *= cap / length
+                sy *= cap / length
+            for _ in range(30):        # halve until the rattler's own energy decreases
+                e1 = _rattler_terms(pairs, x, adjacency, start, r, x[r, 0] + sx,
+                                    x[r, 1] + sy)[0]
+                if e1 < e0:
+                    x[r, 0] += sx
+                    x[r, 1] += sy
+                    u[r, 0] += sx
+                    u[r, 1] += sy
+                    break
+                sx *= 0.5
+                sy *= 0.5
+        if worst <= ftol:
+            break
+    return u, worst
+
+
+# ------------------------------------------------------------------ linear algebra
+@_jit
+def permuted_csr(indptr, indices, data, new_of_old):
+    """``B[new_of_old[k], new_of_old[l]] = A[k, l]`` for a CSR matrix ``A``, rows sorted."""
+    n = indptr.shape[0] - 1
+    old_of_new = np.empty(n, np.int64)
+    for k in range(n):
+        old_of_new[new_of_old[k]] = k
+    out_ptr = np.empty(n + 1, np.int32)
+    out_ptr[0] = 0
+    for i in range(n):
+        k = old_of_new[i]
+        out_ptr[i + 1] = out_ptr[i] + (indptr[k + 1] - indptr[k])
+    out_idx = np.empty(out_ptr[n], np.int32)
+    out_val = np.empty(out_ptr[n])
+    for i in range(n):
+        k = old_of_new[i]
+        lo = out_ptr[i]
+        size = 0
+        for w in range(indptr[k], indptr[k + 1]):
+            c = new_of_old[indices[w]]
+            v = data[w]
+            pos = lo + size           # insertion sort: rows are short
+            while pos > lo and out_idx[pos - 1] > c:
+                out_idx[pos] = out_idx[pos - 1]
+                out_val[pos] = out_val[pos - 1]
+                pos -= 1
+            out_idx[pos] = c
+            out_val[pos] = v
+            size += 1
+    return out_ptr, out_idx, out_val
+
+
+class _Factor:
+    """A factorised Newton matrix: the SuperLU object of ``P A P^T`` (``order[k]`` the new
+    index of row ``k``; None: SuperLU's own ordering), its pin, whether it is current, and
+    its factors as arrays for :func:`compiled_cg` (None if not in the expected form)."""
+
+    __slots__ = ("lu", "order", "pin", "current", "arrays")
+
+    def __init__(self, lu, order, pin):
+        self.lu = lu
+        self.order = order
+        self.pin = pin
+        self.current = True
+        self.arrays = _factor_arrays(lu, order)
+
+    def solve(self, b):
+        if self.order is None:
+            return self.lu.solve(b)
+        permuted = np.empty_like(b)
+        permuted[self.order] = b
+        return self.lu.solve(permuted)[self.order]
+
+
+def _factor_arrays(lu, order):
+    """``(Lp, Li, Lx, Up, Ui, Ux, perm_r, perm_c)`` of a SuperLU factorisation (of
+    ``P A P^T``, the outer permutation folded in), or None."""
+    L, U = lu.L, lu.U
+    if not L.has_sorted_indices:
+        L.sort_indices()
+    if not U.has_sorted_indices:
+        U.sort_indices()
+    size = L.shape[0]
+    columns = np.arange(size)
+    if size == 0 or not (np.array_equal(L.indices[L.indptr[:-1]], columns) and
+                         np.array_equal(U.indices[U.indptr[1:] - 1], columns)):
+        return None
+    perm_r, perm_c = lu.perm_r.astype(np.int64), lu.perm_c.astype(np.int64)
+    if order is not None:
+        perm_r, perm_c = perm_r[order], perm_c[order]
+    return (L.indptr.astype(np.int64), L.indices.astype(np.int64), L.data,
+            U.indptr.astype(np.int64), U.indices.astype(np.int64), U.data, perm_r, perm_c)
+
+
+def _csc_view(A):
+    """The symmetric CSR matrix ``A`` as CSC (the same arrays: ``A^T = A``)."""
+    return scipy.sparse.csc_matrix((A.data, A.indices, A.indptr), shape=A.shape)
+
+
+def preconditioned_cg(A, b, solve, tol, maxiter, row_tol=0.0):
+    """Truncated conjugate gradients on ``A x = b``, preconditioned by ``solve``.
+
+    Nocedal and Wright, Algorithm 5.3 (preconditioned CG) with the
+    truncation of their Algorithm 7.1 (line search Newton-CG): from ``x = 0``
+    until ``||b - A x|| <= tol`` or every disc's residual ``|r_i| <= row_tol``
+    (rows ``x_i, y_i``: the residual is the next step's force, to first order);
+    if a direction of non-positive curvature
+    ``d^T A d <= 0`` is met, the iterate so far is returned (at the first
+    iteration the preconditioned force ``M^-1 b``, a descent direction for a
+    positive definite preconditioner).  Returns ``(x, iterations, status)``,
+    status ``"converged"``, ``"maxiter"`` or ``"curvature"``.
+    """
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = solve(r)
+    d = z.copy()
+    rz = float(r @ z)
+    for it in range(1, maxiter + 1):
+        Ad = A @ d
+        dAd = float(d @ Ad)
+        if not dAd > 0.0:
+            return (x if it > 1 else z), it, "curvature"
+        step = rz / dAd
+        x += step * d
+        r -= step * Ad
+        if float(np.sqrt(r @ r)) <= tol or row_tol > 0.0 and _largest(r.reshape(-1, 2)) <= row_tol:
+            return x, it, "converged"
+        if it == maxiter:
+            break
+        z = solve(r)
+        rz_new = float(r @ z)
+        d *= rz_new / rz
+        d += z
+        rz = rz_new
+    return x, maxiter, "maxiter"
+
+
+@numba.njit(cache=True, inline="always")
+def _lu_solve(factors, b, y, x):
+    """``x = A^-1 b`` from SuperLU's factors ``Pr A Pc = L U`` (CSC, sorted; L's unit
+    diagonal first in each column, U's diagonal last), in place into ``x``."""
+    Lp, Li, Lx, Up, Ui, Ux, perm_r, perm_c = factors
+    n = b.shape[0]
+    for i in range(n):
+        y[perm_r[i]] = b[i]
+    for j in range(n):
+        yj = y[j]
+        for k in range(Lp[j] + 1, Lp[j + 1]):
+            y[Li[k]] -= Lx[k] * yj
+    for j in range(n - 1, -1, -1):
+        last = Up[j + 1] - 1
+        yj = y[j] / Ux[last]
+        y[j] = yj
+        for k in range(Up[j], last):
+            y[Ui[k]] -= Ux[k] * yj
+    for i in range(n):
+        x[i] = y[perm_c[i]]
+
+
+@_jit
+def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
+    """:func:`preconditioned_cg` in one compiled loop: ``A`` in CSR arrays, the
+    preconditioner SuperLU's factors (:func:`_lu_solve`).  Returns ``(x, iterations,
+    status)`` with status 0 converged, 1 out of iterations, 2 non-positive curvature."""
+    n = b.shape[0]
+    x = np.zeros(n)
+    r = b.copy()
+    z = np.empty(n)
+    y = np.empty(n)
+    d = np.empty(n)
+    Ad = np.empty(n)
+    _lu_solve(factors, r, y, z)
+    rz = 0.0
+    for i in range(n):
+        d[i] = z[i]
+        rz += r[i] * z[i]
+    for it in range(1, maxiter + 1):
+        dAd = 0.0
+        for row in range(n):
+            acc = 0.0
+            for w in range(indptr[row], indptr[row + 1]):
+                acc += data[w] * d[indices[w]]
+            Ad[row] = acc
+            dAd += d[row] * acc
+        if not dAd > 0.0:
+            if it == 1:
+                return z, it, 2
+            return x, it, 2
+        step = rz / dAd
+        rr = 0.0
+        worst = 0.0
+        for i in range(n):
+            x[i] += step * d[i]
+            r[i] -= step * Ad[i]
+            rr += r[i] * r[i]
+        for q in range(n // 2):
+            worst = max(worst, r[2 * q] * r[2 * q] + r[2 * q + 1] * r[2 * q + 1])
+        if math.sqrt(rr) <= tol or (row_tol > 0.0 and math.sqrt(worst) <= row_tol):
+            return x, it, 0
+        if it == maxiter:
+            break
+        _lu_solve(factors, r, y, z)
+        rz_new = 0.0
+        for i in range(n):
+            rz_new += r[i] * z[i]
+        beta = rz_new / rz
+        for i in range(n):
+            d[i] = z[i] + beta * d[i]
+        rz = rz_new
+    return x, maxiter, 1
+
+
+_STATUS = ("converged", "maxiter", "curvature")
+
+
+def _cubic_minimiser(a, fa, ga, b, fb, gb):
+    """The minimiser of the cubic through ``(a, fa, ga)`` and ``(b, fb, gb)`` (values and
+    slopes), kept a tenth of the interval from either end (Nocedal-Wright eq. 3.59)."""
+    lo, hi = min(a, b), max(a, b)
+    margin = 0.1 * (hi - lo)
+    t = 0.5 * (a + b)
+    d1 = ga + gb - 3.0 * (fa - fb) / (a - b)
+    disc = d1 * d1 - ga * gb
+    if disc >= 0.0:
+        d2 = math.copysign(math.sqrt(disc), b - a)
+        denominator = gb - ga + 2.0 * d2
+        if denominator != 0.0:
+            t = b - (b - a) * (gb + d2 - d1) / denominator
+    if not np.isfinite(t):
+        t = 0.5 * (a + b)
+    return min(max(t, lo + margin), hi - margin)
+
+
+# ------------------------------------------------------------------ the optimiser
+class Newton(Optimizer):
+    """Newton's method on the exact Hessian for GranularCalculator, at fixed cell.
+
+    An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,
+    logfile, trajectory and observers as usual.  Each step is a Newton
+    iteration on the backbone (factorisations reused as CG preconditioners)
+    after a compiled relaxation of the rattlers, globalised by a line search
+    on the energy; far from a minimum, where the Hessian is indefinite or
+    where a step fails, it falls back by itself to the package's FIRE for a
+    bounded number of steps and then tries Newton again.  See the module
+    docstring for the method, the rattlers and the translations.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a :class:`~ase_granular.GranularCalculator` and no constraints;
+        the cell is not changed.
+    restart : None
+        Not supported (a factorisation is not worth a restart file).
+    logfile, trajectory
+        As ``ase.optimize.Optimizer``; the log also names what each step
+        did (``newton``, ``rattlers`` or ``fire``).
+    maxstep : float, optional
+        Largest move of one disc in a Newton step (length); default a tenth
+        of the mean diameter.
+    newton_from : float or None
+        FIRE first while a force exceeds this times the median contact force
+        (module docstring); None: Newton from the start.
+    fire_steps, max_fire_steps : int
+        Most FIRE steps of the first FIRE run towards a goal (at the start,
+        or after a failed Newton step), doubled for each further run until
+        the goal is met, up to ``max_fire_steps``.
+    cg_maxiter : int
+        CG iterations on a stale factor before the matrix is factorised
+        afresh (and on a fresh factor before its direction is used as is).
+    c1, c2 : float
+        The Wolfe constants of the line search (sufficient decrease,
+        curvature), ``0 < c1 < c2 < 1``.
+    max_evaluations : int
+        Energy evaluations of one line search, at most.
+    rattler_shift, rattler_overshoot : float
+        Relative shift of a rattler's Gauss-Newton matrix (for the directions
+        no contact holds), and how far past contact a rattler step aims (in
+        units of its overlap).
+
+    Attributes
+    ----------
+    n_force_calls : int
+        Evaluations of energy and forces through the calculator (FIRE's
+        counted as its steps + 1 a run, as the peer workflows count them).
+    n_hessian_calls, n_factorisations, n_solves, n_cg_iterations : int
+        Hessian assemblies, sparse LU factorisations, triangular solves with
+        a factor (one per CG iteration), CG iterations.
+    n_newton_steps, n_rattler_steps, n_fallbacks, n_fallback_steps : int
+        Accepted Newton steps, rattler relaxations, FIRE runs (the first of
+        a run included) and the FIRE steps in them.
+    last_method : str or None
+        What the last ``step()`` did: ``"newton"``, ``"rattlers"`` (only
+        rattlers had to move) or ``"fire"``.
+    """
+
+    def __init__(self, atoms, restart=None, logfile="-", trajectory=None, *, maxstep=None,
+                 newton_from=1e-3, fire_steps=200, max_fire_steps=25_600, cg_maxiter=10,
+                 c1=1e-4, c2=0.5, max_evaluations=12, rattler_shift=1e-6,
+                 rattler_overshoot=1.0, **kwargs):
+        if not isinstance(atoms, Atoms):
+            raise TypeError("ase_granular.newton.Newton works on an Atoms object directly")
+        _check_atoms(atoms)
+        if restart is not None:
+            raise ValueError("Newton keeps no restart file: pass restart=None")
+        if maxstep is not None and not (np.isfinite(maxstep) and maxstep > 0):
+            raise ValueError(f"maxstep must be positive and finite, got {maxstep!r}")
+        for name, value in (("fire_steps", fire_steps), ("max_fire_steps", max_fire_steps),
+                            ("cg_maxiter", cg_maxiter), ("max_evaluations", max_evaluations)):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not 0.0 < c1 < c2 < 1.0:
+            raise ValueError(f"need 0 < c1 < c2 < 1, got c1={c1!r}, c2={c2!r}")
+        if newton_from is not None and not newton_from >= 0.0:
+            raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
+        if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
+            raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
+        self.maxstep = float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep)
+        self.newton_from = None if newton_from is None else float(newton_from)
+        self.fire_steps = int(fire_steps)
+        self.max_fire_steps = int(max_fire_steps)
+        self.cg_maxiter = int(cg_maxiter)
+        self.c1 = float(c1)
+        self.c2 = float(c2)
+        self.max_evaluations = int(max_evaluations)
+        self.rattler_shift = float(rattler_shift)
+        self.rattler_overshoot = float(rattler_overshoot)
+        self.n_force_calls = 0
+        self.n_hessian_calls = 0
+        self.n_factorisations = 0
+        self.n_solves = 0
+        self.n_cg_iterations = 0
+        self.n_newton_steps = 0
+        self.n_rattler_steps = 0
+        self.n_fallbacks = 0
+        self.n_fallback_steps = 0
+        self.last_method = None
+        super().__init__(atoms, None, logfile, trajectory, **kwargs)
+
+    def initialize(self):
+        self._factor = None
+        self._ordering = None
+        self._fill = 0
+        self._start_run()
+
+    def _start_run(self):
+        self._chunk = self.fire_steps
+        self._warming = self.newton_from is not None and not getattr(self, "_predicted", False)
+        self._predicted = False
+        self._goal = None
+        self._previous_norm = None
+        self._eta = 0.1
+
+    def todict(self):
+        out = super().todict()
+        out.update(newton_from=self.newton_from, fire_steps=self.fire_steps,
+                   cg_maxiter=self.cg_maxiter)
+        return out
+
+    # ------------------------------------------------------------ ASE protocol
+    def irun(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
+        _check_atoms(self.atoms)
+        self._start_run()
+        self._evaluate()                   # counted here, not hidden in ASE's first call
+        return super().irun(fmax=fmax, steps=steps)
+
+    def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
+        converged = False
+        for converged in self.irun(fmax=fmax, steps=steps):
+            pass
+        return converged
+
+    def step(self):
+        """One Newton iteration (after the rattlers' relaxation), or one bounded FIRE run."""
+        _check_atoms(self.atoms)
+        fmax = self.fmax or 0.0
+        if self._warming:
+            self._warming = False
+            threshold = self._threshold()
+            _, forces = self._evaluate()
+            if threshold is not None and _largest(forces) > threshold:
+                self._goal = max(threshold, fmax)
+        if self._goal is not None:
+            _, forces = self._evaluate()
+            if _largest(forces) > self._goal:
+                self.last_method = FIRE_STEPS
+                self._fire()
+                return
+            self._goal = None
+            self._chunk = self.fire_steps
+        outcome = self._newton_step()
+        if outcome is not None:
+            self.last_method = outcome
+            return
+        # Newton failed here: FIRE until the forces are a tenth of these (and below the
+        # start threshold), in runs of a growing number of steps, then Newton again
+        _, forces = self._evaluate()
+        goal = 0.1 * _largest(forces)
+        threshold = self._threshold()
+        if threshold is not None:
+            goal = min(goal, threshold)
+        self._goal = max(goal, fmax)
+        self.last_method = FIRE_STEPS
+        self._fire()
+
+    def log(self, gradient=None):
+        if self.logfile is None:
+            return
+        forces = self.atoms.get_forces()
+        fmax = float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max(initial=0.0)))
+        energy = self.atoms.get_potential_energy()
+        name = self.__class__.__name__
+        if self.nsteps == 0:
+            self.logfile.write(f"{' ' * len(name)}  {'Step':>4} {'Energy':>22} {'fmax':>12}"
+                               f"  method\n")
+        method = (self.last_method or "-") if self.nsteps else "-"
+        self.logfile.write(f"{name}:  {self.nsteps:4d} {energy:22.15e} {fmax:12.4e}  {method}\n")
+
+    # ------------------------------------------------------------ evaluations
+    def _evaluate(self):
+        """``(E, F)`` at the current positions (F: N x 2); counts a real evaluation."""
+        atoms = self.atoms
+        calc = atoms.calc
+        if calc.check_state(atoms) or "forces" not in calc.results:
+            self.n_force_calls += 1
+        energy = atoms.get_potential_energy()
+        forces = atoms.get_forces()[:, :2]
+        return energy, forces
+
+    # ------------------------------------------------------------ Newton
+    def _newton_step(self):
+        """One iteration: rattlers, then a globalised Newton step of the backbone.
+
+        Returns what was done (``"newton"`` or ``"rattlers"``), or None if it
+        failed and FIRE should take over.
+        """
+        atoms = self.atoms
+        calc = atoms.calc
+        n = len(atoms)
+        fmax = self.fmax or 0.0
+        _, forces = self._evaluate()
+        H = calc.get_hessian(atoms)
+        self.n_hessian_calls += 1
+        rattler = backbone_rattlers(H.indptr, H.indices, n)
+        moved_rattlers = False
+        if rattler.any():
+            moved_rattlers = self._relax_rattlers(rattler, forces, fmax)
+            if moved_rattlers is None:
+                return None
+            if moved_rattlers:
+                _, forces = self._evaluate()
+                if _largest(forces) < fmax:
+                    return RATTLER_STEP
+        pairs = calc.pair_view(atoms)
+        keep_n = ~rattler[pairs.order_n]
+        b = _user_order(backbone_forces(pairs, keep_n), pairs.order_n).ravel()
+        norm = float(np.sqrt(b @ b))
+        if _largest(b.reshape(n, 2)) < fmax:
+            return RATTLER_STEP if moved_rattlers else None
+        pin = self._pin(H, rattler)
+        if pin < 0:
+            return None
+        diagonal = H.diagonal()
+        scale = float(diagonal.max(initial=0.0)) or 1.0
+        pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
+        backbone_matrix(H.indptr, H.indices, H.data, rattler, _typical(diagonal, rattler),
+                        pin, pin_value)
+        tol = self._forcing(norm) * norm
+        for attempt in range(2):
+            refresh = self._factor is None or self._factor.pin != pin or attempt == 1
+            if refresh and not self._factorise(H, pin):
+                return None                        # indefinite or singular: FIRE
+            p, status = self._direction(H, b, tol, 0.25 * fmax)
+            stale = not self._factor.current
+            if status == "curvature":
+                return None                        # indefinite: FIRE
+            if p is None or status == "maxiter" and stale:
+                if stale:
+                    continue                       # refactorise and retry
+                return None
+            if self._line_search(p, keep_n):
+                self._previous_norm = norm
+                self._factor.current = False       # the positions moved
+                self.n_newton_steps += 1
+                return NEWTON_STEP
+            if not stale:
+                return None
+        return None
+
+    def _forcing(self, norm):
+        """Eisenstat and Walker's forcing term, choice 2, safeguarded, at most 0.1."""
+        if self._previous_norm:
+            eta = 0.9 * (norm / self._previous_norm) ** 2
+            if 0.9 * self._eta ** 2 > 0.1:
+                eta = max(eta, 0.9 * self._eta ** 2)
+            eta = min(eta, 0.1)
+        else:
+            eta = 0.1
+        self._eta = eta
+        return eta
+
+    def _relax_rattlers(self, rattler, forces, fmax):
+        """Relax the rattlers against fixed neighbours; whether they moved (None: failed)."""
+        magnitude = np.einsum("ij,ij->i", forces, forces)
+        if not magnitude[rattler].max(initial=0.0) >= (0.1 * fmax) ** 2:
+            return False
+        atoms = self.atoms
+        calc = atoms.calc
+        pairs = calc.pair_view(atoms)
+        cap = 0.25 * calc.neighbour_list.reuse_bound.skin
+        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], min(cap, self.maxstep),
+                              self.rattler_shift, self.rattler_overshoot, 20, 0.1 * fmax)
+        if not np.any(u):
+            return None if magnitude[rattler].max() >= fmax * fmax else False
+        atoms.arrays["positions"][pairs.order_n, :2] += u
+        self.n_rattler_steps += 1
+        return True
+
+    def _pin(self, H, rattler):
+        """The pinned disc: the factor's, while it is in the backbone; else the best connected."""
+        if self._factor is not None and self._factor.pin >= 0 and \
+                not rattler[self._factor.pin]:
+            return self._factor.pin
+        if rattler.all():
+            return -1
+        blocks = np.where(rattler, -1, np.diff(H.indptr)[0::2])
+        return int(np.argmax(blocks))
+
+    def _factorise(self, A, pin):
+        """Factorise ``A`` (SuperLU, symmetric mode); False if singular or indefinite.
+
+        The fill-reducing ordering (minimum degree on ``A + A^T``) is kept and
+        reused while the pattern (the contact network) changes little: the
+        matrix is permuted by it and factorised in its natural order, which
+        skips SuperLU's ordering step; a fresh
+        ordering is made when the fill has grown by a quarter.
+        """
+        self.n_factorisations += 1
+        order = self._ordering
+        try:
+            if order is not None and len(order) == A.shape[0]:
+                ptr, idx, val = permuted_csr(A.indptr, A.indices, A.data, order)
+                B = scipy.sparse.csc_matrix((val, idx, ptr), shape=A.shape)
+                lu = scipy.sparse.linalg.splu(B, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                                              options={"SymmetricMode": True})
+                if lu.L.nnz + lu.U.nnz > 1.25 * self._fill:
+                    self._ordering = None        # the next factorisation orders afresh
+            else:
+                order = None
+                lu = symmetric_lu(_csc_view(A))
+                self._ordering = lu.perm_c.astype(np.int64)
+                self._fill = lu.L.nnz + lu.U.nnz
+        except RuntimeError:            # exactly singular
+            return False
+        negative = negative_pivots(lu)
+        if negative is None or negative > 0:
+            if self._factor is not None:       # the last positive definite one stays,
+                self._factor.current = False   # as a preconditioner for later steps
+            return False
+        self._factor = _Factor(lu, order, pin)
+        return True
+
+    def _cg(self, A, b, tol, maxiter, row_tol=0.0):
+        """Truncated CG on ``A x = b`` preconditioned with the factor (compiled when the
+        factor's arrays are at hand); counts the iterations and the solves."""
+        factor = self._factor
+        if factor.arrays is not None:
+            x, iterations, code = compiled_cg(A.indptr, A.indices, A.data, factor.arrays, b,
+                                              float(tol), int(maxiter), float(row_tol))
+            status = _STATUS[code]
+        else:
+            x, iterations, status = preconditioned_cg(A, b, factor.solve, tol, maxiter,
+                                                      row_tol)
+        self.n_cg_iterations += int(iterations)
+        self.n_solves += int(iterations)
+        return x, int(iterations), status
+
+    def _direction(self, A, b, tol, row_tol):
+        """``(p, status)``: the Newton direction by CG preconditioned with the factor.
+
+        ``p`` is None if it is not a descent direction (or not finite).
+        """
+        p, iterations, status = self._cg(A, b, tol, self.cg_maxiter, row_tol)
+        if not (np.all(np.isfinite(p)) and float(p @ b) > 0.0):
+            return None, status
+        return p, status
+
+    def _line_search(self, p, keep_n):
+        """A line search for the strong Wolfe conditions along ``p``; True if it moved the atoms.
+
+        Nocedal and Wright, Algorithms 3.5 and 3.6, on the energy with the
+        rattlers relaxed: at each trial point the backbone moves by ``t p``,
+        the rattlers are moved off its way (:func:`relax_rattlers`), and the
+        change of the energy is the backbone's, summed pair by pair (module
+        docstring), plus that of the rattlers' contacts (small: summed
+        directly).  Its slope is ``-F . p``, the rattlers being at rest.
+        """
+        atoms = self.atoms
+        calc = atoms.calc
+        n = len(atoms)
+        step = p.reshape(n, 2)
+        longest = _largest(step)
+        if longest > self.maxstep:
+            step = step * (self.maxstep / longest)
+            longest = self.maxstep
+        flat = step.ravel()
+        energy, forces = self._evaluate()
+        full = forces.ravel()
+        slope = float(flat @ full)                    # -g(0)
+        if not slope > 0.0:
+            return False
+        positions = atoms.arrays["positions"]
+        start = positions[:, :2].copy()
+        pairs = calc.pair_view(atoms)
+        nl = calc.neighbour_list
+        builds = nl.builds
+        D = pair_vectors(pairs)
+        i_p, j_p, radius_n = pairs.i_p, pairs.j_p, pairs.radius_n
+        order = pairs.order_n.copy()
+        rattler_u = np.empty(n, dtype=bool)
+        rattler_u[order] = ~keep_n
+        any_rattler = bool(rattler_u.any())
+        rattler_energy = flagged_energy(pairs, ~keep_n) if any_rattler else 0.0
+        u_n = np.ascontiguousarray(step[order])
+        k, alpha = pairs.k, pairs.alpha
+        reach = float(np.abs(start).max(initial=0.0)) + float(radius_n.max(initial=0.0))
+        noise = 10.0 * _EPS * reach * float(np.abs(full).sum())
+        c1, c2 = self.c1, self.c2
+        t_max = max(1.0, self.maxstep / longest) if longest > 0.0 else 1.0
+        left = [self.max_evaluations]
+        best = [None]                                 # (change, t) of the best Armijo point
+        fmax = self.fmax or 0.0
+        cap = min(0.25 * nl.reuse_bound.skin, self.maxstep)
+        last = [None]
+
+        def probe(t):
+            """``(E(t) - E(0), g(t), ||F(t)||)`` at ``x + t p``, rattlers relaxed (the atoms
+            are moved there)."""
+            left[0] -= 1
+            last[0] = t
+            positions[:, :2] = start + t * step
+            change_r = 0.0
+            if any_rattler:
+                trial = calc.pair_view(atoms)
+                flag = rattler_u[trial.order_n]
+                u, _ = relax_rattlers(trial, flag, cap, self.rattler_shift,
+                                      self.rattler_overshoot, 20, 0.1 * fmax)
+                if np.any(u):
+                    positions[trial.order_n, :2] += u
+                    trial = calc.pair_view(atoms)
+                    flag = rattler_u[trial.order_n]
+                change_r = flagged_energy(trial, flag) - rattler_energy
+            new_energy, new_forces = self._evaluate()
+            if calc.neighbour_list is nl and nl.builds == builds:
+                change = energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha) + change_r
+            else:                  # a long step: the plain difference is far above its rounding
+                change = new_energy - energy
+            f = new_forces.ravel()
+            if change <= -c1 * t * slope and (best[0] is None or change < best[0][0]):
+                best[0] = (change, t)
+            return change, -float(f @ flat), float(np.sqrt(f @ f))
+
+        def zoom(lo, e_lo, g_lo, hi, e_hi, g_hi):
+            while left[0] > 0:
+                t = _cubic_minimiser(lo, e_lo, g_lo, hi, e_hi, g_hi)
+                change, g, _ = probe(t)
+                if not np.isfinite(change):
+                    return None
+                if change > -c1 * t * slope or change >= e_lo:
+                    hi, e_hi, g_hi = t, change, g
+                else:
+                    if abs(g) <= c2 * slope:
+                        return t
+                    if g * (hi - lo) >= 0.0:
+                        hi, e_hi, g_hi = lo, e_lo, g_lo
+                    lo, e_lo, g_lo = t, change, g
+            return None
+
+        t_prev, e_prev, g_prev = 0.0, 0.0, -slope
+        t = 1.0
+        found = None
+        while left[0] > 0:
+            change, g, force_norm = probe(t)
+            if not np.isfinite(change):
+                break
+            if t * slope <= noise:                   # below the rounding of the change
+                if force_norm < float(np.sqrt(full @ full)):
+                    found = t
+                break
+            if change > -c1 * t * slope or (t_prev > 0.0 and change >= e_prev):
+                found = zoom(t_prev, e_prev, g_prev, t, change, g)
+                break
+            if abs(g) <= c2 * slope:
+                found = t
+                break
+            if g >= 0.0:
+                found = zoom(t, change, g, t_prev, e_prev, g_prev)
+                break
+            if t >= t_max:
+                found = t
+                break
+            t_prev, e_prev, g_prev = t, change, g
+            t = min(2.0 * t, t_max)
+        if found is None and best[0] is not None:
+            found = best[0][1]                       # sufficient decrease, curvature not met
+        if found is None:
+            positions[:, :2] = start
+            return False
+        if last[0] != found:
+            left[0] += 1
+            probe(found)
+        return True
+
+    # ------------------------------------------------------------ linear response
+    def backbone_solve(self, rhs, rtol=1e-10):
+        """Solve ``A u = rhs`` with the backbone Newton matrix of the current state.
+
+        ``rhs`` (N x 2, the user's order; rattler rows ignored) should be
+        orthogonal to the translations.  The factor preconditions CG (it is
+        refreshed if CG stalls, or made if there is none).  Returns ``u``
+        (N x 2, zero on the rattlers), or None if the backbone Hessian is not
+        positive definite.
+        """
+        atoms = self.atoms
+        n = len(atoms)
+        H = atoms.calc.get_hessian(atoms)
+        self.n_hessian_calls += 1
+        rattler = backbone_rattlers(H.indptr, H.indices, n)
+        pin = self._pin(H, rattler)
+        if pin < 0:
+            return np.zeros((n, 2))
+        diagonal = H.diagonal()
+        scale = float(diagonal.max(initial=0.0)) or 1.0
+        pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
+        backbone_matrix(H.indptr, H.indices, H.data, rattler, _typical(diagonal, rattler),
+                        pin, pin_value)
+        b = np.array(rhs, dtype=float).reshape(n, 2)
+        b[rattler] = 0.0
+        b = b.ravel()
+        tol = rtol * float(np.sqrt(b @ b))
+        for attempt in range(2):
+            if self._factor is None or self._factor.pin != pin or attempt == 1:
+                if not self._factorise(H, pin):
+                    return None
+            u, _, status = self._cg(H, b, tol, 4 * self.cg_maxiter)
+            if status == "converged":
+                return u.reshape(n, 2)
+            if status == "curvature" and self._factor.current:
+                return None
+        return None
+
+    def shear_predictor(self, strain, reference_cell, *, refresh=False):
+        """Apply a simple-shear strain increment with the linear-response prediction.
+
+        From the current state (a minimum), sets the cell to ``reference_cell``
+        sheared by ``strain`` (:func:`ase_granular.shear.apply_shear`: the discs
+        follow affinely) and adds the non-affine response of the backbone to
+        the increment, ``u = -A^-1 Xi d(gamma)`` with ``Xi`` the affine forces
+        of the shear (:func:`ase_granular.elasticity.affine_part`, column
+        ``2 eta_xy``): the first-order change of the minimum with the strain,
+        the solve the moduli make.  Near an instability (a soft mode) the
+        linear response overshoots; so ``t u`` is kept with the largest
+        ``t`` in ``1, 1/2, 1/4`` that lowers the energy below the affine
+        state's (else none).  The next :meth:`run` starts with Newton.
+        ``refresh`` factorises the Newton matrix at the current state first
+        (else a stale factor preconditions CG).  Returns the displacement
+        added (N x 2), or None (the affine strain alone).
+        """
+        from .elasticity import affine_part
+        from .shear import apply_shear
+        atoms = self.atoms
+        _check_atoms(atoms)
+        cell = atoms.cell.array
+        reference = np.asarray(reference_cell, dtype=float)
+        increment = strain - (cell[1, 0] - reference[1, 0]) / reference[1, 1]
+        H = atoms.calc.get_hessian(atoms)
+        rattler = backbone_rattlers(H.indptr, H.indices, len(atoms))
+        keep = ~rattler
+        u = None
+        if keep.any() and increment != 0.0:
+            _, _, xi = affine_part(atoms, keep)
+            rhs = np.zeros((len(atoms), 2))
+            rhs[keep] = -xi[:, :, 2] * increment
+            if refresh and self._factor is not None:
+                self._factor = None
+            u = self.backbone_solve(rhs, rtol=1e-3)
+        apply_shear(atoms, strain, reference)
+        if self._factor is not None:
+            self._factor.current = False
+        if u is None:
+            return None
+        positions = atoms.arrays["positions"]
+        affine = positions[:, :2].copy()
+        energy, _ = self._evaluate()
+        for t in (1.0, 0.5, 0.25):
+            positions[:, :2] = affine + t * u
+            if self._evaluate()[0] < energy:
+                self._predicted = True
+                return t * u
+        positions[:, :2] = affine
+        return None
+
+    # ------------------------------------------------------------ FIRE
+    def _threshold(self):
+        """``newton_from`` times the median contact force (None without ``newton_from``)."""
+        if self.newton_from is None:
+            return None
+        network = contact_network(self.atoms)
+        return self.newton_from * (float(np.median(network.force)) if len(network) else 0.0)
+
+    def _fire(self):
+        """One FIRE run from the current state towards the goal, of ``_chunk`` steps at most
+        (doubled for the next run, up to ``max_fire_steps``)."""
+        atoms = self.atoms
+        self.n_fallbacks += 1
+        self._previous_norm = None
+        opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+        opt.run(fmax=self._goal, steps=self._chunk)
+        self.n_fallback_steps += int(opt.nsteps)
+        self.n_force_calls += int(opt.nsteps) + 1
+        if self._factor is not None:
+            self._factor.current = False       # kept: it still preconditions
+        self._chunk = min(2 * self._chunk, self.max_fire_steps)
+
+
+# ------------------------------------------------------------------ helpers
+def _typical(diagonal, rattler):
+    """A typical backbone stiffness: the median diagonal entry of the backbone's rows.
+
+    The rattlers' decoupled rows get it: their value does not change the
+    solution (their right-hand side is zero), and a disc that joins or
+    leaves the rattlers then leaves the stale preconditioner's eigenvalues
+    near 1 instead of adding an outlier.
+    """
+    rows = diagonal.reshape(-1, 2)[~rattler]
+    return float(np.median(rows)) if rows.size and np.median(rows) > 0 else 1.0
+
+
+def _largest(forces):
+    """``max_i |F_i|`` of an N x 2 array."""
+    return float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max(initial=0.0)))
+
+
+def _user_order(values_n, order_n):
+    """Rows in the list's internal order -> the user's order."""
+    out = np.empty_like(values_n)
+    out[order_n] = values_n
+    return out
+
+
+def _reorder(mask_n, old_order, new_order):
+    """A per-disc mask in one internal order -> another (the same array if unchanged)."""
+    if new_order is old_order or np.array_equal(new_order, old_order):
+        return mask_n
+    user = np.empty_like(mask_n)
+    user[old_order] = mask_n
+    return user[new_order]
+
+
+def _check_atoms(atoms):
+    if not isinstance(atoms.calc, GranularCalculator):
+        raise TypeError("ase_granular.newton.Newton needs atoms.calc to be a GranularCalculator")
+    if atoms.constraints:      # checked at every run and step: they may come later
+        raise ValueError("ase_granular.newton.Newton does not support constraints "
+                         f"({atoms.constraints}): remove them, or use an ase.optimize optimiser")

@@ -1,0 +1,293 @@
+"""Newton on the exact Hessian (ase_granular.newton) against the compiled FIRE, one run.
+
+    python benchmarks/newton.py                  # all cases, 5 repeats
+    python benchmarks/newton.py --quick          # N = 1024 only, 3 repeats, 20 AQS steps
+    python benchmarks/newton.py --json /tmp/newton.json --repeats 7 --aqs-steps 50
+
+Cases (issue 14), every relaxation to max|F_i| < 1e-12 as ``atoms.get_forces()``
+measures it, both optimisers from copies of the same state, interleaved
+(Newton, FIRE, Newton, FIRE, ...) so that the shared machine's load falls on
+both alike:
+
+1. ``aqs1024``: a jammed packing (``random_packing(1024, 0.84, seed=7)``,
+   ``jam(atoms, 1e-3)``, then FIRE to 1e-12, as the peer workflows' config)
+   after one simple-shear step of 1e-4 (``ase_granular.shear.apply_shear``).
+   Newton from the affine state, Newton from the linear-response prediction
+   (``Newton.shear_predictor``: affine + non-affine response; its solve is
+   inside the timed region), and FIRE from the affine state.
+2. ``aqs4096``: the same at N = 4096.
+3. ``random1024``: ``random_packing(1024, 0.88, seed=20251101)`` (the peer
+   workflows' start) relaxed by FIRE to max|F| < 1e-4 (untimed), then each
+   optimiser to 1e-12.
+4. ``aqs1024_p1e-05``, ``aqs1024_p1e-06``: case 1 for packings jammed at
+   p = 1e-5 and 1e-6 (``seed=3``), with a strain step of ``0.1 p`` (1e-4 at
+   p = 1e-3): nearer jamming, where FIRE's steps grow as the packing softens.
+5. ``chain``: quasistatic shear, ``--aqs-steps`` steps of 1e-4 from the
+   N = 1024 jammed packing: Newton with the predictor against FIRE, each a
+   chain of its own (after a step where the two land in different minima
+   the chains differ); per step: wall time, force evaluations, factorisations.
+
+Reported: wall time (median over the repeats, with the range), force
+evaluations (FIRE: its steps + 1 a run, as the peer workflows count;
+Newton: its ``n_force_calls``, FIRE fallbacks included), Hessian assemblies,
+factorisations, triangular solves, FIRE steps inside Newton, the final
+max|F| and the energy against FIRE's minimum.  Numba compilation is done
+before any timing.  Nothing asserts on a time.
+"""
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from ase_granular import GranularCalculator, jam, random_packing  # noqa: E402
+from ase_granular.analysis import shear_stress  # noqa: E402
+from ase_granular.newton import Newton  # noqa: E402
+from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
+from ase_granular.shear import apply_shear, wrap_positions  # noqa: E402
+
+FMAX = 1e-12
+STRAIN_STEP = 1e-4
+
+
+def largest_force(atoms):
+    f = atoms.get_forces()
+    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max()))
+
+
+def copy_of(atoms):
+    out = atoms.copy()
+    out.calc = GranularCalculator(k=atoms.calc.parameters["k"],
+                                  alpha=atoms.calc.parameters["alpha"])
+    return out
+
+
+def jammed(n, seed=7, pressure=1e-3):
+    atoms = random_packing(n, 0.84, seed=seed)
+    atoms.calc = GranularCalculator()
+    jam(atoms, pressure)
+    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=FMAX, steps=10**7)
+    wrap_positions(atoms)
+    return atoms
+
+
+def prerelaxed_random(n, seed=20251101):
+    atoms = random_packing(n, 0.88, seed=seed)
+    atoms.calc = GranularCalculator()
+    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=1e-4, steps=10**7)
+    return atoms
+
+
+# ------------------------------------------------------------------ one relaxation
+def run_fire(atoms):
+    opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+    t0 = time.perf_counter()
+    ok = opt.run(fmax=FMAX, steps=10**7)
+    wall = time.perf_counter() - t0
+    return wall, {"converged": bool(ok), "force_calls": int(opt.nsteps) + 1,
+                  "steps": int(opt.nsteps)}
+
+
+def run_newton(atoms, predictor=None):
+    """Newton to FMAX; ``predictor = (strain, reference cell)``: the increment is applied by
+    ``shear_predictor`` inside the timed region (the atoms are then the unstrained state)."""
+    opt = Newton(atoms, logfile=None)
+    t0 = time.perf_counter()
+    if predictor is not None:
+        opt.shear_predictor(*predictor)
+    ok = opt.run(fmax=FMAX, steps=10_000)
+    wall = time.perf_counter() - t0
+    return wall, newton_counts(opt, ok)
+
+
+def newton_counts(opt, ok=True):
+    return {"converged": bool(ok), "force_calls": opt.n_force_calls,
+            "hessians": opt.n_hessian_calls, "factorisations": opt.n_factorisations,
+            "solves": opt.n_solves, "newton_steps": opt.n_newton_steps,
+            "fallback_fire_steps": opt.n_fallback_steps, "steps": int(opt.nsteps)}
+
+
+def compare(cases, start_of, repeats):
+    """Interleaved repeats of ``cases`` (name -> callable(atoms) -> (wall, counts)), each
+    from ``start_of(name)`` (a fresh copy); returns the summaries and the final states."""
+    walls = {name: [] for name in cases}
+    counts, finals = {}, {}
+    for _ in range(repeats):
+        for name, run in cases.items():
+            atoms = start_of(name)
+            wall, c = run(atoms)
+            walls[name].append(wall)
+            counts[name] = c
+            finals[name] = atoms
+    out = {}
+    reference = finals["fire"]
+    e_ref = reference.get_potential_energy()
+    for name in cases:
+        w = walls[name]
+        atoms = finals[name]
+        out[name] = dict(counts[name], wall_median_s=statistics.median(w), wall_min_s=min(w),
+                         wall_max_s=max(w), walls_s=w, final_max_force=largest_force(atoms),
+                         energy_vs_fire=float((atoms.get_potential_energy() - e_ref) / e_ref))
+    return out
+
+
+def aqs_case(base, repeats, strain=STRAIN_STEP):
+    reference = base.cell.array.copy()
+
+    def strained():
+        atoms = copy_of(base)
+        apply_shear(atoms, strain, reference)
+        return atoms
+
+    cases = {"newton": run_newton,
+             "newton+predictor": lambda atoms: run_newton(atoms, (strain, reference)),
+             "fire": run_fire}
+    return compare(cases, lambda name: copy_of(base) if name == "newton+predictor"
+                   else strained(), repeats)
+
+
+def random_case(base, repeats):
+    return compare({"newton": run_newton, "fire": run_fire}, lambda name: copy_of(base),
+                   repeats)
+
+
+# ------------------------------------------------------------------ AQS chains
+def chain(base, steps):
+    """``steps`` AQS steps with Newton + predictor and with FIRE, each its own chain."""
+    reference = base.cell.array.copy()
+    out = {}
+    for method in ("newton+predictor", "fire"):
+        atoms = copy_of(base)
+        opt = Newton(atoms, logfile=None) if method != "fire" else None
+        walls, calls, facts, taus = [], [], [], []
+        for step in range(1, steps + 1):
+            strain = step * STRAIN_STEP
+            t0 = time.perf_counter()
+            if opt is not None:
+                before = (opt.n_force_calls, opt.n_factorisations)
+                opt.shear_predictor(strain, reference)
+                assert opt.run(fmax=FMAX, steps=10_000)
+                calls.append(opt.n_force_calls - before[0])
+                facts.append(opt.n_factorisations - before[1])
+            else:
+                apply_shear(atoms, strain, reference)
+                f = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+                assert f.run(fmax=FMAX, steps=10**7)
+                calls.append(int(f.nsteps) + 1)
+                facts.append(0)
+            walls.append(time.perf_counter() - t0)
+            taus.append(shear_stress(atoms))
+        out[method] = {"wall_s": float(sum(walls)), "walls_s": walls, "force_calls": calls,
+                       "factorisations": facts, "tau": taus,
+                       "max_force_final": largest_force(atoms)}
+    tau_n, tau_f = (np.array(out[m]["tau"]) for m in ("newton+predictor", "fire"))
+    same = np.abs(tau_n - tau_f) < 1e-9
+    out["same_branch_steps"] = int(same.sum())
+    out["first_step_off_branch"] = int(np.argmin(same)) + 1 if not same.all() else None
+    drops = np.flatnonzero(np.diff(np.r_[shear_stress(base), tau_f]) < -1e-7) + 1
+    out["fire_stress_drops_at"] = drops.tolist()
+    return out
+
+
+# ------------------------------------------------------------------ report
+def table(title, results):
+    lines = [f"### {title}", "",
+             "| method | wall s (median) | range (s) | force evals | Hessians | "
+             "factorisations | solves | FIRE steps in it | final max abs(F_i) | "
+             "(E - E_FIRE) / E_FIRE | FIRE wall / this |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    fire_wall = results["fire"]["wall_median_s"]
+    for name, r in results.items():
+        lines.append(
+            f"| {name} | {r['wall_median_s']:.4f} | {r['wall_min_s']:.4f}-{r['wall_max_s']:.4f}"
+            f" | {r['force_calls']:,} | {r.get('hessians', 0)} | {r.get('factorisations', 0)}"
+            f" | {r.get('solves', 0)} | {r.get('fallback_fire_steps', r['steps'])} | "
+            f"{r['final_max_force']:.2e} | {r['energy_vs_fire']:.1e} | "
+            f"{fire_wall / r['wall_median_s']:.2f} |")
+    return "\n".join(lines)
+
+
+def chain_table(result, steps):
+    lines = [f"### AQS chain, N = 1024, {steps} steps of {STRAIN_STEP:g}", "",
+             "| method | wall s | ms per step (median) | force evals per step (median, mean) | "
+             "factorisations per step (mean) | final max abs(F_i) |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for name in ("newton+predictor", "fire"):
+        r = result[name]
+        lines.append(f"| {name} | {r['wall_s']:.3f} | {1e3 * statistics.median(r['walls_s']):.1f}"
+                     f" | {statistics.median(r['force_calls']):.0f}, "
+                     f"{statistics.mean(r['force_calls']):.0f} | "
+                     f"{statistics.mean(r['factorisations']):.2f} | "
+                     f"{r['max_force_final']:.2e} |")
+    lines.append("")
+    lines.append(f"Same branch (abs(delta tau) < 1e-9): {result['same_branch_steps']} / {steps} "
+                 f"steps; first step off: {result['first_step_off_branch']}; FIRE's stress "
+                 f"drops (> 1e-7) at steps {result['fire_stress_drops_at']}.")
+    return "\n".join(lines)
+
+
+def warm_up():
+    """Compile every numba path of both optimisers on a small system (not timed)."""
+    base = jammed(64, seed=1)
+    reference = base.cell.array.copy()
+    atoms = copy_of(base)
+    opt = Newton(atoms, logfile=None)
+    opt.shear_predictor(STRAIN_STEP, reference)
+    opt.run(fmax=FMAX, steps=100)
+    atoms = copy_of(base)
+    apply_shear(atoms, STRAIN_STEP, reference)
+    Newton(atoms, logfile=None).run(fmax=FMAX, steps=100)
+    atoms = random_packing(64, 0.9, seed=1)
+    atoms.calc = GranularCalculator()
+    Newton(atoms, logfile=None).run(fmax=FMAX, steps=100)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="N = 1024 only, 3 repeats, 20 steps")
+    p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--aqs-steps", type=int, default=None)
+    p.add_argument("--json", default=None, help="write the raw results here")
+    args = p.parse_args(argv)
+    repeats = args.repeats or (3 if args.quick else 5)
+    steps = args.aqs_steps or (20 if args.quick else 50)
+    out = {"machine": {"platform": platform.platform(), "python": platform.python_version()},
+           "repeats": repeats}
+    t_start = time.perf_counter()
+    warm_up()
+    print(f"# Newton vs FIRE (max|F_i| < {FMAX:g}), {repeats} interleaved repeats\n")
+    base1024 = jammed(1024)
+    out["aqs1024"] = aqs_case(base1024, repeats)
+    print(table("1. One AQS step (1e-4) of the N = 1024 packing at p = 1e-3", out["aqs1024"]))
+    print()
+    if not args.quick:
+        base4096 = jammed(4096)
+        out["aqs4096"] = aqs_case(base4096, repeats)
+        print(table("2. One AQS step (1e-4) of an N = 4096 packing at p = 1e-3",
+                    out["aqs4096"]))
+        print()
+    out["random1024"] = random_case(prerelaxed_random(1024), repeats)
+    print(table("3. Random packing, phi = 0.88, N = 1024, FIRE-prerelaxed to 1e-4",
+                out["random1024"]))
+    print()
+    for pressure in (1e-5, 1e-6):
+        key = f"aqs1024_p{pressure:.0e}"
+        out[key] = aqs_case(jammed(1024, seed=3, pressure=pressure), repeats, 0.1 * pressure)
+        print(table(f"4. One AQS step ({0.1 * pressure:g}) of an N = 1024 packing at "
+                    f"p = {pressure:g}", out[key]))
+        print()
+    out["chain"] = chain(base1024, steps)
+    print("### 5. " + chain_table(out["chain"], steps)[4:])
+    print(f"\n(total {time.perf_counter() - t_start:.0f} s)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,286 @@
+"""Newton on the exact Hessian (ase_granular.newton): the force floor, FIRE's minima, the
+fallback, the rattlers, the ASE protocol, the linear-response shear predictor."""
+import numpy as np
+import pytest
+from ase.constraints import FixAtoms
+from ase.io import Trajectory
+
+from ase_granular import GranularCalculator, jam, random_packing
+from ase_granular.analysis import contact_network, rattler_mask
+from ase_granular.newton import (Newton, backbone_forces, backbone_rattlers, energy_change,
+                                 pair_vectors, preconditioned_cg)
+from ase_granular.optimize import FIRE, fire_parameters
+from ase_granular.shear import apply_shear, stable_pairs
+
+FLOOR = 1e-12
+
+
+def largest_force(atoms):
+    forces = atoms.get_forces()
+    return float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max()))
+
+
+def largest_backbone_force(atoms):
+    """max |F_i| of the contacts between non-rattlers, what Newton's step acts on (the
+    rattlers are relaxed apart, and the backbone can push into them on the way)."""
+    pairs = atoms.calc.pair_view(atoms)
+    forces = backbone_forces(pairs, ~rattler_mask(atoms)[pairs.order_n])
+    return float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max()))
+
+
+def fire_relax(atoms, fmax, steps=1_000_000):
+    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=fmax, steps=steps)
+
+
+def with_calc(atoms, alpha):
+    atoms = atoms.copy()
+    atoms.calc = GranularCalculator(alpha=alpha)
+    return atoms
+
+
+def backbone_pairs(atoms):
+    return stable_pairs(contact_network(atoms))
+
+
+@pytest.fixture(scope="module", params=[2.0, 2.5], ids=["harmonic", "hertzian"])
+def jammed(request):
+    """A jammed packing at p = 1e-3 relaxed to the force floor, and alpha."""
+    alpha = request.param
+    atoms = random_packing(128, 0.84, seed=11)
+    atoms.calc = GranularCalculator(alpha=alpha)
+    jam(atoms, 1e-3)
+    fire_relax(atoms, FLOOR)
+    return atoms, alpha
+
+
+@pytest.fixture(scope="module", params=[2.0, 2.5], ids=["harmonic", "hertzian"])
+def prerelaxed(request):
+    """A random packing at phi = 0.88 relaxed by FIRE to fmax 1e-4."""
+    alpha = request.param
+    atoms = random_packing(200, 0.88, seed=5)
+    atoms.calc = GranularCalculator(alpha=alpha)
+    fire_relax(atoms, 1e-4)
+    return atoms, alpha
+
+
+# ------------------------------------------------------------------ the force floor
+def test_reaches_the_floor_from_a_fire_prerelaxed_start(prerelaxed):
+    start, alpha = prerelaxed
+    atoms = with_calc(start, alpha)
+    opt = Newton(atoms, logfile=None)
+    assert opt.run(fmax=FLOOR, steps=200)
+    assert largest_force(atoms) < FLOOR
+    assert opt.n_newton_steps >= 1 and opt.n_factorisations >= 1
+    assert opt.n_hessian_calls >= opt.n_newton_steps
+
+
+def test_reaches_the_floor_after_a_strain_increment(jammed):
+    start, alpha = jammed
+    for strain in (1e-4, 1e-3):
+        atoms = with_calc(start, alpha)
+        apply_shear(atoms, strain, start.cell.array)
+        assert largest_force(atoms) > 1e-7
+        opt = Newton(atoms, logfile=None)
+        assert opt.run(fmax=FLOOR, steps=300)
+        assert largest_force(atoms) < FLOOR
+
+
+def test_quadratic_convergence_on_a_stable_packing(jammed):
+    """From a slightly perturbed minimum: Newton steps square the residual, to the floor in a
+    few iterations."""
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    keep = ~rattler_mask(atoms)
+    rng = np.random.default_rng(3)
+    atoms.positions[keep, :2] += rng.normal(scale=1e-5, size=(int(keep.sum()), 2))
+    opt = Newton(atoms, logfile=None, newton_from=None)
+    history = []        # what each step did, and the backbone's largest force after it
+    opt.attach(lambda: history.append((opt.last_method if opt.nsteps else None,
+                                       largest_backbone_force(atoms))))
+    assert opt.run(fmax=FLOOR, steps=20)
+    assert largest_force(atoms) < FLOOR
+    assert history[0][1] > 1e-6 and history[-1][1] < FLOOR
+    assert opt.n_fallbacks == 0 and opt.n_newton_steps <= 4
+    steps = [(a[1], b[1]) for a, b in zip(history[:-1], history[1:]) if b[0] == "newton"]
+    # each Newton step: f_next <= f^2 / f_c, f_c a small fraction of the median contact
+    # force (~1e-3 here), down to the floor of the forces (~1e-14 here, not quadratic)
+    median = float(np.median(contact_network(atoms).force))
+    for before, after in steps:
+        assert after <= max(before ** 2 / (1e-2 * median), 100 * FLOOR)
+    # and the first one already gains far more than a linear method's step would
+    assert steps[0][1] < 1e-2 * steps[0][0]
+
+
+# ------------------------------------------------------------------ FIRE's minimum
+def test_same_minimum_as_fire_in_the_same_basin(jammed):
+    start, alpha = jammed
+    results = []
+    for method in ("newton", "fire"):
+        atoms = with_calc(start, alpha)
+        apply_shear(atoms, 2e-5, start.cell.array)
+        if method == "newton":
+            assert Newton(atoms, logfile=None).run(fmax=FLOOR, steps=300)
+        else:
+            fire_relax(atoms, FLOOR)
+        results.append(atoms)
+    a, b = results
+    ea, eb = a.get_potential_energy(), b.get_potential_energy()
+    assert abs(ea - eb) <= 1e-12 * abs(eb)
+    assert backbone_pairs(a) == backbone_pairs(b)
+    keep = ~rattler_mask(b)
+    assert np.array_equal(keep, ~rattler_mask(a))
+    shift = a.positions[keep, :2] - b.positions[keep, :2]
+    shift -= shift.mean(axis=0)                # Newton pins a disc, FIRE keeps the centre
+    assert np.abs(shift).max() < 1e-8
+    assert largest_force(a) < FLOOR and largest_force(b) < FLOOR
+
+
+# ------------------------------------------------------------------ the fallback
+@pytest.mark.parametrize("alpha", [2.0, 2.5])
+def test_falls_back_and_converges_from_a_random_start(alpha):
+    atoms = random_packing(160, 0.9, seed=2)
+    atoms.calc = GranularCalculator(alpha=alpha)
+    opt = Newton(atoms, logfile=None)
+    assert opt.run(fmax=FLOOR, steps=500)
+    assert largest_force(atoms) < FLOOR
+    assert opt.n_fallbacks >= 1 and opt.n_fallback_steps > 0
+    assert opt.n_force_calls > opt.n_fallback_steps
+
+
+def test_falls_back_when_the_hessian_is_indefinite():
+    """Newton from the start (no FIRE first) at a random, overlapping state: the first
+    factorisation has negative pivots, so FIRE takes over, and the run still ends at the floor."""
+    atoms = random_packing(128, 0.9, seed=4)
+    atoms.calc = GranularCalculator()
+    opt = Newton(atoms, logfile=None, newton_from=None)
+    opt.fmax = FLOOR
+    opt.step()
+    assert opt.last_method == "fire" and opt.n_factorisations == 1
+    assert opt.run(fmax=FLOOR, steps=500)
+    assert largest_force(atoms) < FLOOR
+
+
+# ------------------------------------------------------------------ the ASE protocol
+def test_refuses_constraints_and_other_calculators(jammed):
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    atoms.set_constraint(FixAtoms([0]))
+    with pytest.raises(ValueError, match="constraints"):
+        Newton(atoms, logfile=None)
+    atoms.set_constraint()
+    opt = Newton(atoms, logfile=None)
+    atoms.set_constraint(FixAtoms([0]))
+    with pytest.raises(ValueError, match="constraints"):
+        opt.run(fmax=1e-6)
+    with pytest.raises(ValueError, match="constraints"):
+        opt.step()
+    from ase.calculators.emt import EMT
+    other = start.copy()
+    other.calc = EMT()
+    with pytest.raises(TypeError, match="GranularCalculator"):
+        Newton(other, logfile=None)
+    with pytest.raises(ValueError, match="restart"):
+        Newton(with_calc(start, alpha), restart="x.json", logfile=None)
+
+
+def test_logfile_trajectory_observers_and_counters(jammed, tmp_path):
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    apply_shear(atoms, 1e-4, start.cell.array)
+    log, traj = tmp_path / "newton.log", tmp_path / "newton.traj"
+    seen = []
+    with Newton(atoms, logfile=str(log), trajectory=str(traj)) as opt:
+        opt.attach(lambda: seen.append(opt.nsteps))
+        assert opt.run(fmax=FLOOR, steps=300)
+    lines = log.read_text().splitlines()
+    assert lines[0].split()[:3] == ["Step", "Energy", "fmax"]
+    assert len(lines) == opt.nsteps + 2
+    assert float(lines[-1].split()[3]) < FLOOR
+    assert {line.split()[-1] for line in lines[2:]} <= {"newton", "rattlers", "fire"}
+    with Trajectory(str(traj)) as frames:
+        assert len(frames) == opt.nsteps + 1
+        assert np.allclose(frames[-1].positions, atoms.positions, rtol=0, atol=1e-14)
+    assert seen == list(range(opt.nsteps + 1))
+    for name in ("n_force_calls", "n_hessian_calls", "n_factorisations", "n_solves",
+                 "n_cg_iterations", "n_fallback_steps", "n_fallbacks", "n_newton_steps"):
+        assert isinstance(getattr(opt, name), int)
+    assert opt.n_force_calls >= opt.nsteps and opt.n_solves >= opt.n_newton_steps
+
+
+def test_converged_start_takes_no_step(jammed):
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    opt = Newton(atoms, logfile=None)
+    assert opt.run(fmax=1e-10, steps=10)
+    assert opt.nsteps == 0 and opt.n_hessian_calls == 0
+
+
+# ------------------------------------------------------------------ pieces
+def test_rattlers_from_the_hessian_pattern(jammed):
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    apply_shear(atoms, 1e-3, start.cell.array)
+    H = atoms.calc.get_hessian(atoms)
+    assert np.array_equal(backbone_rattlers(H.indptr, H.indices, len(atoms)),
+                          rattler_mask(atoms))
+
+
+def test_pairwise_energy_change(jammed):
+    """The pairwise change equals the plain difference where that is accurate, and stays
+    accurate (linear in the step) where the plain difference is rounding."""
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    apply_shear(atoms, 1e-3, start.cell.array)
+    calc = atoms.calc
+    pairs = calc.pair_view(atoms)
+    D = pair_vectors(pairs)
+    keep = np.ones(len(atoms), dtype=bool)
+    forces = atoms.get_forces()[:, :2]
+    direction = forces / np.abs(forces).max()
+    u_n = np.ascontiguousarray(direction[pairs.order_n])
+    e0 = atoms.get_potential_energy()
+    args = (D, pairs.i_p, pairs.j_p, pairs.radius_n, keep, u_n)
+    t = 1e-4
+    moved = atoms.copy()
+    moved.calc = GranularCalculator(alpha=alpha)
+    moved.positions[:, :2] += t * direction
+    plain = moved.get_potential_energy() - e0
+    pairwise = energy_change(*args, t, pairs.k, pairs.alpha)
+    assert pairwise == pytest.approx(plain, rel=1e-7)
+    slope = -float(np.sum(forces * direction))
+    tiny = 1e-13
+    assert energy_change(*args, tiny, pairs.k, pairs.alpha) == pytest.approx(tiny * slope,
+                                                                             rel=1e-6)
+
+
+def test_truncated_cg_stops_at_negative_curvature():
+    A = np.diag([2.0, 1.0, -1.0])
+    b = np.array([1.0, 1.0, 1.0])
+    x, iterations, status = preconditioned_cg(A, b, lambda r: r.copy(), 1e-12, 10)
+    assert status == "curvature" and float(x @ b) > 0.0
+    x, _, status = preconditioned_cg(np.diag([2.0, 1.0, 4.0]), b, lambda r: r.copy(),
+                                     1e-12, 10)
+    assert status == "converged" and np.allclose(x, [0.5, 1.0, 0.25])
+
+
+# ------------------------------------------------------------------ the shear predictor
+def test_shear_predictor_lands_in_fires_minimum(jammed):
+    """An elastic increment: affine + linear response, then Newton, ends where FIRE does
+    (same energy to 1e-12), in a few force evaluations."""
+    start, alpha = jammed
+    reference = start.cell.array.copy()
+    a = with_calc(start, alpha)
+    opt = Newton(a, logfile=None)
+    u = opt.shear_predictor(2e-5, reference)
+    assert u is not None and np.abs(u).max() > 0
+    assert np.allclose(a.cell.array[1, 0], reference[1, 0] + 2e-5 * reference[1, 1],
+                       rtol=0, atol=1e-15)
+    calls = opt.n_force_calls
+    assert opt.run(fmax=FLOOR, steps=100)
+    assert opt.n_fallbacks == 0 and opt.n_force_calls - calls < 40
+    b = with_calc(start, alpha)
+    apply_shear(b, 2e-5, reference)
+    fire_relax(b, FLOOR)
+    assert abs(a.get_potential_energy() - b.get_potential_energy()) <= \
+        1e-12 * b.get_potential_energy()
+    assert backbone_pairs(a) == backbone_pairs(b)
