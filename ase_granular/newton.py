@@ -171,11 +171,13 @@ from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from .analysis import contact_network, mean_diameter
 from .calculator import GranularCalculator
+from .elasticity import affine_part
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .kernels import pair_geometry, pair_vector
 from .modes import negative_pivots, symmetric_lu
 from .optimize import FIRE, fire_parameters
+from .shear import apply_shear
 
 _EPS = float(np.finfo(float).eps)
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
@@ -1215,8 +1217,6 @@ class Newton(Optimizer):
         (else a stale factor preconditions CG).  Returns the displacement
         added (N x 2), or None (the affine strain alone).
         """
-        from .elasticity import affine_part
-        from .shear import apply_shear
         atoms = self.atoms
         _check_atoms(atoms)
         cell = atoms.cell.array
