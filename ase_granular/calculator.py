@@ -264,13 +264,15 @@ class GranularCalculator(Calculator):
     def _update_state(self, atoms, old, changes):
         """Check what changed, bring the neighbour list up to date, snapshot."""
         self._state = None
-        positions = _checked_positions(atoms)
+        positions = atoms.arrays["positions"]
         if old is not None and changes == ("positions",):
             # the common case (a minimiser's or a user's move): update in place;
             # the list copies the positions into our snapshot as it reads them
+            # (check_state saw the snapshot's dtype and shape: no checks needed)
             old.set_view(self._nlist.update(positions, old.H, old.positions, same_cell=True))
             self._state = old
             return old
+        positions = _checked_positions(atoms)
         if old is None or "cell" in changes or "pbc" in changes:
             H, volume = planar_cell(atoms.cell.array, atoms.pbc)
         else:

@@ -294,22 +294,10 @@ def backbone_forces(pairs, keep_n):
 
 
 @_jit
-def pair_vectors(pairs):
-    """``D`` of every list entry (M x 2, the pair view's order), as the kernels form it."""
-    m = pairs.i_p.shape[0]
-    out = np.empty((m, 2))
-    for p in range(m):
-        i, j, dx, dy = pair_vector(pairs, p)
-        out[p, 0] = dx
-        out[p, 1] = dy
-    return out
-
-
-@_jit
 def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
     """``E(x + t u) - E(x)`` over the contacts between ``keep_n`` discs, summed pair by pair.
 
-    ``D`` the pair vectors at ``x`` (:func:`pair_vectors`), ``i_p, j_p`` the
+    ``D`` the pair vectors at ``x`` (:meth:`~ase_granular.neighbours.PairView.branch_vectors`), ``i_p, j_p`` the
     entries' discs and ``radius_n`` their radii, ``u_n`` the step (internal
     order).  Accurate to the rounding of the change, not of the energy (see
     the module docstring); compensated (Neumaier) summation.
@@ -1065,7 +1053,7 @@ class Newton(Optimizer):
         pairs = calc.pair_view(atoms)
         nl = calc.neighbour_list
         builds = nl.builds
-        D = pair_vectors(pairs)
+        D = pairs.branch_vectors()
         i_p, j_p, radius_n = pairs.i_p, pairs.j_p, pairs.radius_n
         order = pairs.order_n.copy()
         rattler_u = np.empty(n, dtype=bool)

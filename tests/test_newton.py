@@ -8,7 +8,7 @@ from ase.io import Trajectory
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, rattler_mask
 from ase_granular.newton import (Newton, backbone_forces, backbone_rattlers, energy_change,
-                                 pair_vectors, preconditioned_cg)
+                                 preconditioned_cg)
 from ase_granular.optimize import FIRE, fire_parameters
 from ase_granular.shear import apply_shear, stable_pairs
 
@@ -233,7 +233,7 @@ def test_pairwise_energy_change(jammed):
     apply_shear(atoms, 1e-3, start.cell.array)
     calc = atoms.calc
     pairs = calc.pair_view(atoms)
-    D = pair_vectors(pairs)
+    D = pairs.branch_vectors()
     keep = np.ones(len(atoms), dtype=bool)
     forces = atoms.get_forces()[:, :2]
     direction = forces / np.abs(forces).max()
