@@ -164,8 +164,6 @@ import math
 
 import numba
 import numpy as np
-import scipy.sparse
-import scipy.sparse.linalg
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
@@ -175,7 +173,7 @@ from .elasticity import affine_part
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .kernels import pair_geometry, pair_vector
-from .modes import negative_pivots, symmetric_lu
+from .ldl import LDLFactor, ldl_solve_into
 from .optimize import FIRE, fire_parameters
 from .shear import apply_shear
 
@@ -386,8 +384,10 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
     """Move each rattler off its overlaps, its neighbours held (module docstring).
 
     Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
-    order, mask ``rattler_n``) while one of them has a force above ``ftol``.
-    Returns the displacements (N x 2, internal order; zero for the rest) and
+    order, mask ``rattler_n``) while one of them has a force above ``ftol``;
+    each rattler's whole move stays within ``cap`` (a quarter of the list's
+    skin: two rattlers then approach by at most half of it, and the pairs
+    given still hold all their contacts).  Returns the displacements (N x 2, internal order; zero for the rest) and
     the largest rattler force left.
     """
     n = pairs.x_nc.shape[0]
@@ -438,9 +438,12 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
             sx = (1.0 + overshoot) * (ayy * fx - gxy * fy) / det
             sy = (1.0 + overshoot) * (axx * fy - gxy * fx) / det
             length = math.sqrt(sx * sx + sy * sy)
-            if length > cap:
-                sx *= cap / length
-                sy *= cap / length
+            room = cap - math.sqrt(u[r, 0] * u[r, 0] + u[r, 1] * u[r, 1])
+            if not room > 0.0:
+                continue
+            if length > room:          # every rattler stays within cap of its start,
+                sx *= room / length    # where the pairs given hold all its contacts
+                sy *= room / length
             for _ in range(30):        # halve until the rattler's own energy decreases
                 e1 = _rattler_terms(pairs, x, adjacency, start, r, x[r, 0] + sx,
                                     x[r, 1] + sy)[0]
@@ -458,83 +461,22 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
 
 
 # ------------------------------------------------------------------ linear algebra
-@_jit
-def permuted_csr(indptr, indices, data, new_of_old):
-    """``B[new_of_old[k], new_of_old[l]] = A[k, l]`` for a CSR matrix ``A``, rows sorted."""
-    n = indptr.shape[0] - 1
-    old_of_new = np.empty(n, np.int64)
-    for k in range(n):
-        old_of_new[new_of_old[k]] = k
-    out_ptr = np.empty(n + 1, np.int32)
-    out_ptr[0] = 0
-    for i in range(n):
-        k = old_of_new[i]
-        out_ptr[i + 1] = out_ptr[i] + (indptr[k + 1] - indptr[k])
-    out_idx = np.empty(out_ptr[n], np.int32)
-    out_val = np.empty(out_ptr[n])
-    for i in range(n):
-        k = old_of_new[i]
-        lo = out_ptr[i]
-        size = 0
-        for w in range(indptr[k], indptr[k + 1]):
-            c = new_of_old[indices[w]]
-            v = data[w]
-            pos = lo + size           # insertion sort: rows are short
-            while pos > lo and out_idx[pos - 1] > c:
-                out_idx[pos] = out_idx[pos - 1]
-                out_val[pos] = out_val[pos - 1]
-                pos -= 1
-            out_idx[pos] = c
-            out_val[pos] = v
-            size += 1
-    return out_ptr, out_idx, out_val
-
-
 class _Factor:
-    """A factorised Newton matrix: the SuperLU object of ``P A P^T`` (``order[k]`` the new
-    index of row ``k``; None: SuperLU's own ordering), its pin, whether it is current, and
-    its factors as arrays for :func:`compiled_cg` (None if not in the expected form)."""
+    """A factorised, positive definite Newton matrix (:class:`~ase_granular.ldl.LDLFactor`),
+    its pin, its relative shift (0: the exact matrix), and whether it is current (of this
+    iterate's matrix)."""
 
-    __slots__ = ("lu", "order", "pin", "current", "arrays")
+    __slots__ = ("ldl", "pin", "shift", "current", "arrays")
 
-    def __init__(self, lu, order, pin):
-        self.lu = lu
-        self.order = order
+    def __init__(self, ldl, pin, shift):
+        self.ldl = ldl
         self.pin = pin
+        self.shift = shift
         self.current = True
-        self.arrays = _factor_arrays(lu, order)
+        self.arrays = ldl.arrays
 
     def solve(self, b):
-        if self.order is None:
-            return self.lu.solve(b)
-        permuted = np.empty_like(b)
-        permuted[self.order] = b
-        return self.lu.solve(permuted)[self.order]
-
-
-def _factor_arrays(lu, order):
-    """``(Lp, Li, Lx, Up, Ui, Ux, perm_r, perm_c)`` of a SuperLU factorisation (of
-    ``P A P^T``, the outer permutation folded in), or None."""
-    L, U = lu.L, lu.U
-    if not L.has_sorted_indices:
-        L.sort_indices()
-    if not U.has_sorted_indices:
-        U.sort_indices()
-    size = L.shape[0]
-    columns = np.arange(size)
-    if size == 0 or not (np.array_equal(L.indices[L.indptr[:-1]], columns) and
-                         np.array_equal(U.indices[U.indptr[1:] - 1], columns)):
-        return None
-    perm_r, perm_c = lu.perm_r.astype(np.int64), lu.perm_c.astype(np.int64)
-    if order is not None:
-        perm_r, perm_c = perm_r[order], perm_c[order]
-    return (L.indptr.astype(np.int64), L.indices.astype(np.int64), L.data,
-            U.indptr.astype(np.int64), U.indices.astype(np.int64), U.data, perm_r, perm_c)
-
-
-def _csc_view(A):
-    """The symmetric CSR matrix ``A`` as CSC (the same arrays: ``A^T = A``)."""
-    return scipy.sparse.csc_matrix((A.data, A.indices, A.indptr), shape=A.shape)
+        return self.ldl.solve(b)
 
 
 def preconditioned_cg(A, b, solve, tol, maxiter, row_tol=0.0):
@@ -575,32 +517,10 @@ def preconditioned_cg(A, b, solve, tol, maxiter, row_tol=0.0):
     return x, maxiter, "maxiter"
 
 
-@numba.njit(cache=True, inline="always")
-def _lu_solve(factors, b, y, x):
-    """``x = A^-1 b`` from SuperLU's factors ``Pr A Pc = L U`` (CSC, sorted; L's unit
-    diagonal first in each column, U's diagonal last), in place into ``x``."""
-    Lp, Li, Lx, Up, Ui, Ux, perm_r, perm_c = factors
-    n = b.shape[0]
-    for i in range(n):
-        y[perm_r[i]] = b[i]
-    for j in range(n):
-        yj = y[j]
-        for k in range(Lp[j] + 1, Lp[j + 1]):
-            y[Li[k]] -= Lx[k] * yj
-    for j in range(n - 1, -1, -1):
-        last = Up[j + 1] - 1
-        yj = y[j] / Ux[last]
-        y[j] = yj
-        for k in range(Up[j], last):
-            y[Ui[k]] -= Ux[k] * yj
-    for i in range(n):
-        x[i] = y[perm_c[i]]
-
-
 @_jit
 def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
     """:func:`preconditioned_cg` in one compiled loop: ``A`` in CSR arrays, the
-    preconditioner SuperLU's factors (:func:`_lu_solve`).  Returns ``(x, iterations,
+    preconditioner an ``L D L^T`` factor (:func:`ase_granular.ldl.ldl_solve_into`).  Returns ``(x, iterations,
     status)`` with status 0 converged, 1 out of iterations, 2 non-positive curvature."""
     n = b.shape[0]
     x = np.zeros(n)
@@ -609,7 +529,7 @@ def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
     y = np.empty(n)
     d = np.empty(n)
     Ad = np.empty(n)
-    _lu_solve(factors, r, y, z)
+    ldl_solve_into(factors, r, y, z)
     rz = 0.0
     for i in range(n):
         d[i] = z[i]
@@ -639,7 +559,7 @@ def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
             return x, it, 0
         if it == maxiter:
             break
-        _lu_solve(factors, r, y, z)
+        ldl_solve_into(factors, r, y, z)
         rz_new = 0.0
         for i in range(n):
             rz_new += r[i] * z[i]
@@ -712,6 +632,14 @@ class Newton(Optimizer):
         curvature), ``0 < c1 < c2 < 1``.
     max_evaluations : int
         Energy evaluations of one line search, at most.
+    min_shift, max_shift, max_shifted_steps
+        Where the backbone Hessian is indefinite, the step solves
+        ``(A + s m I) p = F_B`` with the smallest relative shift ``s`` (from a
+        tenth of the most negative pivot, at least ``min_shift``, up tenfold)
+        that is positive definite, at most
+        ``max_shift`` (Levenberg and Marquardt; module docstring), for at most
+        ``max_shifted_steps`` steps in a row before FIRE takes over
+        (0: FIRE at once).
     rattler_shift, rattler_overshoot : float
         Relative shift of a rattler's Gauss-Newton matrix (for the directions
         no contact holds), and how far past contact a rattler step aims (in
@@ -736,7 +664,8 @@ class Newton(Optimizer):
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, *, maxstep=None,
                  newton_from=1e-3, fire_steps=200, max_fire_steps=25_600, cg_maxiter=10,
                  c1=1e-4, c2=0.5, max_evaluations=12, rattler_shift=1e-6,
-                 rattler_overshoot=1.0, **kwargs):
+                 rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0, max_shifted_steps=8,
+                 **kwargs):
         if not isinstance(atoms, Atoms):
             raise TypeError("ase_granular.newton.Newton works on an Atoms object directly")
         _check_atoms(atoms)
@@ -754,6 +683,13 @@ class Newton(Optimizer):
             raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
         if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
             raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
+        if not 0.0 < min_shift <= max_shift < np.inf:
+            raise ValueError(f"need 0 < min_shift <= max_shift < inf, got {min_shift!r}, "
+                             f"{max_shift!r}")
+        if isinstance(max_shifted_steps, bool) or int(max_shifted_steps) != max_shifted_steps \
+                or max_shifted_steps < 0:
+            raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
+                             f"{max_shifted_steps!r}")
         self.maxstep = float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep)
         self.newton_from = None if newton_from is None else float(newton_from)
         self.fire_steps = int(fire_steps)
@@ -764,6 +700,9 @@ class Newton(Optimizer):
         self.max_evaluations = int(max_evaluations)
         self.rattler_shift = float(rattler_shift)
         self.rattler_overshoot = float(rattler_overshoot)
+        self.min_shift = float(min_shift)
+        self.max_shift = float(max_shift)
+        self.max_shifted_steps = int(max_shifted_steps)
         self.n_force_calls = 0
         self.n_hessian_calls = 0
         self.n_factorisations = 0
@@ -774,12 +713,14 @@ class Newton(Optimizer):
         self.n_fallbacks = 0
         self.n_fallback_steps = 0
         self.last_method = None
+        self.failures = {}
         super().__init__(atoms, None, logfile, trajectory, **kwargs)
 
     def initialize(self):
         self._factor = None
         self._ordering = None
         self._fill = 0
+        self._shift = 0.0
         self._start_run()
 
     def _start_run(self):
@@ -787,6 +728,8 @@ class Newton(Optimizer):
         self._warming = self.newton_from is not None and not getattr(self, "_predicted", False)
         self._predicted = False
         self._goal = None
+        self._fire_factor = 0.1
+        self._shifted_steps = 0
         self._previous_norm = None
         self._eta = 0.1
 
@@ -834,7 +777,8 @@ class Newton(Optimizer):
         # Newton failed here: FIRE until the forces are a tenth of these (and below the
         # start threshold), in runs of a growing number of steps, then Newton again
         _, forces = self._evaluate()
-        goal = 0.1 * _largest(forces)
+        goal = self._fire_factor * _largest(forces)
+        self._fire_factor *= 0.1               # failed again in this run: FIRE goes further
         threshold = self._threshold()
         if threshold is not None:
             goal = min(goal, threshold)
@@ -885,7 +829,7 @@ class Newton(Optimizer):
         if rattler.any():
             moved_rattlers = self._relax_rattlers(rattler, forces, fmax)
             if moved_rattlers is None:
-                return None
+                return self._fail("rattler stuck")
             if moved_rattlers:
                 _, forces = self._evaluate()
                 if _largest(forces) < fmax:
@@ -895,10 +839,10 @@ class Newton(Optimizer):
         b = _user_order(backbone_forces(pairs, keep_n), pairs.order_n).ravel()
         norm = float(np.sqrt(b @ b))
         if _largest(b.reshape(n, 2)) < fmax:
-            return RATTLER_STEP if moved_rattlers else None
+            return RATTLER_STEP if moved_rattlers else self._fail("rattlers only")
         pin = self._pin(H, rattler)
         if pin < 0:
-            return None
+            return self._fail("no backbone")
         diagonal = H.diagonal()
         scale = float(diagonal.max(initial=0.0)) or 1.0
         pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
@@ -906,24 +850,42 @@ class Newton(Optimizer):
                         pin, pin_value)
         tol = self._forcing(norm) * norm
         for attempt in range(2):
-            refresh = self._factor is None or self._factor.pin != pin or attempt == 1
-            if refresh and not self._factorise(H, pin):
-                return None                        # indefinite or singular: FIRE
-            p, status = self._direction(H, b, tol, 0.25 * fmax)
+            refresh = (self._factor is None or self._factor.pin != pin or attempt == 1 or
+                       self._factor.shift > 0.0)
+            if refresh and not self._factorise(H, pin, _typical(diagonal, rattler)):
+                return self._fail("indefinite")
             stale = not self._factor.current
-            if status == "curvature":
-                return None                        # indefinite: FIRE
-            if p is None or status == "maxiter" and stale:
-                if stale:
-                    continue                       # refactorise and retry
-                return None
+            if self._factor.shift > 0.0:           # the shifted matrix's own solution
+                self._shifted_steps += 1
+                if self._shifted_steps > self.max_shifted_steps:
+                    self._shift = 0.0
+                    return self._fail("still indefinite")
+                p = self._factor.solve(b)
+                self.n_solves += 1
+                status = "shifted"
+                if not float(p @ b) > 0.0:
+                    return self._fail("not a descent direction")
+            else:
+                p, status = self._direction(H, b, tol, 0.25 * fmax)
+                if p is None or status != "converged" and stale:
+                    if stale:
+                        continue                   # refactorise and retry
+                    return self._fail("not a descent direction")
             if self._line_search(p, keep_n):
-                self._previous_norm = norm
+                self._previous_norm = norm if status == "converged" else None
                 self._factor.current = False       # the positions moved
+                if self._factor.shift == 0.0:
+                    self._shifted_steps = 0
+                self._shift = 0.3 * self._shift if self._shift > self.min_shift else 0.0
                 self.n_newton_steps += 1
                 return NEWTON_STEP
             if not stale:
-                return None
+                return self._fail("line search")
+        return self._fail("line search")
+
+    def _fail(self, reason):
+        """Record why a Newton step failed (``failures``); None, for FIRE to take over."""
+        self.failures[reason] = self.failures.get(reason, 0) + 1
         return None
 
     def _forcing(self, norm):
@@ -965,39 +927,62 @@ class Newton(Optimizer):
         blocks = np.where(rattler, -1, np.diff(H.indptr)[0::2])
         return int(np.argmax(blocks))
 
-    def _factorise(self, A, pin):
-        """Factorise ``A`` (SuperLU, symmetric mode); False if singular or indefinite.
+    def _factorise(self, A, pin, typical):
+        """Factorise ``A``, or ``A + s m I`` if ``A`` is not positive definite.
 
-        The fill-reducing ordering (minimum degree on ``A + A^T``) is kept and
-        reused while the pattern (the contact network) changes little: the
-        matrix is permuted by it and factorised in its natural order, which
-        skips SuperLU's ordering step; a fresh
-        ordering is made when the fill has grown by a quarter.
+        ``m`` is the typical backbone stiffness and ``s`` the relative shift
+        (Levenberg and Marquardt's): while ``A`` is indefinite, the first of
+        ``s_0, 10 s_0, ...`` up to ``max_shift`` that makes it positive
+        definite, found by the factor's inertia (``s_0``: the last shift, or
+        on entering a tenth of the most negative pivot of ``A``'s factor
+        relative to ``m``, at least ``min_shift``); each accepted step then
+        lowers it by 0.3, and below ``min_shift`` the exact ``A`` is tried
+        again.  Returns False if no shift up to
+        ``max_shift`` is enough (FIRE takes over).
+
+        The fill-reducing order of the first factorisation is kept and reused
+        while the pattern (the contact network) changes little; a fresh one is
+        made when the factor's fill has grown by a quarter.
         """
-        self.n_factorisations += 1
-        order = self._ordering
-        try:
-            if order is not None and len(order) == A.shape[0]:
-                ptr, idx, val = permuted_csr(A.indptr, A.indices, A.data, order)
-                B = scipy.sparse.csc_matrix((val, idx, ptr), shape=A.shape)
-                lu = scipy.sparse.linalg.splu(B, permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                                              options={"SymmetricMode": True})
-                if lu.L.nnz + lu.U.nnz > 1.25 * self._fill:
-                    self._ordering = None        # the next factorisation orders afresh
-            else:
-                order = None
-                lu = symmetric_lu(_csc_view(A))
-                self._ordering = lu.perm_c.astype(np.int64)
-                self._fill = lu.L.nnz + lu.U.nnz
-        except RuntimeError:            # exactly singular
-            return False
-        negative = negative_pivots(lu)
-        if negative is None or negative > 0:
+        if self._shift == 0.0:
+            ldl = self._ldl(A)
+            if ldl.positive_definite:
+                self._factor = _Factor(ldl, pin, 0.0)
+                return True
             if self._factor is not None:       # the last positive definite one stays,
                 self._factor.current = False   # as a preconditioner for later steps
-            return False
-        self._factor = _Factor(lu, order, pin)
-        return True
+            if self.max_shifted_steps == 0:
+                return False
+            # a first guess from the most negative pivot (a tenth of it, relative)
+            pivot = float(np.min(ldl.arrays[3], initial=0.0))
+            self._shift = min(max(self.min_shift, -0.1 * pivot / typical), self.max_shift)
+        diagonal = A.diagonal()
+        shifted = A.copy()
+        while self._shift <= self.max_shift:
+            shifted.setdiag(diagonal + self._shift * typical)
+            ldl = self._ldl(shifted)
+            if ldl.positive_definite:
+                self._factor = _Factor(ldl, pin, self._shift)
+                return True
+            self._shift *= 10.0
+        self._shift = 0.0
+        if self._factor is not None:
+            self._factor.current = False
+        return False
+
+    def _ldl(self, A):
+        """:class:`~ase_granular.ldl.LDLFactor` of ``A`` in the kept order (counted)."""
+        self.n_factorisations += 1
+        order = self._ordering
+        if order is not None and len(order) != A.shape[0]:
+            order = None
+        ldl = LDLFactor(A, order)
+        if order is None:
+            self._ordering = ldl.q
+            self._fill = ldl.nnz
+        elif ldl.nnz > 1.25 * self._fill:
+            self._ordering = None                # the next factorisation orders afresh
+        return ldl
 
     def _cg(self, A, b, tol, maxiter, row_tol=0.0):
         """Truncated CG on ``A x = b`` preconditioned with the factor (compiled when the
@@ -1178,9 +1163,14 @@ class Newton(Optimizer):
         b = b.ravel()
         tol = rtol * float(np.sqrt(b @ b))
         for attempt in range(2):
-            if self._factor is None or self._factor.pin != pin or attempt == 1:
-                if not self._factorise(H, pin):
+            if self._factor is None or self._factor.pin != pin or attempt == 1 or \
+                    self._factor.shift > 0.0:
+                self._shift = 0.0
+                if not self._factorise(H, pin, _typical(diagonal, rattler)):
                     return None
+                if self._factor.shift > 0.0:   # indefinite: the shifted (damped) response
+                    self.n_solves += 1
+                    return self._factor.solve(b).reshape(n, 2)
             u, _, status = self._cg(H, b, tol, 4 * self.cg_maxiter)
             if status == "converged":
                 return u.reshape(n, 2)

@@ -148,14 +148,59 @@ def test_falls_back_and_converges_from_a_random_start(alpha):
 
 
 def test_falls_back_when_the_hessian_is_indefinite():
-    """Newton from the start (no FIRE first) at a random, overlapping state: the first
-    factorisation has negative pivots, so FIRE takes over, and the run still ends at the floor."""
+    """Newton from the start (no FIRE first) at a random, overlapping state, shifts not
+    allowed: the first factorisation has negative pivots, so FIRE takes over, and the run
+    still ends at the floor."""
+    atoms = random_packing(128, 0.9, seed=4)
+    atoms.calc = GranularCalculator()
+    opt = Newton(atoms, logfile=None, newton_from=None, max_shifted_steps=0)
+    opt.fmax = FLOOR
+    opt.step()
+    assert opt.last_method == "fire" and opt.n_factorisations == 1
+    assert opt.failures == {"indefinite": 1}
+    assert opt.run(fmax=FLOOR, steps=500)
+    assert largest_force(atoms) < FLOOR
+
+
+def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
+    """The same start with shifts allowed: within a few steps one solves with the
+    smallest shifted matrix that is positive definite (checked against its eigenvalues)
+    and lowers the energy; the run ends at the floor."""
     atoms = random_packing(128, 0.9, seed=4)
     atoms.calc = GranularCalculator()
     opt = Newton(atoms, logfile=None, newton_from=None)
     opt.fmax = FLOOR
-    opt.step()
-    assert opt.last_method == "fire" and opt.n_factorisations == 1
+    for _ in range(5):
+        e0 = atoms.get_potential_energy()
+        H = atoms.calc.get_hessian(atoms).toarray()
+        opt.step()
+        if opt.last_method == "newton" and opt._factor.shift > 0.0:
+            break
+    else:
+        pytest.fail("no shifted Newton step in five steps")
+    shift = opt._factor.shift
+    assert opt.min_shift <= shift <= opt.max_shift
+    assert atoms.get_potential_energy() < e0
+    # the factor is of the backbone matrix shifted by s m: rebuilt from L D L^T, its
+    # backbone off-diagonal blocks are the Hessian's, it is positive definite, and
+    # shifted back by 0.9 s m (a tenth of the shift left) it is not
+    Lp, Li, Lx, D, q = opt._factor.arrays
+    size = len(D)
+    L = np.eye(size)
+    for j in range(size):
+        L[Li[Lp[j]:Lp[j + 1]], j] = Lx[Lp[j]:Lp[j + 1]]
+    M = np.empty((size, size))
+    M[np.ix_(q, q)] = (L * D) @ L.T
+    import scipy.sparse
+    pattern = scipy.sparse.csr_matrix(H)
+    keep = np.repeat(~backbone_rattlers(pattern.indptr, pattern.indices, len(atoms)), 2)
+    disc = np.arange(size) // 2
+    off = (disc[:, None] != disc[None, :]) & np.outer(keep, keep)
+    assert np.allclose(M[off], H[off], rtol=0, atol=1e-12)
+    typical = np.median(np.diag(M)[keep])
+    assert np.linalg.eigvalsh(M).min() > 0.0
+    if shift > opt.min_shift:
+        assert np.linalg.eigvalsh(M - 0.9 * shift * typical * np.eye(size)).min() < 0.0
     assert opt.run(fmax=FLOOR, steps=500)
     assert largest_force(atoms) < FLOOR
 
