@@ -186,7 +186,17 @@ class GranularCalculator(Calculator):
         return result.copy() if isinstance(result, np.ndarray) else result
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
-        """Compute ``properties`` for ``atoms`` (ASE's entry point)."""
+        """Compute ``properties`` for ``atoms`` (ASE's entry point).
+
+        Raises ASE's ``PropertyNotImplementedError``, as :meth:`get_property`
+        does, for a property not in :attr:`implemented_properties`.
+        """
+        if isinstance(properties, str):
+            raise TypeError(f"properties must be a list of names, e.g. [{properties!r}], "
+                            f"not the string {properties!r}")
+        for name in properties:
+            if name not in self.implemented_properties:
+                raise PropertyNotImplementedError(f"{name} property not implemented")
         if atoms is None:
             atoms = self.atoms
         changes = self.check_state(atoms)

@@ -1,7 +1,9 @@
 """A real jammed packing from an independent code (jamBashBulk, Van Hecke group).
 
 16 bidisperse harmonic discs (radii 1.0 and 1.4, k = 1, alpha = 2) relaxed by
-jamBashBulk at P = 1e-3 with the cell free; see shared/README.md.  The file is
+jamBashBulk at P = 1e-3 with the cell free; see shared/README.md.  The packing
+is read through ASE, ``ase.io.read(path, format="jambashbulk")`` (the format
+the package registers, :func:`ase_granular.io.read_jambashbulk`).  The file is
 long-double text; Python's float keeps the nearest double, which is the
 precision available here (the radius 1.3999999999999999112 printed by the file
 is the double nearest 1.4 printed in long double: the code worked with double
@@ -21,12 +23,11 @@ disc has 3-5 contacts, hence |F| < 1e-14; a stress term D f / A is good to
 ~2.4 * 5e-16 / 91 ~ 1e-17 per contact, 33 contacts, hence 1e-15 absolute
 (much tighter than the 1e-12 of the README, which it comfortably meets).
 """
-import re
 from pathlib import Path
 
+import ase.io
 import numpy as np
 import pytest
-from ase import Atoms
 
 from ase_granular import GranularCalculator
 from reference import brute_force
@@ -39,26 +40,6 @@ LOG = DATA / "logN16~P1e-3~0001.txt"
 LOG_COLUMNS = ("packing", "N", "P0", "P", "alpha", "delta", "L", "phi", "Z", "rattlers",
                "sigma_xx", "sigma_yy", "sigma_xy", "U", "dU", "H", "dH", "time",
                "fire_iterations", "cg_iterations", "max_gradient")
-
-_NUM = r"([-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)"
-
-
-def _parse_packing(text):
-    header = next(line for line in text.splitlines() if line.lstrip().startswith("N ="))
-
-    def scalar(name):
-        return float(re.search(rf"\b{name}\s*=\s*{_NUM}", header).group(1))
-
-    def vector(name):
-        m = re.search(rf"\b{name}\s*=\s*\{{\s*{_NUM}\s*,\s*{_NUM}\s*\}}", header)
-        return np.array([float(m.group(1)), float(m.group(2))])
-
-    body = text[text.index(header) + len(header):]
-    body = body[body.index("{") + 1:body.index("}")]
-    rows = [[float(v) for v in line.split(",") if v.strip()]
-            for line in body.splitlines() if line.strip()]
-    return {"N": int(scalar("N")), "L": scalar("L"), "P": scalar("P"),
-            "L1": vector("L1"), "L2": vector("L2"), "xyR": np.array(rows)}
 
 
 def _parse_log(text):
@@ -78,34 +59,37 @@ def _parse_log(text):
 def jammed():
     # shipped in tests/data: a missing file is a broken checkout, not a reason to skip
     assert PACKING.is_file() and LOG.is_file(), f"jamBashBulk fixture missing from {DATA}"
-    pk = _parse_packing(PACKING.read_text())
+    atoms = ase.io.read(PACKING, format="jambashbulk")
     log = _parse_log(LOG.read_text())
-    n = pk["N"]
-    assert pk["xyR"].shape == (n, 3) and n == 16 and int(log["N"]) == n
-    positions = np.zeros((n, 3))
-    positions[:, :2] = pk["xyR"][:, :2]
-    L1, L2 = pk["L1"], pk["L2"]
-    cell = np.array([[L1[0], L1[1], 0.0], [L2[0], L2[1], 0.0], [0.0, 0.0, 1.0]])
-    atoms = Atoms(numbers=np.zeros(n, dtype=int), positions=positions, cell=cell,
-                  pbc=(True, True, False))
-    atoms.arrays["radius"] = pk["xyR"][:, 2].copy()
+    n = len(atoms)
+    assert n == 16 and int(log["N"]) == n
     atoms.calc = GranularCalculator(k=1.0, alpha=2.0)
-    ref = brute_force(positions, cell, atoms.arrays["radius"], k=1.0, alpha=2.0)
-    return {"atoms": atoms, "log": log, "pk": pk, "ref": ref}
+    ref = brute_force(atoms.positions, atoms.cell.array, atoms.arrays["radius"],
+                      k=1.0, alpha=2.0)
+    return {"atoms": atoms, "log": log, "ref": ref}
 
 
 def test_header_matches_log(jammed):
     """L1 = (L/(1+delta), 0), L2 = (L alpha, L (1+delta)); area = L^2."""
-    pk, log = jammed["pk"], jammed["log"]
+    atoms, log = jammed["atoms"], jammed["log"]
     L, a, d = log["L"], log["alpha"], log["delta"]
-    assert pk["L"] == L and pk["P"] == log["P"] == pytest.approx(1e-3, rel=1e-15)
-    np.testing.assert_allclose(pk["L1"], [L / (1 + d), 0.0], rtol=1e-15, atol=0)
-    np.testing.assert_allclose(pk["L2"], [L * a, L * (1 + d)], rtol=1e-15, atol=0)
-    area = abs(np.linalg.det(jammed["atoms"].cell.array[:2, :2]))
+    cell = atoms.cell.array
+    assert atoms.info["pressure"] == log["P"] == pytest.approx(1e-3, rel=1e-15)
+    assert atoms.info["target_pressure"] == log["P0"] == pytest.approx(1e-3, rel=1e-15)
+    np.testing.assert_allclose(cell[0], [L / (1 + d), 0.0, 0.0], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(cell[1], [L * a, L * (1 + d), 0.0], rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(cell[2], [0.0, 0.0, 1.0])
+    assert tuple(atoms.pbc) == (True, True, False)
+    area = abs(np.linalg.det(cell[:2, :2]))
     assert area == pytest.approx(L * L, rel=1e-14)       # measured 2.2e-16
-    assert jammed["atoms"].get_volume() == pytest.approx(L * L, rel=1e-14)  # Lz = 1
-    radii = jammed["atoms"].arrays["radius"]
+    assert atoms.get_volume() == pytest.approx(L * L, rel=1e-14)  # Lz = 1
+    radii = atoms.arrays["radius"]
     np.testing.assert_array_equal(np.sort(radii), [1.0] * 8 + [1.4] * 8)
+    # the first and last discs, as printed in the file (nearest doubles)
+    np.testing.assert_array_equal(atoms.positions[0, :2],
+                                  [float("8.8767069662298361795"), float("7.2547583839685033783")])
+    np.testing.assert_array_equal(atoms.positions[-1, :2],
+                                  [float("6.4855578360586323317"), float("7.4264381068616523774")])
 
 
 def test_packing_fraction(jammed):
