@@ -1,4 +1,4 @@
-r"""Newton's method on the exact Hessian, globalised, with a FIRE fallback (fixed cell).
+r"""Newton's method on the exact Hessian, globalised, with a FIRE fallback.
 
 Layer: minimisers, beside :mod:`ase_granular.optimize`, on the calculator's
 public seams (:meth:`~ase_granular.GranularCalculator.get_hessian`,
@@ -8,20 +8,22 @@ One iteration
 -------------
 1. *Rattlers* (discs with, iteratively, fewer than 3 contacts) are moved off
    their overlaps with the rest held fixed (below).
-2. *The backbone* (all other discs) takes a Newton step on its own energy,
-   the sum over contacts between backbone discs: with ``F_B`` those
-   contacts' forces and ``H_B`` the exact Hessian of their energy
-   (:mod:`ase_granular.hessian`, rows ``x0, y0, x1, y1, ...`` in the user's
-   order), the direction solves
+2. *The backbone* (all other discs) takes a Newton step: with ``F_B`` the
+   whole forces on the backbone discs (their contacts with rattlers
+   included) and ``H_B`` the exact Hessian of the energy of the contacts
+   between backbone discs (:mod:`ase_granular.hessian`, rows
+   ``x0, y0, x1, y1, ...`` in the user's order), the direction solves
 
    .. math:: A p = F_B, \qquad A = H_B + c\,P_\text{pin} + m\,P_\text{rattlers},
 
-   and the discs move to ``x + t p`` with ``t`` from a line search on that
+   and the discs move to ``x + t p`` with ``t`` from a line search on the
    energy.
 
-The result is a minimum of the whole energy once the backbone's forces
-vanish and no rattler overlaps anything: a rattler's energy is zero in its
-cage, and the backbone's does not see it.
+The rattlers' contacts enter the right-hand side but not the matrix: the
+backbone step and the rattlers' relaxation alternate (block Gauss-Seidel),
+and a rattler wedged between two backbone discs (two opposite stressed
+contacts, no force of its own to move it) still pushes them apart.  At the
+end every force vanishes, the rattlers' included.
 
 Rattlers: removed, and relaxed apart
 ------------------------------------
@@ -70,10 +72,10 @@ modified in place.
 
 Inertia and factorisations
 --------------------------
-``A`` is factorised by SuperLU with a symmetric ordering and diagonal pivots
-(:func:`ase_granular.modes.symmetric_lu`), so by Sylvester's law of inertia
-its negative pivots count the negative eigenvalues of the pinned backbone
-Hessian (:func:`ase_granular.modes.negative_pivots`).  A factor is reused:
+``A`` is factorised as ``L D L^T`` (:mod:`ase_granular.ldl`: compiled,
+unpivoted, in a minimum-degree order of the discs), so by Sylvester's law of
+inertia its negative pivots count the negative eigenvalues of the pinned
+backbone Hessian.  A factor is reused:
 it preconditions conjugate gradients on the next iterations' ``A`` (inexact
 Newton; J. Nocedal and S. J. Wright, *Numerical Optimization*, 2nd ed.,
 Springer 2006, Algorithm 5.3 with the truncation of Algorithm 7.1, and the
@@ -82,14 +84,25 @@ choice 2, ``eta_k = 0.9 (||F_k|| / ||F_{k-1}||)**2`` at most 0.1).  Between
 iterations the contact set changes little, ``A`` by a low-rank term, and the
 preconditioned matrix is the identity plus that term: a few iterations.
 ``A`` is factorised afresh when CG on a stale factor needs more than
-``cg_maxiter`` iterations, when the line search fails along a stale factor's
-direction, or when the pin joins the rattlers; CG stops early once every
-disc's residual is below ``fmax / 4`` (the residual is the next step's
-force, to first order).  Non-positive curvature met by CG counts as an
-indefinite Hessian.  The fill-reducing ordering of the first factorisation
-is kept and reused (the matrix permuted by it and factorised in that order,
-skipping SuperLU's ordering) until the fill has grown by a quarter; CG and
-the triangular solves with SuperLU's factors run in one compiled loop.
+``cg_maxiter`` iterations or meets non-positive curvature, when the line
+search fails along a stale factor's direction, or when the pin joins the
+rattlers; CG stops early once every disc's residual is below ``fmax / 4``
+(the residual is the next step's force, to first order).  The fill-reducing
+order of the first factorisation is kept while the fill grows by less than
+a quarter; CG and the triangular solves run in one compiled loop.
+
+Indefinite Hessians: Levenberg-Marquardt shifts
+-----------------------------------------------
+Where a fresh factor of ``A`` has a negative (or zero) pivot, the step
+solves ``(A + s m I) p = F_B`` instead (``m`` the typical backbone
+stiffness) with the first shift ``s = s_0, 10 s_0, ...`` whose factor is
+positive definite (``s_0`` a tenth of the most negative pivot relative to
+``m``, then the last shift; at most ``max_shift``); each accepted step
+lowers ``s`` by 0.3 and, once below ``min_shift``, the exact ``A`` is tried
+again.  The shifted direction is a descent direction, shorter along the soft
+and negative modes, and the line search below takes it on the real energy.
+After ``max_shifted_steps`` shifted steps in a row (the packing is crossing
+an instability, a long way from any minimum), FIRE takes over (below).
 
 Globalisation: a line search on the real energy
 -----------------------------------------------
@@ -125,21 +138,35 @@ rounding (``10 eps L ||F||_1``), a step is accepted if it lowers ``||F||``.
 
 Fallback to FIRE, and the start
 -------------------------------
-A negative pivot or non-positive curvature (the backbone Hessian is
-indefinite: past an instability, or far from a minimum), a singular factor,
+An indefinite Hessian that no shift up to ``max_shift`` makes positive
+definite, ``max_shifted_steps`` shifted steps in a row, a singular factor,
 a rattler that cannot be moved, or a line search that fails along a fresh
 factor's direction hand the atoms to the package's compiled
 :class:`~ase_granular.optimize.FIRE` (with
 :func:`~ase_granular.optimize.fire_parameters`) until every force is a tenth
-of what it was where Newton failed (and below the start threshold, next),
-in FIRE runs of ``fire_steps`` steps doubling up to ``max_fire_steps``; then
-Newton tries again.  Each run also starts with FIRE while some force exceeds
-``newton_from`` times the median contact force (default ``1e-3``): far from
-a minimum the contact set changes at every step and Newton's model of it is
-wrong (after a strain increment the backbone Hessian is often indefinite),
-while FIRE gets there cheaply; ``newton_from=None`` starts with Newton.  If
-FIRE reaches ``fmax`` itself, the run is over.  One ``step()`` of this
-optimiser is one Newton iteration or one such FIRE run.
+of what it was where Newton failed (a hundredth after a second failure in
+the same run, and so on; and below the start threshold, next), in FIRE runs
+of ``fire_steps`` steps doubling up to ``max_fire_steps``; then Newton tries
+again.  Why each failure happened is counted in ``Newton.failures``.  Each
+run also starts with FIRE while some force exceeds ``newton_from`` times the
+median contact force (default ``1e-3``): far from a minimum the contact set
+changes at every step and Newton's model of it is wrong (after a strain
+increment the backbone Hessian is often indefinite), while FIRE gets there
+cheaply; ``newton_from=None`` starts with Newton.  If FIRE reaches ``fmax``
+itself, the run is over.  One ``step()`` of this optimiser is one Newton
+iteration or one such FIRE run.
+
+Fixed pressure
+--------------
+``pressure=p`` (2D, energy per area) also relaxes the cell in the plane, to
+the minimum of the enthalpy ``E + p A`` over the free strains
+``cell_mask = (xx, yy, xy)`` (``xy`` the simple shear that changes the tilt),
+as :class:`~ase_granular.optimize.FIRE` with ``pressure=p`` does.  The discs
+are relaxed at fixed cell (the steps above); then the cell takes a Newton
+step on the relaxed enthalpy, with the relaxed elastic constants and the
+discs' linear response (:meth:`Newton._cell_step`); and again, until both the
+forces and the generalised force on the cell (FIRE's: ``A (s + p I) /
+cell_factor``, rows ``(xx, 0)`` and ``(xy, yy)``) are below ``fmax``.
 
 Quasistatic shear: the linear-response predictor
 ------------------------------------------------
@@ -181,7 +208,7 @@ _EPS = float(np.finfo(float).eps)
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 #: what a ``step()`` did, in :attr:`Newton.last_method` and the log
-NEWTON_STEP, FIRE_STEPS, RATTLER_STEP = "newton", "fire", "rattlers"
+NEWTON_STEP, FIRE_STEPS, RATTLER_STEP, CELL_STEP = "newton", "fire", "rattlers", "cell"
 #: fewest contacts that hold a disc in 2D (rattlers have fewer, iteratively)
 _MIN_CONTACTS = 3
 
@@ -593,7 +620,7 @@ def _cubic_minimiser(a, fa, ga, b, fb, gb):
 
 # ------------------------------------------------------------------ the optimiser
 class Newton(Optimizer):
-    """Newton's method on the exact Hessian for GranularCalculator, at fixed cell.
+    """Newton's method on the exact Hessian for GranularCalculator, at fixed cell or pressure.
 
     An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,
     logfile, trajectory and observers as usual.  Each step is a Newton
@@ -645,6 +672,17 @@ class Newton(Optimizer):
         no contact holds), and how far past contact a rattler step aims (in
         units of its overlap).
 
+    pressure : float, optional
+        2D pressure (energy per area): relax the cell in the plane too
+        (module docstring, "Fixed pressure").
+    cell_mask : (bool, bool, bool)
+        Which strains ``(xx, yy, xy)`` are free at fixed pressure.
+    cell_factor : float, optional
+        Scale of the cell's generalised force in the convergence test
+        (default N, as :class:`~ase_granular.optimize.FIRE`).
+    max_strain_step : float
+        Largest strain component of one cell step.
+
     Attributes
     ----------
     n_force_calls : int
@@ -656,16 +694,21 @@ class Newton(Optimizer):
     n_newton_steps, n_rattler_steps, n_fallbacks, n_fallback_steps : int
         Accepted Newton steps, rattler relaxations, FIRE runs (the first of
         a run included) and the FIRE steps in them.
+    n_cell_steps : int
+        Cell steps at fixed pressure.
+    failures : dict
+        Why Newton steps failed (and FIRE took over), by reason, counted.
     last_method : str or None
         What the last ``step()`` did: ``"newton"``, ``"rattlers"`` (only
-        rattlers had to move) or ``"fire"``.
+        rattlers had to move), ``"fire"`` or ``"cell"``.
     """
 
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, *, maxstep=None,
                  newton_from=1e-3, fire_steps=200, max_fire_steps=25_600, cg_maxiter=10,
                  c1=1e-4, c2=0.5, max_evaluations=12, rattler_shift=1e-6,
                  rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0, max_shifted_steps=8,
-                 **kwargs):
+                 pressure=None, cell_mask=(True, True, True), cell_factor=None,
+                 max_strain_step=0.02, **kwargs):
         if not isinstance(atoms, Atoms):
             raise TypeError("ase_granular.newton.Newton works on an Atoms object directly")
         _check_atoms(atoms)
@@ -690,6 +733,21 @@ class Newton(Optimizer):
                 or max_shifted_steps < 0:
             raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
                              f"{max_shifted_steps!r}")
+        if pressure is not None and not np.isfinite(pressure):
+            raise ValueError(f"pressure must be finite (energy per area), got {pressure!r}")
+        cell_mask = tuple(bool(m) for m in cell_mask)
+        if len(cell_mask) != 3:
+            raise ValueError(f"cell_mask is (xx, yy, xy): three flags, got {cell_mask!r}")
+        if cell_factor is not None and not (np.isfinite(cell_factor) and cell_factor > 0):
+            raise ValueError(f"cell_factor must be positive and finite, got {cell_factor!r}")
+        if not (np.isfinite(max_strain_step) and max_strain_step > 0):
+            raise ValueError(f"max_strain_step must be positive, got {max_strain_step!r}")
+        self.pressure = None if pressure is None else float(pressure)
+        self.cell_mask = cell_mask
+        self.cell_factor = float(len(atoms) if cell_factor is None else cell_factor)
+        self.max_strain_step = float(max_strain_step)
+        self.n_cell_steps = 0
+        self._compression = 0.0
         self.maxstep = float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep)
         self.newton_from = None if newton_from is None else float(newton_from)
         self.fire_steps = int(fire_steps)
@@ -736,8 +794,15 @@ class Newton(Optimizer):
     def todict(self):
         out = super().todict()
         out.update(newton_from=self.newton_from, fire_steps=self.fire_steps,
-                   cg_maxiter=self.cg_maxiter)
+                   cg_maxiter=self.cg_maxiter, pressure=self.pressure,
+                   cell_mask=self.cell_mask, cell_factor=self.cell_factor)
         return out
+
+    def gradient_converged(self, gradient):
+        """ASE's test (every ``|F_i| < fmax``), and at fixed pressure the cell's too."""
+        if not super().gradient_converged(gradient):
+            return False
+        return self.pressure is None or self._cell_residual()[1] < self.fmax
 
     # ------------------------------------------------------------ ASE protocol
     def irun(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
@@ -756,6 +821,11 @@ class Newton(Optimizer):
         """One Newton iteration (after the rattlers' relaxation), or one bounded FIRE run."""
         _check_atoms(self.atoms)
         fmax = self.fmax or 0.0
+        if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
+            self.last_method = CELL_STEP       # the discs are relaxed: move the cell
+            self._goal = None
+            self._cell_step()
+            return
         if self._warming:
             self._warming = False
             threshold = self._threshold()
@@ -836,7 +906,10 @@ class Newton(Optimizer):
                     return RATTLER_STEP
         pairs = calc.pair_view(atoms)
         keep_n = ~rattler[pairs.order_n]
-        b = _user_order(backbone_forces(pairs, keep_n), pairs.order_n).ravel()
+        # the whole force on each backbone disc, its rattlers' contacts included: a
+        # rattler wedged between two backbone discs (two opposite contacts, no force
+        # of its own to move it) still pushes them apart
+        b = np.where(rattler[:, None], 0.0, forces).ravel()
         norm = float(np.sqrt(b @ b))
         if _largest(b.reshape(n, 2)) < fmax:
             return RATTLER_STEP if moved_rattlers else self._fail("rattlers only")
@@ -1226,6 +1299,106 @@ class Newton(Optimizer):
                 return t * u
         positions[:, :2] = affine
         return None
+
+    # ------------------------------------------------------------ fixed pressure
+    def _cell_residual(self):
+        """The generalised force on the cell, as the package FIRE's, and its largest row.
+
+        With the 2D stress ``s`` (energy per area, ASE sign) and the area
+        ``A``, ``g = -A (s + p I) / cell_factor`` on the free strains
+        ``(xx, yy, xy)`` (rows ``(g_xx, 0)`` and ``(g_xy, g_yy)``: the
+        derivative of ``-(E + p A)`` with the deformation of
+        :meth:`_cell_step`).  Returns ``(g as [xx, yy, xy], max row norm)``.
+        """
+        atoms = self.atoms
+        sigma = atoms.get_stress(voigt=True) * atoms.cell.array[2, 2]   # per area
+        area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
+        g = -area * np.array([sigma[0] + self.pressure, sigma[1] + self.pressure, sigma[5]])
+        g = np.where(self.cell_mask, g, 0.0) / self.cell_factor
+        return g, float(max(abs(g[0]), np.hypot(g[2], g[1])))
+
+    def _cell_step(self):
+        r"""One Newton step of the cell on the relaxed enthalpy ``E + p A``.
+
+        At a fixed-cell minimum the enthalpy is a function of the strain
+        alone.  The cell moves by the deformation ``M = [[1 + e_xx, 0],
+        [e_xy, 1 + e_yy]]`` (rows convention: ``cell <- cell M``, the discs
+        affinely with it; ``a1`` stays along x), whose first derivatives are
+        ``A (s + p I)`` (Voigt ``xx, yy, xy``) and whose second derivatives
+        are, to first order in the stress, ``A C`` with the relaxed elastic
+        constants
+
+        .. math:: C = C_\text{Born} - \frac1A\,\Xi^T A_B^{-1}\,\Xi
+
+        (:func:`ase_granular.elasticity.affine_part`, backbone only; the
+        solves use the kept factor).  So ``e = -C_ff^-1 (s + p I)_f`` on the
+        free strains, capped at ``max_strain_step`` and so that the predicted
+        change of the stress, ``C e``, is at most ``p / 2`` in each component
+        (near jamming the pressure is far from linear in the strain: it
+        vanishes at ``phi_J``, and a full step could unjam the packing), and
+        the discs follow
+        with the non-affine response ``u = -A_B^-1 Xi e`` (the predictor of
+        :meth:`shear_predictor`).  The neglected stress terms of the second
+        derivative, ``O(p)``, make the outer iteration converge linearly at
+        the rate ``O(p / C)`` rather than quadratically.
+        """
+        atoms = self.atoms
+        n = len(atoms)
+        self.n_cell_steps += 1
+        self._previous_norm = None
+        H = atoms.calc.get_hessian(atoms)
+        keep = ~backbone_rattlers(H.indptr, H.indices, n)
+        born, _, xi = affine_part(atoms, keep)
+        area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
+        columns = np.zeros((3, n, 2))              # Xi, one strain a column
+        columns[:, keep] = np.moveaxis(xi, 2, 0)
+        responses = np.zeros((3, n, 2))            # A_B^-1 Xi
+        for c in range(3):
+            u = self.backbone_solve(columns[c], rtol=1e-8) if keep.any() else None
+            if u is not None:
+                responses[c] = u
+        relaxed = born - np.einsum("cqa,dqa->cd", columns, responses) / area
+        g, _ = self._cell_residual()
+        free = np.flatnonzero(self.cell_mask)
+        strain = np.zeros(3)
+        stiffness = relaxed[np.ix_(free, free)]
+        stable = bool(np.all(np.linalg.eigvalsh(0.5 * (stiffness + stiffness.T)) > 0.0))
+        if stable:
+            # s + p I = -g cell_factor / A on the free strains; e = -C^-1 (s + p I)
+            strain[free] = np.linalg.solve(stiffness, g[free] * self.cell_factor / area)
+            self._compression = 0.0
+        else:
+            # no stiffness to go by (unjammed, or unstable): compress (or dilate) evenly
+            # by a growing strain, as jam does below phi_J
+            self._compression = min(2.0 * self._compression or 1e-4, self.max_strain_step)
+            stress = -g * self.cell_factor / area          # s + p I
+            direction = -1.0 if stress[0] + stress[1] > 0.0 else 1.0   # s + p > 0: compress
+            strain[:2] = np.where(self.cell_mask[:2], direction * self._compression, 0.0)
+        largest = float(np.abs(strain).max(initial=0.0))
+        if not np.isfinite(largest):
+            raise RuntimeError("Newton: the cell step is not finite: use "
+                               "ase_granular.optimize.FIRE with pressure=")
+        if largest > self.max_strain_step:
+            strain *= self.max_strain_step / largest
+        # near jamming p(strain) is far from linear (it vanishes at phi_J): a step may
+        # change the stress by at most half the larger of the target and the present
+        # pressure, so that it cannot unjam the packing
+        if stable:
+            change = float(np.abs(stiffness @ strain[free]).max(initial=0.0))
+            now = -0.5 * (g[0] + g[1]) * self.cell_factor / area - self.pressure
+            limit = 0.5 * max(abs(self.pressure), abs(now))
+            if limit > 0.0 and change > limit:
+                strain *= limit / change
+        response = -np.einsum("c,cqa->qa", strain, responses)
+        cell = atoms.cell.array.copy()
+        deformation = np.array([[1.0 + strain[0], 0.0], [strain[2], 1.0 + strain[1]]])
+        cell[:2, :2] = cell[:2, :2] @ deformation
+        positions = atoms.arrays["positions"]
+        positions[:, :2] = positions[:, :2] @ deformation + response
+        atoms.set_cell(cell, scale_atoms=False)
+        if self._factor is not None:
+            self._factor.current = False
+        self._predicted = True
 
     # ------------------------------------------------------------ FIRE
     def _threshold(self):

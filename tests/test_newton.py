@@ -329,3 +329,62 @@ def test_shear_predictor_lands_in_fires_minimum(jammed):
     assert abs(a.get_potential_energy() - b.get_potential_energy()) <= \
         1e-12 * b.get_potential_energy()
     assert backbone_pairs(a) == backbone_pairs(b)
+
+
+# ------------------------------------------------------------------ fixed pressure
+@pytest.mark.parametrize("mask", [(True, True, True), (True, True, False)])
+def test_fixed_pressure_reaches_fire_s_state(jammed, mask):
+    """From a fixed-pressure minimum of the package FIRE, slightly perturbed (discs and
+    cell), Newton at fixed pressure and FIRE at fixed pressure come back to the same state:
+    the same pressure, phi, energy and contacts, with the cell converged as FIRE defines
+    it."""
+    start, alpha = jammed
+    p = 1e-3
+    base = with_calc(start, alpha)
+    assert FIRE(base, logfile=None, pressure=p, cell_mask=mask,
+                **fire_parameters(base)).run(fmax=FLOOR, steps=10**6)
+    rng = np.random.default_rng(3)
+    base.positions[:, :2] += rng.normal(scale=1e-7, size=(len(base), 2))
+    cell = base.cell.array.copy()
+    cell[:2, :2] *= 1.0 + 1e-6
+    cell[1, 0] += 1e-6 * cell[1, 1]
+    base.set_cell(cell, scale_atoms=True)
+    results = []
+    for method in ("newton", "fire"):
+        atoms = with_calc(base, alpha)
+        if method == "newton":
+            opt = Newton(atoms, logfile=None, pressure=p, cell_mask=mask)
+            assert opt.run(fmax=FLOOR, steps=300)
+            assert opt.n_cell_steps >= 1
+            g, worst = opt._cell_residual()
+            assert worst < FLOOR
+        else:
+            assert FIRE(atoms, logfile=None, pressure=p, cell_mask=mask,
+                        **fire_parameters(atoms)).run(fmax=FLOOR, steps=10**6)
+        results.append(atoms)
+    a, b = results
+    area = [abs(np.linalg.det(x.cell.array[:2, :2])) for x in results]
+    stress = [x.get_stress() * x.cell.array[2, 2] for x in results]
+    tolerance = FLOOR * len(a) / min(area)          # FIRE's cell test, per area
+    for s in stress:
+        assert abs(-0.5 * (s[0] + s[1]) - p) < tolerance
+        if mask[2]:
+            assert abs(s[5]) < tolerance
+    assert abs(area[0] / area[1] - 1.0) < 1e-8
+    assert abs(a.get_potential_energy() / b.get_potential_energy() - 1.0) < 1e-8
+    assert backbone_pairs(a) == backbone_pairs(b)
+    if not mask[2]:                                 # the tilt follows e_xx alone
+        for x in results:
+            ratio = x.cell.array[1, 0] / x.cell.array[0, 0]
+            assert abs(ratio / (base.cell.array[1, 0] / base.cell.array[0, 0]) - 1) < 1e-12
+
+
+def test_fixed_pressure_refuses_bad_parameters(jammed):
+    start, alpha = jammed
+    atoms = with_calc(start, alpha)
+    with pytest.raises(ValueError, match="pressure must be finite"):
+        Newton(atoms, logfile=None, pressure=float("nan"))
+    with pytest.raises(ValueError, match="three flags"):
+        Newton(atoms, logfile=None, pressure=1e-3, cell_mask=(True, True))
+    with pytest.raises(ValueError, match="cell_factor"):
+        Newton(atoms, logfile=None, pressure=1e-3, cell_factor=0.0)
