@@ -1,5 +1,5 @@
-"""Command line: ``ase-granular sweep sweep.toml [--workers N | --scheduler ADDRESS | --serial]
-[--timeout SECONDS]``."""
+"""Command line: ``ase-granular sweep sweep.toml [--store FOLDER | --store NAME.db]
+[--workers N | --scheduler ADDRESS | --serial] [--timeout SECONDS]``."""
 import argparse
 import sys
 from pathlib import Path
@@ -10,8 +10,15 @@ def main(argv=None):
     commands = parser.add_subparsers(dest="command", required=True)
     sweep = commands.add_parser("sweep", help="run (or resume) a sweep of packings on Dask")
     sweep.add_argument("file", help="sweep description (.toml or .json)")
-    sweep.add_argument("--store", help="results folder (default: next to the file, "
-                                       "named after it)")
+    sweep.add_argument("--store", help="where the results go: a folder (JSON lines and extxyz "
+                                       "packings; default: next to the file, named after it) "
+                                       "or an ASE database (a name ending in .db, or a "
+                                       "postgresql:// or mysql:// URL), one row per task")
+    sweep.add_argument("--backend", choices=("jsonl", "db"),
+                       help="the kind of store whatever its name (default: by the name)")
+    sweep.add_argument("--claims", metavar="FOLDER",
+                       help="for a database: the folder of the runs' claims (default: "
+                            "NAME.db.claims; a database server needs one all runs share)")
     where = sweep.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local worker processes (default: cores)")
     where.add_argument("--scheduler", help="address of a running Dask scheduler")
@@ -24,9 +31,13 @@ def main(argv=None):
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
-    from .ensemble import Sweep, run_sweep
+    from .ensemble import Sweep, open_store, run_sweep
     description = Sweep.from_file(args.file)
-    store = Path(args.store) if args.store else Path(args.file).with_suffix("")
+    try:
+        store = open_store(args.store or Path(args.file).with_suffix(""), args.backend,
+                           claims=args.claims)
+    except ValueError as error:
+        parser.error(str(error))
     client = None
     if args.serial:
         client = "serial"
@@ -37,7 +48,7 @@ def main(argv=None):
                         retry_failed=args.retry_failed, progress=not args.quiet,
                         timeout=args.timeout)
     failed = [r for r in records if r["status"] != "ok"]
-    print(f"{len(records)} tasks recorded in {store / 'results.jsonl'}, {len(failed)} failed")
+    print(f"{len(records)} tasks recorded in {store.path}, {len(failed)} failed")
     left = len(description.tasks()) - len(records)
     if left:
         print(f"{left} tasks not recorded yet: claimed by another run on this store")

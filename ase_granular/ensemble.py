@@ -4,12 +4,21 @@ A :class:`Sweep` is a workflow and a grid of parameters; each point of the grid
 is one task (one packing, one shear run, or the moduli of one packing).
 :func:`run_sweep` runs the tasks on a ``dask.distributed.Client`` (a
 ``LocalCluster`` with one worker process per core when none is given, or any
-scheduler: ``Client("tcp://...")``, dask-jobqueue on SLURM/PBS) and appends one
-JSON line per finished task to ``<store>/results.jsonl`` as it finishes, with
-the packing written to ``<store>/packings/<task id>.extxyz``.  Running the
-same sweep on the same store again computes only the tasks not yet recorded,
-so an interrupted sweep resumes where it stopped.  A task that raises is
-recorded with its error and the others go on.
+scheduler: ``Client("tcp://...")``, dask-jobqueue on SLURM/PBS) and records each
+task in a store as it finishes.  Running the same sweep on the same store again
+computes only the tasks not yet recorded, so an interrupted sweep resumes
+where it stopped.  A task that raises is recorded with its error and the
+others go on.
+
+Two stores, one protocol (:class:`ResultsStore`), chosen by the name given
+(:func:`open_store`):
+
+- a folder (the default): :class:`JsonlStore`, one JSON line per task in
+  ``<folder>/results.jsonl`` and the packing in
+  ``<folder>/packings/<task id>.extxyz``;
+- a name ending in ``.db`` (or a database server URL): :class:`DbStore`, one
+  row per task of an ASE database (:mod:`ase.db`), the packing as the row's
+  atoms, parameters and figures as key-value pairs, browsable with ``ase db``.
 
 Tasks are identified by their parameters (a hash), and each task's random
 seed is its ``seed`` parameter: the same sweep gives the same numbers, on any
@@ -17,8 +26,8 @@ number of workers.
 
 Several runs may share one store at once: each task is claimed before it runs,
 so it is computed and recorded once.  ``run_sweep(..., timeout=seconds)`` stops
-a task that runs longer and records it as a timeout.  What the store promises
-is in :class:`JsonlStore`.
+a task that runs longer and records it as a timeout.  What a store promises
+is in :class:`ResultsStore`.
 """
 import contextlib
 import fcntl
@@ -39,13 +48,15 @@ import sys
 import threading
 import time
 import traceback
+import typing
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .io import write_packing
+from .io import read_packing, write_packing
 from .progress import ProgressBar
 
 WORKFLOWS = ("jam", "shear", "moduli")
@@ -164,19 +175,35 @@ def task_id(params):
 
 
 # ---------------------------------------------------------------- one task
-def run_task(task, store):
-    """Run one task in this process and return its record (never raises: errors are recorded)."""
-    return _run(_WORKFLOW_FUNCTIONS[task["workflow"]], task, store)
+def run_task(task, store, *, backend=None):
+    """Run one task in this process and return its record (never raises: errors are recorded).
+
+    ``store`` and ``backend`` as in :func:`open_store`.  The record is not
+    appended to the store; for a :class:`DbStore` it carries the packing
+    under ``"atoms"`` (what :meth:`DbStore.append` stores as the row's atoms).
+    """
+    packings = open_store(store, backend).packings
+    return _run(_WORKFLOW_FUNCTIONS[task["workflow"]], task,
+                None if packings is None else str(packings))
 
 
-def _run(function, task, store):
+def _run(function, task, packings):
+    """The record of ``task``, run by ``function`` here.  Its packing is written
+    to the folder ``packings`` (extxyz, ``"packing"``: its path), or, when
+    ``packings`` is None, kept in the record as an Atoms under ``"atoms"``, for
+    the store to write (see :attr:`ResultsStore.packings`)."""
     start = time.perf_counter()
     record = {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"}}
     try:
         figures, atoms = function(task)
-        packing = Path(store) / "packings" / f"{task['id']}.extxyz"
-        _write_atomically(packing, lambda path: write_packing(path, atoms))
-        record.update(status="ok", figures=_json_safe(figures), packing=str(packing))
+        done = {"status": "ok", "figures": _json_safe(figures)}
+        if packings is None:
+            done["atoms"] = atoms.copy()
+        else:
+            packing = Path(packings) / f"{task['id']}.extxyz"
+            _write_atomically(packing, lambda path: write_packing(path, atoms))
+            done["packing"] = str(packing)
+        record.update(done)
     except Exception as error:  # a failed task must not stop the sweep
         record.update(status="error", error=f"{type(error).__name__}: {error}",
                       traceback=traceback.format_exc(limit=5))
@@ -326,8 +353,9 @@ class _TaskProcess:
         self._proc = None
         self._functions = {}
 
-    def run(self, function, task, store, timeout):
-        """The record of ``task``: its own, or a "timeout" or "error" one."""
+    def run(self, function, task, packings, timeout):
+        """The record of ``task``: its own, or a "timeout" or "error" one (``packings`` as in
+        :func:`_run`)."""
         try:
             if self._proc is None:
                 self._start()
@@ -343,18 +371,18 @@ class _TaskProcess:
             return _failed_record(task, "error", "the workflow cannot be sent to a task process: "
                                   f"{type(error).__name__}: {error}", 0.0)
         except (EOFError, TimeoutError):
-            code = self._kill(store)
+            code = self._kill(packings)
             return _failed_record(task, "error", "the task process died or hung while starting "
                                   f"or loading the workflow (exit code {code})", 0.0)
         start = time.perf_counter()
         try:
-            return self._ask(("run", key, task, store), time.monotonic() + timeout)
+            return self._ask(("run", key, task, packings), time.monotonic() + timeout)
         except TimeoutError:
-            self._kill(store)
+            self._kill(packings)
             return _failed_record(task, "timeout", f"TimeoutError: the task took longer than "
                                   f"{timeout:g} s and was stopped", time.perf_counter() - start)
         except EOFError:
-            code = self._kill(store)
+            code = self._kill(packings)
             return _failed_record(task, "error", f"the task process died (exit code {code})",
                                   time.perf_counter() - start)
 
@@ -390,8 +418,9 @@ class _TaskProcess:
             raise EOFError from None
         return _receive(self._from, deadline)
 
-    def _kill(self, store):
-        """Kill the process (and remove what it was writing); its exit code."""
+    def _kill(self, packings):
+        """Kill the process (and remove the packing it was writing to ``packings``); its exit
+        code."""
         proc, self._proc = self._proc, None
         os.close(self._to)
         os.close(self._from)
@@ -399,8 +428,8 @@ class _TaskProcess:
         if proc.poll() is None:
             proc.kill()
         code = proc.wait()
-        if store is not None:
-            _remove_temp_files(Path(store) / "packings",
+        if packings is not None:
+            _remove_temp_files(packings,
                                lambda host, pid, path: pid == proc.pid and host == _HOST)
         return code
 
@@ -457,8 +486,8 @@ def _serve(task_fd, result_fd, parent):
             except Exception as error:
                 reply = f"cannot load the workflow in a task process: {type(error).__name__}: {error}"
         else:
-            _, key, task, store = message
-            reply = _run(functions[key], task, store)
+            _, key, task, packings = message
+            reply = _run(functions[key], task, packings)
         _send(result_fd, reply)
 
 
@@ -483,22 +512,22 @@ def _die_with(parent):
 _LOCAL = threading.local()   # one task process per thread of a Dask worker
 
 
-def _run_remote(function, task, store, timeout):
+def _run_remote(function, task, packings, timeout):
     """Run one task where Dask put it: in the worker (no timeout), or in a task process."""
     if timeout is None:
-        return _run(function, task, store)
+        return _run(function, task, packings)
     runner = getattr(_LOCAL, "runner", None)
     if runner is None:
         runner = _LOCAL.runner = _TaskProcess()
-    return runner.run(function, task, store, timeout)
+    return runner.run(function, task, packings, timeout)
 
 
 # ---------------------------------------------------------------- the store
 def _parse_record(line):
-    """The record on one line (bytes), or None if the line is not a record."""
+    """The record in one line (bytes, or str), or None if it is not a record."""
     try:
-        value = json.loads(line.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError):
+        value = json.loads(line.decode("utf-8") if isinstance(line, bytes) else line)
+    except (UnicodeDecodeError, ValueError, RecursionError, TypeError):
         return None
     return value if _is_record(value) else None
 
@@ -516,7 +545,8 @@ def _encode_record(record):
 
 
 def _merge_record(records, record):
-    """Merge ``record`` into ``records`` (a dict id -> record, in order of first appearance).
+    """Merge ``record`` into ``records`` (a dict id -> record, in order of first appearance);
+    True if it is now the one kept for its id.
 
     One record per task id: an "ok" record is kept over a later record that is
     not ok, and otherwise the last one written wins.  Why: a sweep re-runs a
@@ -528,45 +558,115 @@ def _merge_record(records, record):
     old = records.get(record["id"])
     if old is None or record["status"] == "ok" or old["status"] != "ok":
         records[record["id"]] = record
+        return True
+    return False
+
+
+@typing.runtime_checkable
+class ResultsStore(typing.Protocol):
+    """What :func:`run_sweep` needs of a results store, and what every store promises.
+
+    Implemented by :class:`JsonlStore` (a folder, the default) and
+    :class:`DbStore` (an ASE database); :func:`open_store` picks one by name.
+    A record is a dict with a non-empty string ``id`` (the task's) and a string
+    ``status`` (``"ok"``, ``"error"`` or ``"timeout"``), with ``params`` and
+    ``seconds``, and either ``figures`` (and, in a folder, ``packing``: the
+    path of its extxyz file) or ``error`` (and ``traceback``).
+
+    The promises (each store says how it keeps them; the tests put both
+    stores through the same checks):
+
+    1. :meth:`append` returns once the record is on disk; every later read
+       returns it, once (unless the store is cut or edited by hand).
+    2. Appends from any number of processes never interleave or damage one
+       another.  Only strict JSON is stored (no NaN or Infinity).
+    3. A writer killed mid-append leaves nothing that hides or damages
+       another record, earlier or later.
+    4. Reading never raises on the content: whatever is not a record (torn,
+       junk, not UTF-8, JSON that is not a dict with a non-empty string
+       ``id`` and a string ``status``) is skipped.
+    5. One record per task id (see :func:`_merge_record`).
+    6. Each task is run by one run at a time (see :class:`_Claims`).
+
+    Attributes
+    ----------
+    path : pathlib.Path or str
+        Where the records are: a file, or a database server URL.
+    packings : pathlib.Path or None
+        The folder a task writes its packing to (extxyz), or None: the
+        packing travels with the record, as an Atoms under ``"atoms"``, and
+        :meth:`append` stores it.
+    """
+
+    path: typing.Any
+    packings: typing.Any
+
+    def append(self, record):
+        """Store one record (promises 1 to 3)."""
+
+    def records(self, *, full=False):
+        """All records, one per task id: a dict id -> record, in order of first appearance.
+
+        ``full``: read everything again, not only what was added since the last read.
+        """
+
+    def packing(self, task_id):
+        """The packing of a task with an ok record: an Atoms with ``arrays['radius']``."""
+
+    def claim(self, task_id):
+        """Claim a task for this run; False if a live other run holds it (promise 6)."""
+
+    def release(self, task_id):
+        """Give up this run's claim on a task."""
+
+    def close(self):
+        """Release this run's claims."""
+
+
+def _packing_of(records, task_id):
+    """The record of ``task_id`` if it is ok; else a KeyError or ValueError saying why
+    there is no packing."""
+    record = records.get(task_id)
+    if record is None:
+        raise KeyError(f"no record of task {task_id!r} in this store")
+    if record["status"] != "ok":
+        raise ValueError(f"task {task_id!r} has no packing: its record is {record['status']!r} "
+                         f"({record.get('error', '')})")
+    return record
 
 
 class JsonlStore:
-    """The records of a sweep in ``<root>/results.jsonl``, one JSON line each,
-    and the claims of the runs on it in ``<root>/claims/``.
+    """The records of a sweep in ``<root>/results.jsonl``, one JSON line each, the
+    packings in ``<root>/packings/`` (extxyz) and the claims of the runs on it
+    in ``<root>/claims/``.
 
-    What the store promises (a later store on another backend, e.g. an ASE
-    database, keeps the same promises through the same methods: ``append``,
-    ``records``, ``claim``, ``release``, ``close``; it can reuse
-    :func:`_parse_record`, :func:`_merge_record` and :class:`_Claims`):
+    How it keeps the promises of :class:`ResultsStore`:
 
-    1. :meth:`append` returns once the record is on disk (fsync); every later
-       read returns it, once (unless the file is cut or edited by hand).
-    2. Appends from any number of processes never interleave: each record is
-       one ``os.write`` of one line on an ``O_APPEND`` descriptor, under an
-       exclusive ``fcntl.flock`` of the file.  Only strict JSON is written (no
-       NaN or Infinity tokens).
+    1. :meth:`append` returns once the line is on disk (fsync).
+    2. Each record is one ``os.write`` of one line on an ``O_APPEND``
+       descriptor, under an exclusive ``fcntl.flock`` of the file.
     3. A torn line (a writer killed mid-write) is never glued to a good one:
        under the lock, an append that finds the file not ending in a newline
        writes one first, so the torn piece stays a line of its own.
-    4. Reading never raises on the content: the file is read as bytes and
-       decoded line by line; a line that is not UTF-8, not JSON, or JSON that
-       is not a record (a dict with a non-empty string ``id`` and a string
-       ``status``) is skipped.  A last line complete but for its newline counts.
-    5. One record per task id (see :func:`_merge_record`).
-    6. Each task is run by one run at a time (see :class:`_Claims`).
+    4. The file is read as bytes and decoded line by line; a line that is not
+       UTF-8, not JSON, or JSON that is not a record is skipped.  A last line
+       complete but for its newline counts.
+    5. :func:`_merge_record`, in file order.
+    6. :class:`_Claims` in ``<root>/claims/``.
 
     :meth:`records` reads incrementally: only the bytes appended since its last
     read.  It notices a file that was replaced, or cut below the point it had
     read (or changed just before it), and then reads it all again; a file cut
     and then grown back past that point between two reads can escape it, which
-    appends alone never do.  :func:`read_results` always reads the whole file.
-    Locks are ``flock``: on a network file system they hold only if it
+    appends alone never do (``records(full=True)`` always reads the whole
+    file).  Locks are ``flock``: on a network file system they hold only if it
     supports them (NFSv4, Lustre with ``flock`` mounts).
     """
 
     def __init__(self, root, *, stale_after=CLAIM_STALE_AFTER):
         self.root = Path(root)
         self.path = self.root / RESULTS
+        self.packings = self.root / "packings"
         self.claims = _Claims(self.root / "claims", stale_after)
         self._forget()
 
@@ -575,6 +675,7 @@ class JsonlStore:
         return self.claims.acquire(task_id)
 
     def release(self, task_id):
+        """Give up this run's claim on a task."""
         self.claims.release(task_id)
 
     def close(self):
@@ -603,8 +704,11 @@ class JsonlStore:
         finally:
             os.close(fd)                    # and with it the lock
 
-    def records(self):
-        """All records, one per task id (a dict id -> record, in order of first appearance)."""
+    def records(self, *, full=False):
+        """All records, one per task id (a dict id -> record, in order of first appearance);
+        ``full``: read the whole file again."""
+        if full:
+            self._forget()
         try:
             fd = os.open(self.path, os.O_RDONLY)
         except FileNotFoundError:
@@ -633,6 +737,11 @@ class JsonlStore:
         if record is not None:                # complete, but its newline was torn off
             _merge_record(out, record)
         return out
+
+    def packing(self, task_id):
+        """The packing of a task with an ok record, read from its extxyz file
+        (:func:`ase_granular.io.read_packing`)."""
+        return read_packing(_packing_of(self.records(), task_id)["packing"])
 
 
 def _read_from(fd, offset, size):
@@ -773,25 +882,340 @@ class _Claims:
                     pass
 
 
-def read_results(store):
-    """The records in ``<store>/results.jsonl``, one per task id, in order of first appearance.
+# ---------------------------------------------------------------- the database store
+DB_SERVER_SCHEMES = ("postgresql://", "postgres://", "mysql://", "mariadb://")
+_INT64 = 2 ** 63
 
-    Lines that are not records (torn by a kill, junk, not UTF-8) are skipped;
-    of several records of one task, an ok one is kept over one that is not, and
-    otherwise the last one (see :func:`_merge_record`).
+
+class DbStore:
+    """The records of a sweep as rows of an ASE database (:mod:`ase.db`): an
+    SQLite file, or a database server (a ``postgresql://``, ``mysql://`` or
+    ``mariadb://`` URL; ase.db needs the ``ase-db-backends`` package for those).
+
+    One row per record appended:
+
+    - its atoms: the task's packing (positions, cell, pbc) for an ok record,
+      an empty Atoms otherwise.  ase.db keeps no per-atom arrays of its own
+      (``arrays['radius']`` would be lost), so the radii are in
+      ``row.data['radius']``; :func:`packing_from_row` puts them back;
+    - key-value pairs for ``ase db`` and ``db.select`` queries: the
+      parameters, the figures, ``task``, ``status``, ``seconds`` and
+      ``error`` (the mapping: :func:`db_key_value_pairs`);
+    - ``row.data['record']``: the record itself as JSON text, with the
+      traceback of a failed task.  :meth:`records` reads this, so both stores
+      return equal records (the key-value pairs are an index for queries;
+      editing them does not change a record).
+
+    How it keeps the promises of :class:`ResultsStore`:
+
+    1. Each append is one ase.db write: one SQLite transaction, committed
+       (and synced to disk: SQLite's default ``synchronous=FULL``) before
+       :meth:`append` returns.
+    2. SQLite's own locks serialise the writers of all processes (each waits
+       up to ase.db's 20 s timeout); the tables are created under the claims'
+       file lock (ase.db does not create them atomically).  ase.db's lock
+       file (``<name>.lock``) is not used: a writer killed while holding it
+       leaves it behind, and every later write would wait on it forever.
+    3. A writer killed mid-transaction leaves a journal that the next
+       connection rolls back: its row is absent and nothing else is touched.
+    4. A row that is not a record is skipped: no ``data['record']``, data that
+       does not decode, or text that is not a record (rows added by hand or by
+       other programs).
+    5. :func:`_merge_record`, in the order of row ids.
+    6. :class:`_Claims` in ``claims``.
+
+    :meth:`records` reads incrementally: the rows with ids above the last one
+    read (SQLite never reuses a row id); rows deleted since are noticed by the
+    row count, and then all rows are read again; as many rows deleted as added
+    between two reads can escape it (``records(full=True)`` always reads them
+    all).  SQLite's locks are POSIX locks: two runs on one database file on a
+    network file system are only as safe as its POSIX locks are (SQLite's own
+    warning); one run at a time is safe, since only its client writes.
+
+    Parameters
+    ----------
+    name : str or pathlib.Path
+        An SQLite file (any name; :func:`open_store` picks this store for
+        names ending in ``.db``) or a server URL.
+    claims : str or pathlib.Path, optional
+        The folder of the claims (files, see :class:`_Claims`).  Default
+        ``<name>.claims`` next to an SQLite file; a server URL needs one that
+        every run on the database can reach.
+    stale_after : float
+        Seconds without a heartbeat after which a claim is stale.
     """
-    return list(JsonlStore(store).records().values())
+
+    packings = None    # a task's packing travels with its record, and is stored as its row's atoms
+
+    def __init__(self, name, *, claims=None, stale_after=CLAIM_STALE_AFTER):
+        if not isinstance(name, (str, os.PathLike)):
+            raise TypeError(f"a database name must be a str or a path, got {type(name).__name__}")
+        self.server = str(name).startswith(DB_SERVER_SCHEMES)
+        self.path = str(name) if self.server else Path(name)
+        if claims is None:
+            if self.server:
+                raise ValueError(f"a database server ({self.path}) needs claims=<folder>: a "
+                                 "folder on a file system that every run on this database "
+                                 "shares (claims are files)")
+            claims = Path(f"{self.path}.claims")
+        self.claims = _Claims(claims, stale_after)
+        self._db = None
+        self._forget()
+
+    def claim(self, task_id):
+        """Claim a task for this run (False if a live other run has it); see :class:`_Claims`."""
+        return self.claims.acquire(task_id)
+
+    def release(self, task_id):
+        """Give up this run's claim on a task."""
+        self.claims.release(task_id)
+
+    def close(self):
+        """Release this run's claims."""
+        self.claims.close()
+
+    def _forget(self):
+        self._records = {}
+        self._rows = {}        # task id -> id of the row of the record kept
+        self._seen = 0         # rows read, records or not
+        self._last = 0         # the highest row id read
+
+    def _database(self):
+        """The ase.db connection, the tables created if need be (one run at a time)."""
+        if self._db is None:
+            from ase.db import connect
+            try:
+                db = connect(str(self.path), type="extract_from_name" if self.server else "db",
+                             use_lock_file=False)
+            except ImportError as error:
+                raise ImportError(f"{self.path}: ase.db needs the ase-db-backends package for a "
+                                  f"database server (pip install ase-db-backends): {error}") \
+                    from error
+            with self.claims._locked():
+                db.count()
+            self._db = db
+        return self._db
+
+    def append(self, record):
+        """Write one record as one row (see the class docstring); an Atoms under
+        ``record["atoms"]`` becomes the row's atoms, with its radii in the row's data."""
+        record = dict(record)
+        atoms = record.pop("atoms", None)
+        data = {"record": _encode_record(record).decode("ascii")}
+        if atoms is None:
+            from ase import Atoms
+            atoms = Atoms()
+        elif "radius" in atoms.arrays:
+            data["radius"] = np.array(atoms.arrays["radius"], dtype=float)
+        self._database().write(atoms, key_value_pairs=db_key_value_pairs(record), data=data)
+
+    def records(self, *, full=False):
+        """All records, one per task id (a dict id -> record, in order of first appearance),
+        as appended; ``full``: read every row again."""
+        if full:
+            self._forget()
+        if not self.server and not self.path.exists():
+            self._forget()
+            return {}
+        db = self._database()
+        count = db.count()
+        rows = list(db.select(f"id>{self._last}", sort="id")) if count != self._seen else []
+        if count != self._seen + len(rows):     # rows were deleted: read them all again
+            self._forget()
+            rows = list(db.select(sort="id"))
+        for row in rows:
+            self._seen += 1
+            self._last = max(self._last, row.id)
+            record = _row_record(row)
+            if record is not None and _merge_record(self._records, record):
+                self._rows[record["id"]] = row.id
+        return dict(self._records)
+
+    def packing(self, task_id):
+        """The packing of a task with an ok record: its row's atoms with its radii
+        (:func:`packing_from_row`)."""
+        _packing_of(self.records(), task_id)
+        return packing_from_row(self._database().get(id=self._rows[task_id]))
+
+
+def _row_record(row):
+    """The record a row holds in ``row.data['record']``, or None (promise 4)."""
+    try:
+        text = row.data.get("record")
+    except Exception:      # data that does not decode: not a row of this store
+        return None
+    return _parse_record(text) if isinstance(text, str) else None
+
+
+def packing_from_row(row):
+    """The packing of a row of a :class:`DbStore`: an Atoms with ``arrays['radius']``.
+
+    ase.db keeps positions, cell and pbc but no per-atom arrays of its own, so
+    the store keeps the radii in ``row.data['radius']``; this is
+    ``row.toatoms()`` with them put back, ready for a ``GranularCalculator``::
+
+        from ase.db import connect
+        for row in connect("sweep.db").select(n=256, pressure=1e-5, status="ok"):
+            atoms = packing_from_row(row)
+
+    Raises ValueError for a row without radii (a failed task, or a row that
+    is not a store's) and for radii that do not match its atoms.
+    """
+    radius = row.data.get("radius")
+    if radius is None:
+        raise ValueError(f"row {row.id} has no radii (row.data['radius']): not the packing of a "
+                         f"finished task (its status: {row.get('status')!r})")
+    atoms = row.toatoms()
+    radius = np.array(radius, dtype=float)
+    if radius.shape != (len(atoms),):
+        raise ValueError(f"row {row.id}: {radius.shape} radii for {len(atoms)} atoms")
+    atoms.set_array("radius", radius)
+    return atoms
+
+
+def db_key_value_pairs(record):
+    """The key-value pairs of a record's row in a :class:`DbStore`.
+
+    - ``task`` (the task id), ``status``, ``seconds`` and, for a failed
+      task, ``error`` (its traceback is in the record, ``row.data['record']``);
+    - each parameter under its own name: ``workflow``, ``n``, ``pressure``
+      (the target), ``seed``, ``alpha``, ...;
+    - each figure under its own name (``phi``, ``Z``, ``Z_stable``,
+      ``shear_modulus``, ...), unless that name is taken (by a parameter:
+      ``pressure``) or is not allowed as a key by ase.db (reserved:
+      ``energy``, ``fmax``; a chemical symbol or formula such as ``B``; not a
+      word), then as ``measured_<name>``: the jam figures ``pressure``,
+      ``energy`` and ``fmax`` are ``measured_pressure``, ``measured_energy``
+      and ``measured_fmax``.
+
+    ase.db holds numbers, strings and booleans only.  A value it cannot hold
+    is left out (it stays in the record): None (a figure that was NaN or
+    infinite), a list or a dict, an integer beyond 64 bits.  A string that
+    ase.db would read as a number (a task id of digits only) is stored as
+    that number, as ``ase db`` reads ``task=<id>`` on its command line.
+    """
+    pairs = {}
+
+    def put(key, value):
+        value = _db_value(value)
+        if value is None or key in pairs or not _db_key_allowed(key):
+            return False
+        pairs[key] = value
+        return True
+
+    put("task", record["id"])
+    put("status", record["status"])
+    for name, value in (record.get("params") or {}).items():
+        put(name, value)
+    put("seconds", record.get("seconds"))
+    put("error", record.get("error"))
+    figures = record.get("figures")
+    for name, value in (figures if isinstance(figures, dict) else {}).items():
+        if not put(name, value):
+            put(f"measured_{name}", value)
+    return pairs
+
+
+def _db_value(value):
+    """``value`` as ase.db holds it in a key-value pair, or None if it cannot."""
+    if isinstance(value, str):
+        from ase.db.core import convert_str_to_int_float_bool_or_str
+        value = convert_str_to_int_float_bool_or_str(value)   # ase.db's own reading
+        if isinstance(value, str):
+            return value
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return value if -_INT64 <= value < _INT64 else None
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return None
+
+
+def _db_key_allowed(key):
+    """Whether ase.db takes ``key`` as a key (its own check, its warnings as refusals)."""
+    from ase.db.core import check
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            check({key: 0})
+        except (ValueError, UserWarning):
+            return False
+    return True
+
+
+# ---------------------------------------------------------------- choosing a store
+BACKENDS = ("jsonl", "db")
+
+
+def open_store(store, backend=None, *, claims=None):
+    """The results store named by ``store``.
+
+    Parameters
+    ----------
+    store : str, pathlib.Path or ResultsStore
+        A folder (:class:`JsonlStore`), a name ending in ``.db`` or a
+        database server URL (:class:`DbStore`), or a store, returned as it is.
+    backend : {None, "jsonl", "db"}
+        None: chosen by the name, as above; ``"jsonl"`` or ``"db"``: that
+        store whatever the name (e.g. an SQLite file named ``results.sqlite``).
+    claims : str or pathlib.Path, optional
+        For a database: the folder of the claims (see :class:`DbStore`);
+        needed for a server URL.
+
+    Returns
+    -------
+    ResultsStore
+    """
+    if backend is not None and backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS} or None (chosen by the name), "
+                         f"got {backend!r}")
+    if isinstance(store, ResultsStore):
+        if backend is not None or claims is not None:
+            raise ValueError("backend= and claims= are for a store given by name; a store "
+                             "object is used as it is: leave them out")
+        return store
+    if not isinstance(store, (str, os.PathLike)):
+        raise TypeError(f"store must be a folder, a database name or URL, or a store "
+                        f"(JsonlStore, DbStore), got {type(store).__name__}")
+    name = os.fspath(store)
+    if backend is None:
+        backend = "db" if name.endswith(".db") or name.startswith(DB_SERVER_SCHEMES) else "jsonl"
+    if backend == "db":
+        return DbStore(store, claims=claims)
+    if claims is not None:
+        raise ValueError(f"claims= is for a database store; the folder store {name} keeps its "
+                         f"claims in {Path(name) / 'claims'}: leave claims out, or name a "
+                         f"database (a name ending in .db, or backend='db')")
+    return JsonlStore(store)
+
+
+def read_results(store, backend=None):
+    """The records of a store (``store`` and ``backend`` as in :func:`open_store`), one per
+    task id, in order of first appearance, from a full read.
+
+    What is not a record (a torn, junk or non-UTF-8 line; a row without a
+    record) is skipped; of several records of one task, an ok one is kept
+    over one that is not, and otherwise the last one (see :func:`_merge_record`).
+    """
+    return list(open_store(store, backend).records(full=True).values())
 
 
 # ---------------------------------------------------------------- running
-def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, progress=True,
-              timeout=None):
+def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_failed=False,
+              progress=True, timeout=None):
     """Run the tasks of ``sweep`` not yet in ``store``; return all its records.
+
+    ``store``: a folder (records in ``<store>/results.jsonl``, packings in
+    ``<store>/packings/``), an ASE database (a name ending in ``.db``, or a
+    server URL: one row per task), or a store object; ``backend`` chooses
+    between the first two whatever the name (see :func:`open_store`).  Each
+    finished task is recorded as it finishes, by this process only (the
+    client: workers send their records, and for a database the packing, back).
 
     ``client``: a ``dask.distributed.Client``, the string ``"serial"`` (run in
     this process, no Dask), or None (a LocalCluster of ``workers`` processes,
-    one thread each; default one per core).  Finished tasks are appended to
-    ``<store>/results.jsonl`` as they finish.  ``retry_failed`` runs again the
+    one thread each; default one per core).  ``retry_failed`` runs again the
     tasks whose record is not ok (an error or a timeout).
 
     ``timeout``: seconds a task may run (None: no limit).  A task past it is
@@ -803,7 +1227,8 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     (serial) or in the workers' own processes, as before.
 
     Several runs may share a store at once (processes, hosts on a shared file
-    system): each task is claimed before it runs (``<store>/claims/<id>``), a
+    system): each task is claimed before it runs (``<store>/claims/<id>``, or
+    ``<name>.claims/<id>`` for a database), a
     task claimed by a live other run is left to it, and a claim is released
     once the task's record is written; see :class:`_Claims` for when a claim of
     a dead run is taken over.  A serial run claims one task at a time, so two
@@ -811,15 +1236,16 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     submits them.  The records returned are those in the store at the end, of
     this run and of others.
 
-    A packing is written to a temporary file (``<id>.extxyz.tmp<pid>@<host>``)
-    and renamed; the temporary file is removed if the write fails, and those
-    of writers that died are removed when a sweep starts (see
-    :func:`_remove_stale_temp_files`).
+    In a folder, a packing is written by the task to a temporary file
+    (``<id>.extxyz.tmp<pid>@<host>``) and renamed; the temporary file is
+    removed if the write fails, and those of writers that died are removed
+    when a sweep starts (see :func:`_remove_stale_temp_files`).
     """
     timeout = _check_timeout(timeout)
-    results = JsonlStore(store)
-    results.root.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temp_files(results.root / "packings")
+    results = open_store(store, backend)
+    packings = None if results.packings is None else str(results.packings)
+    if packings is not None:
+        _remove_stale_temp_files(packings)
     tasks = sweep.tasks()
 
     def settled(record):
@@ -830,13 +1256,13 @@ def run_sweep(sweep, store, *, client=None, workers=None, retry_failed=False, pr
     bar = ProgressBar(len(todo), label=f"sweep {sweep.workflow}", enabled=progress)
     try:
         if client == "serial":
-            _run_serial(todo, results, timeout, settled, bar)
+            _run_serial(todo, results, packings, timeout, settled, bar)
         elif todo:
-            _run_on_dask(todo, results, client, workers, timeout, settled, bar)
+            _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar)
     finally:
         bar.close()
         results.close()
-    recorded = JsonlStore(results.root).records()    # a fresh, full read
+    recorded = results.records(full=True)
     return [recorded[t["id"]] for t in tasks if t["id"] in recorded]
 
 
@@ -849,7 +1275,7 @@ def _check_timeout(timeout):
     return float(timeout)
 
 
-def _run_serial(todo, results, timeout, settled, bar):
+def _run_serial(todo, results, packings, timeout, settled, bar):
     runner = _TaskProcess() if timeout is not None else None
     try:
         for task in todo:
@@ -859,9 +1285,9 @@ def _run_serial(todo, results, timeout, settled, bar):
             try:
                 function = _WORKFLOW_FUNCTIONS[task["workflow"]]
                 if runner is None:
-                    record = _run(function, task, str(results.root))
+                    record = _run(function, task, packings)
                 else:
-                    record = runner.run(function, task, str(results.root), timeout)
+                    record = runner.run(function, task, packings, timeout)
                 results.append(record)
             finally:
                 results.release(task["id"])
@@ -881,7 +1307,7 @@ def _claim(results, task, settled):
     return True
 
 
-def _run_on_dask(todo, results, client, workers, timeout, settled, bar):
+def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar):
     from dask.distributed import Client, LocalCluster, as_completed
     claimed = [t for t in todo if _claim(results, t, settled)]
     bar.update(len(todo) - len(claimed), "the rest claimed elsewhere or done")
@@ -899,7 +1325,7 @@ def _run_on_dask(todo, results, client, workers, timeout, settled, bar):
         # A timeout is kept where the task runs (a task process in the worker, see
         # _run_remote): cancelling a Dask future cannot stop a running thread.
         futures = {client.submit(_run_remote, _WORKFLOW_FUNCTIONS[task["workflow"]], task,
-                                 str(results.root), timeout, key=f"task-{task['id']}",
+                                 packings, timeout, key=f"task-{task['id']}",
                                  pure=False): task for task in todo}
         for future in as_completed(futures):
             task = futures[future]

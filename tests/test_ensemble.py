@@ -1,4 +1,8 @@
-"""Sweeps on Dask: resumable, failures recorded, the same numbers as a serial run."""
+"""Sweeps on Dask: resumable, failures recorded, the same numbers as a serial run.
+
+The tests of the store's promises run on both stores (a folder of JSON lines,
+an ASE database: the ``backend`` fixture and the adapters of test_db_store.py).
+"""
 import json
 import os
 import signal
@@ -12,14 +16,25 @@ import pytest
 
 pytest.importorskip("dask.distributed")
 
-from ase_granular.ensemble import Sweep, read_results, run_sweep, task_id  # noqa: E402
-from ase_granular.io import read_packing  # noqa: E402
+from test_db_store import STORES  # noqa: E402
+
+from ase_granular.ensemble import Sweep, open_store, read_results, run_sweep, task_id  # noqa: E402
 
 SWEEP = Sweep("jam", {"seed": [0, 1, 2], "pressure": [1e-2, 1e-3]}, {"n": 16})
 
 
 def figures(records):
     return {r["id"]: r["figures"] for r in records if r["status"] == "ok"}
+
+
+@pytest.fixture(params=sorted(STORES))
+def backend(request):
+    """A store's kind and what can go wrong with it (see test_db_store.py)."""
+    return STORES[request.param]
+
+
+def packing(store, record):
+    return open_store(store).packing(record["id"])
 
 
 @pytest.fixture(scope="module")
@@ -35,34 +50,37 @@ def test_tasks_are_deterministic_and_named_by_their_parameters():
     assert task_id(dict(reversed(list(params.items())))) == tasks[0]["id"]
 
 
-def test_local_cluster_equals_serial(tmp_path, serial):
-    records = run_sweep(SWEEP, tmp_path, workers=2, progress=False)
+def test_local_cluster_equals_serial(tmp_path, serial, backend):
+    store = backend.store(tmp_path)
+    records = run_sweep(SWEEP, store, workers=2, progress=False)
     assert all(r["status"] == "ok" for r in records) and len(records) == 6
     assert figures(records) == figures(serial)      # bit for bit
     for r in records:
-        atoms = read_packing(r["packing"])
+        atoms = packing(store, r)
         assert len(atoms) == 16 and "radius" in atoms.arrays
         assert r["figures"]["pressure"] == pytest.approx(r["params"]["pressure"], rel=1e-2)
 
 
-def test_a_failing_task_is_recorded_and_the_rest_complete(tmp_path):
+def test_a_failing_task_is_recorded_and_the_rest_complete(tmp_path, backend):
     sweep = Sweep("jam", {"pressure": [1e-2, -1.0, 1e-3]}, {"n": 16})
-    records = run_sweep(sweep, tmp_path, workers=2, progress=False)
+    store = backend.store(tmp_path)
+    records = run_sweep(sweep, store, workers=2, progress=False)
     status = {r["params"]["pressure"]: r["status"] for r in records}
     assert status == {1e-2: "ok", -1.0: "error", 1e-3: "ok"}
     bad = next(r for r in records if r["status"] == "error")
     assert "target_pressure must be positive" in bad["error"]
     # a second run does not retry it unless asked
-    again = run_sweep(sweep, tmp_path, client="serial", progress=False)
-    assert len(read_results(tmp_path)) == 3 and len(again) == 3
+    again = run_sweep(sweep, store, client="serial", progress=False)
+    assert len(read_results(store)) == 3 and len(again) == 3
+    assert len(backend.raw_records(store)) == 3
 
 
-def test_killed_sweep_resumes_with_only_the_missing_tasks(tmp_path, serial):
+def test_killed_sweep_resumes_with_only_the_missing_tasks(tmp_path, serial, backend):
     sweep = Sweep("jam", {"seed": list(range(12)), "pressure": [1e-2, 1e-3]}, {"n": 16})
     spec = tmp_path / "sweep.json"
     spec.write_text(json.dumps({"workflow": sweep.workflow, "grid": sweep.grid,
                                 "fixed": sweep.fixed}))
-    store = tmp_path / "store"
+    store = backend.store(tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "ase_granular.cli", "sweep", str(spec),
                              "--store", str(store), "--workers", "2", "--quiet"],
                             start_new_session=True)
@@ -77,7 +95,7 @@ def test_killed_sweep_resumes_with_only_the_missing_tasks(tmp_path, serial):
     assert 3 <= len(first) < 24
     records = run_sweep(sweep, store, client="serial", progress=False)
     lines = read_results(store)
-    ids = [r["id"] for r in lines]
+    ids = [r["id"] for r in backend.raw_records(store)]
     assert len(ids) == len(set(ids)) == 24              # nothing computed twice, nothing lost
     assert lines[:len(first)] == first                  # the finished ones kept as they were
     assert len(records) == 24 and all(r["status"] == "ok" for r in records)
@@ -86,6 +104,7 @@ def test_killed_sweep_resumes_with_only_the_missing_tasks(tmp_path, serial):
     for r in records:
         if r["id"] in reference:
             assert r["figures"] == reference[r["id"]]
+    assert all(len(packing(store, r)) == 16 for r in records)
 
 
 def test_sweep_file_round_trip(tmp_path):
@@ -107,37 +126,28 @@ def test_sweep_file_round_trip(tmp_path):
 TINY = Sweep("jam", {"seed": [0, 1, 2, 3, 4]}, {"n": 8})
 
 
-def raw_records(store):
-    """Every line of the results file that is a record, duplicates included."""
-    out = []
-    for line in (store / "results.jsonl").read_bytes().split(b"\n"):
-        try:
-            value = json.loads(line.decode())
-        except (ValueError, RecursionError):
-            continue
-        if (isinstance(value, dict) and isinstance(value.get("id"), str) and value["id"]
-                and isinstance(value.get("status"), str)):
-            out.append(value)
-    return out
-
-
-def test_a_torn_last_line_does_not_swallow_the_next_record(tmp_path):
+def test_a_torn_write_does_not_swallow_the_next_record(tmp_path, backend):
+    store = backend.store(tmp_path)
     first = Sweep("jam", {"seed": [0, 1]}, {"n": 8})
-    run_sweep(first, tmp_path, client="serial", progress=False)
-    with open(tmp_path / "results.jsonl", "ab") as f:       # a run killed mid-write
-        f.write(b'{"id": "0123456789abcdef", "params": {"n": 8, "se')
-    records = run_sweep(TINY, tmp_path, client="serial", progress=False)
+    run_sweep(first, store, client="serial", progress=False)
+    backend.tear(store, {"id": "0123456789abcdef", "status": "ok",
+                         "params": {"n": 8, "seed": 2}})          # a run killed mid-write
+    records = run_sweep(TINY, store, client="serial", progress=False)
     assert len(records) == 5 and all(r["status"] == "ok" for r in records)
-    stored = read_results(tmp_path)
+    stored = read_results(store)
     assert sorted(r["id"] for r in stored) == sorted(t["id"] for t in TINY.tasks())
-    assert len(raw_records(tmp_path)) == 5                  # each written once, none lost
-    # and again, with a record torn just before its newline: it is complete, so it counts
-    path = tmp_path / "results.jsonl"
-    path.write_bytes(path.read_bytes()[:-1])
-    assert len(read_results(tmp_path)) == 5
+    assert len(backend.raw_records(store)) == 5             # each written once, none lost
+
+
+def test_a_record_torn_just_before_its_newline_counts(tmp_path):
+    store = STORES["jsonl"].store(tmp_path)
+    run_sweep(TINY, store, client="serial", progress=False)
+    path = store / "results.jsonl"
+    path.write_bytes(path.read_bytes()[:-1])    # complete, so it counts
+    assert len(read_results(store)) == 5
     more = Sweep("jam", {"seed": [0, 1, 2, 3, 4, 5]}, {"n": 8})
-    assert len(run_sweep(more, tmp_path, client="serial", progress=False)) == 6
-    assert len(read_results(tmp_path)) == len(raw_records(tmp_path)) == 6
+    assert len(run_sweep(more, store, client="serial", progress=False)) == 6
+    assert len(read_results(store)) == len(STORES["jsonl"].raw_records(store)) == 6
 
 
 JUNK = [b"42", b"null", b"{}", b"[]", b'"x"', b"true", b"NaN", b'{"id": 7, "status": "ok"}',
@@ -145,37 +155,39 @@ JUNK = [b"42", b"null", b"{}", b"[]", b'"x"', b"true", b"NaN", b'{"id": 7, "stat
         b'{"id": "caf\xc3', b"[" * 100_000, b"", b"   ", b'{"id": "0123", "stat']
 
 
-def test_junk_lines_are_skipped_and_the_sweep_resumes(tmp_path):
-    run_sweep(Sweep("jam", {"seed": [0, 1]}, {"n": 8}), tmp_path, client="serial", progress=False)
-    path = tmp_path / "results.jsonl"
-    kept = path.read_bytes()
-    path.write_bytes(b"\n".join(JUNK[:8]) + b"\n" + kept + b"\n".join(JUNK[8:]))   # ends torn
-    before = read_results(tmp_path)
+def test_junk_is_skipped_and_the_sweep_resumes(tmp_path, backend):
+    store = backend.store(tmp_path)
+    for junk in JUNK[:8]:
+        backend.junk(store, junk)
+    run_sweep(Sweep("jam", {"seed": [0, 1]}, {"n": 8}), store, client="serial", progress=False)
+    for junk in JUNK[8:-1]:
+        backend.junk(store, junk)
+    backend.junk(store, JUNK[-1], end=b"")                  # the store ends torn
+    before = read_results(store)
     assert [r["id"] for r in before] == [t["id"] for t in TINY.tasks()[:2]]
-    records = run_sweep(TINY, tmp_path, client="serial", progress=False)
+    records = run_sweep(TINY, store, client="serial", progress=False)
     assert len(records) == 5 and all(r["status"] == "ok" for r in records)
     assert records[:2] == before                            # not computed again
-    assert len(raw_records(tmp_path)) == 5
+    assert len(backend.raw_records(store)) == 5
 
 
-def test_duplicated_lines_come_back_once_and_ok_wins(tmp_path):
-    records = run_sweep(Sweep("jam", {"seed": [0, 1]}, {"n": 8}), tmp_path, client="serial",
+def test_duplicated_records_come_back_once_and_ok_wins(tmp_path, backend):
+    store = backend.store(tmp_path)
+    records = run_sweep(Sweep("jam", {"seed": [0, 1]}, {"n": 8}), store, client="serial",
                         progress=False)
-    path = tmp_path / "results.jsonl"
-    lines = path.read_bytes().splitlines(keepends=True)
-    failed = json.dumps(dict(records[0], status="error", error="late duplicate")).encode()
-    path.write_bytes(lines[0] + lines[1] + lines[0] + lines[1] + lines[1] + failed + b"\n")
-    assert read_results(tmp_path) == records
+    failed = dict(records[0], status="error", error="late duplicate")
+    backend.rewrite(store, [records[0], records[1], records[0], records[1], records[1], failed])
+    assert read_results(store) == records
     # a failure superseded by a later result: the result
     retried = dict(records[1], figures={"x": 1.0})
-    path.write_bytes(failed + b"\n" + lines[1] + json.dumps(retried).encode() + b"\n")
-    got = {r["id"]: r for r in read_results(tmp_path)}
-    assert len(got) == len(read_results(tmp_path)) == 2
+    backend.rewrite(store, [failed, records[1], retried])
+    got = {r["id"]: r for r in read_results(store)}
+    assert len(got) == len(read_results(store)) == 2
     assert got[records[0]["id"]]["status"] == "error"       # nothing better was recorded
     assert got[records[1]["id"]] == retried                 # the last of the ok ones
 
 
-def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch):
+def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch, backend):
     from ase_granular import ensemble
 
     def jam_with_nan(task):
@@ -183,11 +195,12 @@ def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch):
         return dict(figures, odd=float("nan"), big=float("inf")), atoms
 
     monkeypatch.setitem(ensemble._WORKFLOW_FUNCTIONS, "jam", jam_with_nan)
-    records = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), tmp_path, client="serial",
+    store = backend.store(tmp_path)
+    records = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), store, client="serial",
                         progress=False)
     assert records[0]["status"] == "ok"
     assert records[0]["figures"]["odd"] is None and records[0]["figures"]["big"] is None
-    text = (tmp_path / "results.jsonl").read_text()
+    (text,) = [t for t in backend.texts(store) if t]
     json.loads(text, parse_constant=lambda token: pytest.fail(f"non-JSON token {token}"))
 
 
@@ -196,7 +209,7 @@ RACE = """
 import pathlib, sys, time
 from ase_granular.ensemble import Sweep, run_sweep, warm_up
 warm_up()
-store, me, other = sys.argv[1:]
+store, me, other = sys.argv[1:]   # store: a folder or a database
 pathlib.Path(me).touch()
 while not pathlib.Path(other).exists():        # start together
     time.sleep(0.002)
@@ -205,54 +218,55 @@ print(len(run_sweep(sweep, store, client="serial", progress=False)))
 """
 
 
-def test_two_sweeps_on_one_store_run_each_task_once(tmp_path):
-    store = tmp_path / "store"
+def test_two_sweeps_on_one_store_run_each_task_once(tmp_path, backend):
+    store = backend.store(tmp_path)
     flags = [tmp_path / "a", tmp_path / "b"]
     procs = [subprocess.Popen([sys.executable, "-c", RACE, str(store), str(me), str(other)],
                               stdout=subprocess.PIPE, text=True)
              for me, other in (flags, flags[::-1])]
     outs = [p.communicate(timeout=120)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
-    lines = raw_records(store)
+    lines = backend.raw_records(store)
     ids = [r["id"] for r in lines]
     assert len(ids) == len(set(ids)) == 40                # each computed and recorded once
     assert all(r["status"] == "ok" for r in lines)
     assert sorted(int(o) for o in outs)[-1] == 40         # the last to finish sees them all
-    assert [p.name for p in (store / "claims").iterdir()] == [".lock"]   # all released
+    assert [p.name for p in backend.claims(store).iterdir()] == [".lock"]   # all released
 
 
-def _claim_file(store, task, **owner):
-    (store / "claims").mkdir(parents=True, exist_ok=True)
-    path = store / "claims" / task["id"]
+def _claim_file(claims, task, **owner):
+    claims.mkdir(parents=True, exist_ok=True)
+    path = claims / task["id"]
     path.write_text(json.dumps(dict({"host": socket.gethostname(), "time": time.time(),
                                      "token": "another run"}, **owner)))
     return path
 
 
-def test_claims_of_live_runs_are_left_and_stale_ones_taken_over(tmp_path):
+def test_claims_of_live_runs_are_left_and_stale_ones_taken_over(tmp_path, backend):
     sweep = Sweep("jam", {"seed": [0, 1, 2, 3]}, {"n": 8})
     t = sweep.tasks()
+    store, claims = backend.store(tmp_path), backend.claims(backend.store(tmp_path))
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        _claim_file(tmp_path, t[0], pid=alive.pid)                       # live: left to it
-        _claim_file(tmp_path, t[1], pid=dead.pid)                        # owner died: taken
-        old = _claim_file(tmp_path, t[2], pid=alive.pid)                 # no heartbeat: taken
+        _claim_file(claims, t[0], pid=alive.pid)                         # live: left to it
+        _claim_file(claims, t[1], pid=dead.pid)                          # owner died: taken
+        old = _claim_file(claims, t[2], pid=alive.pid)                   # no heartbeat: taken
         os.utime(old, (time.time() - 1000, time.time() - 1000))
-        (tmp_path / "claims" / t[3]["id"]).write_bytes(b'{"pid": ')      # torn: taken
-        records = run_sweep(sweep, tmp_path, client="serial", progress=False)
+        (claims / t[3]["id"]).write_bytes(b'{"pid": ')                   # torn: taken
+        records = run_sweep(sweep, store, client="serial", progress=False)
         assert [r["id"] for r in records] == [task["id"] for task in t[1:]]
         assert all(r["status"] == "ok" for r in records)
-        assert sorted(p.name for p in (tmp_path / "claims").iterdir()) == [".lock", t[0]["id"]]
+        assert sorted(p.name for p in claims.iterdir()) == [".lock", t[0]["id"]]
         # the live run's claim is still its own (not removed by the other run)
-        assert json.loads((tmp_path / "claims" / t[0]["id"]).read_text())["pid"] == alive.pid
+        assert json.loads((claims / t[0]["id"]).read_text())["pid"] == alive.pid
     finally:
         alive.kill()
         alive.wait()
     # once its owner is gone, the next run takes it over
-    records = run_sweep(sweep, tmp_path, client="serial", progress=False)
-    assert len(records) == 4 and len(raw_records(tmp_path)) == 4
+    records = run_sweep(sweep, store, client="serial", progress=False)
+    assert len(records) == 4 and len(backend.raw_records(store)) == 4
 
 
 # ---------------------------------------------------------------- per-task timeout
@@ -281,16 +295,19 @@ def check_one_timeout(records, timeout):
     assert timeout <= late["seconds"] < timeout + 5
 
 
-def test_serial_a_task_past_its_timeout_is_stopped_and_the_rest_complete(tmp_path, hanging):
+def test_serial_a_task_past_its_timeout_is_stopped_and_the_rest_complete(tmp_path, hanging,
+                                                                          backend):
+    store = backend.store(tmp_path)
     start = time.monotonic()
-    records = run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.0)
+    records = run_sweep(HANGS, store, client="serial", progress=False, timeout=1.0)
     assert time.monotonic() - start < 30
     check_one_timeout(records, 1.0)
     ok = [r for r in records if r["status"] == "ok"]
-    assert all(read_packing(r["packing"]).get_global_number_of_atoms() == 8 for r in ok)
-    assert not list((tmp_path / "packings").glob("*.tmp*"))
+    assert all(packing(store, r).get_global_number_of_atoms() == 8 for r in ok)
+    if backend.name == "jsonl":
+        assert not list((store / "packings").glob("*.tmp*"))
     # not run again unless asked
-    assert run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=1.0) == records
+    assert run_sweep(HANGS, store, client="serial", progress=False, timeout=1.0) == records
 
 
 def test_dask_a_stuck_task_does_not_stall_the_worker(tmp_path, hanging):
@@ -384,16 +401,17 @@ def test_good_sweep_parameters_keep_their_ids_and_write_strict_json(tmp_path):
         Sweep.from_file(toml)
 
 
-def test_a_dask_run_leaves_tasks_claimed_by_a_live_run(tmp_path):
+def test_a_dask_run_leaves_tasks_claimed_by_a_live_run(tmp_path, backend):
     sweep = Sweep("jam", {"seed": [0, 1]}, {"n": 8})
+    store = backend.store(tmp_path)
     alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        claims = [_claim_file(tmp_path, t, pid=alive.pid) for t in sweep.tasks()]
+        claims = [_claim_file(backend.claims(store), t, pid=alive.pid) for t in sweep.tasks()]
         start = time.monotonic()
-        assert run_sweep(sweep, tmp_path, workers=1, progress=False) == []
+        assert run_sweep(sweep, store, workers=1, progress=False) == []
         assert time.monotonic() - start < 5            # no cluster started for nothing
         assert all(json.loads(c.read_text())["pid"] == alive.pid for c in claims)
-        assert not (tmp_path / "results.jsonl").exists()
+        assert not backend.exists(store)
     finally:
         alive.kill()
         alive.wait()

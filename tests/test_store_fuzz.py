@@ -1,31 +1,35 @@
-"""A property-based fuzzer of the sweep's results store (issue 13, item 4).
+"""A property-based fuzzer of the sweep's results stores (issue 13, item 4; issue 15, item 5).
 
 Random sequences of appends (one at a time and from concurrent threads), torn
-writes (a record's line cut short, as by a kill mid-write), junk lines (JSON
-that is not a record, bytes that are not UTF-8), duplicated lines and
-truncations of the file at a random byte, interleaved with reads.
+writes (a writer killed mid-write: a record's line cut short in a folder's
+file, a transaction never committed in a database), junk (JSON that is not a
+record, bytes that are not UTF-8, rows that are not records), records
+written twice and the end of the store lost (a file cut at a random byte, the
+last rows of a database deleted), interleaved with reads; on both stores,
+through the adapters of test_db_store.py.
 
-Invariant: every record whose append completed (and that no truncation cut
-away) is read back exactly once, with the one-per-id rule of the store (an ok
+Invariant: every record whose append completed (and that no cut took away)
+is read back exactly once, with the one-per-id rule of the store (an ok
 record is kept over a later one that is not, otherwise the last wins), and
 reading never raises.  Checked after every step, both by a fresh full read
 (:func:`read_results`) and by one long-lived, incremental reader.
 
-``os.fsync`` is stubbed out here (it is 4 ms an append, and durability across
-a power cut is not what a fuzzer can check); the tests in test_ensemble.py
-run the store with it.
+Syncing to disk is stubbed out here (``os.fsync``, SQLite's
+``synchronous``: 4 to 20 ms an append, and durability across a power cut is
+not what a fuzzer can check); test_ensemble.py and test_db_store.py run the
+stores with it.
 """
 import json
 import os
 import tempfile
 import threading
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_db_store import STORES
 
-from ase_granular.ensemble import JsonlStore, read_results
+from ase_granular.ensemble import open_store, read_results
 
 IDS = ["a", "b", "0123456789abcdef"]
 STATUSES = ["ok", "ok", "error", "timeout"]
@@ -51,12 +55,9 @@ def never_a_record(junk):
                    for end in range(len(line)) if line[end:end + 1] == b"}")
 
 
-def encode(record):
-    return json.dumps(record).encode()
-
-
 def expected(entries):
-    """What a read must return: ``entries`` are (end offset, record) in file order."""
+    """What a read must return: ``entries`` are (position, record), the position where the
+    store holds it (a file's offset of its end, a database's row id)."""
     out = {}
     for _, record in sorted(entries, key=lambda entry: entry[0]):
         old = out.get(record["id"])
@@ -93,76 +94,83 @@ steps = st.sampled_from(["append"] * 6 + ["read"] * 2 + sorted(set(STEPS) - {"ap
                         ).flatmap(STEPS.__getitem__)
 
 
-def raw_append(path, data, *, new_line):
-    """Write ``data`` past the store's back; ``new_line``: start a line of its own."""
-    with open(path, "ab") as f:
-        if new_line and f.tell() and path.read_bytes()[-1:] != b"\n":
-            f.write(b"\n")
-        f.write(data)
-
-
 @pytest.fixture(scope="module")
-def no_fsync():
+def no_sync():
+    from ase.db.sqlite import SQLite3Database
+    connect = SQLite3Database._connect
+
+    def unsynced(self):
+        con = connect(self)
+        con.execute("PRAGMA synchronous=OFF")
+        return con
+
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(os, "fsync", lambda fd: None)
+        patch.setattr(SQLite3Database, "_connect", unsynced)
         yield
 
 
-@settings(max_examples=300, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = dict(deadline=None,
+            suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+@settings(max_examples=300, **FUZZ)
 @given(ops=st.lists(steps, min_size=8, max_size=40))
-def test_no_record_lost_or_doubled_and_reading_never_raises(no_fsync, ops):
+def test_no_record_lost_or_doubled_and_reading_never_raises_in_a_folder(no_sync, ops):
+    run(STORES["jsonl"], ops)
+
+
+@settings(max_examples=80, **FUZZ)     # a database's step costs about ten times a file's
+@given(ops=st.lists(steps, min_size=8, max_size=40))
+def test_no_record_lost_or_doubled_and_reading_never_raises_in_a_database(no_sync, ops):
+    run(STORES["db"], ops)
+
+
+def run(faults, ops):
+    """Do ``ops`` to a fresh store of ``faults``' kind, checking the invariant after each read."""
     with tempfile.TemporaryDirectory() as folder:
-        root = Path(folder)
-        path = root / "results.jsonl"
-        store, reader = JsonlStore(root), JsonlStore(root)
-        entries = []                                     # (end offset, record) of complete lines
+        store = faults.store(folder)
+        writer, reader = open_store(store), open_store(store)
+        entries = []                                     # (position, record) of complete writes
         fresh = iter(range(10**6))
 
         def check():
             want = expected(entries)
-            assert read_results(root) == want
+            assert read_results(store) == want
             assert list(reader.records().values()) == want
 
         for op in ops:
             kind = op[0]
             if kind == "append":
-                store.append(op[1])
-                entries.append((path.stat().st_size - 1, op[1]))
+                writer.append(op[1])
+                entries.append((faults.last_position(store), op[1]))
             elif kind == "concurrent":                   # distinct ids: any order is right
                 batch = [dict(r, id=f"t{next(fresh)}") for r in op[1]]
                 barrier = threading.Barrier(len(batch))
 
                 def write(record):
                     barrier.wait()
-                    JsonlStore(root).append(record)
+                    open_store(store).append(record)
 
                 threads = [threading.Thread(target=write, args=(r,)) for r in batch]
                 for t in threads:
                     t.start()
                 for t in threads:
                     t.join()
-                data = path.read_bytes()
-                for r in batch:
-                    line = encode(r)
-                    assert data.count(line) == 1         # written whole, once, not interleaved
-                    entries.append((data.index(line) + len(line), r))
-            elif kind == "torn":     # a writer killed mid-write: a prefix of what append writes
-                data = encode(op[1])                     # (the newline first if the tail is torn)
-                if path.exists() and path.stat().st_size and path.read_bytes()[-1:] != b"\n":
-                    data = b"\n" + data
-                raw_append(path, data[:int(op[2] * (len(data) - 1))], new_line=False)
+                entries += [(faults.position(store, r), r) for r in batch]
+            elif kind == "torn":
+                faults.tear(store, op[1], op[2])
             elif kind == "junk":
-                raw_append(path, op[1] + b"\n", new_line=True)
+                faults.junk(store, op[1])
             elif kind == "duplicate" and entries:
                 _, record = entries[op[1] % len(entries)]
-                raw_append(path, encode(record) + b"\n", new_line=True)
-                entries.append((path.stat().st_size - 1, record))
-            elif kind == "truncate" and path.exists():
-                cut = int(op[1] * path.stat().st_size)
-                os.truncate(path, cut)
-                entries = [(end, r) for end, r in entries if end <= cut]
-                check()                                  # the long-lived reader sees the cut
+                faults.duplicate(store, record)
+                entries.append((faults.last_position(store), record))
+            elif kind == "truncate":
+                cut = faults.truncate(store, op[1])
+                if cut is not None:
+                    entries = [(end, r) for end, r in entries if end <= cut]
+                    check()                              # the long-lived reader sees the cut
             elif kind == "read":
                 check()
         check()
