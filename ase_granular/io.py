@@ -42,6 +42,106 @@ from ase import Atoms
 _COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
+# ------------------------------------------------------------------ trajectories
+#: where a ``.traj`` frame keeps the radii (ASE's trajectory format stores
+#: ``atoms.info`` but not custom per-atom arrays)
+TRAJECTORY_RADIUS_KEY = "radius"
+
+
+class RadiiTrajectory:
+    """Optimiser mixin: ``trajectory=`` frames keep ``arrays['radius']``.
+
+    Put it first among the bases of an ``ase.optimize.Optimizer`` subclass
+    (:class:`ase_granular.optimize.FIRE` and :class:`ase_granular.newton.Newton`
+    have it).  A trajectory named ``*.extxyz`` or ``*.xyz`` gets one exact
+    extxyz frame a step (:func:`write_packing`, appended), which
+    ``ase.io.read`` reads with its radii; any other name (ASE's ``.traj``) is
+    ASE's own trajectory, with the radii in ``info['radius']`` of each frame
+    (set only while the frame is written: the atoms are not changed), which
+    :func:`read_trajectory` moves back to ``arrays['radius']``.
+    """
+
+    def _extxyz_target(self):
+        target = getattr(self, "_orig_trajectory", None)
+        if isinstance(target, (str, Path)) and str(target).endswith((".extxyz", ".xyz")):
+            return Path(target)
+        return None
+
+    def _traj_is_empty(self):
+        target = self._extxyz_target()
+        if target is None:
+            return super()._traj_is_empty()
+        return not target.exists() or target.stat().st_size == 0
+
+    def _traj_write_image(self, description):
+        target = self._extxyz_target()
+        if target is not None:
+            with open(target, "a") as fd:
+                write_packing(fd, self.atoms)
+            return
+        atoms = self.atoms
+        radii = atoms.arrays.get("radius")
+        if radii is None:
+            return super()._traj_write_image(description)
+        missing = object()
+        saved = atoms.info.get(TRAJECTORY_RADIUS_KEY, missing)
+        atoms.info[TRAJECTORY_RADIUS_KEY] = np.asarray(radii, dtype=float).tolist()
+        try:
+            return super()._traj_write_image(description)
+        finally:
+            if saved is missing:
+                del atoms.info[TRAJECTORY_RADIUS_KEY]
+            else:
+                atoms.info[TRAJECTORY_RADIUS_KEY] = saved
+
+
+def read_trajectory(path, index=":"):
+    """Frames of a trajectory with their radii in ``arrays['radius']``.
+
+    Reads ASE ``.traj`` files written by :class:`RadiiTrajectory` optimisers
+    (radii in ``info['radius']``) and extxyz trajectories; ``index`` as
+    ``ase.io.read``.  Returns a list of Atoms for a slice, else one Atoms.
+    Frames without radii raise ``ValueError`` (give them radii with
+    :func:`attach_radii`).
+    """
+    images = ase.io.read(path, index=index)
+    single = isinstance(images, Atoms)
+    for atoms in [images] if single else images:
+        radii = atoms.info.pop(TRAJECTORY_RADIUS_KEY, None)
+        if radii is not None and "radius" not in atoms.arrays:
+            atoms.arrays["radius"] = _radii_for(atoms, radii, f"{path}: info['radius']")
+        if "radius" not in atoms.arrays:
+            raise ValueError(f"{path}: a frame has no radii (written by an optimiser "
+                             "without them): use ase_granular.io.attach_radii(images, "
+                             "reference_packing)")
+    return images
+
+
+def attach_radii(images, reference):
+    """Give ``images`` (an Atoms or a list, e.g. an ASE optimiser's trajectory read back)
+    the radii of ``reference`` (an Atoms with ``arrays['radius']``, or the radii).
+
+    The usual recipe for ``ase.optimize`` optimisers, whose ``.traj`` frames do
+    not keep custom arrays: ``attach_radii(ase.io.read("opt.traj", ":"),
+    packing)``.  Returns ``images``, changed in place.
+    """
+    radii = reference.arrays.get("radius") if isinstance(reference, Atoms) else reference
+    if radii is None:
+        raise ValueError("the reference packing has no arrays['radius']")
+    for atoms in [images] if isinstance(images, Atoms) else images:
+        atoms.arrays["radius"] = _radii_for(atoms, radii, "the reference radii")
+    return images
+
+
+def _radii_for(atoms, radii, what):
+    radii = np.array(radii, dtype=float)
+    if radii.shape != (len(atoms),):
+        raise ValueError(f"{what} have shape {radii.shape}, the frame has {len(atoms)} discs")
+    if not np.all(np.isfinite(radii) & (radii > 0)):
+        raise ValueError(f"{what} must be positive and finite")
+    return radii
+
+
 # ------------------------------------------------------------------ packings
 def write_packing(path, atoms):
     """Write ``atoms`` (positions, ``arrays['radius']`` and any other numeric

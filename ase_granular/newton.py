@@ -200,6 +200,7 @@ from .elasticity import affine_part
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .kernels import pair_geometry, pair_vector
+from .io import RadiiTrajectory
 from .ldl import LDLFactor, ldl_solve_into
 from .optimize import FIRE, fire_parameters
 from .shear import apply_shear
@@ -619,7 +620,7 @@ def _cubic_minimiser(a, fa, ga, b, fb, gb):
 
 
 # ------------------------------------------------------------------ the optimiser
-class Newton(Optimizer):
+class Newton(RadiiTrajectory, Optimizer):
     """Newton's method on the exact Hessian for GranularCalculator, at fixed cell or pressure.
 
     An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,

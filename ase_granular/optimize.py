@@ -37,6 +37,7 @@ from .analysis import contact_network, mean_diameter, model_parameters
 from .calculator import GranularCalculator
 from .cell import cartesian, inverse_2x2, to_cartesian
 from .contact import stiffness_array
+from .io import RadiiTrajectory
 from .kernels import accumulate_forces_virial, add_forces
 from .neighbours import moved, still_complete, strain_since_build
 
@@ -302,7 +303,7 @@ def _matmul_2x2(A, B):
     return out
 
 
-class FIRE(Optimizer):
+class FIRE(RadiiTrajectory, Optimizer):
     """FIRE (Bitzek et al., PRL 97, 170201, 2006) for GranularCalculator, compiled.
 
     Drop-in for ``ase.optimize.FIRE`` on an Atoms whose calculator is a
