@@ -86,7 +86,8 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
         As in :func:`ase_granular.optimize.relax`.
     records : str or path, optional
         A ``.csv`` or ``.jsonl`` file that receives each record as soon as it
-        is computed.
+        is computed.  It is created (missing parent folders too) before the
+        first relaxation, so a path that cannot be written fails at once.
     progress : bool
         A progress bar on stderr.
     callback : callable, optional
@@ -107,7 +108,19 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     ``energy_per_disc``, ``n_contacts``, ``Z``,
     ``Z_stable``, ``n_rattlers``, ``fmax`` (largest residual force),
     ``contacts_made`` and ``contacts_broken`` (changes of the non-rattler
-    contact set since the previous step), ``optimizer_steps``.
+    contact set since the previous step), ``optimizer_steps``,
+    ``force_evaluations`` (FIRE: its steps + 1, as the peer workflows count;
+    Newton: its calls of the calculator, FIRE fallbacks included), ``solves``
+    (triangular solves with a factor) and ``method`` (``"fire"``, ``"newton"``,
+    ``"newton+fire"`` when Newton fell back to FIRE in that step, or the
+    optimiser's name).
+
+    With ``optimizer=ase_granular.newton.Newton`` (any optimiser class with a
+    ``shear_predictor``) one optimiser is kept over the whole run, and each
+    increment starts from the affine strain plus the backbone's non-affine
+    linear response (:meth:`~ase_granular.newton.Newton.shear_predictor`)
+    before Newton corrects it.  The default stays the package FIRE (the
+    measured comparison, and why: ``docs/performance.md``).
     """
     if not (0 < strain_step < np.inf and 0 <= max_strain < np.inf):
         raise ValueError(f"need a finite strain_step > 0 and max_strain >= 0, got "
@@ -120,11 +133,30 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     bar = ProgressBar(len(strains), label="shear", enabled=progress)
     out = []
     pairs = None
+    # a second-order optimiser (ase_granular.newton.Newton) is kept from step to step,
+    # its factor with it, and each increment starts from its linear-response prediction
+    predicting = optimizer is not None and hasattr(optimizer, "shear_predictor")
+    opt = optimizer(atoms, logfile=None, **(optimizer_kwargs or {})) if predicting else None
     try:
         for step, strain in enumerate(strains):
-            if step:
-                apply_shear(atoms, strain, reference)
-            n_steps = relax(atoms, fmax, **relax_kwargs)
+            if predicting:
+                before = (opt.nsteps, opt.n_force_calls, opt.n_solves, opt.n_fallbacks)
+                if step:
+                    opt.shear_predictor(strain, reference)
+                if not opt.run(fmax=fmax, steps=steps):
+                    raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
+                                       f"in {steps} steps at strain {strain:.6g}")
+                n_steps = opt.nsteps - before[0]
+                counts = {"force_evaluations": opt.n_force_calls - before[1],
+                          "solves": opt.n_solves - before[2],
+                          "method": "newton" if opt.n_fallbacks == before[3] else
+                                    "newton+fire"}
+            else:
+                if step:
+                    apply_shear(atoms, strain, reference)
+                n_steps = relax(atoms, fmax, **relax_kwargs)
+                counts = {"force_evaluations": n_steps + 1, "solves": 0, "method": "fire"
+                          if optimizer is None else getattr(optimizer, "__name__", "optimizer")}
             wrap_positions(atoms)
             network = contact_network(atoms)
             new_pairs = stable_pairs(network)
@@ -133,6 +165,7 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
             record["contacts_made"] = len(new_pairs - pairs) if pairs is not None else 0
             record["contacts_broken"] = len(pairs - new_pairs) if pairs is not None else 0
             record["optimizer_steps"] = n_steps
+            record.update(counts)
             pairs = new_pairs
             out.append(record)
             if writer is not None:

@@ -388,3 +388,28 @@ def test_fixed_pressure_refuses_bad_parameters(jammed):
         Newton(atoms, logfile=None, pressure=1e-3, cell_mask=(True, True))
     with pytest.raises(ValueError, match="cell_factor"):
         Newton(atoms, logfile=None, pressure=1e-3, cell_factor=0.0)
+
+
+# ------------------------------------------------------------------ quasistatic shear
+def test_quasistatic_shear_with_newton_follows_fire_s_curve(jammed):
+    """quasistatic_shear(optimizer=Newton) (one optimiser, the predictor each step) gives
+    FIRE's stress-strain curve to 1e-10 up to the first stress drop, and its records
+    name the method and count the evaluations and solves."""
+    from ase_granular import quasistatic_shear
+    start, alpha = jammed
+    curves = {}
+    for name, optimizer in (("newton", Newton), ("fire", None)):
+        atoms = with_calc(start, alpha)
+        curves[name] = quasistatic_shear(atoms, 0.004, 2e-4, fmax=FLOOR,
+                                         optimizer=optimizer, progress=False)
+    tau = {k: np.array([r["shear_stress"] for r in v]) for k, v in curves.items()}
+    drops = np.flatnonzero(np.diff(tau["fire"]) < 0)
+    end = drops[0] + 1 if len(drops) else len(tau["fire"])
+    assert end >= 3
+    assert np.abs(tau["newton"][:end] - tau["fire"][:end]).max() < 1e-10
+    for record in curves["newton"]:
+        assert record["method"] in ("newton", "newton+fire")
+        assert record["force_evaluations"] >= 1 and record["solves"] >= 0
+    assert all(r["method"] == "fire" and r["solves"] == 0 for r in curves["fire"])
+    assert sum(r["force_evaluations"] for r in curves["newton"]) < \
+        sum(r["force_evaluations"] for r in curves["fire"])
