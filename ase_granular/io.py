@@ -76,7 +76,7 @@ class RadiiTrajectory:
     def _traj_write_image(self, description):
         target = self._extxyz_target()
         if target is not None:
-            with open(target, "a") as fd:
+            with open(writable_path(target), "a") as fd:
                 write_packing(fd, self.atoms)
             return
         atoms = self.atoms
@@ -145,8 +145,9 @@ def _radii_for(atoms, radii, what):
 # ------------------------------------------------------------------ packings
 def write_packing(path, atoms):
     """Write ``atoms`` (positions, ``arrays['radius']`` and any other numeric
-    per-disc arrays, cell, pbc, ``atoms.info``) to ``path`` (a path or a text
-    file open for writing) as extxyz, exactly.
+    per-disc arrays, cell, pbc, ``atoms.info``) to ``path`` (a path, whose
+    missing parent folders are created, or a text file open for writing) as
+    extxyz, exactly.
 
     Raises ``ValueError``, before the file is opened, for a per-disc array that
     is not numeric or whose name the header cannot carry, and for an
@@ -331,12 +332,34 @@ def write_granular_extxyz(fd, atoms):
 
 @contextlib.contextmanager
 def _text_file(file, mode):
-    """``file`` itself if it is an open file, else ``open(file, mode)``, closed on exit."""
+    """``file`` itself if it is an open file, else ``open(file, mode)``, closed on exit.
+
+    A path opened for writing or appending gets its parent folders first
+    (:func:`writable_path`).
+    """
     if hasattr(file, "read" if "r" in mode else "write"):
         yield file
     else:
+        if "r" not in mode:
+            file = writable_path(file)
         with open(file, mode) as f:
             yield f
+
+
+def writable_path(path):
+    """``path`` as a :class:`~pathlib.Path`, its parent folders created if missing.
+
+    Every writer of the package that takes a path calls this before it opens
+    the file, so ``records="out/run1/records.csv"`` works in an empty folder.
+    Raises ``ValueError`` naming the path when a parent exists but is a file.
+    """
+    path = Path(path)
+    for parent in reversed(path.parents):
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"cannot write {str(path)!r}: {str(parent)!r} is a file, not a "
+                             "folder; choose another path or remove that file")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 # ------------------------------------------------------------------ jamBashBulk
@@ -452,6 +475,7 @@ def write_jambashbulk(fd, atoms, pressure=None, target_pressure=None):
     Parameters
     ----------
     fd : path or text file
+        A path's missing parent folders are created.
     atoms : ase.Atoms
         Cell ``[[L1x, 0, 0], [L2x, L2y, 0], [0, 0, Lz]]`` with ``L1x > 0`` and
         ``L2y > 0`` (jamBashBulk's lattice: the first vector along x),
@@ -549,13 +573,15 @@ class RecordWriter:
 
     Each record is written as one line and flushed at once, so an interrupted
     run keeps every record already computed.  CSV takes its columns from the
-    first record.  Use as a context manager or call :meth:`close`.
+    first record.  The file is created (with its missing parent folders) and
+    emptied when the writer is made, so a bad path fails before any work.
+    Use as a context manager or call :meth:`close`.
     """
 
     def __init__(self, path):
         self.path = Path(path)
         self.format = _record_format(self.path)
-        self._file = open(self.path, "w", newline="")
+        self._file = open(writable_path(self.path), "w", newline="")
         self._csv = None
 
     def write(self, record):
@@ -604,7 +630,12 @@ def _plain(record):
 
 
 def _number(text):
+    """A CSV field back as int, float, or (a word such as a method's name) the text."""
     try:
         return int(text)
     except ValueError:
+        pass
+    try:
         return float(text)
+    except ValueError:
+        return text
