@@ -2,6 +2,7 @@
 
     python benchmarks/newton.py                  # all cases, 5 repeats
     python benchmarks/newton.py --quick          # N = 1024 only, 3 repeats, 20 AQS steps
+    python benchmarks/newton.py --smoke          # every path once at N = 128 (CI)
     python benchmarks/newton.py --json /tmp/newton.json --repeats 7 --aqs-steps 50
 
 Cases (issue 14), every relaxation to max|F_i| < 1e-12 as ``atoms.get_forces()``
@@ -27,6 +28,22 @@ both alike:
    chain of its own (after a step where the two land in different minima
    the chains differ); per step: wall time, force evaluations, factorisations.
 
+6. ``jam``: ``jam(atoms, p)`` from ``random_packing(N, 0.84, seed)`` with the
+   package FIRE (the default) and with ``optimizer=Newton``, for several
+   seeds (N = 1024 at p = 1e-7; N = 4096 at p = 1e-6 unless ``--quick``):
+   wall time per seed, and the mean and standard error of phi_J and Z of
+   each method over the seeds.
+7. ``floor``: the smallest max|F| each optimiser reaches (``fmax = 0``,
+   Newton 30 iterations, FIRE 30,000 steps) from the jammed N = 1024
+   packings at p = 1e-3, 1e-5 and 1e-7, against the precision floor of
+   ``DESIGN-NOTES.md``: an overlap carries ``eps L`` of rounding, so a
+   contact force ``phi'(delta)`` about ``eps L phi''``, and a disc's sum of
+   about four of them twice that.
+8. ``pressure``: Newton at fixed 2D pressure against the package FIRE at
+   fixed pressure from the same start (FIRE's fixed-pressure minimum of the
+   N = 1024 packing at p = 1e-3, compressed by 1e-4), to max|F| < 1e-12
+   and the cell's residual as FIRE defines it.
+
 Reported: wall time (median over the repeats, with the range), force
 evaluations (FIRE: its steps + 1 a run, as the peer workflows count;
 Newton: its ``n_force_calls``, FIRE fallbacks included), Hessian assemblies,
@@ -47,7 +64,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ase_granular import GranularCalculator, jam, random_packing  # noqa: E402
-from ase_granular.analysis import shear_stress  # noqa: E402
+from ase_granular.analysis import contact_network, packing_fraction, shear_stress  # noqa: E402,E501
+from ase_granular.contact import stiffness_array  # noqa: E402
 from ase_granular.newton import Newton  # noqa: E402
 from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
 from ase_granular.shear import apply_shear, wrap_positions  # noqa: E402
@@ -195,6 +213,110 @@ def chain(base, steps):
     return out
 
 
+# ------------------------------------------------------------------ jam, floor, pressure
+def jam_case(n, pressure, seeds):
+    """``jam`` with FIRE and with Newton, interleaved, over ``seeds``."""
+    out = {"fire": [], "newton": []}
+    for seed in seeds:
+        for method in ("newton", "fire"):
+            atoms = random_packing(n, 0.84, seed=seed)
+            atoms.calc = GranularCalculator()
+            t0 = time.perf_counter()
+            result = jam(atoms, pressure, optimizer=Newton if method == "newton" else None)
+            out[method].append({"seed": seed, "wall_s": time.perf_counter() - t0,
+                                "phi": result["phi"], "Z": result["Z_stable"],
+                                "iterations": result["iterations"]})
+    for method in ("fire", "newton"):
+        runs = out[method]
+        out[method + "_summary"] = {
+            key: (float(np.mean([r[key] for r in runs])),
+                  float(np.std([r[key] for r in runs], ddof=1) / np.sqrt(len(runs)))
+                  if len(runs) > 1 else float("nan"))
+            for key in ("phi", "Z", "wall_s")}
+    return out
+
+
+def jam_table(title, result):
+    lines = [f"### {title}", "", "| method | wall s per seed (runs) | phi_J (mean ± s.e.) | "
+             "Z_stable (mean ± s.e.) | FIRE time / this |", "|---|---|---|---|---:|"]
+    fire_wall = result["fire_summary"]["wall_s"][0]
+    for method in ("newton", "fire"):
+        s = result[method + "_summary"]
+        runs = ", ".join(f"{r['wall_s']:.2f}" for r in result[method])
+        lines.append(f"| {method} | {s['wall_s'][0]:.2f} ({runs}) | {s['phi'][0]:.5f} ± "
+                     f"{s['phi'][1]:.5f} | {s['Z'][0]:.4f} ± {s['Z'][1]:.4f} | "
+                     f"{fire_wall / s['wall_s'][0]:.2f} |")
+    return "\n".join(lines)
+
+
+def floor_case(pressure, n=1024):
+    """Smallest max|F| reached by Newton (30 iterations) and FIRE (30,000 steps)."""
+    base = jammed(n, seed=3, pressure=pressure)
+    eps = np.finfo(float).eps
+    length = float(np.sqrt(abs(np.linalg.det(base.cell.array[:2, :2]))))
+    pairs = base.calc.pair_view(base)
+    network = contact_network(base)
+    stiffness = float(np.median(stiffness_array(network.overlap, pairs.k, pairs.alpha)))
+    predicted = 2.0 * eps * length * stiffness
+    out = {"pressure": pressure, "L": length, "median_stiffness": stiffness,
+           "predicted_floor": predicted}
+    for method in ("newton", "fire"):
+        atoms = copy_of(base)
+        seen = []
+        if method == "newton":
+            opt = Newton(atoms, logfile=None)
+            opt.attach(lambda: seen.append(largest_force(atoms)))
+            opt.run(fmax=0.0, steps=30)
+        else:
+            opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+            opt.attach(lambda: seen.append(largest_force(atoms)), interval=100)
+            opt.run(fmax=0.0, steps=30_000)
+        seen.append(largest_force(atoms))
+        out[method] = float(min(seen))
+    return out
+
+
+def floor_table(results, n=1024):
+    lines = [f"### 7. The force floor (N = {n}): smallest max|F| reached", "",
+             "| p | L | predicted 2 eps L phi'' | Newton | FIRE |", "|---|---:|---:|---:|---:|"]
+    for r in results:
+        lines.append(f"| {r['pressure']:g} | {r['L']:.1f} | {r['predicted_floor']:.1e} | "
+                     f"{r['newton']:.1e} | {r['fire']:.1e} |")
+    return "\n".join(lines)
+
+
+def pressure_case(base, repeats):
+    """Fixed-pressure Newton against fixed-pressure FIRE from FIRE's fixed-pressure
+    minimum compressed by 1e-4."""
+    p = 1e-3
+    start = copy_of(base)
+    assert FIRE(start, logfile=None, pressure=p,
+                **fire_parameters(start)).run(fmax=FMAX, steps=10**7)    # untimed
+    cell = start.cell.array.copy()
+    cell[:2, :2] *= 1.0 - 1e-4
+    start.set_cell(cell, scale_atoms=True)
+
+    def run(method):
+        def go(atoms):
+            t0 = time.perf_counter()
+            if method == "newton":
+                opt = Newton(atoms, logfile=None, pressure=p)
+                ok = opt.run(fmax=FMAX, steps=10_000)
+                counts = dict(newton_counts(opt, ok), cell_steps=opt.n_cell_steps)
+            else:
+                opt = FIRE(atoms, logfile=None, pressure=p, **fire_parameters(atoms))
+                ok = opt.run(fmax=FMAX, steps=10**7)
+                counts = {"converged": bool(ok), "force_calls": int(opt.nsteps) + 1,
+                          "steps": int(opt.nsteps)}
+            wall = time.perf_counter() - t0
+            counts["phi"] = float(packing_fraction(atoms))
+            return wall, counts
+        return go
+
+    return compare({"newton": run("newton"), "fire": run("fire")},
+                   lambda name: copy_of(start), repeats)
+
+
 # ------------------------------------------------------------------ report
 def table(title, results):
     lines = [f"### {title}", "",
@@ -248,43 +370,69 @@ def warm_up():
     Newton(atoms, logfile=None).run(fmax=FMAX, steps=100)
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--quick", action="store_true", help="N = 1024 only, 3 repeats, 20 steps")
-    p.add_argument("--repeats", type=int, default=None)
-    p.add_argument("--aqs-steps", type=int, default=None)
-    p.add_argument("--json", default=None, help="write the raw results here")
-    args = p.parse_args(argv)
-    repeats = args.repeats or (3 if args.quick else 5)
-    steps = args.aqs_steps or (20 if args.quick else 50)
+def measure(mode="full", repeats=None, steps=None, jam_seeds=None, emit=print):
+    """Run the cases; ``mode`` is ``"full"``, ``"quick"`` (N = 1024 only) or ``"smoke"``
+    (every path once at N = 128, figures meaningless).  Returns the results (a dict);
+    ``emit`` receives each table as it is made."""
+    smoke, quick = mode == "smoke", mode in ("quick", "smoke")
+    n = 128 if smoke else 1024
+    repeats = repeats or (1 if smoke else 3 if quick else 5)
+    steps = steps or (2 if smoke else 20 if quick else 50)
+    jam_seeds = list(range(jam_seeds or (1 if smoke else 3 if quick else 10)))
     out = {"machine": {"platform": platform.platform(), "python": platform.python_version()},
-           "repeats": repeats}
+           "mode": mode, "repeats": repeats, "n": n}
     t_start = time.perf_counter()
     warm_up()
-    print(f"# Newton vs FIRE (max|F_i| < {FMAX:g}), {repeats} interleaved repeats\n")
-    base1024 = jammed(1024)
-    out["aqs1024"] = aqs_case(base1024, repeats)
-    print(table("1. One AQS step (1e-4) of the N = 1024 packing at p = 1e-3", out["aqs1024"]))
-    print()
-    if not args.quick:
-        base4096 = jammed(4096)
-        out["aqs4096"] = aqs_case(base4096, repeats)
-        print(table("2. One AQS step (1e-4) of an N = 4096 packing at p = 1e-3",
-                    out["aqs4096"]))
-        print()
-    out["random1024"] = random_case(prerelaxed_random(1024), repeats)
-    print(table("3. Random packing, phi = 0.88, N = 1024, FIRE-prerelaxed to 1e-4",
-                out["random1024"]))
-    print()
-    for pressure in (1e-5, 1e-6):
+    emit(f"# Newton vs FIRE (max|F_i| < {FMAX:g}), {repeats} interleaved repeats, N = {n}\n")
+    base = jammed(n)
+    out["aqs1024"] = aqs_case(base, repeats)
+    emit(table(f"1. One AQS step (1e-4) of the N = {n} packing at p = 1e-3", out["aqs1024"]))
+    if not quick:
+        out["aqs4096"] = aqs_case(jammed(4096), repeats)
+        emit(table("2. One AQS step (1e-4) of an N = 4096 packing at p = 1e-3",
+                   out["aqs4096"]))
+    out["random1024"] = random_case(prerelaxed_random(n), repeats)
+    emit(table(f"3. Random packing, phi = 0.88, N = {n}, FIRE-prerelaxed to 1e-4",
+               out["random1024"]))
+    for pressure in (1e-5,) if smoke else (1e-5, 1e-6):
         key = f"aqs1024_p{pressure:.0e}"
-        out[key] = aqs_case(jammed(1024, seed=3, pressure=pressure), repeats, 0.1 * pressure)
-        print(table(f"4. One AQS step ({0.1 * pressure:g}) of an N = 1024 packing at "
-                    f"p = {pressure:g}", out[key]))
-        print()
-    out["chain"] = chain(base1024, steps)
-    print("### 5. " + chain_table(out["chain"], steps)[4:])
-    print(f"\n(total {time.perf_counter() - t_start:.0f} s)")
+        out[key] = aqs_case(jammed(n, seed=3, pressure=pressure), repeats, 0.1 * pressure)
+        emit(table(f"4. One AQS step ({0.1 * pressure:g}) of an N = {n} packing at "
+                   f"p = {pressure:g}", out[key]))
+    out["chain"] = chain(base, steps)
+    emit("### 5. " + chain_table(out["chain"], steps)[4:])
+    out["jam1024"] = jam_case(n, 1e-5 if smoke else 1e-7, jam_seeds)
+    emit(jam_table(f"6a. jam(atoms, {1e-5 if smoke else 1e-7:g}), N = {n}, "
+                   f"{len(jam_seeds)} seeds", out["jam1024"]))
+    if not quick:
+        seeds4096 = jam_seeds[:max(2, len(jam_seeds) // 3)]
+        out["jam4096"] = jam_case(4096, 1e-6, seeds4096)
+        emit(jam_table(f"6b. jam(atoms, 1e-6), N = 4096, {len(seeds4096)} seeds",
+                       out["jam4096"]))
+    out["floor"] = [floor_case(p, n) for p in ((1e-3,) if smoke else (1e-3, 1e-5, 1e-7))]
+    emit(floor_table(out["floor"], n))
+    out["pressure"] = pressure_case(base, repeats)
+    emit(table(f"8. Fixed pressure p = 1e-3, N = {n}, from the minimum compressed by 1e-4",
+               out["pressure"]))
+    out["total_s"] = time.perf_counter() - t_start
+    emit(f"(total {out['total_s']:.0f} s)")
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="N = 1024 only, 3 repeats, 20 steps")
+    mode.add_argument("--smoke", action="store_true", help="every path once at N = 128")
+    p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--aqs-steps", type=int, default=None)
+    p.add_argument("--jam-seeds", type=int, default=None,
+                   help="seeds of the jam comparison (default 3 quick, 10 full)")
+    p.add_argument("--json", default=None, help="write the raw results here")
+    args = p.parse_args(argv)
+    out = measure("smoke" if args.smoke else "quick" if args.quick else "full",
+                  args.repeats, args.aqs_steps, args.jam_seeds,
+                  emit=lambda text: print(text + "\n", flush=True))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 

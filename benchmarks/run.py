@@ -20,7 +20,10 @@ Sections (``--only`` takes a comma list of these names):
 - ``skin``: builds and total time against the skin (skin.py);
 - ``accuracy``: speed versus error of list strategies (accuracy.py);
 - ``hessian``: Hessian assembly and the moduli solve against one forces +
-  stress call, on a relaxed packing of 16384 discs (4096 quick) (hessian.py).
+  stress call, on a relaxed packing of 16384 discs (4096 quick) (hessian.py);
+- ``workflows``: time to a result with Newton against the package FIRE: AQS
+  steps and chains, jam, the force floor, fixed pressure (newton.py; the
+  peers' whole workflows are in ../shared/peers/workflows/).
 
 All timings are medians of interleaved repetitions inside one process
 (timing.py); every compiled path is run once before any timing.  BLAS is
@@ -85,6 +88,7 @@ from pathlib import Path  # noqa: E402
 import accuracy  # noqa: E402
 import fire  # noqa: E402
 import hessian  # noqa: E402
+import newton as newton_bench  # noqa: E402
 import percall  # noqa: E402
 import plots  # noqa: E402
 import probes  # noqa: E402
@@ -92,7 +96,8 @@ import report  # noqa: E402
 import skin  # noqa: E402
 import systems  # noqa: E402
 
-SECTIONS = ("compile", "percall", "fire", "memory", "skin", "accuracy", "hessian")
+SECTIONS = ("compile", "percall", "fire", "memory", "skin", "accuracy", "hessian",
+            "workflows")
 SKIN_FRACTIONS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
 
 
@@ -240,9 +245,15 @@ def run_hessian(settings, results):
     results["hessian"] = hessian.measure(settings.hessian_n, settings.hessian_rounds)
 
 
+def run_workflows(settings, results):
+    """Time to a result, Newton against FIRE (benchmarks/newton.py, which also runs alone:
+    its tables are printed as they are made)."""
+    results["workflows"] = newton_bench.measure(settings.mode, emit=log)
+
+
 RUNNERS = {"compile": run_compile, "percall": run_percall, "fire": run_fire,
            "memory": run_memory, "skin": run_skin, "accuracy": run_accuracy,
-           "hessian": run_hessian}
+           "hessian": run_hessian, "workflows": run_workflows}
 
 
 # ------------------------------------------------------------ main
