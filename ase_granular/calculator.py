@@ -17,7 +17,7 @@ from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
                                         all_changes)
 
 from . import kernels
-from .cell import planar_cell
+from .cell import planar_cell, plane_slope
 from .hessian import hessian_matrix
 from .neighbours import NeighbourList, PairView
 
@@ -56,7 +56,18 @@ class GranularCalculator(Calculator):
     -----
     **Cell.** ``cell = [[L, 0, 0], [e L, H, 0], [0, 0, Lz]]`` (any in-plane
     basis works, and any tilt: the lattice is reduced internally),
-    ``pbc = (True, True, False)``; z positions are ignored.
+    ``pbc = (True, True, False)``; z positions are ignored.  Out-of-plane
+    parts of the cell are read the same way (:mod:`ase_granular.cell`): the
+    discs' lattice is the xy projection of the first two cell vectors,
+    ``cell[:2, :2]``; the z components of ``a1``, ``a2`` and the third
+    vector change neither energy nor forces, and ``V = |det(cell)|`` divides
+    the stress.  So ASE's cell filters without a mask, its
+    ``calculate_numerical_stress`` and ``FiniteDifferenceCalculator`` work.
+    A cell whose xy projection has no area, or with no volume, is refused
+    (ValueError with the values; with a cell filter, ``mask=[1, 1, 0, 0, 0, 1]``
+    keeps the cell in the plane).  A cell filter with ``scalar_pressure``
+    needs that mask: nothing resists a squeeze along z, so without it ``Lz``
+    shrinks for ever; ``scalar_pressure = p / Lz`` for a 2D pressure ``p``.
 
     **Properties**, in ASE's units of the inputs:
 
@@ -66,8 +77,32 @@ class GranularCalculator(Calculator):
     - ``stress``: ASE Voigt ``[xx, yy, zz, yz, xz, xy]``, energy per volume
       with ``V = |det(cell)| = area * |Lz|``, sign ``(1/V) dE/d(strain)``,
       so it is negative under compression (the 2D pressure in energy per area
-      is ``-(s_xx + s_yy) / 2 * |Lz|``); zz, yz, xz are 0.  ``stresses``: per
+      is ``-(s_xx + s_yy) / 2 * |Lz|``); zz is 0, and yz, xz are 0 for a cell
+      whose first two vectors lie in the xy-plane (below).  ``stresses``: per
       disc, same convention, summing to ``stress``.
+
+    **Stress of a general cell.**  ASE strains the cell and the positions
+    alike, ``cell -> cell F``, ``x -> x F`` (``F = I + eps``, 3x3, rows).
+    The energy sees only in-plane pair vectors ``D``.  Lift ``D`` into the
+    plane of ``a1`` and ``a2``, ``D3 = (D, D . c)`` with ``c`` its slope
+    (:func:`~ase_granular.cell.plane_slope`: ``z = p . c`` on that plane,
+    ``c = 0`` for a cell in the xy-plane); after the strain its xy part is
+    ``(D3 F)[:2] = D F[:2, :2] + (D . c) F[2, :2]``.  So
+    ``dE/dF_ab = -sum D3_a f_b`` for ``b`` in x, y, 0 for ``b = z`` (no force
+    along z), and ``s = sym(dE/dF) / V``::
+
+        s_ab = -W_ab / V                       a, b in x, y;  W = sum D (x) f
+        s_zz = 0
+        s_bz = (c_x s_xb + c_y s_yb) / 2       b = x, y  (yz, xz)
+
+    This is ASE's finite-difference stress for discs in the plane of ``a1``
+    and ``a2`` (``z = p . c``; any common z when ``c = 0``, as in every
+    packing the package makes).  ASE's strains also carry each atom's z with
+    the cell: an atom at the height ``h_k = z_k - p_k . c`` above that plane
+    then moves in-plane by ``h_k eps_zx`` (and ``eps_zy``), which adds
+    ``-sum_k h_k F_k / (2V)`` to (xz, yz).  That term is 0 at force balance
+    and for discs in one plane; it is left out, so that no property depends
+    on z (docs/theory.md, "Out-of-plane cell parts").
 
     Coincident discs (distance exactly 0) have their finite energy
     ``k sigma**alpha / alpha`` but exert no force and no stress on each other.
@@ -268,6 +303,10 @@ class GranularCalculator(Calculator):
             e, res["forces"] = kernels.energy_forces_spread(*view)
         else:
             e = kernels.energy_spread(*view)
+        if st.slope is not None:      # a1, a2 out of the xy-plane: yz and xz (class notes)
+            for name in ("stress", "stresses"):
+                if name in res:
+                    _tilted_plane_stress(res[name], st.slope)
         res["energy"] = res["free_energy"] = e
         self.results.update(res)
 
@@ -285,8 +324,9 @@ class GranularCalculator(Calculator):
         positions = _checked_positions(atoms)
         if old is None or "cell" in changes or "pbc" in changes:
             H, volume = planar_cell(atoms.cell.array, atoms.pbc)
+            slope = plane_slope(atoms.cell.array)
         else:
-            H, volume = old.H, old.volume
+            H, volume, slope = old.H, old.volume, old.slope
         nl = self._nlist
         if old is None or "radius" in changes or "numbers" in changes:
             radii, from_atoms = self._radii(atoms)
@@ -300,9 +340,10 @@ class GranularCalculator(Calculator):
             positions.shape else np.empty(positions.shape)
         p = self.parameters
         st = _State(snapshot, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
-                    (p["k"], p["alpha"], p["skin"]))
-        st.set_view(nl.update(positions, H, snapshot,
-                              same_cell=old is not None and "cell" not in changes))
+                    slope, (p["k"], p["alpha"], p["skin"]))
+        # a change of the out-of-plane parts alone keeps the lattice: no new geometry
+        same_cell = old is not None and ("cell" not in changes or np.array_equal(H, old.H))
+        st.set_view(nl.update(positions, H, snapshot, same_cell=same_cell))
         self._state = st
         return st
 
@@ -334,13 +375,16 @@ class _State:
     ``positions`` is the snapshot for change detection, written by the
     neighbour list in the pass that reads the positions; ``view`` the
     :class:`~ase_granular.neighbours.PairView` with this calculator's ``k``
-    and ``alpha``.
+    and ``alpha``; ``H``, ``volume`` and ``slope`` the cell as the model
+    reads it (:func:`~ase_granular.cell.planar_cell`,
+    :func:`~ase_granular.cell.plane_slope`; ``slope`` None for a cell in
+    the xy-plane).
     """
 
     __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
-                 "volume", "model", "view", "_list_view")
+                 "volume", "slope", "model", "view", "_list_view")
 
-    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, model):
+    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, slope, model):
         self.positions = positions
         self.cell = np.array(cell, dtype=float)
         self.pbc = np.array(pbc, dtype=bool)
@@ -348,6 +392,7 @@ class _State:
         self.radii_from_atoms = radii_from_atoms
         self.H = H
         self.volume = volume
+        self.slope = slope
         self.model = model            # (k, alpha, skin)
         self.view = self._list_view = None
 
@@ -366,6 +411,17 @@ def _voigt(virials, volume):
     out[:, 5] = virials[:, 1]
     out *= -1.0 / volume
     return out
+
+
+def _tilted_plane_stress(stress, c):
+    """Set yz, xz of Voigt stress rows (in place) for the plane slope ``c`` (class notes).
+
+    ``s_yz = (c_x s_xy + c_y s_yy) / 2``, ``s_xz = (c_x s_xx + c_y s_xy) / 2``:
+    the strain derivative with each pair vector lifted into the plane of
+    ``a1`` and ``a2``.
+    """
+    stress[..., 3] = 0.5 * (c[0] * stress[..., 5] + c[1] * stress[..., 1])
+    stress[..., 4] = 0.5 * (c[0] * stress[..., 0] + c[1] * stress[..., 5])
 
 
 def _real(name, value):

@@ -1,30 +1,73 @@
-"""2D periodic cells: input checks and lattice (tilt) reduction.
+"""2D periodic cells: input checks, the model's reading of a 3x3 cell, lattice (tilt) reduction.
 
 Row convention throughout, as in ASE: the rows of a cell are its lattice
 vectors and a Cartesian position is ``x = s @ H`` for fractional ``s``.
 The granular cell is ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]`` with
 ``pbc = (True, True, False)``; a simple-sheared cell is
 ``[[L, 0, 0], [e*L, H, 0], [0, 0, Lz]]`` with tilt ``e``.
+
+Out-of-plane parts
+------------------
+Any 3x3 cell whose xy projection is a lattice is accepted, read the way
+the model reads positions (z is ignored):
+
+- the in-plane lattice is the xy projection of the first two vectors,
+  ``H = cell[:2, :2]``; the z components of ``a1`` and ``a2`` and the whole
+  third vector ``a3`` do not enter the energy or the forces;
+- the volume that divides the stress is ASE's, ``V = |det(cell)|``
+  (:func:`planar_cell`), so a tilted ``a3`` changes the stress through V;
+- ``a1`` and ``a2`` span a plane ``z = p . c`` over the xy-plane
+  (:func:`plane_slope`), with ``c = 0`` when they lie in the xy-plane.  An
+  ASE strain with ``xz`` or ``yz`` parts tilts that plane, which moves its
+  xy projection: the stress's ``xz`` and ``yz`` are then ``c``-weighted
+  in-plane stresses (derived in the notes of
+  :class:`~ase_granular.calculator.GranularCalculator`).
+
+So ASE's cell filters without a mask and its finite-difference stress work
+(docs/theory.md, "Out-of-plane cell parts").  The cells the model cannot
+read (an xy projection with no area, or no volume) are refused by
+:func:`planar_cell` with their values and the fix.
 """
+import math
+
 import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
+#: an area or volume below this fraction of the product of its vectors' lengths
+#: counts as zero (vectors parallel to 12 digits)
+SINGULAR_FRACTION = 1e-12
+
+_MASK_HINT = ("with ASE's cell filters, keep the cell in the plane: "
+              "FrechetCellFilter(atoms, mask=[1, 1, 0, 0, 0, 1])")
+
 
 def planar_cell(cell, pbc):
     """Check an ASE cell and pbc; return the in-plane 2x2 cell and the volume.
 
-    Returns ``(H, volume)`` where ``H`` holds the rows ``a1[:2], a2[:2]`` and
-    ``volume = |det(cell)| = area * |Lz|`` (ASE divides stress by it).
-    Raises ValueError naming the problem for anything the model cannot
-    describe: non-finite entries, lattice vectors out of the xy-plane, a third
-    vector not along z, a periodic z or non-periodic x/y, a singular cell.
+    Returns ``(H, volume)``: ``H = cell[:2, :2]``, the xy projection of the
+    first two cell vectors (rows), which is the lattice of the discs, and
+    ASE's volume (the stress is energy per volume)::
+
+        V = |det(cell)| = |a3 . (a1 x a2)|
+          = |a3z A_s + a3x (a1y a2z - a1z a2y) + a3y (a1z a2x - a1x a2z)|,
+        A_s = a1x a2y - a1y a2x    (the signed in-plane area)
+
+    which is ``A |Lz|`` for ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]``
+    (exactly: the other two products are then exact zeros).  Out-of-plane
+    parts (z components of ``a1``, ``a2``; a tilted ``a3``) are accepted;
+    see the module docstring.
+
+    Raises ValueError naming the problem, the values and the fix for what
+    the model cannot describe: non-finite entries, a periodic z or
+    non-periodic x/y, an xy projection of ``a1``, ``a2`` with (nearly) no
+    area, a cell with (nearly) no volume.
     """
     cell = np.asarray(cell, dtype=float)
     if cell.shape != (3, 3):
         raise ValueError(f"cell must be 3x3, got shape {cell.shape}")
-    if not np.all(np.isfinite(cell)):
+    if not np.isfinite(cell).all():
         raise ValueError("cell contains NaN or inf")
     pbc = np.asarray(pbc, dtype=bool)
     if pbc.shape != (3,):
@@ -33,16 +76,58 @@ def planar_cell(cell, pbc):
         raise ValueError("pbc in z is not supported: discs are 2D, use pbc=(True, True, False)")
     if not (pbc[0] and pbc[1]):
         raise ValueError("the cell must be periodic in x and y: use pbc=(True, True, False)")
-    if cell[0, 2] != 0.0 or cell[1, 2] != 0.0:
-        raise ValueError("the first two cell vectors must lie in the xy-plane (z components 0)")
-    if cell[2, 0] != 0.0 or cell[2, 1] != 0.0 or cell[2, 2] == 0.0:
-        raise ValueError("the third cell vector must be along z: (0, 0, Lz) with Lz != 0")
-    H = cell[:2, :2].copy()
-    area = abs(dot2(H[0, 0], H[1, 1], -H[0, 1], H[1, 0]))
-    scale = np.linalg.norm(H[0]) * np.linalg.norm(H[1])
-    if not area > 1e-12 * scale:
-        raise ValueError("the cell is singular: its in-plane vectors are (nearly) parallel or zero")
-    return H, area * abs(cell[2, 2])
+    (a1x, a1y, a1z), (a2x, a2y, a2z), (a3x, a3y, a3z) = cell.tolist()
+    signed_area = dot2(a1x, a2y, -a1y, a2x)
+    if not abs(signed_area) > SINGULAR_FRACTION * math.hypot(a1x, a1y) * math.hypot(a2x, a2y):
+        raise ValueError(
+            f"the cell is singular: the xy projections of its first two vectors, "
+            f"{[a1x, a1y]} and {[a2x, a2y]} (the discs' lattice; z is ignored), are "
+            f"(nearly) parallel or zero; give a1 and a2 independent x, y components "
+            f"({_MASK_HINT})")
+    # a3 . (a1 x a2): the z component of a1 x a2 is the signed area; its x and
+    # y are exact zeros for a cell in the plane, so V is then bit for bit
+    # |Lz| times the area
+    volume = abs(a3z * signed_area + a3x * (a1y * a2z - a1z * a2y)
+                 + a3y * (a1z * a2x - a1x * a2z))
+    lengths = math.hypot(a1x, a1y, a1z) * math.hypot(a2x, a2y, a2z) * math.hypot(a3x, a3y, a3z)
+    if not volume > SINGULAR_FRACTION * lengths:
+        raise ValueError(
+            f"the cell has no volume: |det(cell)| = {volume:.6g}, its third vector "
+            f"{[a3x, a3y, a3z]} lies in the plane of the first two (or is zero); the third "
+            f"vector only sets the volume V = |det(cell)| that divides the stress: use "
+            f"(0, 0, Lz) with Lz != 0 ({_MASK_HINT})")
+    return cell[:2, :2].copy(), volume
+
+
+def plane_slope(cell):
+    """The slope ``c`` of the plane spanned by ``a1`` and ``a2``: ``z = p . c`` on it.
+
+    ``p`` is a point's xy projection; ``c = H^-1 (a1z, a2z)`` (``H`` the
+    2x2 in-plane cell, rows), the solution of ``H c = (a1z, a2z)``: a lattice
+    vector ``n H`` has the z component ``n . (a1z, a2z) = (n H) . c``.
+    Returns None when ``a1`` and ``a2`` lie in the xy-plane (``c = 0``), the
+    usual case.  For a cell :func:`planar_cell` accepted.
+    """
+    cell = np.asarray(cell, dtype=float)
+    if cell[0, 2] == 0.0 and cell[1, 2] == 0.0:
+        return None
+    return np.linalg.solve(cell[:2, :2], cell[:2, 2])
+
+
+def thickness(cell):
+    """``V / A``: the length that turns ASE's stress (energy per volume) into 2D stress.
+
+    ``V = |det(cell)|``, ``A`` the in-plane area (of the xy projection of
+    ``a1``, ``a2``); exactly ``|Lz|`` when ``a1`` and ``a2`` lie in the
+    xy-plane, however ``a3`` is tilted (``V = A |Lz|`` then).  2D stress
+    (energy per area) = ASE stress times this; for a cell
+    :func:`planar_cell` accepted.
+    """
+    cell = np.asarray(cell, dtype=float)
+    if cell[0, 2] == 0.0 and cell[1, 2] == 0.0:
+        return abs(float(cell[2, 2]))
+    H, volume = planar_cell(cell, (True, True, False))
+    return volume / abs(dot2(H[0, 0], H[1, 1], -H[0, 1], H[1, 0]))
 
 
 # ------------------------------------------------------------------ exact arithmetic

@@ -127,12 +127,17 @@ def test_bad_parameters(kwargs, error, match):
     assert calc.parameters["k"] == 1.0 and calc.parameters["alpha"] == 2.0  # left unchanged
 
 
+# Out-of-plane parts (z components of a1, a2; a tilted a3) are accepted since
+# issue 15 (the model reads the xy projection; tests/test_cell_filters.py);
+# what stays refused is a cell the model cannot read: an xy projection with no
+# area, or no volume.
 @pytest.mark.parametrize("edit,match", [
-    (lambda c: c.__setitem__((0, 2), 0.3), "first two cell vectors must lie in the xy-plane"),
-    (lambda c: c.__setitem__((1, 2), -0.3), "first two cell vectors must lie in the xy-plane"),
-    (lambda c: c.__setitem__((2, 0), 0.3), "third cell vector must be along z"),
-    (lambda c: c.__setitem__((2, 2), 0.0), "third cell vector must be along z"),
+    (lambda c: c.__setitem__((2, 2), 0.0), r"the cell has no volume: \|det\(cell\)\| = 0.*"
+                                           r"mask=\[1, 1, 0, 0, 0, 1\]"),
+    (lambda c: c.__setitem__(2, c[0] + c[1]), r"no volume.*third vector \[.*\] lies in the plane"),
     (lambda c: c.__setitem__((1, slice(0, 2)), c[0, :2] * 2.0), "cell is singular"),
+    (lambda c: c.__setitem__(1, [2 * c[0, 0], 2 * c[0, 1], 0.5]),   # 3D fine, projection not
+     r"cell is singular: the xy projections .* mask=\[1, 1, 0, 0, 0, 1\]"),
     (lambda c: c.__setitem__((1, 1), np.nan), "cell contains NaN or inf"),
 ])
 def test_bad_cells(atoms, edit, match):
