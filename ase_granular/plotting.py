@@ -1,15 +1,24 @@
 """Pictures (matplotlib, no pyplot state): packings with force chains, stress-strain curves.
 
 Every function draws on a new :class:`matplotlib.figure.Figure` (or on a given
-``ax``), saves it as PNG when ``path`` is given, and returns the figure.
+``ax``), saves it as PNG when ``path`` is given (its missing parent folders
+created), and returns the figure.
+
+Units: the model has two scales, the contact stiffness ``k`` and the mean
+disc diameter ``d`` (:func:`~ase_granular.analysis.mean_diameter`).  With
+``E_ij = k delta**alpha / alpha``, a contact force is measured in
+``k d**(alpha - 1)`` and a 2D stress (energy per area) in ``k d**(alpha - 2)``
+(``k`` itself for harmonic discs); strains are dimensionless.
 """
 import numpy as np
 from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Polygon
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Polygon
 
-from .analysis import contact_network, disc_radii, rattlers
+from .analysis import contact_network, disc_radii, mean_diameter, rattlers
 from .cell import box_flipped_cell, wrapped_positions
+from .io import writable_path
 
 SMALL_COLOUR = "#9ecae1"
 LARGE_COLOUR = "#fdae6b"
@@ -18,14 +27,17 @@ FORCE_COLOUR = "#a50f15"
 
 
 def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
-                 max_linewidth=4.0, title=None, dpi=150):
+                 max_linewidth=4.0, title=None, legend=True, dpi=150):
     """Draw the discs in the (sheared) cell, periodic images at the edges, force chains.
 
     The cell is drawn box-flipped (tilt within +-1/2 of the first vector, the
     same lattice), so any strain shows a parallelogram close to the square.
     Small and large discs get two colours, rattlers grey.  With ``forces``,
     every contact is a line between the centres with width proportional to
-    its normal force (``max_linewidth`` points for the largest).
+    its normal force (``max_linewidth`` points for the largest).  With
+    ``legend``, a legend right of the cell names the colours and gives the
+    force of two line widths in units of ``k d**(alpha - 1)`` (``d`` the mean
+    diameter; ``k`` and ``alpha`` of the attached calculator).
     """
     if network is None:
         network = contact_network(atoms)
@@ -52,7 +64,8 @@ def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
     discs.set_clip_path(clip)
     ax.add_collection(discs)
 
-    if forces and len(network):
+    drawn_forces = forces and len(network) and network.force.max() > 0
+    if drawn_forces:
         start = centres[network.i]
         segments = [np.stack([start + t, start + t + network.branch], axis=1) for t in images]
         widths = np.tile(max_linewidth * network.force / network.force.max(), len(images))
@@ -60,6 +73,23 @@ def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
                                 colors=FORCE_COLOUR, capstyle="round", zorder=3)
         chains.set_clip_path(clip)
         ax.add_collection(chains)
+
+    if legend:
+        handles = [Patch(facecolor=SMALL_COLOUR, edgecolor="0.3", label="small disc"),
+                   Patch(facecolor=LARGE_COLOUR, edgecolor="0.3", label="large disc"),
+                   Patch(facecolor=RATTLER_COLOUR, edgecolor="0.3",
+                         label="rattler (< 3 contacts)")]
+        if drawn_forces:
+            unit = _force_unit(atoms)
+            f_max = float(network.force.max()) / unit[0]
+            handles += [Line2D([], [], color=FORCE_COLOUR, lw=max_linewidth * share,
+                               solid_capstyle="round",
+                               label=f"contact force {share * f_max:.2g} {unit[1]}{note}")
+                        for share, note in ((1.0, " (largest)"), (0.5, ""))]
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  frameon=False, fontsize=8, handlelength=1.6,
+                  title="line width ∝ contact force" if drawn_forces else None,
+                  title_fontsize=8, alignment="left")
 
     margin = 0.02 * np.ptp(corners, axis=0).max()
     ax.set_xlim(corners[:, 0].min() - margin, corners[:, 0].max() + margin)
@@ -71,24 +101,48 @@ def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
     return _finish(fig, path, dpi)
 
 
-def plot_stress_strain(records, path=None, *, title=None, dpi=150):
+def plot_stress_strain(records, path=None, *, stress_unit=None, title=None, dpi=150):
     """Shear stress, pressure and Z without rattlers against shear strain, three panels.
 
     ``records`` are the dicts of :func:`~ase_granular.shear.quasistatic_shear`
-    (or read back with :func:`~ase_granular.io.read_records`).
+    (or read back with :func:`~ase_granular.io.read_records`): 2D stresses in
+    energy per area, the strain dimensionless.
+
+    Parameters
+    ----------
+    stress_unit : ase.Atoms or (float, str), optional
+        What the stresses are divided by on the axes.  A packing with a
+        GranularCalculator gives the model's unit ``k d**(alpha - 2)`` (``d``
+        its mean diameter): the labels then read e.g. ``tau / k``.  A pair
+        ``(value, label)`` gives any other.  None: the stresses as recorded,
+        labelled "energy / area".
     """
     strain = np.array([r["strain"] for r in records])
+    if stress_unit is None:
+        scale, unit = 1.0, None
+    elif isinstance(stress_unit, tuple):
+        scale, unit = float(stress_unit[0]), stress_unit[1]
+    else:
+        scale, unit = _stress_unit(stress_unit)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"stress_unit must be a positive finite scale, got {scale!r}")
+
+    def stress_label(symbol, name):
+        return (rf"{name} ${symbol}$ (energy / area)" if unit is None
+                else rf"{name} ${symbol}$ / {unit}")
+
     fig = Figure(figsize=(6, 6.5))
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1, 1]})
-    panels = [("shear_stress", r"shear stress $\tau$", "C0"),
-              ("pressure", r"pressure $p$", "C1"),
-              ("Z_stable", r"$Z$ (no rattlers)", "C2")]
-    for ax, (key, label, colour) in zip(axes, panels):
-        ax.plot(strain, [r[key] for r in records], "-", color=colour, lw=1.0)
-        ax.set_ylabel(label)
+    panels = [("shear_stress", stress_label(r"\tau", "shear stress"), "C0", scale),
+              ("pressure", stress_label("p", "pressure"), "C1", scale),
+              ("Z_stable", "$Z$ (contacts per disc,\nno rattlers)", "C2", 1.0)]
+    for ax, (key, label, colour, divide) in zip(axes, panels):
+        ax.plot(strain, [r[key] / divide for r in records], "-", color=colour, lw=1.0)
+        ax.set_ylabel(label, fontsize=9)
     axes[0].axhline(0.0, color="0.6", lw=0.6)
-    axes[-1].set_xlabel(r"shear strain $\gamma$")
-    axes[0].set_title(title if title else "stresses in energy / area")
+    axes[-1].set_xlabel(r"shear strain $\gamma$ (dimensionless)")
+    if title:
+        axes[0].set_title(title)
     fig.tight_layout()
     return _finish(fig, path, dpi)
 
@@ -133,7 +187,41 @@ def plot_jamming_scaling(rows, fits, fit_ranges, path=None, *, dpi=150):
     return _finish(fig, path, dpi)
 
 
+def _model_scales(atoms):
+    """``(k, alpha, d)`` of a packing with a GranularCalculator (``d`` the mean diameter)."""
+    calc = getattr(atoms, "calc", None)
+    parameters = getattr(calc, "parameters", None)
+    if not parameters or "k" not in parameters or "alpha" not in parameters:
+        raise TypeError("the model's units need a packing with a GranularCalculator "
+                        f"attached (k and alpha), got calc={type(calc).__name__}; attach one "
+                        "or pass stress_unit=(value, label)")
+    return float(parameters["k"]), float(parameters["alpha"]), mean_diameter(atoms)
+
+
+def _power_label(exponent):
+    """``k d^x`` as mathtext: ``k``, ``k d`` or ``k d^x``."""
+    if exponent == 0:
+        return "$k$"
+    if exponent == 1:
+        return r"$k\bar d$"
+    return rf"$k\bar d^{{{exponent:g}}}$"
+
+
+def _force_unit(atoms):
+    """The model's force unit ``k d**(alpha - 1)``: ``(value, label)``."""
+    k, alpha, d = _model_scales(atoms)
+    return k * d ** (alpha - 1.0), _power_label(alpha - 1.0)
+
+
+def _stress_unit(atoms):
+    """The model's 2D stress unit ``k d**(alpha - 2)``: ``(value, label)``."""
+    k, alpha, d = _model_scales(atoms)
+    return k * d ** (alpha - 2.0), _power_label(alpha - 2.0)
+
+
 def _finish(fig, path, dpi):
     if path is not None:
+        if not hasattr(path, "write"):
+            path = writable_path(path)
         fig.savefig(path, dpi=dpi, bbox_inches="tight")
     return fig

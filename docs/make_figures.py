@@ -1,0 +1,361 @@
+"""Regenerate every picture and measured table of the README and docs/ from the current code.
+
+    python docs/make_figures.py             # full: every figure and table, one process at a time
+    python docs/make_figures.py --quick     # CI smoke: tiny sizes, into out/make_figures/quick
+    python docs/make_figures.py --only shear phi_j
+    python docs/make_figures.py --list      # what makes each picture and table, and how
+
+Each job runs an example script exactly as a user would (``python
+examples/<name>.py <arguments>``, in a subprocess, one after the other), then
+copies its pictures with a stamp (a small line under the picture: the commit,
+the command) and writes its tables, each with a stamp line (commit, machine,
+wall time, command).
+
+- The full mode writes the pictures into ``docs/`` and replaces the marked
+  blocks of ``docs/workflows.md`` (between ``<!-- make_figures.py NAME: from
+  here -->`` and ``<!-- make_figures.py NAME: to here -->``) with the new
+  tables.  A job that fails leaves its pictures and blocks as they were.
+- ``--quick`` runs the same code paths at tiny sizes, writes the pictures
+  and a ``tables.md`` into ``out/make_figures/quick`` and never touches
+  ``docs/``: its numbers mean nothing.
+- The pictures of ``docs/performance.md`` (``time_vs_n.png``,
+  ``time_vs_error.png``) and its tables come from the benchmarks
+  (``benchmarks/run.py``, several minutes, timings that need an idle
+  machine): ``--benchmarks`` reruns them and stamps the two pictures; their
+  tables are printed by the benchmark for ``docs/performance.md`` to be
+  updated by hand (``--list`` names each table's command).
+
+The commit of a stamp is ``git rev-parse --short HEAD`` at the start of the
+run, followed by "+ uncommitted changes" when tracked files of
+``ase_granular/``, ``examples/`` or ``docs/make_figures.py`` differ from it:
+the stamp names the code that was measured.  Work files and logs go to
+``out/make_figures/<mode>/``.
+"""
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+WORKFLOWS = DOCS / "workflows.md"
+BEGIN = "<!-- make_figures.py {name}: from here -->"
+END = "<!-- make_figures.py {name}: to here -->"
+
+#: the tables of docs/performance.md and the README's timing claims: made by the
+#: benchmarks, not by this script (see --benchmarks and --list)
+BENCHMARK_TABLES = [
+    ("README 'Documentation': forces + stress of 1024 discs per call, FIRE step ratio",
+     "python benchmarks/run.py --only percall,fire"),
+    ("performance.md 'Per-call times' and time_vs_n.png", "python benchmarks/run.py"),
+    ("performance.md 'The redesign, before and after'",
+     "python benchmarks/compare.py --old <checkout> --new <checkout> --rounds 5"),
+    ("performance.md 'Run-to-run variation and the FIRE ratio'",
+     "python benchmarks/run.py --only percall,fire (several runs)"),
+    ("performance.md 'Scaling to a million discs'", "python benchmarks/run.py --only percall"),
+    ("performance.md 'Memory and compilation'",
+     "python benchmarks/run.py --only memory / --only compile"),
+    ("performance.md 'Speed versus error' and time_vs_error.png",
+     "python benchmarks/run.py --only accuracy"),
+    ("performance.md 'Skin study'", "python benchmarks/run.py --only skin"),
+    ("performance.md 'Hessian and moduli'",
+     "python benchmarks/run.py --only hessian (or python examples/vdos.py --timing 16384)"),
+    ("performance.md 'Precision'", "python -m pytest tests/test_precision.py"),
+    ("performance.md 'Newton on the exact Hessian'",
+     "python benchmarks/newton.py --repeats 7 --aqs-steps 50"),
+]
+
+
+# ------------------------------------------------------------------ stamps
+def commit_stamp():
+    """Short commit of HEAD, with a note if the measured code has uncommitted changes."""
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    try:
+        commit = git("rev-parse", "--short", "HEAD")
+        changed = git("status", "--porcelain", "--untracked-files=no", "--",
+                      "ase_granular", "examples", "docs/make_figures.py")
+    except (OSError, subprocess.CalledProcessError):
+        return "(not a git checkout)"
+    return f"{commit} + uncommitted changes" if changed else commit
+
+
+def machine():
+    """The machine in a few words: cores, architecture, load at the start."""
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{os.cpu_count()}-core {platform.machine()}, load average {load:.1f} at the start"
+
+
+def stamp_png(source, target, text):
+    """Copy the PNG ``source`` to ``target`` with ``text`` in a thin strip under it.
+
+    The picture's pixels are copied unchanged (no resampling); the strip adds
+    14 pixels at the bottom.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+    from matplotlib.image import imread
+
+    image = imread(source)
+    height, width = image.shape[:2]
+    strip, dpi = 14, 100
+    fig = Figure(figsize=(width / dpi, (height + strip) / dpi), dpi=dpi, facecolor="white")
+    fig.figimage(image, xo=0, yo=strip, origin="upper")
+    fig.text(1 - 4 / width, 3 / (height + strip), text, ha="right", va="bottom",
+             fontsize=6.5, color="0.35")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(target, dpi=dpi)
+
+
+def stamp_line(context, seconds, commands):
+    """The Stamp paragraph under a table (markdown blockquote)."""
+    shown = " and ".join(f"`{c}`" for c in commands)
+    return (f"> **Stamp.**  Commit {context.commit} · {context.machine} · "
+            f"{seconds:.0f} s · {shown} · regenerated by `python docs/make_figures.py`")
+
+
+# ------------------------------------------------------------------ running examples
+@dataclass
+class Context:
+    quick: bool
+    work: Path
+    commit: str
+    machine: str
+    failures: list = field(default_factory=list)
+
+
+def run(context, script, arguments, out, *, env=None, log_name=None):
+    """Run ``python script *arguments --out out`` from the repository root; the wall time.
+
+    Output goes to a log file in the work folder; a failure raises
+    RuntimeError with the log's last lines.
+    """
+    if out.exists():
+        shutil.rmtree(out)           # a sweep store would resume: start empty
+    command = [sys.executable, script, *arguments, "--out", str(out)]
+    log = context.work / f"{log_name or out.name}.log"
+    start = time.perf_counter()
+    with open(log, "w") as f:
+        print("$", " ".join(command), file=f, flush=True)
+        done = subprocess.run(command, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT,
+                              env=dict(os.environ, **(env or {})))
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"{' '.join(command[1:])} exited with {done.returncode} "
+                           f"(log {log}):\n{tail}")
+    print(f"  {script} {' '.join(arguments)}: {seconds:.1f} s", flush=True)
+    return seconds
+
+
+def shown(script, arguments):
+    """The command as a user types it (without the work folder's --out)."""
+    return " ".join(["python", script, *arguments])
+
+
+# ------------------------------------------------------------------ jobs
+def job_shear(context):
+    """packing.png and stress_strain.png from examples/shear.py; its cold and warm times."""
+    script = "examples/shear.py"
+    arguments = (["--n", "64", "--max-strain", "0.02", "--step", "2e-3"] if context.quick
+                 else [])
+    out = context.work / "shear"
+    tables = {}
+    if context.quick:
+        seconds = run(context, script, arguments + ["--no-progress"], out)
+    else:
+        # cold: an empty numba cache (NUMBA_CACHE_DIR), so every kernel compiles, as on a
+        # first run after installing; warm: the same cache, now filled
+        with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
+            cold = run(context, script, arguments + ["--no-progress"], out,
+                       env={"NUMBA_CACHE_DIR": cache}, log_name="shear-cold")
+            seconds = run(context, script, arguments + ["--no-progress"], out,
+                          env={"NUMBA_CACHE_DIR": cache}, log_name="shear-warm")
+        tables["shear-timing"] = (
+            f"`{shown(script, arguments)}` takes {cold:.0f} s on its first run (an empty "
+            f"numba cache: every kernel it uses is compiled, then cached) and {seconds:.0f} s "
+            "on every later run (wall times, including Python's start and the imports).\n\n"
+            + stamp_line(context, cold + seconds, [shown(script, arguments)]))
+    pictures = {"packing.png": out / "packing.png", "stress_strain.png": out / "stress_strain.png"}
+    return pictures, tables, [shown(script, arguments)]
+
+
+def job_jamming(context):
+    """scaling_N1024.png and the jamming-scaling table from examples/jamming_scaling.py."""
+    script = "examples/jamming_scaling.py"
+    sizes = [64] if context.quick else [256, 1024]
+    arguments = ["--n", *map(str, sizes), "--packings", "2" if context.quick else "10"]
+    out = context.work / "jamming"
+    seconds = run(context, script, arguments + ["--no-progress"], out)
+    summary = json.loads((out / "summary.json").read_text())
+    lines = ["| N    | alpha | phi_J (mean ± std) | p ~ dphi^a | E/N ~ dphi^b "
+             "| Z - Z_iso ~ dphi^c |",
+             "|------|-------|-----------------|------------|--------------|"
+             "--------------------|",
+             "| published (O'Hern et al. 2003) | | ~0.84 | alpha - 1 | alpha | 0.5 |"]
+    for s in summary:
+        e = s["exponents"]
+        lines.append(f"| {s['n']:<4} | {s['alpha']:<5g} | {s['phi_J_mean']:.4f} ± "
+                     f"{s['phi_J_std']:.4f} | {e['pressure']:.3f} | {e['energy_per_disc']:.3f} "
+                     f"| {e['dZ']:.3f} |")
+    table = "\n".join(lines) + "\n\n" + stamp_line(context, seconds, [shown(script, arguments)])
+    pictures = {"scaling_N1024.png": out / f"scaling_N{sizes[-1]}.png"}
+    return pictures, {"jamming": table}, [shown(script, arguments)]
+
+
+def job_vdos(context):
+    """vdos_N1024.png and the moduli table from examples/vdos.py at N = 1024 and 256."""
+    script = "examples/vdos.py"
+    runs = ([("small", ["--n", "64", "--packings", "2"])] if context.quick
+            else [("large", ["--n", "1024", "--packings", "8"]), ("small", [])])
+    summaries, seconds, commands = {}, {}, []
+    for name, arguments in runs:
+        out = context.work / f"vdos-{name}"
+        seconds[name] = run(context, script, arguments, out)
+        summaries[name] = json.loads((out / "summary.json").read_text())
+        commands.append(shown(script, arguments))
+    order = [name for name, _ in runs]
+    header = " | ".join(f"N = {summaries[n]['n']}, {summaries[n]['packings']} packings"
+                        for n in order)
+    lines = [f"| quantity | {header} | published (O'Hern et al. 2003) |",
+             "|---|" + "---:|" * len(order) + "---:|"]
+    rows = [("G (simple shear, C66)", "G", "1/2"),
+            ("G (mean of simple and pure shear)", "G_mean", "1/2"),
+            ("B", "B", "0"),
+            ("G/B, direct fit", "G_over_B", "1/2"),
+            ("p", "pressure", "1")]
+    for label, key, published in rows:
+        values = " | ".join(f"{summaries[n]['fits'][key]['exponent']:.2f}" for n in order)
+        lines.append(f"| {label} | {values} | {published} |")
+    lo, hi = summaries[order[0]]["fit_range"]
+    text = (f"Exponents in dphi = phi - phi_J, fitted for p in [{lo:g}, {hi:g}]:\n\n"
+            + "\n".join(lines) + "\n\n"
+            + stamp_line(context, sum(seconds.values()), commands)
+            + " (times: " + ", ".join(f"`{c}` {seconds[n]:.0f} s"
+                                       for c, n in zip(commands, order)) + ")")
+    pictures = {"vdos_N1024.png": context.work / f"vdos-{order[0]}"
+                / f"vdos_N{summaries[order[0]]['n']}.png"}
+    return pictures, {"moduli": text}, commands
+
+
+def job_phi_j(context):
+    """phi_j_distribution.png and its table from examples/phi_j_distribution.py (one worker)."""
+    script = "examples/phi_j_distribution.py"
+    arguments = (["--seeds", "4", "--sizes", "16", "32"] if context.quick
+                 else ["--seeds", "100", "--sizes", "32", "64", "128", "256"]) + ["--workers", "1"]
+    out = context.work / "phi_j"
+    seconds = run(context, script, arguments, out)
+    fit = json.loads((out / "summary.json").read_text())
+    lines = ["| N | packings | mean phi_J | width of phi_J (std) |", "|---:|---:|---:|---:|"]
+    for n, count, mean, width in zip(fit["sizes"], fit["packings"], fit["means"], fit["widths"]):
+        lines.append(f"| {n} | {count} | {mean:.4f} | {width:.4f} |")
+    text = ("\n".join(lines) + "\n\n"
+            + f"The width falls as $N^{{-\\Omega}}$ with $\\Omega = {fit['omega']:.2f} \\pm "
+              f"{fit['omega_se']:.2f}$ (the standard error of the weighted fit drawn in the "
+              "figure; O'Hern et al.: about 0.55).\n\n"
+            + stamp_line(context, seconds, [shown(script, arguments)]))
+    return ({"phi_j_distribution.png": out / "phi_j_distribution.png"}, {"phi_j": text},
+            [shown(script, arguments)])
+
+
+def job_benchmarks(context):
+    """time_vs_n.png and time_vs_error.png from benchmarks/run.py (tables printed, not written)."""
+    arguments = ["--smoke"] if context.quick else []
+    out = context.work / "benchmarks"
+    run(context, "benchmarks/run.py", arguments, out)
+    return ({"time_vs_n.png": out / "time_vs_n.png",
+             "time_vs_error.png": out / "time_vs_error.png"}, {},
+            [shown("benchmarks/run.py", arguments)])
+
+
+JOBS = {"shear": job_shear, "jamming": job_jamming, "vdos": job_vdos, "phi_j": job_phi_j,
+        "benchmarks": job_benchmarks}
+DEFAULT_JOBS = ["shear", "jamming", "vdos", "phi_j"]
+
+
+# ------------------------------------------------------------------ docs
+def replace_block(text, name, content):
+    """``text`` with the marked block ``name`` replaced by ``content``."""
+    begin, end = BEGIN.format(name=name), END.format(name=name)
+    if text.count(begin) != 1 or text.count(end) != 1:
+        raise ValueError(f"{WORKFLOWS.name} needs exactly one {begin!r} and one {end!r} "
+                         f"line around the {name!r} table; add them")
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    return f"{head}{begin}\n\n{content.strip()}\n\n{end}{tail}"
+
+
+def list_jobs():
+    """Print what makes each picture and table."""
+    print("pictures and tables made by this script (python docs/make_figures.py --only NAME):")
+    for name, job in JOBS.items():
+        extra = "" if name in DEFAULT_JOBS else "  (only with --benchmarks)"
+        print(f"  {name}: {job.__doc__}{extra}")
+    print("\ntables made by the benchmarks (docs/performance.md, updated by hand):")
+    for what, command in BENCHMARK_TABLES:
+        print(f"  {what}\n      {command}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny sizes into out/make_figures/quick; docs/ untouched")
+    parser.add_argument("--only", nargs="+", choices=list(JOBS), default=None,
+                        help="run these jobs only (default: all but benchmarks)")
+    parser.add_argument("--benchmarks", action="store_true",
+                        help="also rerun benchmarks/run.py for the performance pictures")
+    parser.add_argument("--list", action="store_true", help="list the jobs and exit")
+    args = parser.parse_args(argv)
+    if args.list:
+        list_jobs()
+        return 0
+    names = args.only or DEFAULT_JOBS + (["benchmarks"] if args.benchmarks else [])
+    work = ROOT / "out" / "make_figures" / ("quick" if args.quick else "full")
+    work.mkdir(parents=True, exist_ok=True)
+    context = Context(quick=args.quick, work=work, commit=commit_stamp(), machine=machine())
+    pictures_to = work if args.quick else DOCS
+    print(f"make_figures ({'quick' if args.quick else 'full'}) at {context.commit}: "
+          f"{', '.join(names)}", flush=True)
+
+    tables, start = {}, time.perf_counter()
+    for name in names:
+        print(f"{name}:", flush=True)
+        try:
+            pictures, job_tables, commands = JOBS[name](context)
+        except (RuntimeError, OSError, ValueError, KeyError) as error:
+            print(f"  {name} failed: {error}", file=sys.stderr, flush=True)
+            context.failures.append(name)
+            continue
+        for target, source in pictures.items():
+            stamp_png(source, pictures_to / target,
+                      f"ase-granular {context.commit} · {' ; '.join(commands)}")
+            print(f"  wrote {pictures_to / target}", flush=True)
+        tables.update(job_tables)
+
+    record = "\n\n".join(f"<!-- {name} -->\n{content}" for name, content in tables.items())
+    (work / "tables.md").write_text(record + "\n")
+    if tables:
+        # quick: a preview in the work folder, which checks the markers all the same
+        text = WORKFLOWS.read_text()
+        for name, content in tables.items():
+            text = replace_block(text, name, content)
+        written = work / WORKFLOWS.name if args.quick else WORKFLOWS
+        written.write_text(text)
+        print(f"  wrote {written.relative_to(ROOT)}: {', '.join(tables)}")
+    print(f"tables in {work / 'tables.md'}; {time.perf_counter() - start:.0f} s"
+          + (f"; failed: {', '.join(context.failures)}" if context.failures else ""))
+    return 1 if context.failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
