@@ -210,6 +210,45 @@ def disc_ordering(indptr, indices, block=2):
     return (block * discs[:, None] + np.arange(block)).ravel()
 
 
+#: from this many rows on, :class:`LDLFactor` takes SuperLU's supernodal
+#: factorisation (measured: the compiled up-looking one is 3x faster at 2048
+#: rows, even at 8192 and 2-3x slower from 32768, ``docs/performance.md``)
+SUPERNODAL_FROM = 8192
+
+
+def _superlu_ldl(ptr, idx, val, q):
+    """``L D L^T`` from SuperLU's supernodal ``L U`` of the ordered matrix (natural order,
+    diagonal pivots, symmetric mode): for a symmetric matrix factorised without off-diagonal
+    pivots ``U = D L^T``.  Returns ``(q, arrays, negative, breakdown)``, or None if SuperLU
+    chose other pivots or orders (its permutations not one and the same)."""
+    size = len(ptr) - 1
+    B = scipy.sparse.csc_matrix((val, idx, ptr), shape=(size, size))
+    B.sort_indices()
+    try:
+        lu = scipy.sparse.linalg.splu(B, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                                      options={"SymmetricMode": True})
+    except RuntimeError:                        # exactly singular
+        Lp = np.zeros(size + 1, np.int64)
+        return q, (Lp, np.zeros(0, np.int64), np.zeros(0), np.zeros(size), q), 0, True
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    L = lu.L.tocsc()
+    L.sort_indices()
+    D = lu.U.diagonal().copy()
+    keep = L.indices != np.repeat(np.arange(size), np.diff(L.indptr))   # drop the unit diagonal
+    counts = np.add.reduceat(keep, L.indptr[:-1]) if size else np.zeros(0, np.int64)
+    counts[np.diff(L.indptr) == 0] = 0
+    Lp = np.zeros(size + 1, np.int64)
+    np.cumsum(counts, out=Lp[1:])
+    # SuperLU factorised B[perm][:, perm] (perm_c[k]: B's column k is column perm_c[k] there)
+    order = np.empty(size, np.int64)
+    order[lu.perm_c] = np.arange(size)
+    total = q[order]
+    finite = np.isfinite(D) & (D != 0.0)
+    return (total, (Lp, L.indices[keep].astype(np.int64), L.data[keep], D, total),
+            int((D < 0).sum()), not bool(finite.all()))
+
+
 class LDLFactor:
     """``A[q][:, q] = L D L^T`` of a symmetric matrix (CSR), with its inertia.
 
@@ -219,6 +258,11 @@ class LDLFactor:
         Symmetric (both triangles stored), square.
     q : ndarray of int, optional
         The order (:func:`disc_ordering` if omitted).
+    method : {"auto", "ldl", "superlu"}
+        ``"ldl"``: this module's compiled factorisation; ``"superlu"``:
+        SuperLU's supernodal one (``scipy.sparse.linalg.splu``) in the same
+        order, read as ``L D L^T``; ``"auto"``: the first up to
+        ``SUPERNODAL_FROM`` rows, the second above.
 
     Attributes
     ----------
@@ -234,13 +278,25 @@ class LDLFactor:
         Entries of ``L`` below the diagonal.
     """
 
-    __slots__ = ("arrays", "negative", "breakdown", "nnz", "q")
+    __slots__ = ("arrays", "negative", "breakdown", "nnz", "q", "method")
 
-    def __init__(self, A, q=None):
+    def __init__(self, A, q=None, method="auto"):
         if A.shape[0] != A.shape[1]:
             raise ValueError(f"LDLFactor needs a square matrix, got shape {A.shape}")
+        if method not in ("auto", "ldl", "superlu"):
+            raise ValueError(f"method must be 'auto', 'ldl' or 'superlu', got {method!r}")
+        if method == "auto":
+            method = "ldl" if A.shape[0] <= SUPERNODAL_FROM else "superlu"
         q = disc_ordering(A.indptr, A.indices) if q is None else np.asarray(q, np.int64)
         ptr, idx, val = permute_symmetric(A.indptr, A.indices, A.data, q)
+        self.method = method
+        if method == "superlu":
+            factor = _superlu_ldl(ptr, idx, val, q)
+            if factor is not None:
+                self.q, self.arrays, self.negative, self.breakdown = factor
+                self.nnz = int(self.arrays[0][-1])
+                return
+            self.method = "ldl"             # SuperLU pivoted off the diagonal: ours
         parent, Lp = ldl_symbolic(ptr, idx)
         Li, Lx, D, negative, breakdown = ldl_numeric(ptr, idx, val, parent, Lp)
         self.q = q

@@ -36,11 +36,13 @@ def reconstructed(factor):
     return A
 
 
+@pytest.mark.parametrize("method", ["ldl", "superlu"])
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("shift", [1.0, 0.3, -0.2])
-def test_factor_solve_and_inertia_against_dense(seed, shift):
+def test_factor_solve_and_inertia_against_dense(seed, shift, method):
     dense = block_matrix(40, seed, shift)
-    factor = LDLFactor(scipy.sparse.csr_matrix(dense))
+    factor = LDLFactor(scipy.sparse.csr_matrix(dense), method=method)
+    assert factor.method == method
     eigenvalues = np.linalg.eigvalsh(dense)
     assert not factor.breakdown
     assert np.allclose(reconstructed(factor), dense, rtol=0, atol=1e-10 * np.abs(dense).max())
@@ -68,12 +70,25 @@ def test_the_ordering_keeps_each_disc_s_rows_together_and_reduces_fill():
 
 def test_a_zero_pivot_is_a_breakdown_not_a_number():
     dense = np.array([[0.0, 1.0], [1.0, 0.0]])         # indefinite, zero leading pivot
-    factor = LDLFactor(scipy.sparse.csr_matrix(dense), np.arange(2))
+    factor = LDLFactor(scipy.sparse.csr_matrix(dense), np.arange(2), method="ldl")
     assert factor.breakdown and not factor.positive_definite
     with pytest.raises(ValueError, match="broke down"):
         factor.solve(np.ones(2))
     singular = scipy.sparse.csr_matrix(np.ones((2, 2)))
-    assert LDLFactor(singular, np.arange(2)).breakdown
+    for method in ("ldl", "superlu"):
+        assert not LDLFactor(singular, np.arange(2), method=method).positive_definite
+
+
+def test_auto_takes_the_supernodal_factorisation_for_large_matrices():
+    from ase_granular.ldl import SUPERNODAL_FROM
+    small = scipy.sparse.identity(8, format="csr")
+    large = scipy.sparse.identity(SUPERNODAL_FROM + 2, format="csr")
+    assert LDLFactor(small).method == "ldl"
+    assert LDLFactor(large).method == "superlu"
+    assert np.array_equal(LDLFactor(large).solve(np.arange(SUPERNODAL_FROM + 2.0)),
+                          np.arange(SUPERNODAL_FROM + 2.0))
+    with pytest.raises(ValueError, match="method"):
+        LDLFactor(small, method="cholmod")
 
 
 def test_rejects_a_non_square_matrix():
