@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cell import planar_cell
+from .cell import planar_cell, thickness
 from .contact import force_array
 from .kernels import contact_mask
 
@@ -57,9 +57,10 @@ def mean_diameter(atoms):
 
 
 def cell_area(atoms):
-    """In-plane area of the cell ``|det(H)|`` (length**2)."""
+    """In-plane area of the cell ``|det(H)|`` (length**2), ``H`` the xy projection of
+    ``a1, a2`` (:func:`ase_granular.cell.planar_cell`)."""
     H, volume = planar_cell(atoms.cell.array, atoms.pbc)
-    return volume / abs(atoms.cell.array[2, 2])
+    return abs(float(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]))
 
 
 def packing_fraction(atoms):
@@ -68,23 +69,26 @@ def packing_fraction(atoms):
 
 
 def pressure_from_stress(stress, lz):
-    """2D pressure ``-(s_xx + s_yy) / 2 * |Lz|`` (energy / area) from ASE Voigt stress."""
+    """2D pressure ``-(s_xx + s_yy) / 2 * |lz|`` (energy / area) from ASE Voigt stress;
+    ``lz`` the cell's thickness ``V / A`` (:func:`ase_granular.cell.thickness`: ``Lz``
+    for a planar cell)."""
     return float(-0.5 * (stress[0] + stress[1]) * abs(lz))
 
 
 def shear_stress_from_stress(stress, lz):
-    """2D shear stress ``s_xy * |Lz|`` (energy / area) from ASE Voigt stress."""
+    """2D shear stress ``s_xy * |lz|`` (energy / area) from ASE Voigt stress (``lz`` as
+    :func:`pressure_from_stress`)."""
     return float(stress[5] * abs(lz))
 
 
 def pressure(atoms):
     """2D pressure of ``atoms`` from its calculator (energy / area, > 0 compressed)."""
-    return pressure_from_stress(atoms.get_stress(), atoms.cell.array[2, 2])
+    return pressure_from_stress(atoms.get_stress(), thickness(atoms.cell.array))
 
 
 def shear_stress(atoms):
     """2D shear stress of ``atoms`` from its calculator (energy / area)."""
-    return shear_stress_from_stress(atoms.get_stress(), atoms.cell.array[2, 2])
+    return shear_stress_from_stress(atoms.get_stress(), thickness(atoms.cell.array))
 
 
 def model_parameters(atoms):
@@ -243,7 +247,7 @@ def packing_summary(atoms, network=None):
         network = contact_network(atoms)
     rattler = rattlers(network)
     stress = atoms.get_stress()
-    lz = atoms.cell.array[2, 2]
+    lz = thickness(atoms.cell.array)
     energy = float(atoms.get_potential_energy())
     forces = atoms.get_forces()
     return {

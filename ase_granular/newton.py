@@ -195,6 +195,7 @@ from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from .analysis import contact_network, mean_diameter
+from .cell import thickness
 from .calculator import GranularCalculator
 from .elasticity import affine_part
 from .contact import energy as contact_energy
@@ -1312,7 +1313,7 @@ class Newton(RadiiTrajectory, Optimizer):
         :meth:`_cell_step`).  Returns ``(g as [xx, yy, xy], max row norm)``.
         """
         atoms = self.atoms
-        sigma = atoms.get_stress(voigt=True) * atoms.cell.array[2, 2]   # per area
+        sigma = atoms.get_stress(voigt=True) * thickness(atoms.cell.array)   # per area
         area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
         g = -area * np.array([sigma[0] + self.pressure, sigma[1] + self.pressure, sigma[5]])
         g = np.where(self.cell_mask, g, 0.0) / self.cell_factor
