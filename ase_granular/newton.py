@@ -102,7 +102,10 @@ lowers ``s`` by 0.3 and, once below ``min_shift``, the exact ``A`` is tried
 again.  The shifted direction is a descent direction, shorter along the soft
 and negative modes, and the line search below takes it on the real energy.
 After ``max_shifted_steps`` shifted steps in a row (the packing is crossing
-an instability, a long way from any minimum), FIRE takes over (below).
+an instability, a long way from any minimum), FIRE takes over (below).  The
+default is no shifted step at all: each costs a factorisation, worth many
+FIRE steps, and shifts paid for themselves
+only near jamming (``docs/performance.md``).
 
 Globalisation: a line search on the real energy
 -----------------------------------------------
@@ -668,7 +671,10 @@ class Newton(RadiiTrajectory, Optimizer):
         that is positive definite, at most
         ``max_shift`` (Levenberg and Marquardt; module docstring), for at most
         ``max_shifted_steps`` steps in a row before FIRE takes over
-        (0: FIRE at once).
+        (0, the default: FIRE at once; a shifted step costs a factorisation
+        each, and only near jamming, where FIRE is slowest, did shifts pay
+        for themselves: ``docs/performance.md``; e.g. ``jam(atoms, p,
+        optimizer=Newton, optimizer_kwargs={"max_shifted_steps": 8})``).
     rattler_shift, rattler_overshoot : float
         Relative shift of a rattler's Gauss-Newton matrix (for the directions
         no contact holds), and how far past contact a rattler step aims (in
@@ -708,7 +714,7 @@ class Newton(RadiiTrajectory, Optimizer):
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, *, maxstep=None,
                  newton_from=1e-3, fire_steps=200, max_fire_steps=25_600, cg_maxiter=10,
                  c1=1e-4, c2=0.5, max_evaluations=12, rattler_shift=1e-6,
-                 rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0, max_shifted_steps=8,
+                 rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0, max_shifted_steps=0,
                  pressure=None, cell_mask=(True, True, True), cell_factor=None,
                  max_strain_step=0.02, **kwargs):
         if not isinstance(atoms, Atoms):

@@ -168,7 +168,7 @@ def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
     and lowers the energy; the run ends at the floor."""
     atoms = random_packing(128, 0.9, seed=4)
     atoms.calc = GranularCalculator()
-    opt = Newton(atoms, logfile=None, newton_from=None)
+    opt = Newton(atoms, logfile=None, newton_from=None, max_shifted_steps=8)
     opt.fmax = FLOOR
     for _ in range(5):
         e0 = atoms.get_potential_energy()
