@@ -26,7 +26,8 @@ both alike:
 5. ``chain``: quasistatic shear, ``--aqs-steps`` steps of 1e-4 from the
    N = 1024 jammed packing: Newton with the predictor against FIRE, each a
    chain of its own (after a step where the two land in different minima
-   the chains differ); per step: wall time, force evaluations, factorisations.
+   the chains differ); per step: wall time, force evaluations, factorisations;
+   5b the same near jamming: the packing at p = 1e-5, steps of 1e-6.
 
 6. ``jam``: ``jam(atoms, p)`` from ``random_packing(N, 0.84, seed)`` with the
    package FIRE (the default) and with ``optimizer=Newton``, for several
@@ -176,7 +177,7 @@ def random_case(base, repeats):
 
 
 # ------------------------------------------------------------------ AQS chains
-def chain(base, steps):
+def chain(base, steps, strain_step=STRAIN_STEP):
     """``steps`` AQS steps with Newton + predictor and with FIRE, each its own chain."""
     reference = base.cell.array.copy()
     out = {}
@@ -185,7 +186,7 @@ def chain(base, steps):
         opt = Newton(atoms, logfile=None) if method != "fire" else None
         walls, calls, facts, taus = [], [], [], []
         for step in range(1, steps + 1):
-            strain = step * STRAIN_STEP
+            strain = step * strain_step
             t0 = time.perf_counter()
             if opt is not None:
                 before = (opt.n_force_calls, opt.n_factorisations)
@@ -205,10 +206,12 @@ def chain(base, steps):
                        "factorisations": facts, "tau": taus,
                        "max_force_final": largest_force(atoms)}
     tau_n, tau_f = (np.array(out[m]["tau"]) for m in ("newton+predictor", "fire"))
-    same = np.abs(tau_n - tau_f) < 1e-9
+    increments = np.diff(np.r_[shear_stress(base), tau_f])
+    typical = float(np.median(np.abs(increments)))     # ~ G d(gamma), an elastic step
+    same = np.abs(tau_n - tau_f) < 3e-4 * typical      # ~1e-9 at p = 1e-3
     out["same_branch_steps"] = int(same.sum())
     out["first_step_off_branch"] = int(np.argmin(same)) + 1 if not same.all() else None
-    drops = np.flatnonzero(np.diff(np.r_[shear_stress(base), tau_f]) < -1e-7) + 1
+    drops = np.flatnonzero(increments < -0.04 * typical) + 1   # 1e-7 at p = 1e-3
     out["fire_stress_drops_at"] = drops.tolist()
     return out
 
@@ -335,8 +338,9 @@ def table(title, results):
     return "\n".join(lines)
 
 
-def chain_table(result, steps):
-    lines = [f"### AQS chain, N = 1024, {steps} steps of {STRAIN_STEP:g}", "",
+def chain_table(result, steps, strain_step=STRAIN_STEP, n=1024, pressure=1e-3):
+    lines = [f"### AQS chain, N = {n} at p = {pressure:g}, {steps} steps of {strain_step:g}",
+             "",
              "| method | wall s | ms per step (median) | force evals per step (median, mean) | "
              "factorisations per step (mean) | final max abs(F_i) |",
              "|---|---:|---:|---:|---:|---:|"]
@@ -348,9 +352,10 @@ def chain_table(result, steps):
                      f"{statistics.mean(r['factorisations']):.2f} | "
                      f"{r['max_force_final']:.2e} |")
     lines.append("")
-    lines.append(f"Same branch (abs(delta tau) < 1e-9): {result['same_branch_steps']} / {steps} "
-                 f"steps; first step off: {result['first_step_off_branch']}; FIRE's stress "
-                 f"drops (> 1e-7) at steps {result['fire_stress_drops_at']}.")
+    lines.append(f"Same branch (abs(delta tau) < 3e-4 of an elastic step): "
+                 f"{result['same_branch_steps']} / {steps} steps; first step off: {result['first_step_off_branch']}; FIRE's stress "
+                 f"drops (> 4 % of an elastic step) at steps "
+                 f"{result['fire_stress_drops_at']}.")
     return "\n".join(lines)
 
 
@@ -400,7 +405,10 @@ def measure(mode="full", repeats=None, steps=None, jam_seeds=None, emit=print):
         emit(table(f"4. One AQS step ({0.1 * pressure:g}) of an N = {n} packing at "
                    f"p = {pressure:g}", out[key]))
     out["chain"] = chain(base, steps)
-    emit("### 5. " + chain_table(out["chain"], steps)[4:])
+    emit("### 5. " + chain_table(out["chain"], steps, n=n)[4:])
+    low = jammed(n, seed=3, pressure=1e-5)
+    out["chain_p1e-05"] = chain(low, steps, 1e-6)
+    emit("### 5b. " + chain_table(out["chain_p1e-05"], steps, 1e-6, n, 1e-5)[4:])
     out["jam1024"] = jam_case(n, 1e-5 if smoke else 1e-7, jam_seeds)
     emit(jam_table(f"6a. jam(atoms, {1e-5 if smoke else 1e-7:g}), N = {n}, "
                    f"{len(jam_seeds)} seeds", out["jam1024"]))
