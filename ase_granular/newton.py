@@ -104,8 +104,8 @@ and negative modes, and the line search below takes it on the real energy.
 After ``max_shifted_steps`` shifted steps in a row (the packing is crossing
 an instability, a long way from any minimum), FIRE takes over (below).  The
 default is no shifted step at all: each costs a factorisation, worth many
-FIRE steps, and shifts paid for themselves
-only near jamming (``docs/performance.md``).
+FIRE steps, and in none of the measured workflows (AQS steps, relaxations,
+``jam``) did shifts pay for themselves (``docs/performance.md``).
 
 Globalisation: a line search on the real energy
 -----------------------------------------------
@@ -671,10 +671,9 @@ class Newton(RadiiTrajectory, Optimizer):
         that is positive definite, at most
         ``max_shift`` (Levenberg and Marquardt; module docstring), for at most
         ``max_shifted_steps`` steps in a row before FIRE takes over
-        (0, the default: FIRE at once; a shifted step costs a factorisation
-        each, and only near jamming, where FIRE is slowest, did shifts pay
-        for themselves: ``docs/performance.md``; e.g. ``jam(atoms, p,
-        optimizer=Newton, optimizer_kwargs={"max_shifted_steps": 8})``).
+        (0, the default: FIRE at once; a shifted step costs a factorisation,
+        and in none of the measured workflows did shifts pay for themselves:
+        ``docs/performance.md``).
     rattler_shift, rattler_overshoot : float
         Relative shift of a rattler's Gauss-Newton matrix (for the directions
         no contact holds), and how far past contact a rattler step aims (in
