@@ -159,9 +159,9 @@ def plot_jamming_scaling(rows, fits, fit_ranges, path=None, *, dpi=150):
     """
     fig = Figure(figsize=(12, 4))
     axes = fig.subplots(1, 3)
-    quantities = [("pressure", r"$p$", lambda a: a - 1),
-                  ("energy_per_disc", r"$E/N$", lambda a: a),
-                  ("dZ", r"$Z - Z_{\rm iso}$", lambda a: 0.5)]
+    quantities = [("pressure", r"$p$ (energy / area)", lambda a: a - 1),
+                  ("energy_per_disc", r"$E/N$ (energy per disc)", lambda a: a),
+                  ("dZ", r"$Z - Z_{\rm iso}$ (contacts per disc)", lambda a: 0.5)]
     for n, alpha in enumerate(sorted(fits)):
         mine = [r for r in rows if r["alpha"] == alpha]
         dphi = np.array([r["dphi"] for r in mine])
@@ -179,7 +179,7 @@ def plot_jamming_scaling(rows, fits, fit_ranges, path=None, *, dpi=150):
             x = np.geomspace(dphi[fitted].min(), dphi[fitted].max(), 50)
             ax.loglog(x, prefactor * x ** exponent, "-", color=colour, lw=1.5,
                       label=rf"$\alpha={alpha:g}$: {exponent:.2f} (published {published(alpha):g})")
-            ax.set_xlabel(r"$\phi - \phi_J$")
+            ax.set_xlabel(r"$\phi - \phi_J$ (packing fraction above jamming)")
             ax.set_ylabel(label)
     for ax in axes:
         ax.legend(frameon=False, fontsize=8)

@@ -6,9 +6,9 @@ phi_J) and then compressed through a ladder of pressures up to 0.1
 (``pressure_series``).  Fits of p, E/N and Z - Z_iso against phi - phi_J give
 the exponents, published as alpha - 1, alpha and 1/2, with phi_J close to 0.84.
 
-    python examples/jamming_scaling.py --n 64 --packings 3        # ~15 s
-    python examples/jamming_scaling.py                            # N = 256, 10 packings, both alphas
-    python examples/jamming_scaling.py --n 256 1024 --packings 10
+    python examples/jamming_scaling.py --n 64 --packings 3        # ~10 s
+    python examples/jamming_scaling.py                            # N = 256, 10 packings, ~15 s
+    python examples/jamming_scaling.py --n 256 1024 --packings 10   # ~2.5 min
 
 Writes ``rows.csv`` (every jammed packing), ``summary.json`` and
 ``scaling_N<n>.png`` to the output folder and prints measured vs published.

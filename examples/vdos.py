@@ -17,9 +17,13 @@ The fit window starts at p = 1e-4 because G ~ dphi**(1/2) needs many excess
 contacts (N**2 dphi >> 1; Goodrich, Liu and Nagel, PRL 109, 095704, 2012).
 
     python examples/vdos.py --n 64 --packings 3             # ~10 s (too small to scale)
-    python examples/vdos.py                                 # N = 256, 8 packings, ~4 min
-    python examples/vdos.py --n 1024 --packings 4           # ~25 min
+    python examples/vdos.py                                 # N = 256, 8 packings, ~30 s
+    python examples/vdos.py --n 1024 --packings 8           # ~20 min (docs/workflows.md)
     python examples/vdos.py --timing 16384                  # the performance figures, ~1 min
+
+(Wall times with a warm numba cache on a shared 2-core machine; a first run
+also compiles the kernels.  At N = 1024 a packing's fixed-pressure descent
+takes 100 to 250 s, at N = 256 a few seconds.)
 
 Writes ``moduli.csv`` (one row per packing and pressure), ``summary.json``
 and ``vdos_N<n>.png`` to ``--out``.  ``--timing N`` instead times, at N discs,
