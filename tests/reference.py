@@ -109,3 +109,16 @@ def matscipy_contacts(positions, cell, radii):
     keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
     touching = keep & (d < radii[i] + radii[j])
     return i[touching], j[touching], D[touching, :2]
+
+
+def ldl_matrix(arrays):
+    """The dense matrix ``A`` of an ``L D L^T`` factor ``(Lp, Li, Lx, D, q)``
+    (:mod:`ase_granular.ldl`: ``A[q][:, q] = L D L^T``), rebuilt by dense products."""
+    Lp, Li, Lx, D, q = arrays
+    size = len(D)
+    L = np.eye(size)
+    for j in range(size):
+        L[Li[Lp[j]:Lp[j + 1]], j] = Lx[Lp[j]:Lp[j + 1]]
+    A = np.empty((size, size))
+    A[np.ix_(q, q)] = (L * D) @ L.T
+    return A

@@ -8,6 +8,8 @@ from hypothesis import strategies as st
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.ldl import LDLFactor, disc_ordering, ldl_numeric, ldl_symbolic
 
+from reference import ldl_matrix
+
 
 def block_matrix(n_discs, seed, shift, density=0.05):
     """A symmetric matrix of 2 x 2 blocks with a random disc graph, diagonally shifted."""
@@ -26,14 +28,7 @@ def block_matrix(n_discs, seed, shift, density=0.05):
 
 def reconstructed(factor):
     """``A`` from its factor: ``A[q][:, q] = L D L^T``."""
-    Lp, Li, Lx, D, q = factor.arrays
-    size = len(D)
-    L = np.eye(size)
-    for j in range(size):
-        L[Li[Lp[j]:Lp[j + 1]], j] = Lx[Lp[j]:Lp[j + 1]]
-    A = np.empty((size, size))
-    A[np.ix_(q, q)] = (L * D) @ L.T
-    return A
+    return ldl_matrix(factor.arrays)
 
 
 @pytest.mark.parametrize("method", ["ldl", "superlu"])

@@ -2,6 +2,7 @@
 fallback, the rattlers, the ASE protocol, the linear-response shear predictor."""
 import numpy as np
 import pytest
+import scipy.sparse
 from ase.constraints import FixAtoms
 from ase.io import Trajectory
 
@@ -11,6 +12,8 @@ from ase_granular.newton import (Newton, backbone_forces, backbone_rattlers, ene
                                  preconditioned_cg)
 from ase_granular.optimize import FIRE, fire_parameters
 from ase_granular.shear import apply_shear, stable_pairs
+
+from reference import ldl_matrix
 
 FLOOR = 1e-12
 
@@ -184,14 +187,8 @@ def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
     # the factor is of the backbone matrix shifted by s m: rebuilt from L D L^T, its
     # backbone off-diagonal blocks are the Hessian's, it is positive definite, and
     # shifted back by 0.9 s m (a tenth of the shift left) it is not
-    Lp, Li, Lx, D, q = opt._factor.arrays
-    size = len(D)
-    L = np.eye(size)
-    for j in range(size):
-        L[Li[Lp[j]:Lp[j + 1]], j] = Lx[Lp[j]:Lp[j + 1]]
-    M = np.empty((size, size))
-    M[np.ix_(q, q)] = (L * D) @ L.T
-    import scipy.sparse
+    M = ldl_matrix(opt._factor.arrays)
+    size = len(M)
     pattern = scipy.sparse.csr_matrix(H)
     keep = np.repeat(~backbone_rattlers(pattern.indptr, pattern.indices, len(atoms)), 2)
     disc = np.arange(size) // 2
