@@ -410,3 +410,39 @@ def test_quasistatic_shear_with_newton_follows_fire_s_curve(jammed):
     assert all(r["method"] == "fire" and r["solves"] == 0 for r in curves["fire"])
     assert sum(r["force_evaluations"] for r in curves["newton"]) < \
         sum(r["force_evaluations"] for r in curves["fire"])
+
+
+def test_steps_across_the_first_contact_change_as_fire_does():
+    """Bracket the first change of the contact set of a small packing under AQS
+    (first_contact_change), then cross it in one increment from the relaxed state just
+    before it: Newton with the predictor reaches the floor, in FIRE's minimum (same
+    energy, same contacts), with the contact set changed."""
+    from ase_granular import first_contact_change
+    atoms = random_packing(48, 0.84, seed=21)
+    atoms.calc = GranularCalculator()
+    jam(atoms, 1e-3)
+    fire_relax(atoms, FLOOR)
+    reference = atoms.cell.array.copy()
+    probe = with_calc(atoms, 2.0)
+    change = first_contact_change(probe, 1e-3, 0.2, tolerance=1e-7, fmax=FLOOR)
+    assert change is not None
+    before = with_calc(atoms, 2.0)
+    apply_shear(before, change["strain_before"], reference)
+    fire_relax(before, FLOOR)
+    contacts_before = backbone_pairs(before)
+    across = change["strain_after"] + 0.5 * (change["strain_after"] - change["strain_before"])
+    results = []
+    for method in ("newton", "fire"):
+        state = with_calc(before, 2.0)
+        if method == "newton":
+            opt = Newton(state, logfile=None)
+            opt.shear_predictor(across, reference)
+            assert opt.run(fmax=FLOOR, steps=500)
+        else:
+            apply_shear(state, across, reference)
+            fire_relax(state, FLOOR)
+        results.append(state)
+    a, b = results
+    assert largest_force(a) < FLOOR
+    assert backbone_pairs(a) == backbone_pairs(b) != contacts_before
+    assert abs(a.get_potential_energy() / b.get_potential_energy() - 1.0) < 1e-10
