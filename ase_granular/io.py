@@ -385,7 +385,7 @@ def read_jambashbulk(fd):
 
     Parameters
     ----------
-    fd : path or text file
+    fd : str, os.PathLike or text file
         The packing file (jamBashBulk names them ``N16~P1e-3~0001.txt``).
 
     Returns
@@ -474,7 +474,7 @@ def write_jambashbulk(fd, atoms, pressure=None, target_pressure=None):
 
     Parameters
     ----------
-    fd : path or text file
+    fd : str, os.PathLike or text file
         A path's missing parent folders are created.
     atoms : ase.Atoms
         Cell ``[[L1x, 0, 0], [L2x, L2y, 0], [0, 0, Lz]]`` with ``L1x > 0`` and

@@ -84,7 +84,7 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
         initial state.
     optimizer, optimizer_kwargs
         As in :func:`ase_granular.optimize.relax`.
-    records : str or path, optional
+    records : str or os.PathLike, optional
         A ``.csv`` or ``.jsonl`` file that receives each record as soon as it
         is computed.  It is created (missing parent folders too) before the
         first relaxation, so a path that cannot be written fails at once.

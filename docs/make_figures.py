@@ -90,7 +90,7 @@ def commit_stamp():
     if not changed:
         return commit
     files = [Path(line[3:]).name for line in changed.splitlines()]
-    shown = ", ".join(files) if len(files) <= 4 else f"{len(files)} files"
+    shown = ", ".join(files) if len(files) <= 8 else f"{len(files)} files"
     return f"{commit} + uncommitted changes to {shown}"
 
 

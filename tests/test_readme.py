@@ -14,7 +14,7 @@ Each sequence is run as one script, its blocks joined in order exactly as
 printed, by a fresh ``python`` in a new empty temporary folder (the
 checkout first on ``PYTHONPATH``).  Nothing is shrunk or patched: the sizes
 printed in the README are the sizes that run, so they are kept small (the
-whole file runs in about 20 s once the numba cache is warm).  A sequence
+README's blocks run in about 25 s once the numba cache is warm).  A sequence
 passes when it exits with status 0 and every file it names (a string ending
 in ``.csv``, ``.jsonl``, ``.png``, ``.extxyz``, ``.xyz``, ``.jbb``, ``.traj``
 or ``.db``) exists afterwards.
@@ -83,12 +83,14 @@ def written_files(source):
                    and node.value.endswith(WRITTEN_SUFFIXES)})
 
 
-SEQUENCES = sequences(python_blocks(README.read_text()))
+BLOCKS = python_blocks(README.read_text())
+SEQUENCES = sequences(BLOCKS)
 
 
 def _label(group):
-    return group[0].strip().splitlines()[-1][:40] if len(group) == 1 else \
-        f"{len(group)} blocks: " + group[0].strip().splitlines()[-1][:30]
+    """``block3`` or ``blocks2+3``: the blocks' places among the README's python blocks."""
+    places = [str(BLOCKS.index(block) + 1) for block in group]
+    return ("block" if len(places) == 1 else "blocks") + "+".join(places)
 
 
 # ------------------------------------------------------------------ the grouping itself
