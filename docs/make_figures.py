@@ -1,7 +1,7 @@
 """Regenerate every picture and measured table of the README and docs/ from the current code.
 
     python docs/make_figures.py             # full: every figure and table, one process at a time
-    python docs/make_figures.py --quick     # CI smoke: tiny sizes, into out/make_figures/quick
+    python docs/make_figures.py --quick     # CI smoke, ~40 s: tiny sizes, into out/make_figures/quick
     python docs/make_figures.py --only shear phi_j
     python docs/make_figures.py --list      # what makes each picture and table, and how
 
