@@ -418,4 +418,5 @@ def test_writers_in_several_processes_never_damage_one_another(tmp_path, backend
     assert sorted(r["id"] for r in raw) == sorted(f"{t}{i}" for t in "ab" for i in range(40))
     for tag in "ab":                                    # each writer's records in its order
         assert [r["params"]["i"] for r in raw if r["id"].startswith(tag)] == list(range(40))
-    assert {r["id"][0] for r in raw[:40]} == {"a", "b"}   # and the two did write side by side
+    # (whether the two writers' records interleave is up to the scheduler: on a loaded
+    # machine one may finish before the other starts, so it is not asserted)
