@@ -1,0 +1,471 @@
+r"""A preconditioner for ASE's own optimisers, from the contact network.
+
+Layer: minimisers, beside :mod:`ase_granular.optimize` and
+:mod:`ase_granular.newton`, on the calculator's public seam
+(:func:`ase_granular.analysis.contact_network`, i.e.
+:meth:`~ase_granular.GranularCalculator.pair_view`) and the contact law
+(:mod:`ase_granular.contact`).
+
+:class:`ContactPrecon` is an :class:`ase.optimize.precon.Precon` for
+``ase.optimize.precon.PreconLBFGS`` and ``PreconFIRE`` (Packwood et al.,
+J. Chem. Phys. 144, 164109, 2016)::
+
+    from ase.optimize.precon import PreconLBFGS
+    from ase_granular.precon import ContactPrecon
+
+    atoms.calc = GranularCalculator()
+    PreconLBFGS(atoms, precon=ContactPrecon(), logfile=None).run(fmax=1e-8)
+
+The matrix
+----------
+For every contact ``c = (i, j)`` between two different discs (overlap
+``delta > 0`` by the energy's test, branch vector ``D`` from ``i`` to the
+contacting image of ``j``, ``n = D / |D|``), with the normal contact
+stiffness ``w_c = phi''(d)`` of :mod:`ase_granular.contact` (for
+``alpha < 2``, where ``phi''`` diverges as a contact opens, capped at
+``stiffness_cap`` times the median), the 2x2 block
+
+.. math::
+
+    K_c = w_c\, n n^T \quad (\text{``block='normal'``, default}), \qquad
+    K_c = w_c\, I \quad (\text{``block='isotropic'``})
+
+enters as ``+K_c`` on the diagonal blocks ``(i, i)``, ``(j, j)`` and ``-K_c``
+on ``(i, j)``, ``(j, i)``: a weighted graph Laplacian of the contact network.
+The normal block is the exact Hessian without its tangential ("stress") term
+``(phi'/d)(I - n n^T)``, which is negative for repulsive contacts: so ``L`` is
+positive semi-definite, and at least as stiff as the Hessian in every
+direction.  Contacts of a disc with its own image do not depend on its
+position and add nothing (as in :mod:`ase_granular.hessian`).
+
+In the plane, the preconditioner is
+
+.. math:: P_{xy} = L + \mu_0\, s\, I_{2N},
+
+``s`` the *reference stiffness*, the median ``w_c`` over the contacts
+(``phi''`` at an overlap of 1 % of the mean diameter when there are none; for
+harmonic discs ``s = k``), and ``mu0`` (default ``0.1``) a *relative* shift:
+it makes ``P`` positive definite and so regular on the null space of ``L``:
+the two translations, the rattlers (discs with fewer contacts than it takes
+to hold them) and the tangential direction of a disc held by a single
+contact.  A right-hand side orthogonal to a translation (a sum of pair
+forces always is) stays orthogonal to it (the translations are
+eigenvectors of ``P``), so the shift does not move the packing as a whole;
+it sets the length of the steps along the soft directions, at most
+``1 / (mu0 s)`` per unit force, and damps the preconditioning of the
+longest waves, whose stiffness in ``L`` is of order ``s (d / L_box)**2``.
+From random at N = 1024 (two seeds; the steps scatter by some 30 % between
+seeds), ``mu0`` from 0.03 to 0.3 took about as many steps, 1e-2 and 1 about
+half as many again.
+The z coordinates (ASE's positions are 3D, the discs live in x, y, and the
+calculator's z forces are 0) get ``s I``, decoupled.  Rows are ASE's:
+``x0, y0, z0, x1, ...`` (3N).  A disc held by ``FixAtoms`` gets ``s I`` in
+its rows, decoupled from the rest (its contacts still stiffen the free discs
+they touch), as ASE's own preconditioners treat fixed atoms.
+
+Units: ``P`` is in energy / length**2, the Hessian's, so ``P^-1 F`` is a
+step in length, and ``PreconLBFGS``' first trial step of 1 is already of
+the right size.
+
+The factorisation and when it is rebuilt
+----------------------------------------
+``P_xy`` is factorised by SuperLU with a symmetric minimum-degree ordering
+and diagonal pivots (:func:`ase_granular.modes.symmetric_lu`; the
+isotropic block factorises the N x N scalar Laplacian once for x and y), the
+z rows are divided out.  The optimisers call
+:meth:`ContactPrecon.make_precon` at every step; it reads the contacting
+pairs from the calculator's cached list (:func:`contact_keys`: one compiled
+contact test, no geometry, no Hessian) and rebuilds and refactorises ``P``
+only when
+
+1. it has never been built, ``reinitialize=True`` is passed, or the number
+   of discs, ``k``, ``alpha`` or the fixed discs changed; or
+2. the contacts have changed: more than ``rebuild_fraction`` (default 5 %)
+   of the contacts of the last build have been made or broken
+   (``rebuild_fraction=0``: any change); or
+3. ``max_age`` calls (default 20) have passed since the last build, so that
+   the contact normals and, for ``alpha != 2``, the stiffnesses follow the
+   relaxation however little the contact set changes.
+
+``max_age=None`` rebuilds only on (1) and (2).  Between builds ``P`` and its
+factors stay exactly the same.  Why these defaults: a factorisation costs
+about 40 solves (9 ms against 0.23 ms at N = 1024, 0.45 s against 8 ms at
+N = 16384, one core) and about four of ``PreconLBFGS``' own steps, and from
+random the contact set changes at almost every step for hundreds of steps.
+From random at N = 1024, rebuilding at any change saved up to a third of
+the steps but took six times the factorisations; 20 % saved a third of the
+factorisations and took up to 60 % more steps; without ``max_age`` the
+stale normals cost ``PreconFIRE`` two to four times the steps (with 20 %:
+not converged in 8000).  ``n_builds`` counts the factorisations, ``n_calls`` the calls
+and ``n_solves`` the solves.
+
+Near the force floor
+--------------------
+``PreconLBFGS`` with its default Armijo line search, and ``PreconFIRE``
+with its default ``use_armijo=True``, accept a step only if the energy
+decreased enough.  Near a minimum a step lowers the energy by about
+``F . P^-1 F / 2``, while the energy itself is only resolved to about
+``eps max|x| (sum_c f_c**2)**(1/2)`` (each overlap carries the rounding of
+the positions, ``eps max|x|``, times its contact force ``f_c``; at worst
+``eps max|x| sum_c f_c``).  Once the decrease is below that resolution the
+comparison is noise: ``PreconFIRE`` keeps halving its time step, and the
+Armijo line search backtracks below its ``a_min`` until ``PreconLBFGS``
+stops with a ``RuntimeError`` ("Armijo linesearch failed after reset of
+Hessian").  This limits how small a force those two reach, whatever the
+preconditioner (``benchmarks/precon.py`` reports where and the two
+figures).  ``PreconLBFGS(use_armijo=False)`` (ASE's More-Thuente line
+search, which also uses the slope ``-F . p``) and
+``PreconFIRE(use_armijo=False)`` (no energies at all) reached
+``max|F| < 1e-12`` there; :class:`ase_granular.newton.Newton` sums pairwise
+energy changes instead of differencing totals and goes to the force floor.
+"""
+import numpy as np
+import scipy.sparse
+from ase import Atoms
+from ase.constraints import FixAtoms
+from ase.filters import Filter
+from ase.optimize.precon import Precon
+
+from .analysis import contact_network, disc_radii
+from .calculator import GranularCalculator
+from .contact import stiffness_array
+from .kernels import contact_mask
+from .modes import symmetric_lu
+
+BLOCKS = ("normal", "isotropic")
+
+
+def _check_atoms(atoms):
+    """The Atoms and its GranularCalculator, or a TypeError naming the fix."""
+    if isinstance(atoms, Filter):
+        raise TypeError("ContactPrecon preconditions the disc positions at fixed cell; "
+                        "filters (variable_cell=True, UnitCellFilter, ...) are not "
+                        "supported: relax the cell with "
+                        "ase_granular.optimize.FIRE(atoms, pressure=p)")
+    if not isinstance(atoms, Atoms):
+        raise TypeError(f"ContactPrecon needs an ase.Atoms, got {type(atoms).__name__}")
+    if not isinstance(atoms.calc, GranularCalculator):
+        got = "no calculator" if atoms.calc is None else type(atoms.calc).__name__
+        raise TypeError("ContactPrecon needs atoms.calc to be a GranularCalculator "
+                        f"(got {got}): atoms.calc = GranularCalculator()")
+    return atoms.calc
+
+
+def fixed_discs(atoms):
+    """Boolean mask of the discs held by ``FixAtoms``; TypeError for other constraints."""
+    fixed = np.zeros(len(atoms), dtype=bool)
+    for constraint in atoms.constraints:
+        if not isinstance(constraint, FixAtoms):
+            raise TypeError("ContactPrecon supports only FixAtoms constraints, got "
+                            f"{type(constraint).__name__}")
+        fixed[constraint.index] = True
+    return fixed
+
+
+def contact_weights(overlap, k, alpha, stiffness_cap=None):
+    """``w_c = phi''`` of each contact (:func:`~ase_granular.contact.stiffness_array`).
+
+    For ``alpha < 2`` (``phi''`` unbounded as a contact opens) the weights are
+    capped at ``stiffness_cap`` times their median; otherwise ``stiffness_cap``
+    is ignored.
+    """
+    w = stiffness_array(overlap, k, alpha)
+    if alpha < 2.0 and stiffness_cap is not None and len(w):
+        w = np.minimum(w, stiffness_cap * np.median(w))
+    return w
+
+
+def reference_stiffness(weights, atoms, k, alpha):
+    """``s``: the median contact weight, or ``phi''`` at 1 % of the mean diameter if none."""
+    if len(weights):
+        s = float(np.median(weights))
+        if s > 0.0:
+            return s
+    overlap = 0.02 * float(disc_radii(atoms).mean())
+    return float(stiffness_array(overlap, k, alpha))
+
+
+def contact_laplacian(n, i, j, branch, weights, block="normal", fixed=None):
+    """The 2N x 2N Laplacian ``L`` of the module docstring (CSR, rows ``x0, y0, x1, ...``).
+
+    ``i, j`` the discs of each contact, ``branch`` (M x 2) its branch vector,
+    ``weights`` its ``w_c``.  Contacts with ``i == j`` add nothing.  With a
+    ``fixed`` mask, the rows and columns of fixed discs are left empty and a
+    contact of a free disc with a fixed one adds only to the free disc's
+    diagonal block.
+    """
+    if block not in BLOCKS:
+        raise ValueError(f"block must be one of {BLOCKS}, got {block!r}")
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    branch = np.asarray(branch, dtype=float).reshape(-1, 2)
+    weights = np.asarray(weights, dtype=float)
+    other = i != j
+    i, j, branch, weights = i[other], j[other], branch[other], weights[other]
+    if block == "normal":
+        d2 = np.einsum("pc,pc->p", branch, branch)
+        scale = weights / d2
+        kxx = scale * branch[:, 0] ** 2
+        kxy = scale * branch[:, 0] * branch[:, 1]
+        kyy = scale * branch[:, 1] ** 2
+    else:
+        kxx, kxy, kyy = weights, np.zeros_like(weights), weights
+    free_i = np.ones(len(i), dtype=bool) if fixed is None else ~fixed[i]
+    free_j = np.ones(len(j), dtype=bool) if fixed is None else ~fixed[j]
+    both = free_i & free_j
+    rows, cols, vals = [], [], []
+
+    def add(a, b, sign, mask):
+        a, b = a[mask], b[mask]
+        for (r, c), v in (((0, 0), kxx), ((0, 1), kxy), ((1, 0), kxy), ((1, 1), kyy)):
+            rows.append(2 * a + r)
+            cols.append(2 * b + c)
+            vals.append(sign * v[mask])
+
+    add(i, i, 1.0, free_i)
+    add(j, j, 1.0, free_j)
+    add(i, j, -1.0, both)
+    add(j, i, -1.0, both)
+    out = scipy.sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                          np.concatenate(cols))),
+                                  shape=(2 * n, 2 * n)).tocsr()
+    out.sum_duplicates()
+    return out
+
+
+def scalar_laplacian(n, i, j, weights, fixed=None):
+    """The N x N weighted graph Laplacian ``sum_c w_c (e_i - e_j)(e_i - e_j)^T`` (CSR).
+
+    ``block='isotropic'`` is this matrix times ``I_2`` (each coordinate
+    apart); contacts with ``i == j`` and the ``fixed`` discs are treated as
+    in :func:`contact_laplacian`.
+    """
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    weights = np.asarray(weights, dtype=float)
+    other = i != j
+    i, j, weights = i[other], j[other], weights[other]
+    free_i = np.ones(len(i), dtype=bool) if fixed is None else ~fixed[i]
+    free_j = np.ones(len(j), dtype=bool) if fixed is None else ~fixed[j]
+    both = free_i & free_j
+    rows = np.concatenate([i[free_i], j[free_j], i[both], j[both]])
+    cols = np.concatenate([i[free_i], j[free_j], j[both], i[both]])
+    vals = np.concatenate([weights[free_i], weights[free_j], -weights[both], -weights[both]])
+    out = scipy.sparse.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
+    out.sum_duplicates()
+    return out
+
+
+def contact_keys(pairs):
+    """The contacting pairs of a :class:`~ase_granular.neighbours.PairView`, sorted.
+
+    Each contact as the integer ``min(i, j) * N + max(i, j)`` (user indices),
+    the pairs of :func:`~ase_granular.analysis.contact_network` without its
+    geometry: what the rebuild policy compares.
+    """
+    touching = contact_mask(pairs)
+    i = pairs.order_n[pairs.i_p[touching]].astype(np.int64)
+    j = pairs.order_n[pairs.j_p[touching]].astype(np.int64)
+    return np.sort(np.minimum(i, j) * len(pairs.order_n) + np.maximum(i, j))
+
+
+def changed_contacts(a, b):
+    """How many contacts are in one of the sorted key arrays ``a``, ``b`` and not the other."""
+    if len(a) == 0 or len(b) == 0:
+        return len(a) + len(b)
+    at = np.minimum(np.searchsorted(b, a), len(b) - 1)
+    common = int(np.count_nonzero(b[at] == a))
+    return len(a) + len(b) - 2 * common
+
+
+def _positive_int_or_none(name, value):
+    if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, bool)
+                              or value < 1):
+        raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
+
+
+class ContactPrecon(Precon):
+    """The contact-stiffness Laplacian of a disc packing as an ASE preconditioner.
+
+    ``P = L + mu0 s I`` in the plane and ``s I`` for z (module docstring),
+    factorised once per build and rebuilt by the policy of the module
+    docstring.  Use with ``PreconLBFGS(atoms, precon=ContactPrecon())`` or
+    ``PreconFIRE(atoms, precon=ContactPrecon())``, with or without
+    ``use_armijo``.  Needs ``atoms.calc`` to be a
+    :class:`~ase_granular.GranularCalculator` (else ``TypeError``), at fixed
+    cell (no filters); ``FixAtoms`` is supported.
+
+    Parameters
+    ----------
+    mu0 : float
+        Diagonal shift relative to the reference stiffness ``s`` (> 0).
+    block : {'normal', 'isotropic'}
+        Each contact's block: ``w n n^T`` (a 2N x 2N factorisation) or
+        ``w I`` (an N x N one, applied to x and y apart: cheaper to build and
+        apply, weaker).
+    rebuild_fraction : float
+        Rebuild when more than this fraction of the contacts of the last
+        build have been made or broken (0: at any change; in [0, 1)).
+    max_age : int or None
+        Rebuild after this many calls even if the contacts are the same
+        (None: only when they change).
+    stiffness_cap : float
+        For ``alpha < 2``: contact stiffnesses capped at this multiple of
+        their median.
+
+    Attributes
+    ----------
+    n_builds, n_calls, n_solves : int
+        Factorisations, calls of :meth:`make_precon`, solves.
+    s : float
+        The reference stiffness of the current build.
+    """
+
+    def __init__(self, mu0=0.1, block="normal", rebuild_fraction=0.05, max_age=20,
+                 stiffness_cap=100.0):
+        if not (np.isfinite(mu0) and mu0 > 0.0):
+            raise ValueError(f"mu0 must be positive and finite, got {mu0!r}")
+        if block not in BLOCKS:
+            raise ValueError(f"block must be one of {BLOCKS}, got {block!r}")
+        if not (np.isfinite(rebuild_fraction) and 0.0 <= rebuild_fraction < 1.0):
+            raise ValueError(f"rebuild_fraction must be in [0, 1), got {rebuild_fraction!r}")
+        _positive_int_or_none("max_age", max_age)
+        if not (np.isfinite(stiffness_cap) and stiffness_cap >= 1.0):
+            raise ValueError(f"stiffness_cap must be at least 1, got {stiffness_cap!r}")
+        self.mu0 = float(mu0)
+        self.block = block
+        self.rebuild_fraction = float(rebuild_fraction)
+        self.max_age = max_age
+        self.stiffness_cap = float(stiffness_cap)
+        self.n_builds = self.n_calls = self.n_solves = 0
+        self.s = None
+        self._lu = self._A = self._P = None
+        self._key = self._pairs = None
+        self._n = 0
+        self._age = 0
+
+    # ---------------------------------------------------------------- building
+    def make_precon(self, atoms, reinitialize=None):
+        """Bring ``P`` up to date for ``atoms``, rebuilding only as the module docstring says.
+
+        ``reinitialize=True`` forces a rebuild.  Raises ``TypeError`` unless
+        ``atoms`` is an Atoms with a GranularCalculator and at most
+        ``FixAtoms`` constraints.
+        """
+        calc = _check_atoms(atoms)
+        fixed = fixed_discs(atoms)
+        self.n_calls += 1
+        self._age += 1
+        n = len(atoms)
+        k, alpha = float(calc.parameters["k"]), float(calc.parameters["alpha"])
+        key = (n, k, alpha, fixed.tobytes())
+        pairs = contact_keys(calc.pair_view(atoms))
+        if (self._lu is not None and not reinitialize and key == self._key
+                and (self.max_age is None or self._age < self.max_age)):
+            if np.array_equal(pairs, self._pairs):
+                return
+            if self.rebuild_fraction > 0.0 and changed_contacts(pairs, self._pairs) <= \
+                    self.rebuild_fraction * len(self._pairs):
+                return
+        self._build(atoms, contact_network(atoms), fixed, k, alpha)
+        self._key, self._pairs, self._age = key, pairs, 0
+
+    def _build(self, atoms, network, fixed, k, alpha):
+        n = len(atoms)
+        weights = contact_weights(network.overlap, k, alpha, self.stiffness_cap)
+        s = reference_stiffness(weights, atoms, k, alpha)
+        held = fixed if fixed.any() else None
+        if self.block == "normal":
+            L = contact_laplacian(n, network.i, network.j, network.branch, weights, "normal",
+                                  held)
+            fixed_rows = np.repeat(fixed, 2)
+        else:
+            L = scalar_laplacian(n, network.i, network.j, weights, held)
+            fixed_rows = fixed
+        diagonal = np.where(fixed_rows, s, self.mu0 * s)
+        A = (L + scipy.sparse.diags(diagonal, format="csr")).tocsr()
+        A = (0.5 * (A + A.T)).tocsr()     # exactly symmetric (sums of duplicates in any order)
+        A.sort_indices()
+        self._lu = symmetric_lu(A)
+        self._A, self.s, self._P, self._n = A, s, None, n
+        self.n_builds += 1
+
+    def _require(self):
+        if self._lu is None:
+            raise RuntimeError("ContactPrecon: call make_precon(atoms) first")
+
+    def _vector(self, x):
+        self._require()
+        x = np.asarray(x, dtype=float)
+        if x.size != 3 * self._n:
+            raise ValueError(f"expected a vector of 3 N = {3 * self._n} entries, got {x.size}")
+        return x.reshape(self._n, 3)
+
+    # ---------------------------------------------------------------- applying
+    def solve(self, x):
+        """``P^-1 x`` for a 3N vector (ASE's row order); returns a flat array."""
+        x = self._vector(x)
+        y = np.empty_like(x)
+        xy = np.ascontiguousarray(x[:, :2])
+        if self.block == "normal":
+            y[:, :2] = self._lu.solve(xy.reshape(-1)).reshape(-1, 2)
+        else:
+            y[:, :2] = self._lu.solve(xy)
+        y[:, 2] = x[:, 2] / self.s
+        self.n_solves += 1
+        return y.reshape(-1)
+
+    def Pdot(self, x):
+        """``P x`` for a 3N vector; returns a flat array."""
+        x = self._vector(x)
+        y = np.empty_like(x)
+        xy = np.ascontiguousarray(x[:, :2])
+        if self.block == "normal":
+            y[:, :2] = (self._A @ xy.reshape(-1)).reshape(-1, 2)
+        else:
+            y[:, :2] = self._A @ xy
+        y[:, 2] = self.s * x[:, 2]
+        return y.reshape(-1)
+
+    @property
+    def P(self):
+        """The whole 3N x 3N matrix (CSR), ASE's row order ``x0, y0, z0, x1, ...``."""
+        self._require()
+        if self._P is None:
+            n = self._n
+            A = self._A if self.block == "normal" else \
+                scipy.sparse.kron(self._A, scipy.sparse.identity(2))
+            coo = A.tocoo()
+            z = 3 * np.arange(n) + 2
+            rows = np.concatenate([3 * (coo.row // 2) + coo.row % 2, z])
+            cols = np.concatenate([3 * (coo.col // 2) + coo.col % 2, z])
+            vals = np.concatenate([coo.data, np.full(n, self.s)])
+            self._P = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(3 * n, 3 * n))
+        return self._P
+
+    def asarray(self):
+        """``P`` as a dense 3N x 3N array."""
+        return self.P.toarray()
+
+    def __getstate__(self):
+        # SuperLU factors do not pickle: the matrix does, and is factorised again on loading
+        state = self.__dict__.copy()
+        state["_lu"] = state["_P"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        if self._A is not None:
+            self._lu = symmetric_lu(self._A)
+
+    def copy(self):
+        """A new, unbuilt ContactPrecon with the same parameters (``copy.deepcopy`` keeps the
+        current matrix, factorised afresh)."""
+        return ContactPrecon(mu0=self.mu0, block=self.block,
+                             rebuild_fraction=self.rebuild_fraction, max_age=self.max_age,
+                             stiffness_cap=self.stiffness_cap)
+
+    def __repr__(self):
+        return (f"ContactPrecon(mu0={self.mu0!r}, block={self.block!r}, "
+                f"rebuild_fraction={self.rebuild_fraction!r}, max_age={self.max_age!r}, "
+                f"stiffness_cap={self.stiffness_cap!r})")
