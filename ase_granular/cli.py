@@ -1,14 +1,219 @@
 """Command line: ``ase-granular sweep sweep.toml [--store FOLDER | --store NAME.db]
-[--workers N | --scheduler ADDRESS | --serial] [--timeout SECONDS]``."""
+[--workers N | --scheduler ADDRESS | --serial] [--timeout SECONDS]``.
+
+Also what the examples share with it (:class:`ArgumentParser`,
+:func:`run_command`): a mistake of the user's (a bad argument or value, a
+missing file) is one line on stderr and exit code 2, an interrupt (Ctrl-C)
+one line and exit code 130; anything else, a bug, keeps its traceback.
+"""
+import _thread
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
+#: The exceptions that a user's mistake raises: the package's refusals of bad
+#: input (ValueError, TypeError, naming the problem and the fix) and files
+#: that are missing, unreadable or in the way.  Others are bugs: a traceback.
+FILE_ERRORS = (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
+               PermissionError)
+USER_ERRORS = (ValueError, TypeError) + FILE_ERRORS
+EXIT_USER_ERROR = 2      # as argparse's for a bad argument
+EXIT_INTERRUPTED = 130   # 128 + SIGINT, as a shell's
+TRACEBACK_VARIABLE = "ASE_GRANULAR_TRACEBACK"   # set (to 1) for the traceback of a user error
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="ase-granular")
-    commands = parser.add_subparsers(dest="command", required=True)
-    sweep = commands.add_parser("sweep", help="run (or resume) a sweep of packings on Dask")
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Each option's default in its help (not for flags and options without one); the
+    description and epilog as written."""
+
+    def _get_help_string(self, action):
+        if action.default is None or isinstance(action.default, bool):
+            return action.help
+        return super()._get_help_string(action)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with the defaults in ``--help`` (:class:`HelpFormatter`) and an
+    error that is one line: ``PROG: error: MESSAGE (see PROG --help)``, exit code 2."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(kind, test, what):
+    """An argparse ``type``: ``kind(text)`` if it passes ``test``, else an error saying it
+    must be ``what``."""
+    def convert(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not test(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
+        return value
+    return convert
+
+
+positive_int = _number(int, lambda v: v > 0, "a positive integer")
+non_negative_int = _number(int, lambda v: v >= 0, "an integer >= 0")
+positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive number")
+non_negative_float = _number(float, lambda v: 0 <= v < float("inf"), "a number >= 0")
+
+
+def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
+    """``main(*args)`` as a command's body: its exit code, with one line on stderr for
+    a user's mistake (exit code 2) or an interrupt (130).
+
+    The line of an interrupt says what the interrupt carries: ``raise
+    KeyboardInterrupt("12 steps recorded in out/records.csv")`` from the body;
+    for an :class:`ase_granular.ensemble.SweepInterrupted` (from
+    :func:`~ase_granular.ensemble.run_sweep`): how many tasks are recorded,
+    where, and that the same command resumes.
+
+    Parameters
+    ----------
+    main : callable
+        The body; returns an exit code or None (0).
+    *args
+        Passed to ``main``.
+    prog : str, optional
+        The command's name at the start of the line (default: the script's).
+    user_errors : tuple of exception types
+        What counts as a user's mistake (:func:`user_error`); anything else
+        keeps its traceback.
+    """
+    prog = prog or Path(sys.argv[0]).name
+    try:
+        with _safe_interrupts():
+            return main(*args) or 0
+    except KeyboardInterrupt as interrupt:
+        from .ensemble import SweepInterrupted
+        if isinstance(interrupt, SweepInterrupted):
+            detail = (f": {interrupt.recorded} of {interrupt.total} tasks recorded in "
+                      f"{interrupt.path}; run the same command again to resume")
+        else:
+            detail = f": {interrupt}" if str(interrupt) else ""
+        print(f"{prog}: interrupted{detail}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except user_errors as error:
+        return user_error(prog, error)
+
+
+@contextlib.contextmanager
+def _safe_interrupts():
+    """Ctrl-C raises KeyboardInterrupt, but not in Python code that compiled code calls.
+
+    Compiled (numba) code calls Python code while it boxes what it returns: a
+    named tuple (the compiled FIRE's state) by calling its class, whose
+    ``__new__`` is Python code, and the class itself from
+    ``numba.core.serialize._numba_unpickle``.  numba does not check for an
+    exception raised there, and a KeyboardInterrupt raised there kills the
+    process (a segmentation fault, or a SystemError).  Such an interrupt is
+    raised again 10 ms later, in whatever runs then.  Only in the main thread,
+    and only over Python's own handler (a handler of the caller's is kept).
+    """
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, _on_sigint)
+    _GUARDING.set()
+    try:
+        yield
+    finally:
+        _GUARDING.clear()
+        signal.signal(signal.SIGINT, previous)
+
+
+_GUARDING = threading.Event()   # set while _safe_interrupts is in force
+
+
+def _interrupt_again():
+    if _GUARDING.is_set():     # not once the command is over
+        _thread.interrupt_main()
+
+
+def _called_by_compiled_code(frame):
+    """Whether ``frame`` is a named tuple's ``__new__`` or runs under numba's unpickling
+    of a constant (see :func:`_safe_interrupts`)."""
+    if frame.f_code.co_filename == "<string>" and frame.f_code.co_name in ("<lambda>", "__new__"):
+        return True
+    while frame is not None:
+        if frame.f_code.co_name == "_numba_unpickle":
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _on_sigint(signum, frame):
+    if frame is not None and _called_by_compiled_code(frame):
+        threading.Timer(0.01, _interrupt_again).start()
+        return
+    raise KeyboardInterrupt
+
+
+def user_error(prog, error):
+    """Print ``PROG: error: MESSAGE`` (one line) for a user's mistake; exit code 2.
+
+    With the environment variable ``ASE_GRANULAR_TRACEBACK`` set (to 1), raise
+    ``error`` instead, for its traceback.
+    """
+    if os.environ.get(TRACEBACK_VARIABLE):
+        raise error
+    print(f"{prog}: error: {_one_line(error)}", file=sys.stderr)
+    return EXIT_USER_ERROR
+
+
+def _one_line(error):
+    if isinstance(error, OSError) and error.filename is not None:
+        text = f"{error.strerror}: {error.filename}"
+    else:
+        text = str(error) or type(error).__name__
+    return " ".join(text.split())
+
+
+def _version():
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("ase-granular")
+    except PackageNotFoundError:   # run from a source tree that is not installed
+        return "unknown (not installed)"
+
+
+def _parser():
+    from .ensemble import describe_workflows
+    parser = ArgumentParser(
+        prog="ase-granular",
+        description="ase-granular: an ASE calculator for 2D soft discs, with their jamming,\n"
+                    "quasistatic shear and elastic moduli. This command runs sweeps of such\n"
+                    "tasks on Dask, resumably: one record per task as it finishes.",
+        epilog="See 'ase-granular sweep --help' for the sweep file, its workflows and their\n"
+               "parameters.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sweep = commands.add_parser(
+        "sweep", help="run (or resume) a sweep of packings on Dask",
+        description="Run the tasks of a sweep file that are not yet in its store, one record\n"
+                    "per task as it finishes. Run the same command again to resume an\n"
+                    "interrupted sweep (Ctrl-C: exit code 130). Exit code 1 if a task failed,\n"
+                    "2 for a bad argument or sweep file. Progress goes to stderr: a live bar\n"
+                    "on a terminal (with tqdm installed), plain lines elsewhere.",
+        epilog="sweep file (TOML, or JSON with the same keys):\n"
+               '    workflow = "jam"\n'
+               "    [grid]              # lists of values: one task per combination\n"
+               "    seed = [0, 1, 2, 3]\n"
+               "    [fixed]             # one value for every task\n"
+               "    n = 256\n\n"
+               "workflows and their parameters (in [grid] or [fixed]), with defaults:\n"
+               + describe_workflows())
     sweep.add_argument("file", help="sweep description (.toml or .json)")
     sweep.add_argument("--store", help="where the results go: a folder (JSON lines and extxyz "
                                        "packings; default: next to the file, named after it) "
@@ -20,33 +225,59 @@ def main(argv=None):
                        help="for a database: the folder of the runs' claims (default: "
                             "NAME.db.claims; a database server needs one all runs share)")
     where = sweep.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, help="local worker processes (default: cores)")
+    where.add_argument("--workers", type=positive_int,
+                       help="local worker processes (default: one per core)")
     where.add_argument("--scheduler", help="address of a running Dask scheduler")
     where.add_argument("--serial", action="store_true", help="run in this process, no Dask")
     sweep.add_argument("--retry-failed", action="store_true",
                        help="run again the tasks recorded as errors or timeouts")
-    sweep.add_argument("--timeout", type=_seconds, metavar="SECONDS",
+    sweep.add_argument("--timeout", type=_number(float, lambda v: 0 < v < float("inf"),
+                                                 "a positive number of seconds"),
+                       metavar="SECONDS",
                        help="stop a task that runs longer and record it as a timeout "
                             "(default: no limit)")
-    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
+    sweep.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return parser
 
-    from .ensemble import Sweep, open_store, run_sweep
-    description = Sweep.from_file(args.file)
+
+def main(argv=None):
+    """The ``ase-granular`` command; its exit code (see the module)."""
+    args = _parser().parse_args(argv)
+    prog = f"ase-granular {args.command}"
+    # while the sweep runs, only a store that cannot be written is the user's doing
+    return run_command(_sweep, args, prog, prog=prog, user_errors=FILE_ERRORS)
+
+
+def _sweep(args, prog):
+    from . import ensemble
     try:
-        store = open_store(args.store or Path(args.file).with_suffix(""), args.backend,
-                           claims=args.claims)
-    except ValueError as error:
-        parser.error(str(error))
-    client = None
-    if args.serial:
-        client = "serial"
-    elif args.scheduler:
-        from dask.distributed import Client
-        client = Client(args.scheduler)
-    records = run_sweep(description, store, client=client, workers=args.workers,
-                        retry_failed=args.retry_failed, progress=not args.quiet,
-                        timeout=args.timeout)
+        description = ensemble.Sweep.from_file(args.file)
+        store = ensemble.open_store(args.store or Path(args.file).with_suffix(""),
+                                    args.backend, claims=args.claims)
+        client = "serial" if args.serial else None
+        if not args.serial:
+            try:
+                import dask.distributed  # noqa: F401
+            except ImportError as error:
+                raise ValueError(f"a sweep on Dask needs dask.distributed ({error}): pip install "
+                                 f"'ase-granular[distributed]', or run it with --serial") \
+                    from None
+        if args.scheduler:
+            from dask.distributed import Client
+            try:
+                client = Client(args.scheduler, timeout="10s")
+            except OSError as error:    # unreachable, or no scheduler there
+                raise ValueError(f"no Dask scheduler reached at {args.scheduler}: "
+                                 f"{error}") from None
+    except USER_ERRORS as error:
+        return user_error(prog, error)
+    try:
+        records = ensemble.run_sweep(description, store, client=client, workers=args.workers,
+                                     retry_failed=args.retry_failed, progress=not args.quiet,
+                                     timeout=args.timeout)
+    finally:
+        if client not in (None, "serial"):
+            client.close()
     failed = [r for r in records if r["status"] != "ok"]
     print(f"{len(records)} tasks recorded in {store.path}, {len(failed)} failed")
     left = len(description.tasks()) - len(records)
@@ -55,13 +286,6 @@ def main(argv=None):
     for r in failed:
         print(f"  {r['id']}: {r['status']}: {r.get('error', '')}")
     return 1 if failed else 0
-
-
-def _seconds(text):
-    value = float(text)
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
-    return value
 
 
 if __name__ == "__main__":

@@ -59,24 +59,82 @@ import numpy as np
 from .io import read_packing, write_packing
 from .progress import ProgressBar
 
-WORKFLOWS = ("jam", "shear", "moduli")
 RESULTS = "results.jsonl"
 CLAIM_STALE_AFTER = 120.0   # seconds without a heartbeat after which a claim is stale
 _HOST = socket.gethostname()
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A parameter of sweep tasks: its default and what it means."""
+
+    default: typing.Union[int, float]
+    meaning: str
+
+
+#: The parameters of sweep tasks.  Every task carries them all (a task's id is
+#: the hash of all of them, so ids do not depend on which a workflow reads).
+PARAMETERS = {
+    "n": Parameter(64, "discs"),
+    "alpha": Parameter(2.0, "contact exponent (2 harmonic, 2.5 Hertz)"),
+    "pressure": Parameter(1e-3, "target 2D pressure"),
+    "seed": Parameter(0, "random seed of the initial packing"),
+    "phi0": Parameter(0.85, "packing fraction of the initial random packing"),
+    "ratio": Parameter(1.4, "radius ratio of the bidisperse discs"),
+    "max_strain": Parameter(0.1, "final simple-shear strain"),
+    "strain_step": Parameter(1e-2, "strain increment"),
+}
+DEFAULTS = {name: parameter.default for name, parameter in PARAMETERS.items()}
+INTEGER_PARAMETERS = ("n", "seed")   # the others are real numbers
+_JAM_PARAMETERS = ("n", "alpha", "pressure", "seed", "phi0", "ratio")
+
+
+@dataclass(frozen=True)
+class Workflow:
+    """A kind of sweep task: what it computes and the parameters it reads
+    (its code: ``_WORKFLOW_FUNCTIONS[name]``, a function of the task dict)."""
+
+    summary: str
+    parameters: tuple
+
+
+#: The workflows a sweep can run, by name (a sweep file's ``workflow``).
+WORKFLOWS = {
+    "jam": Workflow("a random packing jammed to the target pressure (jamming.jam)",
+                    _JAM_PARAMETERS),
+    "shear": Workflow("jam, then quasistatic shear to max_strain in steps of strain_step "
+                      "(shear.quasistatic_shear)",
+                      _JAM_PARAMETERS + ("max_strain", "strain_step")),
+    "moduli": Workflow("jam, then the elastic constants (elasticity.elastic_constants)",
+                       _JAM_PARAMETERS),
+}
+SWEEP_FILE_KEYS = ("workflow", "grid", "fixed")
+
+
+def describe_workflows():
+    """The workflows and their parameters with defaults, as text (for ``sweep --help``)."""
+    lines = []
+    for name, workflow in WORKFLOWS.items():
+        lines.append(f"{name}: {workflow.summary}")
+        for parameter in workflow.parameters:
+            lines.append(f"    {parameter} = {PARAMETERS[parameter].default!r}  "
+                         f"({PARAMETERS[parameter].meaning})")
+    return "\n".join(lines)
 
 
 @dataclass
 class Sweep:
     """A workflow and the grid of its parameters.
 
-    ``grid`` maps parameter names to lists of values (their Cartesian product
-    is the set of tasks); ``fixed`` holds parameters common to all tasks.
-    Parameters (defaults in :data:`DEFAULTS`): ``n`` (discs), ``alpha``,
-    ``pressure`` (target 2D pressure), ``seed``, ``phi0`` (initial packing
-    fraction), ``ratio``; for ``shear`` also ``max_strain`` and ``strain_step``.
-    ``n`` and ``seed`` must be integers, the others finite numbers (a bool is
-    neither); a parameter is in ``grid`` or in ``fixed``, not both; a
-    ValueError names the parameter and the fix.
+    ``workflow`` is one of :data:`WORKFLOWS`; ``grid`` maps parameter names
+    to lists of values (their Cartesian product is the set of tasks);
+    ``fixed`` holds parameters common to all tasks.  Parameters and defaults:
+    :data:`PARAMETERS` (``n`` discs, ``alpha``, ``pressure`` the target 2D
+    pressure, ``seed``, ``phi0`` the initial packing fraction, ``ratio``; for
+    ``shear`` also ``max_strain`` and ``strain_step``); a parameter that the
+    workflow does not read is refused.  ``n`` and ``seed`` must be integers,
+    the others finite numbers (a bool is neither); a parameter is in ``grid``
+    or in ``fixed``, not both; a ValueError names the parameter and the fix.
     """
 
     workflow: str
@@ -84,17 +142,21 @@ class Sweep:
     fixed: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.workflow not in WORKFLOWS:
-            raise ValueError(f"workflow must be one of {WORKFLOWS}, got {self.workflow!r}")
+        if not isinstance(self.workflow, str) or self.workflow not in WORKFLOWS:
+            raise ValueError(f"workflow must be one of {tuple(WORKFLOWS)}, got {self.workflow!r}")
         for what, value in (("grid", self.grid), ("fixed", self.fixed)):
             if not isinstance(value, dict):
-                raise ValueError(f"{what} must be a dict of parameters, got {type(value).__name__}")
+                raise ValueError(f"{what} must be a table (dict) of parameters, got "
+                                 f"{type(value).__name__}")
         for name, values in self.grid.items():
             if not isinstance(values, (list, tuple)) or not values:
-                raise ValueError(f"grid[{name!r}] must be a non-empty list")
-        unknown = (set(self.grid) | set(self.fixed)) - set(DEFAULTS)
+                raise ValueError(f"grid[{name!r}] must be a non-empty list of values, got "
+                                 f"{values!r}")
+        allowed = WORKFLOWS[self.workflow].parameters
+        unknown = [name for name in [*self.grid, *self.fixed] if name not in allowed]
         if unknown:
-            raise ValueError(f"unknown parameters: {sorted(unknown)}")
+            raise ValueError(f"unknown parameters: {sorted(unknown)}: workflow "
+                             f"{self.workflow!r} takes {', '.join(allowed)}")
         both = sorted(set(self.grid) & set(self.fixed))
         if both:
             raise ValueError(f"parameter {both[0]!r} is in both grid and fixed: keep it in one "
@@ -110,15 +172,36 @@ class Sweep:
 
     @classmethod
     def from_file(cls, path):
-        """Read a sweep from TOML (``workflow = "jam"``, ``[grid]``, ``[fixed]``) or JSON."""
+        """Read a sweep from TOML (``workflow = "jam"``, ``[grid]``, ``[fixed]``) or JSON
+        (the same keys).
+
+        Raises FileNotFoundError for a missing file and a ValueError that
+        starts with the file's name for anything else wrong in it: not TOML
+        or JSON, a key other than :data:`SWEEP_FILE_KEYS`, no ``workflow``, or
+        a bad workflow or parameter (as :class:`Sweep`).  TOML is read with
+        ``tomllib`` (Python 3.11+) or ``tomli`` (a dependency on 3.10).
+        """
         path = Path(path)
-        if path.suffix == ".toml":
-            import tomllib
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-        else:
-            data = json.loads(path.read_text())
-        return cls(data["workflow"], dict(data.get("grid", {})), dict(data.get("fixed", {})))
+        if path.suffix not in (".toml", ".json"):
+            raise ValueError(f"{path}: a sweep file must end in .toml or .json")
+        try:
+            if path.suffix == ".toml":
+                with open(path, "rb") as f:
+                    data = _toml().load(f)
+            else:
+                data = json.loads(path.read_bytes())
+            if not isinstance(data, dict):
+                raise ValueError(f"a sweep file holds a table with the keys "
+                                 f"{', '.join(SWEEP_FILE_KEYS)}, got {type(data).__name__}")
+            unknown = sorted(set(data) - set(SWEEP_FILE_KEYS))
+            if unknown:
+                raise ValueError(f"unknown key {unknown[0]!r}: a sweep file has the keys "
+                                 f"{', '.join(SWEEP_FILE_KEYS)}")
+            if "workflow" not in data:
+                raise ValueError(f"no workflow: add workflow = one of {tuple(WORKFLOWS)}")
+            return cls(data["workflow"], data.get("grid", {}), data.get("fixed", {}))
+        except ValueError as error:   # TOML's, JSON's and UTF-8's errors are ValueErrors
+            raise ValueError(f"{path}: {error}") from error
 
     def tasks(self):
         """The tasks, in grid order: dicts of all parameters plus ``id``."""
@@ -131,11 +214,13 @@ class Sweep:
         return out
 
 
-DEFAULTS = {"n": 64, "alpha": 2.0, "pressure": 1e-3, "seed": 0, "phi0": 0.85, "ratio": 1.4,
-            "max_strain": 0.1, "strain_step": 1e-2}
-
-
-INTEGER_PARAMETERS = ("n", "seed")   # the others are real numbers
+def _toml():
+    """The TOML reader: tomllib (Python 3.11+) or tomli (3.10)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:   # Python 3.10
+        import tomli as tomllib
+    return tomllib
 
 
 def _check_parameter(name, value, where):
@@ -397,8 +482,10 @@ class _TaskProcess:
                 f"from ase_granular.ensemble import _serve; "
                 f"_serve({task_r}, {result_w}, {os.getpid()})")
         try:
+            # its own session: a Ctrl-C at the terminal interrupts the parent, which
+            # then kills it, and is not a traceback of its own
             self._proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
-                                          pass_fds=(task_r, result_w))
+                                          pass_fds=(task_r, result_w), start_new_session=True)
         except BaseException:
             os.close(task_w)
             os.close(result_r)
@@ -1253,17 +1340,87 @@ def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_fa
 
     recorded = results.records()
     todo = [t for t in tasks if not settled(recorded.get(t["id"]))]
-    bar = ProgressBar(len(todo), label=f"sweep {sweep.workflow}", enabled=progress)
+    bar = ProgressBar(len(tasks), label=f"sweep {sweep.workflow}", enabled=progress,
+                      initial=len(tasks) - len(todo), unit="tasks")
+    interrupted = False
     try:
         if client == "serial":
             _run_serial(todo, results, packings, timeout, settled, bar)
         elif todo:
             _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar)
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
-        bar.close()
-        results.close()
+        with _sigint_ignored(interrupted):
+            bar.close()
+            results.close()
     recorded = results.records(full=True)
+    if interrupted:
+        raise SweepInterrupted(sum(t["id"] in recorded for t in tasks), len(tasks),
+                               results.path) from None
     return [recorded[t["id"]] for t in tasks if t["id"] in recorded]
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped by an interrupt (Ctrl-C), raised by :func:`run_sweep` once the
+    run is wound up: its workers stopped (those of the LocalCluster it started;
+    a given client's futures cancelled) and its claims released.
+
+    Every record appended before stays, and running the same sweep on the
+    same store again resumes it: only the tasks not recorded are run.
+
+    Attributes
+    ----------
+    recorded : int
+        Tasks of the sweep recorded in the store (by any run).
+    total : int
+        Tasks of the sweep.
+    path : pathlib.Path or str
+        Where the records are (:attr:`ResultsStore.path`).
+    """
+
+    def __init__(self, recorded, total, path):
+        self.recorded, self.total, self.path = recorded, total, path
+        super().__init__(f"{recorded} of {total} tasks recorded in {path}; run the sweep "
+                         f"again on this store to resume")
+
+
+@contextlib.contextmanager
+def _sigint_ignored(ignore=True):
+    """Ignore SIGINT (Ctrl-C) inside the block, when ``ignore`` and in the main thread.
+
+    Two uses: processes started inside the block inherit the ignoring (Dask's
+    workers: Ctrl-C reaches the whole process group, and this process winds
+    them up itself), and the winding up after an interrupt is not itself cut
+    short by a second Ctrl-C.
+    """
+    if not ignore or threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is None:   # a handler not set from Python
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """A SIGINT (Ctrl-C) inside the block raises KeyboardInterrupt when the block ends
+    (in the main thread; elsewhere Python raises none)."""
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is None:
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        raise KeyboardInterrupt
 
 
 def _check_timeout(timeout):
@@ -1308,20 +1465,28 @@ def _claim(results, task, settled):
 
 
 def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar):
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, as_completed
     claimed = [t for t in todo if _claim(results, t, settled)]
-    bar.update(len(todo) - len(claimed), "the rest claimed elsewhere or done")
+    if len(claimed) < len(todo):
+        bar.update(len(todo) - len(claimed), "the rest claimed by another run, or done")
     todo = claimed
     if not todo:
         return
-    owned = None
-    if client is None:
-        owned = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1,
-                             processes=True, dashboard_address=None)
-        client = Client(owned)
+    own = client is None
+    cluster = None
     futures = {}
     try:
+        if own:
+            workers = workers or os.cpu_count()
+            bar.status(f"starting {workers} Dask worker{'s' * (workers != 1)}")
+            with _sigint_deferred():    # distributed's start, cut short, cannot be closed
+                cluster, pids = _local_cluster(workers)
+                bar.status(f"connecting {workers} Dask worker{'s' * (workers != 1)}")
+                client = Client(cluster)
+                client.wait_for_workers(workers, timeout=_STARTUP_LIMIT)
+        bar.status("loading the compiled kernels on the workers")
         client.run(warm_up)   # compile (or load the cache of) the kernels once per worker
+        bar.status("running")
         # A timeout is kept where the task runs (a task process in the worker, see
         # _run_remote): cancelling a Dask future cannot stop a running thread.
         futures = {client.submit(_run_remote, _WORKFLOW_FUNCTIONS[task["workflow"]], task,
@@ -1336,12 +1501,120 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
             results.append(record)
             results.release(task["id"])
             bar.update(1, f"{record['status']} {task['id'][:8]}")
+    except KeyboardInterrupt:
+        if cluster is not None:
+            with _sigint_ignored():
+                _stop_cluster(client, cluster, pids)
+            cluster = None
+        raise
     finally:
-        if futures and owned is None:
+        if futures and not own:
             client.cancel(list(futures))
-        if owned is not None:
-            client.close()
-            owned.close()
+        if cluster is not None:
+            if client is not None:
+                client.close()
+            cluster.close()
+
+
+def _local_cluster(workers):
+    """A LocalCluster of ``workers`` processes of one thread each, which ignore SIGINT
+    (see :func:`_stop_cluster`), without a dashboard (the scheduler's HTTP
+    endpoint, on Dask's often taken default port 8787, on a free port of
+    localhost); and the process ids of its workers, where they can be known.
+
+    A process inherits an ignored SIGINT, so this process ignores it until
+    the workers' processes have started (Linux: seen in ``/proc``; a fraction
+    of a second: a Ctrl-C then is lost), not while they load and connect
+    (seconds; wait for them with ``client.wait_for_workers``).  Where
+    ``/proc`` cannot tell, it ignores SIGINT until they are connected.
+    """
+    from dask.distributed import LocalCluster
+    cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True,
+                           dashboard_address=None,
+                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    try:
+        with _sigint_ignored():
+            before = _worker_processes()
+            cluster.scale(workers)
+            if before is None:
+                cluster.wait_for_workers(workers, timeout=_STARTUP_LIMIT)
+                return cluster, set()
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                started = _worker_processes() - before
+                if len(started) >= workers:
+                    break
+                time.sleep(0.01)
+            return cluster, started
+    except BaseException:
+        cluster.close()
+        raise
+
+
+def _worker_processes():
+    """The process ids of this process's children that run a multiprocessing ``spawn_main``
+    (Dask's worker processes; Linux), or None where ``/proc`` cannot tell."""
+    me = os.getpid()
+    try:
+        threads = os.listdir(f"/proc/{me}/task")
+    except OSError:
+        return None
+    found = set()
+    for thread in threads:
+        try:
+            with open(f"/proc/{me}/task/{thread}/children") as f:
+                children = [int(child) for child in f.read().split()]
+        except FileNotFoundError:    # a thread that just ended
+            continue
+        except OSError:              # no children files (an older kernel)
+            return None
+        for child in children:
+            try:
+                with open(f"/proc/{child}/cmdline", "rb") as f:
+                    if b"spawn_main" in f.read():
+                        found.add(child)
+            except OSError:          # a child that just ended
+                continue
+    return found
+
+
+def _stop_cluster(client, cluster, pids):
+    """Stop a LocalCluster (and its ``client``, if not None) at once, after an interrupt;
+    ``pids``: its worker processes' ids known from their start.
+
+    Its workers ignore SIGINT, so that a Ctrl-C (sent to the whole process
+    group) does not leave each of them printing its own traceback; this
+    process stops them.  A graceful close waits seconds for the running tasks
+    (threads cannot be stopped), and for workers still starting, so the
+    worker processes are killed (their task processes die with them) and the
+    cluster is then closed as far as it closes in a few seconds, with the
+    logging of distributed and tornado silenced.  Nothing recorded is lost:
+    only this process writes records, and a worker's half-written packing is
+    a temporary file, removed by the next run.
+    """
+    import logging
+    loggers = [logging.getLogger(name) for name in ("distributed", "tornado")]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL + 1)
+    try:
+        pids = set(pids)
+        for nanny in list(cluster.workers.values()):
+            with contextlib.suppress(Exception):
+                nanny.close_gracefully()       # a worker that dies is not restarted
+                pids.add(nanny.pid)
+        for pid in pids - {None}:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(Exception):
+            if client is not None:
+                client.close(timeout=2)
+            cluster.close(timeout=2)
+        if cluster.status.name != "closed":
+            cluster.shutdown_on_close = False   # nor wait for it at exit (distributed's atexit)
+    finally:
+        for logger, level in zip(loggers, levels):
+            logger.setLevel(level)
 
 
 def _failed_record(task, status, error, seconds):

@@ -6,23 +6,27 @@
 Prints phi, Z (all discs and without rattlers), p and the energy per disc,
 and writes each packing as ``out/jam/p<pressure>.extxyz``.
 """
-import argparse
+import sys
 import time
 from pathlib import Path
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.cli import (ArgumentParser, non_negative_int, positive_float, positive_int,
+                              run_command)
 from ase_granular.io import write_packing
 from ase_granular.jamming import jam
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=256)
-    parser.add_argument("--alpha", type=float, default=2.0)
-    parser.add_argument("--pressures", type=float, nargs="+",
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=positive_int, default=256, help="number of discs")
+    parser.add_argument("--alpha", type=positive_float, default=2.0,
+                        help="overlap exponent (2.5: Hertz)")
+    parser.add_argument("--pressures", type=positive_float, nargs="+", help="target 2D pressures",
                         default=[1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7])
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("out/jam"))
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="seed of the random packing")
+    parser.add_argument("--out", type=Path, default=Path("out/jam"), help="output folder")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -41,4 +45,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

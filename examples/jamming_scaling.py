@@ -13,14 +13,15 @@ the exponents, published as alpha - 1, alpha and 1/2, with phi_J close to 0.84.
 Writes ``rows.csv`` (every jammed packing), ``summary.json`` and
 ``scaling_N<n>.png`` to the output folder and prints measured vs published.
 """
-import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
 from ase_granular.io import RecordWriter
 from ase_granular.progress import ProgressBar
 from ase_granular.jamming import jamming_scaling, pressure_series
@@ -31,14 +32,21 @@ PUBLISHED = {"pressure": lambda a: a - 1, "energy_per_disc": lambda a: a, "dZ": 
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, nargs="+", default=[256], help="system sizes")
-    parser.add_argument("--packings", type=int, default=10, help="packings per size and alpha")
-    parser.add_argument("--alphas", type=float, nargs="+", default=[2.0, 2.5])
-    parser.add_argument("--p-min", type=float, default=1e-7, help="pressure that defines phi_J")
-    parser.add_argument("--out", type=Path, default=Path("out/jamming_scaling"))
-    parser.add_argument("--no-progress", action="store_true")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=positive_int, nargs="+", default=[256], help="system sizes")
+    parser.add_argument("--packings", type=positive_int, default=10,
+                        help="packings per size and alpha")
+    parser.add_argument("--alphas", type=positive_float, nargs="+", default=[2.0, 2.5],
+                        help="overlap exponents (2: harmonic, 2.5: Hertz)")
+    parser.add_argument("--p-min", type=positive_float, default=1e-7,
+                        help="pressure that defines phi_J (below 1e-2)")
+    parser.add_argument("--out", type=Path, default=Path("out/jamming_scaling"),
+                        help="output folder")
+    parser.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     args = parser.parse_args()
+    if not args.p_min < 1e-2:
+        parser.error(f"argument --p-min: must be below 1e-2 (the ladder goes up to 0.1), "
+                     f"got {args.p_min:g}")
     args.out.mkdir(parents=True, exist_ok=True)
     pressures = np.geomspace(1e-1, args.p_min, 2 * round(-np.log10(args.p_min)) - 1)
 
@@ -85,4 +93,4 @@ def report(summary):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -19,13 +19,13 @@ neighbours and says so, with the seeds that would be enough (the default
 20 seeds give about +-0.17; 100 seeds at N = 32 ... 256 about +-0.05).
 Writes ``phi_j_distribution.png`` and ``summary.json`` to ``--out``.
 """
-import argparse
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
 from ase_granular.ensemble import Sweep, run_sweep
 
 #: the largest standard error of Omega for which the exponent is worth printing
@@ -34,13 +34,16 @@ OMEGA_RESOLUTION = 0.05
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256])
-    parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--pressure", type=float, default=1e-5)
-    parser.add_argument("--workers", type=int, default=None)
-    parser.add_argument("--scheduler", default=None)
-    parser.add_argument("--out", type=Path, default=Path("out/phi_j"))
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=positive_int, nargs="+", default=[64, 128, 256],
+                        help="numbers of discs")
+    parser.add_argument("--seeds", type=positive_int, default=20, help="packings per size")
+    parser.add_argument("--pressure", type=positive_float, default=1e-5,
+                        help="the low pressure whose phi estimates phi_J")
+    parser.add_argument("--workers", type=positive_int, default=None,
+                        help="local Dask worker processes (default: one per core)")
+    parser.add_argument("--scheduler", default=None, help="address of a running Dask scheduler")
+    parser.add_argument("--out", type=Path, default=Path("out/phi_j"), help="output folder")
     args = parser.parse_args()
 
     sweep = Sweep("jam", {"n": args.sizes, "seed": list(range(args.seeds))},
@@ -48,7 +51,10 @@ def main():
     client = None
     if args.scheduler:
         from dask.distributed import Client
-        client = Client(args.scheduler)
+        try:
+            client = Client(args.scheduler, timeout="10s")
+        except OSError as error:   # unreachable, or no scheduler there
+            raise ValueError(f"no Dask scheduler reached at {args.scheduler}: {error}") from None
     records = run_sweep(sweep, args.out / "sweep", client=client, workers=args.workers)
     phi = {n: np.array([r["figures"]["phi"] for r in records
                         if r["status"] == "ok" and r["params"]["n"] == n]) for n in args.sizes}
@@ -134,4 +140,4 @@ def plot(phi, fit, path):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -8,11 +8,13 @@ Writes to the output folder: ``jammed.extxyz`` (the packing before shear),
 ``sheared.extxyz``, ``packing.png`` (discs and force chains at the final
 strain) and ``stress_strain.png``.
 """
-import argparse
+import sys
 import time
 from pathlib import Path
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.cli import (ArgumentParser, non_negative_float, non_negative_int,
+                              positive_float, positive_int, run_command)
 from ase_granular.io import read_records, write_packing
 from ase_granular.jamming import jam
 from ase_granular.plotting import plot_packing, plot_stress_strain
@@ -20,15 +22,19 @@ from ase_granular.shear import quasistatic_shear
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=256, help="number of discs")
-    parser.add_argument("--pressure", type=float, default=1e-3, help="2D pressure of the packing")
-    parser.add_argument("--alpha", type=float, default=2.0, help="overlap exponent (2.5: Hertz)")
-    parser.add_argument("--max-strain", type=float, default=0.2)
-    parser.add_argument("--step", type=float, default=1e-3, help="strain increment")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("out/shear"))
-    parser.add_argument("--no-progress", action="store_true")
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=positive_int, default=256, help="number of discs")
+    parser.add_argument("--pressure", type=positive_float, default=1e-3,
+                        help="2D pressure of the packing")
+    parser.add_argument("--alpha", type=positive_float, default=2.0,
+                        help="overlap exponent (2.5: Hertz)")
+    parser.add_argument("--max-strain", type=non_negative_float, default=0.2,
+                        help="final shear strain")
+    parser.add_argument("--step", type=positive_float, default=1e-3, help="strain increment")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="seed of the random packing")
+    parser.add_argument("--out", type=Path, default=Path("out/shear"), help="output folder")
+    parser.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -41,8 +47,13 @@ def main():
           f"Z = {jammed['Z_stable']:.3f} without {jammed['n_rattlers']} rattlers "
           f"({time.perf_counter() - start:.1f} s)")
 
-    records = quasistatic_shear(atoms, args.max_strain, args.step, records=args.out / "records.csv",
-                                progress=not args.no_progress)
+    try:
+        records = quasistatic_shear(atoms, args.max_strain, args.step,
+                                    records=args.out / "records.csv", progress=not args.no_progress)
+    except KeyboardInterrupt:   # each record is a whole line, flushed as it is computed
+        done = len(read_records(args.out / "records.csv"))
+        raise KeyboardInterrupt(f"{done} strain steps recorded in {args.out / 'records.csv'}") \
+            from None
     write_packing(args.out / "sheared.extxyz", atoms)
     changes = sum(r["contacts_made"] + r["contacts_broken"] for r in records)
     print(f"sheared to strain {records[-1]['strain']:g} in {len(records) - 1} steps: "
@@ -59,4 +70,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -30,15 +30,16 @@ and ``vdos_N<n>.png`` to ``--out``.  ``--timing N`` instead times, at N discs,
 the Hessian assembly against one forces + stress evaluation and the moduli
 solve, and writes ``timing_N<n>.json``.
 """
-import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
 from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import density_of_states, vibrational_modes
@@ -222,21 +223,29 @@ def run_timing(n, out):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=256)
-    parser.add_argument("--packings", type=int, default=8)
-    parser.add_argument("--alpha", type=float, default=2.0)
-    parser.add_argument("--p-max", type=float, default=1e-1)
-    parser.add_argument("--p-min", type=float, default=1e-5)
-    parser.add_argument("--fit-range", type=float, nargs=2, default=[1e-4, 1e-2],
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=positive_int, default=256, help="number of discs")
+    parser.add_argument("--packings", type=positive_int, default=8, help="packings")
+    parser.add_argument("--alpha", type=positive_float, default=2.0,
+                        help="overlap exponent (2.5: Hertz)")
+    parser.add_argument("--p-max", type=positive_float, default=1e-1,
+                        help="highest pressure of the ladder")
+    parser.add_argument("--p-min", type=positive_float, default=1e-5,
+                        help="lowest pressure of the ladder")
+    parser.add_argument("--fit-range", type=positive_float, nargs=2, default=[1e-4, 1e-2],
                         help="pressures fitted for G/B vs phi - phi_J")
-    parser.add_argument("--vdos-pressures", type=float, nargs="+", default=[1e-2, 1e-4])
-    parser.add_argument("--ftol", type=float, default=1e-7,
+    parser.add_argument("--vdos-pressures", type=positive_float, nargs="+", default=[1e-2, 1e-4],
+                        help="pressures of the vibrational spectra")
+    parser.add_argument("--ftol", type=positive_float, default=1e-7,
                         help="fmax at fixed pressure, in units of p (typical contact force)")
-    parser.add_argument("--steps", type=int, default=2_000_000)
-    parser.add_argument("--out", type=Path, default=Path("out/vdos"))
-    parser.add_argument("--timing", type=int, metavar="N", help="time the assembly at N discs")
+    parser.add_argument("--steps", type=positive_int, default=2_000_000,
+                        help="most FIRE steps per relaxation")
+    parser.add_argument("--out", type=Path, default=Path("out/vdos"), help="output folder")
+    parser.add_argument("--timing", type=positive_int, metavar="N",
+                        help="time the assembly at N discs")
     args = parser.parse_args()
+    if not args.p_min < args.p_max:
+        parser.error(f"need --p-min below --p-max, got {args.p_min:g} and {args.p_max:g}")
     if args.timing:
         run_timing(args.timing, args.out)
         return
@@ -258,4 +267,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))
