@@ -722,7 +722,24 @@ def _packing_of(records, task_id):
     return record
 
 
-class JsonlStore:
+class _ClaimsOfARun:
+    """The claim half of :class:`ResultsStore`, shared by both stores: the methods go
+    to the store's ``claims`` (a :class:`_Claims`)."""
+
+    def claim(self, task_id):
+        """Claim a task for this run (False if a live other run has it); see :class:`_Claims`."""
+        return self.claims.acquire(task_id)
+
+    def release(self, task_id):
+        """Give up this run's claim on a task."""
+        self.claims.release(task_id)
+
+    def close(self):
+        """Release this run's claims."""
+        self.claims.close()
+
+
+class JsonlStore(_ClaimsOfARun):
     """The records of a sweep in ``<root>/results.jsonl``, one JSON line each, the
     packings in ``<root>/packings/`` (extxyz) and the claims of the runs on it
     in ``<root>/claims/``.
@@ -756,18 +773,6 @@ class JsonlStore:
         self.packings = self.root / "packings"
         self.claims = _Claims(self.root / "claims", stale_after)
         self._forget()
-
-    def claim(self, task_id):
-        """Claim a task for this run (False if a live other run has it); see :class:`_Claims`."""
-        return self.claims.acquire(task_id)
-
-    def release(self, task_id):
-        """Give up this run's claim on a task."""
-        self.claims.release(task_id)
-
-    def close(self):
-        """Release this run's claims."""
-        self.claims.close()
 
     def _forget(self):
         self._records = {}
@@ -974,7 +979,7 @@ DB_SERVER_SCHEMES = ("postgresql://", "postgres://", "mysql://", "mariadb://")
 _INT64 = 2 ** 63
 
 
-class DbStore:
+class DbStore(_ClaimsOfARun):
     """The records of a sweep as rows of an ASE database (:mod:`ase.db`): an
     SQLite file, or a database server (a ``postgresql://``, ``mysql://`` or
     ``mariadb://`` URL; ase.db needs the ``ase-db-backends`` package for those).
@@ -1048,18 +1053,6 @@ class DbStore:
         self.claims = _Claims(claims, stale_after)
         self._db = None
         self._forget()
-
-    def claim(self, task_id):
-        """Claim a task for this run (False if a live other run has it); see :class:`_Claims`."""
-        return self.claims.acquire(task_id)
-
-    def release(self, task_id):
-        """Give up this run's claim on a task."""
-        self.claims.release(task_id)
-
-    def close(self):
-        """Release this run's claims."""
-        self.claims.close()
 
     def _forget(self):
         self._records = {}
