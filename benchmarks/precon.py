@@ -47,6 +47,13 @@ before any timing; nothing asserts on a time.
 ``--smoke`` runs every method once at N = 64 with small step caps: a check
 that the code path runs (it is meant to be wired into ``benchmarks/run.py``),
 its figures mean nothing.
+
+Run time on the shared 2-core machine of the issue: ``--quick`` about 15
+minutes (three quarters of it ``lbfgs+exp``, whose ``spsolve`` factorises its
+3N x 3N matrix at every step, and ``fire+contact``, which stalls near 1e-8
+and runs to ``--max-steps``: leave them out with ``--methods``); N = 16384
+about 45 minutes for fire and the three other ContactPrecon methods, plus up
+to ``--budget`` per run of the two slow ones.
 """
 import argparse
 import contextlib
