@@ -10,7 +10,6 @@ themselves (minimisers, Hessian, analysis) ask :meth:`GranularCalculator.pair_vi
 import copy
 import numbers
 
-import numba
 import numpy as np
 from ase import Atoms
 from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
@@ -19,6 +18,7 @@ from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
 from . import kernels
 from .cell import planar_cell, plane_slope
 from .hessian import hessian_matrix
+from .jit import inline, jit
 from .neighbours import NeighbourList, PairView
 
 # properties only the per-disc kernel computes
@@ -478,7 +478,7 @@ def _check_radii(radii):
 
 
 # ------------------------------------------------------------------ change check
-@numba.njit(cache=True, inline="always")
+@inline
 def _differ(a, b):
     """Whether flat arrays ``a`` and ``b`` differ anywhere (NaN differs from itself).
 
@@ -501,7 +501,7 @@ def _differ(a, b):
     return count != 0
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def changes(positions, old_positions, cell, old_cell, pbc, old_pbc, radius, old_radius):
     """Exact comparison of a configuration with the last one, in one pass.
 

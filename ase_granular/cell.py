@@ -30,10 +30,10 @@ read (an xy projection with no area, or no volume) are refused by
 """
 import math
 
-import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+from .jit import inline, jit
+
 
 #: an area or volume below this fraction of the product of its vectors' lengths
 #: counts as zero (vectors parallel to 12 digits)
@@ -131,7 +131,7 @@ def thickness(cell):
 
 
 # ------------------------------------------------------------------ exact arithmetic
-@numba.njit(cache=True, inline="always")
+@inline
 def _two_product(a, b):
     """``(p, e)`` with ``p = fl(a b)`` and ``p + e = a b`` exactly (Dekker's split)."""
     p = a * b
@@ -144,7 +144,7 @@ def _two_product(a, b):
     return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def dot2(a, b, c, d):
     """``a b + c d`` as if computed in twice the working precision, then rounded.
 
@@ -161,7 +161,7 @@ def dot2(a, b, c, d):
     return s + (ep + eq + es)
 
 
-@numba.njit(cache=True)
+@jit
 def reduce_lattice(H):
     """Lagrange-Gauss reduction of a 2D lattice basis.
 
@@ -171,23 +171,28 @@ def reduce_lattice(H):
     determinant) of ``H``.  For a sheared cell ``[[L, 0], [e L, H]]`` with
     ``H >= L`` this is the Lees-Edwards / LAMMPS box flip ``e -> e - round(e)``.
     """
-    M = np.eye(2, dtype=np.int64)
-    b = H.astype(np.float64)
+    # scalars only (2x2): array slicing and broadcasting would cost seconds of compilation
+    h00, h01, h10, h11 = float(H[0, 0]), float(H[0, 1]), float(H[1, 0]), float(H[1, 1])
+    m00, m01, m10, m11 = 1, 0, 0, 1           # M, integers; b = M @ H
+    b00, b01, b10, b11 = h00, h01, h10, h11
     for _ in range(200):  # converges in O(log(|e|)) steps; bounded for safety
-        if b[1, 0] ** 2 + b[1, 1] ** 2 < b[0, 0] ** 2 + b[0, 1] ** 2:
-            b = b[::-1].copy()
-            M = M[::-1].copy()
-        m = np.rint((b[0, 0] * b[1, 0] + b[0, 1] * b[1, 1]) / (b[0, 0] ** 2 + b[0, 1] ** 2))
+        if b10 ** 2 + b11 ** 2 < b00 ** 2 + b01 ** 2:
+            b00, b01, b10, b11 = b10, b11, b00, b01
+            m00, m01, m10, m11 = m10, m11, m00, m01
+        m = np.rint((b00 * b10 + b01 * b11) / (b00 ** 2 + b01 ** 2))
         if m == 0.0:
             break
-        M[1] -= np.int64(m) * M[0]
-        for c in range(2):   # the new vector from the integers, not a running sum
-            b[1, c] = dot2(float(M[1, 0]), H[0, c], float(M[1, 1]), H[1, c])
-    det_b = dot2(b[0, 0], b[1, 1], -b[0, 1], b[1, 0])
-    det_h = dot2(H[0, 0], H[1, 1], -H[0, 1], H[1, 0])
+        m10 -= np.int64(m) * m00
+        m11 -= np.int64(m) * m01
+        # the new vector from the integers, not a running sum
+        b10 = dot2(float(m10), h00, float(m11), h10)
+        b11 = dot2(float(m10), h01, float(m11), h11)
+    det_b = dot2(b00, b11, -b01, b10)
+    det_h = dot2(h00, h11, -h01, h10)
     if det_b * det_h < 0:  # keep the handedness of the user's cell
-        b[1] = -b[1]
-        M[1] = -M[1]
+        m10, m11 = -m10, -m11
+    M = np.empty((2, 2), dtype=np.int64)
+    M[0, 0], M[0, 1], M[1, 0], M[1, 1] = m00, m01, m10, m11
     Hr = np.empty((2, 2))
     for r in range(2):      # once, from the integers, compensated: no digits lost
         for c in range(2):  # to the cancellation of a skewed basis
@@ -195,7 +200,7 @@ def reduce_lattice(H):
     return M, Hr
 
 
-@numba.njit(cache=True)
+@jit
 def deformation_in_basis(H0, H0_inv, H, B, B_inv):
     """Express the cell ``H`` in the lattice basis of ``H0``; return the strain.
 
@@ -220,7 +225,7 @@ def deformation_in_basis(H0, H0_inv, H, B, B_inv):
     return deformation_norm(H0_inv, B)
 
 
-@numba.njit(cache=True)
+@jit
 def inverse_2x2(A):
     """Inverse of a 2x2 matrix (closed form)."""
     det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
@@ -232,7 +237,7 @@ def inverse_2x2(A):
     return out
 
 
-@numba.njit(cache=True)
+@jit
 def deformation_norm(H0_inv, B):
     """``|H0^-1 B - I|_2``: the spectral norm of the strain from ``H0`` to ``B``."""
     a = H0_inv[0, 0] * B[0, 0] + H0_inv[0, 1] * B[1, 0] - 1.0
@@ -245,7 +250,7 @@ def deformation_norm(H0_inv, B):
 
 
 # ------------------------------------------------------------------ coordinates
-@numba.njit(cache=True, inline="always")
+@inline
 def to_cartesian(sx, sy, B):
     """``(sx, sy) @ B``: the one place fractional coordinates become Cartesian.
 
@@ -255,7 +260,7 @@ def to_cartesian(sx, sy, B):
     return sx * B[0][0] + sy * B[1][0], sx * B[0][1] + sy * B[1][1]
 
 
-@_jit
+@jit
 def cartesian(s, B, out):
     """``out = s @ B`` row by row (with :func:`to_cartesian`); returns ``out``."""
     for q in range(s.shape[0]):

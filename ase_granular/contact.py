@@ -29,20 +29,20 @@ Each function exists twice: compiled (numba, inlined into the kernels) and as
 a numpy twin of the same name with a trailing ``_array`` for analysis code on
 arrays of overlaps.  A new law is a change here and nowhere else.
 """
-import numba
 import numpy as np
 
-_inline = numba.njit(cache=True, inline="always")
+from .jit import inline
+
 
 
 # ---------------------------------------------------------------- compiled
-@_inline
+@inline
 def in_contact(delta):
     """The contact test: ``delta > 0`` (False for NaN)."""
     return delta > 0.0
 
 
-@_inline
+@inline
 def force_magnitude(delta, k, alpha):
     """``-phi' = k delta**(alpha - 1)`` for ``delta >= 0`` (0 at ``delta = 0``).
 
@@ -56,7 +56,7 @@ def force_magnitude(delta, k, alpha):
     return k * delta ** (alpha - 1.0)
 
 
-@_inline
+@inline
 def energy_times_alpha(delta, fmag):
     """``alpha phi = k delta**alpha = delta (-phi')``, from the force magnitude.
 
@@ -66,20 +66,20 @@ def energy_times_alpha(delta, fmag):
     return fmag * delta
 
 
-@_inline
+@inline
 def stiffness(delta, fmag, alpha):
     """``phi'' = (alpha - 1) k delta**(alpha - 2) = (alpha - 1) (-phi') / delta`` (``delta > 0``)."""
     return (alpha - 1.0) * fmag / delta
 
 
-@_inline
+@inline
 def derivatives(delta, k, alpha):
     """``(phi', phi'')`` of a pair in contact (``delta > 0``)."""
     fmag = force_magnitude(delta, k, alpha)
     return -fmag, stiffness(delta, fmag, alpha)
 
 
-@_inline
+@inline
 def energy(delta, k, alpha):
     """``phi = k delta**alpha / alpha`` in contact, else 0."""
     if not in_contact(delta):
@@ -87,7 +87,7 @@ def energy(delta, k, alpha):
     return energy_times_alpha(delta, force_magnitude(delta, k, alpha)) / alpha
 
 
-@_inline
+@inline
 def energy_difference(delta0, delta1, change, k, alpha):
     """``phi(delta1) - phi(delta0)``, with ``change = delta1 - delta0`` computed apart.
 

@@ -106,17 +106,16 @@ the default; ``check=False`` computes the numbers anyway):
 """
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 import scipy.linalg
 
 from .analysis import contacts, granular_calculator, rattler_mask  # noqa: F401 (re-export)
 from .analysis import contact_network, rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
+from .jit import jit
 from .kernels import pair_vector
 from .modes import lowest_eigenpairs, negative_pivots, symmetric_lu
 
-_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 #: Voigt order of the strain and stress components: (a, b) of xx, yy, xy
 VOIGT = ((0, 0), (1, 1), (0, 1))
@@ -180,7 +179,7 @@ def force_balance(network, keep=None) -> ForceBalance:
     return ForceBalance(float(magnitude[disc]) / median, float(magnitude[disc]), disc, median)
 
 
-@_jit
+@jit
 def affine_terms(pairs, index, n_kept):
     """Born sums, stress sums and the affine forces ``Xi`` over the contacts of kept discs.
 

@@ -64,14 +64,13 @@ the sorting network and the reused scratch arrays.
 """
 import threading
 
-import numba
 import numpy as np
 import scipy.sparse
 
 from .contact import derivatives, in_contact
+from .jit import inline, jit
 from .kernels import pair_geometry, pair_vector
 
-_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 _DIAGONAL = (1 << 32) - 1          # contact number of a diagonal block in a row key
 
@@ -79,19 +78,19 @@ _NETWORK = 8                       # keys sorted by the fixed network
 _LAST = np.int64(0x7FFFFFFFFFFFFFFF)  # sorts after every key
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _cas(a, b):
     return min(a, b), max(a, b)
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _padded(keys, w, hi):
     """``keys[w]`` inside the row, the largest key past its end (a load, then a select)."""
     value = keys[min(w, hi - 1)]
     return value if w < hi else _LAST
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _sort_network(keys, lo, hi):
     """Sort ``keys[lo:hi]`` (at most 8) with the optimal 19-comparator network.
 
@@ -135,7 +134,7 @@ def _sort_network(keys, lo, hi):
     keys[lo + 7] = a7
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def contact_stiffness(dx, dy, sigma, k, alpha):
     """``(d, phi'(d), phi''(d))`` of one pair, or d = -1 when it does not contribute.
 
@@ -149,7 +148,7 @@ def contact_stiffness(dx, dy, sigma, k, alpha):
     return d, phi1, phi2
 
 
-@_jit
+@jit
 def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
     """The Hessian of the pair energy in CSR form, ``(data, indices, indptr)``.
 

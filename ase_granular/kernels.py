@@ -38,18 +38,16 @@ calculator's hot path calls the ``*_spread`` entry points with the view's
 fields spread out (``energy_forces_spread(*view)``); they rebuild the view
 inside the compiled code and cost a fraction of a microsecond less a call.
 """
-import numba
 import numpy as np
 
 from .contact import energy_times_alpha, force_magnitude, in_contact
+from .jit import inline, jit
 from .neighbours import PairView
 
-_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
-_inline = numba.njit(cache=True, inline="always")
 _UP, _DOWN = 2.0 ** 600, 2.0 ** -600     # exact scalings for tiny pair vectors
 
 
-@_inline
+@inline
 def pair_distance(dx, dy, r2):
     """``|D|`` from ``r2 = dx^2 + dy^2``, accurate even where r2 is subnormal or underflows.
 
@@ -63,7 +61,7 @@ def pair_distance(dx, dy, r2):
     return np.sqrt(r2)
 
 
-@_inline
+@inline
 def pair_geometry(dx, dy, sigma):
     """``(d, delta)``: the distance and the overlap ``sigma - d`` of a pair vector.
 
@@ -74,7 +72,7 @@ def pair_geometry(dx, dy, sigma):
     return d, sigma - d
 
 
-@_inline
+@inline
 def _pair_terms(dx, dy, sigma, k, alpha):
     """``(alpha * phi, c)`` of one pair: its energy times alpha and ``|f| / |D|``.
 
@@ -86,7 +84,7 @@ def _pair_terms(dx, dy, sigma, k, alpha):
     return energy_times_alpha(delta, fmag), (fmag / d if d > 0.0 else 0.0)
 
 
-@_inline
+@inline
 def _add_pair_force(f, i, j, fx, fy):
     """Force (fx, fy) on disc j, its reaction on disc i."""
     f[j, 0] += fx
@@ -95,7 +93,7 @@ def _add_pair_force(f, i, j, fx, fy):
     f[i, 1] -= fy
 
 
-@_inline
+@inline
 def pair_vector(pairs, p):
     """``(i, j, Dx, Dy)`` of list entry ``p``."""
     i = pairs.i_p[p]
@@ -106,7 +104,7 @@ def pair_vector(pairs, p):
             x[j, 1] - x[i, 1] + pairs.offset_sc[o, 1])
 
 
-@_inline
+@inline
 def inner_count(image_p, offset_sc):
     """How many leading entries pair discs directly, without an image vector.
 
@@ -128,7 +126,7 @@ def inner_count(image_p, offset_sc):
     return lo
 
 
-@_inline
+@inline
 def _entry(pairs, p, shifted):
     """:func:`pair_vector` of entry ``p``; ``shifted=False`` for an entry of the zero shift."""
     if shifted:
@@ -139,7 +137,7 @@ def _entry(pairs, p, shifted):
     return i, j, x[j, 0] - x[i, 0], x[j, 1] - x[i, 1]
 
 
-@_inline
+@inline
 def _force_loop(pairs, lo, hi, shifted, f):
     """Entries ``lo..hi``: add their forces to ``f``; return ``(alpha * energy, Oxx, Oyy, Oxy)``.
 
@@ -166,7 +164,7 @@ def _force_loop(pairs, lo, hi, shifted, f):
     return e, oxx, oyy, oxy
 
 
-@_inline
+@inline
 def _energy_loop(pairs, lo, hi, shifted):
     """``alpha`` times the energy of entries ``lo..hi``."""
     e = 0.0
@@ -177,7 +175,7 @@ def _energy_loop(pairs, lo, hi, shifted):
     return e
 
 
-@_jit
+@jit
 def energy(pairs):
     """Total energy only."""
     inner = inner_count(pairs.image_p, pairs.offset_sc)
@@ -186,7 +184,7 @@ def energy(pairs):
     return e / pairs.alpha
 
 
-@_jit
+@jit
 def accumulate_forces(pairs, f_nc):
     """Add the pair forces to ``f_nc`` (internal order, N x 2); return the energy."""
     inner = inner_count(pairs.image_p, pairs.offset_sc)
@@ -195,7 +193,7 @@ def accumulate_forces(pairs, f_nc):
     return e / pairs.alpha
 
 
-@_jit
+@jit
 def add_forces(pairs, f_nc):
     """Add the pair forces to ``f_nc`` (internal order, N x 2), nothing else.
 
@@ -207,7 +205,7 @@ def add_forces(pairs, f_nc):
     _force_loop(pairs, inner, pairs.i_p.shape[0], True, f_nc)
 
 
-@_jit
+@jit
 def energy_forces(pairs):
     """Total energy and forces (N x 3 in the user's order, z = 0)."""
     f_nc = np.zeros((pairs.rank_u.shape[0], 2))
@@ -215,7 +213,7 @@ def energy_forces(pairs):
     return e, to_user_order(f_nc, pairs.rank_u)
 
 
-@_jit
+@jit
 def accumulate_forces_virial(pairs, f_nc, w):
     """As :func:`accumulate_forces`, with ``f_nc`` zero on entry, also adding the virial
     ``W = sum D (x) f`` to ``w = [wxx, wyy, wxy]``; returns the energy.
@@ -239,7 +237,7 @@ def accumulate_forces_virial(pairs, f_nc, w):
     return (e + es) / pairs.alpha
 
 
-@_jit
+@jit
 def energy_forces_stress(pairs, volume):
     """Total energy, forces (N x 3, user order) and the ASE Voigt stress ``-W / volume``.
 
@@ -256,7 +254,7 @@ def energy_forces_stress(pairs, volume):
     return e, to_user_order(f_nc, pairs.rank_u), stress
 
 
-@_jit
+@jit
 def per_disc(pairs):
     """Everything, per disc, in the user's order.
 
@@ -295,7 +293,7 @@ def per_disc(pairs):
     return energies, to_user_order(f_nc, rank_u), virials
 
 
-@_jit
+@jit
 def contact_mask(pairs):
     """Boolean mask over the list: which entries are in contact.
 
@@ -310,7 +308,7 @@ def contact_mask(pairs):
     return out
 
 
-@_inline
+@inline
 def to_user_order(f_nc, rank_u):
     """Forces in internal order (N x 2) -> N x 3 in the user's order, z = 0.
 
@@ -325,32 +323,32 @@ def to_user_order(f_nc, rank_u):
     return out
 
 
-@_jit
+@jit
 def forces_to_user_order(f_nc, rank_u):
     """:func:`to_user_order`, callable from Python."""
     return to_user_order(f_nc, rank_u)
 
 
 # ------------------------------------------------------------------ Python entry points
-@_jit
+@jit
 def energy_spread(*fields):
     """:func:`energy` of ``PairView(*fields)``."""
     return energy(PairView(*fields))
 
 
-@_jit
+@jit
 def energy_forces_spread(*fields):
     """:func:`energy_forces` of ``PairView(*fields)``."""
     return energy_forces(PairView(*fields))
 
 
-@_jit
+@jit
 def energy_forces_stress_spread(volume, *fields):
     """:func:`energy_forces_stress` of ``PairView(*fields)``."""
     return energy_forces_stress(PairView(*fields), volume)
 
 
-@_jit
+@jit
 def per_disc_spread(*fields):
     """:func:`per_disc` of ``PairView(*fields)``."""
     return per_disc(PairView(*fields))

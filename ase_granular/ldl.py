@@ -36,15 +36,15 @@ Arrays: ``Lp, Li, Lx`` the strictly lower part of ``L`` by columns (column
 the diagonal, ``q`` the order (``A[q][:, q]`` is factorised: row ``k`` of the
 factorised matrix is row ``q[k]`` of ``A``).
 """
-import numba
 import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-_jit = numba.njit(cache=True, nogil=True)
+from .jit import inline, jit
 
 
-@_jit
+
+@jit
 def permute_symmetric(indptr, indices, data, q):
     """``B = A[q][:, q]`` of a CSR matrix (rows of ``B`` unsorted), as CSR arrays."""
     n = indptr.shape[0] - 1
@@ -68,7 +68,7 @@ def permute_symmetric(indptr, indices, data, q):
     return out_ptr, out_idx, out_val
 
 
-@_jit
+@jit
 def ldl_symbolic(indptr, indices):
     """Elimination tree and column pointers of ``L`` for the pattern of a symmetric matrix.
 
@@ -99,7 +99,7 @@ def ldl_symbolic(indptr, indices):
     return parent, Lp
 
 
-@_jit
+@jit
 def ldl_numeric(indptr, indices, data, parent, Lp):
     """``L D L^T`` of a symmetric matrix with the pattern given to :func:`ldl_symbolic`.
 
@@ -157,7 +157,7 @@ def ldl_numeric(indptr, indices, data, parent, Lp):
     return Li, Lx, D, negative, -1
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def ldl_solve_into(factor, b, y, x):
     """``x = A^-1 b`` with ``factor = (Lp, Li, Lx, D, q)``; ``y`` is work space."""
     Lp, Li, Lx, D, q = factor
@@ -179,7 +179,7 @@ def ldl_solve_into(factor, b, y, x):
         x[q[k]] = y[k]
 
 
-@_jit
+@jit
 def ldl_solve(factor, b):
     """``A^-1 b`` (a new array) with ``factor = (Lp, Li, Lx, D, q)``."""
     x = np.empty_like(b)

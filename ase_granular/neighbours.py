@@ -38,14 +38,13 @@ back into the cell, unwrapped coordinates and a tilt changed by an integer
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from matscipy.neighbours import neighbour_list
 
 from .cell import cartesian, deformation_in_basis, deformation_norm, inverse_2x2, \
     reduce_lattice, to_cartesian
+from .jit import inline, jit
 
-_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 
 class PairView(NamedTuple):
@@ -113,13 +112,13 @@ class ReuseBound(NamedTuple):
     skin: float
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def strain_since_build(bound, B):
     """``|H0^-1 B - I|_2``: the deformation of cell ``B`` (list basis) since the build."""
     return deformation_norm(bound.cell_inv, B)
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def still_complete(bound, umax2, strain):
     """The reuse bound ``2 max|u| + |E|_2 (2 r_max + skin) < skin`` (module docstring).
 
@@ -335,7 +334,7 @@ class NeighbourList:
 
 
 # ------------------------------------------------------------------ placement
-@numba.njit(cache=True, inline="always")
+@inline
 def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen, s_out):
     """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones.
 
@@ -425,14 +424,14 @@ def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
     return umax2 if finite else -1.0
 
 
-@_jit
+@jit
 def place_discs(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen):
     """:func:`_place` in the cell of ``x_ref`` and ``w``: a move of the discs, the common call."""
     return _place(positions, rank, B_inv, B, x_out[:0], False, x_ref, w, m, h2, x_out, seen,
                   x_out[:0])
 
 
-@_jit
+@jit
 def place_discs_new_cell(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen):
     """:func:`_place` in a new cell ``B``: ``x_ref = s_ref @ B`` and ``w = m @ B`` are
     computed in the same pass (``s_ref``: fractional coordinates at the build,
@@ -442,7 +441,7 @@ def place_discs_new_cell(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2
                   x_out[:0])
 
 
-@_jit
+@jit
 def wrap_into_cell(positions, B_inv, B, s_out, x_out, m, w, seen):
     """The build's placement: every disc into ``[-1/2, 1/2]`` of cell ``B``, user order.
 
@@ -457,7 +456,7 @@ def wrap_into_cell(positions, B_inv, B, s_out, x_out, m, w, seen):
 
 
 # ------------------------------------------------------------------ building
-@numba.njit(cache=True)
+@jit
 def half_list_mask(i, j, S):
     """Which entries of matscipy's full list (both directions) to keep: each pair once.
 
@@ -470,7 +469,7 @@ def half_list_mask(i, j, S):
     return keep
 
 
-@numba.njit(cache=True)
+@jit
 def _half_list(i, j, S):
     """The entries :func:`half_list_mask` keeps, as ``(pi, pj, image, lattice_shifts)``.
 
@@ -532,7 +531,7 @@ def _half_list(i, j, S):
     return pi[:m], pj[:m], image[:m], lattice_shifts
 
 
-@numba.njit(cache=True)
+@jit
 def within_reuse_bound(umax2, strain, reach, skin):
     """The reuse bound: ``2 max|u| + |E|_2 (2 r_max + skin) < skin``.
 
@@ -554,7 +553,7 @@ def _bins(H, n, per_bin=4.0):
     return max(1, int(len1 / side)), max(1, int(area / len1 / side))
 
 
-@numba.njit(cache=True)
+@jit
 def _spatial_order(s, x, user_radii, half_skin, n1, n2):
     """Disc order by bins, row by row in the reduced cell (a stable counting sort).
 
@@ -591,7 +590,7 @@ def _spatial_order(s, x, user_radii, half_skin, n1, n2):
     return order, rank, radii, xyz, cutoff
 
 
-@numba.njit(cache=True)
+@jit
 def _in_order(s, x, order, x_out):
     """``x[order]`` into ``x_out``; returns ``s[order]``."""
     s0 = np.empty_like(s)
@@ -638,7 +637,7 @@ def _check_finite(umax2):
         raise ValueError("positions contain NaN or inf (or values too large for the cell)")
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def moved(pairs, x_nc, offset_sc, cell):
     """The same list entries with other positions, image vectors and cell.
 

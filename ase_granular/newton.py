@@ -192,7 +192,6 @@ Archive 28, 405 (2020), arXiv:1911.08305.
 """
 import math
 
-import numba
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
@@ -203,6 +202,7 @@ from .calculator import GranularCalculator
 from .elasticity import affine_part
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
+from .jit import inline, jit
 from .kernels import pair_geometry, pair_vector
 from .io import RadiiTrajectory
 from .ldl import LDLFactor, ldl_solve_into
@@ -210,7 +210,6 @@ from .optimize import FIRE, fire_parameters
 from .shear import apply_shear
 
 _EPS = float(np.finfo(float).eps)
-_jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 
 #: what a ``step()`` did, in :attr:`Newton.last_method` and the log
 NEWTON_STEP, FIRE_STEPS, RATTLER_STEP, CELL_STEP = "newton", "fire", "rattlers", "cell"
@@ -219,7 +218,7 @@ _MIN_CONTACTS = 3
 
 
 # ------------------------------------------------------------------ kernels
-@_jit
+@jit
 def backbone_rattlers(indptr, indices, n):
     """Rattler mask from the block pattern of a 2D Hessian (CSR, ``2n`` rows, user order).
 
@@ -252,7 +251,7 @@ def backbone_rattlers(indptr, indices, n):
     return rattler
 
 
-@_jit
+@jit
 def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
     """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (module docstring).
 
@@ -302,7 +301,7 @@ def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
             data[d1 + 1] += pin_value
 
 
-@_jit
+@jit
 def backbone_forces(pairs, keep_n):
     """Forces (N x 2, internal order) of the contacts between discs with ``keep_n``."""
     n = pairs.x_nc.shape[0]
@@ -323,7 +322,7 @@ def backbone_forces(pairs, keep_n):
     return f
 
 
-@_jit
+@jit
 def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
     """``E(x + t u) - E(x)`` over the contacts between ``keep_n`` discs, summed pair by pair.
 
@@ -364,7 +363,7 @@ def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
     return total + comp
 
 
-@_jit
+@jit
 def flagged_energy(pairs, flag_n):
     """Energy of the contacts with a flagged disc (``flag_n``, internal order) on either side."""
     radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
@@ -378,7 +377,7 @@ def flagged_energy(pairs, flag_n):
     return total
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _rattler_terms(pairs, x, adjacency, start, r, px, py):
     """Energy of disc ``r`` at ``(px, py)`` against its neighbours at ``x``, its force,
     and the Gauss-Newton matrix ``sum (f / delta) n n^T`` of its overlaps."""
@@ -411,7 +410,7 @@ def _rattler_terms(pairs, x, adjacency, start, r, px, py):
     return energy, fx, fy, gxx, gxy, gyy
 
 
-@_jit
+@jit
 def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
     """Move each rattler off its overlaps, its neighbours held (module docstring).
 
@@ -549,7 +548,7 @@ def preconditioned_cg(A, b, solve, tol, maxiter, row_tol=0.0):
     return x, maxiter, "maxiter"
 
 
-@_jit
+@jit
 def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
     """:func:`preconditioned_cg` in one compiled loop: ``A`` in CSR arrays, the
     preconditioner an ``L D L^T`` factor (:func:`ase_granular.ldl.ldl_solve_into`).  Returns ``(x, iterations,

@@ -28,6 +28,7 @@ import pytest
 from ase_granular import cli, progress
 from ase_granular.ensemble import (PARAMETERS, WORKFLOWS, Sweep, SweepInterrupted, open_store,
                                    read_results, run_sweep)
+from ase_granular.jit import NOTICE
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
 CLI = [sys.executable, "-m", "ase_granular.cli"]
@@ -38,7 +39,9 @@ def run(command, cwd=None, **kwargs):
 
 
 def lines(text):
-    return [line for line in text.splitlines() if line.strip()]
+    """The non-blank lines of ``text``, without the first-compile notice (on a cold cache a
+    subprocess may compile a kernel, and says so once: ase_granular.jit)."""
+    return [line for line in text.splitlines() if line.strip() and line != NOTICE]
 
 
 def wait_for(condition, proc, seconds=240.0):

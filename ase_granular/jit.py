@@ -1,0 +1,57 @@
+"""Compiled code: the package's two numba decorators, and a notice when they compile.
+
+Every compiled function of the package is decorated with :data:`jit` (a
+loop: ``cache=True``, no fast-math, no bounds checks, releases the GIL) or
+:data:`inline` (a small function inlined into its callers' numba IR, so that
+constant arguments fold away).  numba compiles a function on its first call
+and caches the machine code on disk (in ``__pycache__`` next to the module,
+or in ``NUMBA_CACHE_DIR``), so only the first use of a path after an install
+or an upgrade waits for the compiler; later processes load the cache.
+``docs/performance.md`` ("First use: compilation") has the measured times
+per entry point.
+
+That first compilation prints one line to stderr (:data:`NOTICE`), once per
+process, when the compiler starts on one of the package's functions; a run
+from the cache prints nothing.  It listens to numba's ``"numba:compile"``
+event (``numba.core.event``), which is broadcast only on a real compilation,
+so the notice costs nothing on the hot paths.
+"""
+import sys
+
+import numba
+
+jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
+inline = numba.njit(cache=True, inline="always")
+
+NOTICE = ("ase-granular: compiling its kernels on first use (cached on disk afterwards): "
+          "a few seconds for energy, forces and stress, up to a minute for every path")
+
+
+def _listen():
+    """Register the one-line notice on numba's compile event (if numba has the event API)."""
+    try:
+        from numba.core import event
+    except ImportError:                         # pragma: no cover - older numba
+        return None
+
+    class _Notice(event.Listener):
+        printed = False
+
+        def on_start(self, ev):
+            if self.printed:
+                return
+            function = getattr(ev.data.get("dispatcher"), "py_func", None)
+            module = getattr(function, "__module__", None) or ""
+            if module.split(".")[0] == __name__.split(".")[0]:
+                self.printed = True
+                print(NOTICE, file=sys.stderr, flush=True)
+
+        def on_end(self, ev):
+            pass
+
+    listener = _Notice()
+    event.register("numba:compile", listener)
+    return listener
+
+
+_listener = _listen()
