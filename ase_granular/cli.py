@@ -111,12 +111,13 @@ def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
 def _safe_interrupts():
     """Ctrl-C raises KeyboardInterrupt, but not in Python code that compiled code calls.
 
-    Compiled (numba) code calls Python code while it boxes what it returns: a
-    named tuple (the compiled FIRE's state) by calling its class, whose
-    ``__new__`` is Python code, and the class itself from
-    ``numba.core.serialize._numba_unpickle``.  numba does not check for an
-    exception raised there, and a KeyboardInterrupt raised there kills the
-    process (a segmentation fault, or a SystemError).  Such an interrupt is
+    Compiled (numba) code calls Python code while it boxes what it returns:
+    the class of a returned array (or named tuple) from
+    ``numba.core.serialize._numba_unpickle``, and a named tuple's
+    ``__new__``.  numba does not check for an exception raised there, and a
+    KeyboardInterrupt raised there ends the call in a SystemError (or, in a
+    named tuple's ``__new__``, killed the process: no compiled loop returns
+    one any more, :func:`ase_granular.optimize._plain`).  Such an interrupt is
     raised again 10 ms later, in whatever runs then.  Only in the main thread,
     and only over Python's own handler (a handler of the caller's is kept).
     """

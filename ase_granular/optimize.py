@@ -28,7 +28,6 @@ to rebuild the list.  FIRE needs no energy, so none is summed.
 import inspect
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
@@ -38,6 +37,7 @@ from .calculator import GranularCalculator
 from .cell import cartesian, inverse_2x2, to_cartesian
 from .contact import stiffness_array
 from .io import RadiiTrajectory
+from .jit import inline, jit
 from .kernels import accumulate_forces_virial, add_forces
 from .neighbours import moved, still_complete, strain_since_build
 
@@ -81,7 +81,7 @@ class CellParameters(NamedTuple):
 
 
 # ------------------------------------------------------------------ one FIRE step
-@numba.njit(cache=True, inline="always")
+@inline
 def fire_mix(state, params, vf, vv, ff):
     """FIRE's velocity update ``v <- c1 v + c2 f`` (mixing, then ``v += dt f``).
 
@@ -105,7 +105,7 @@ def fire_mix(state, params, vf, vv, ff):
     return c1, c2 + dt, FireState(dt, a, n_pos, True)
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _move_scale(c1, c2, vv, vf, ff, dt, maxstep):
     """``(scale, |v_new|)``: the move is ``scale * v_new``, capped at ``maxstep``.
 
@@ -117,7 +117,7 @@ def _move_scale(c1, c2, vv, vf, ff, dt, maxstep):
     return (dt if step <= maxstep else dt * maxstep / step), speed
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def fire_step(state, params, fm2, ff, vf, vv, fmax2, steps, max_steps):
     """The part of a FIRE step both loops share, after the forces.
 
@@ -136,7 +136,7 @@ def fire_step(state, params, fm2, ff, vf, vv, fmax2, steps, max_steps):
     return GO_ON, c1, c2, scale, speed, state
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _disc_sums(f, vel):
     """``(max |f_i|^2, |f|^2, v . f, |v|^2)`` over the discs."""
     fm2 = ff = vf = vv = 0.0
@@ -149,7 +149,7 @@ def _disc_sums(f, vel):
     return fm2, ff, vf, vv
 
 
-@numba.njit(cache=True, inline="always")
+@inline
 def _new_velocity(vel, f, q, c1, c2):
     """``v <- c1 v + c2 f`` for disc ``q``, in place; its force is then zeroed,
     ready for the next step's force pass.  Returns the new velocity."""
@@ -163,13 +163,25 @@ def _new_velocity(vel, f, q, c1, c2):
 
 
 # ------------------------------------------------------------------ the two loops
-@numba.njit(cache=True)
+@inline
+def _plain(state):
+    """A :class:`FireState` as a plain tuple ``(dt, a, n_pos, started)``, for returning.
+
+    Boxing a named tuple calls Python code (its class's ``__new__``, and the
+    unpickling of the class), where numba does not check for an exception: a
+    Ctrl-C landing there killed the process.  A plain tuple boxes in C.
+    """
+    return state.dt, state.a, state.n_pos, state.started
+
+
+@jit
 def fire_fixed_cell(pairs, bound, vel, params, state, fmax2, max_steps):
     """Up to ``max_steps`` FIRE steps at fixed cell from the positions of ``pairs``.
 
     ``vel`` (N x 2, internal order) is updated in place.  Returns
     ``(status, steps, state, x_nc)`` with the new positions (internal order,
-    each disc at its list image).
+    each disc at its list image); ``state`` the fields of a :class:`FireState`
+    as a plain tuple (:func:`_plain`).
 
     No disc moves further in a step than the whole move vector, ``scale |v|``,
     plus the rounding of its new position; while the running sum of those
@@ -217,17 +229,18 @@ def fire_fixed_cell(pairs, bound, vel, params, state, fmax2, max_steps):
         if not still_complete(bound, umax2, strain):
             status = LIST_EXPIRED
             break
-    return status, steps, state, x
+    return status, steps, _plain(state), x
 
 
-@numba.njit(cache=True)
+@jit
 def fire_free_cell(pairs, bound, s, B_ref, F, vel, vel_cell, params, state, cellp, fmax2,
                    max_steps):
     """Up to ``max_steps`` FIRE steps at fixed 2D pressure, in place on ``s``, ``F``, velocities.
 
     The cell in the list's basis is ``B = B_ref F``; ``s`` are the discs'
     fractional coordinates in it (internal order), ``vel_cell`` the velocity
-    of ``cell_factor * F``.  Returns ``(status, steps, state)``.
+    of ``cell_factor * F``.  Returns ``(status, steps, state)``, ``state`` as
+    :func:`_plain` gives it.
     """
     n = s.shape[0]
     f = np.zeros((n, 2))        # generalised forces on the discs
@@ -291,10 +304,10 @@ def fire_free_cell(pairs, bound, s, B_ref, F, vel, vel_cell, params, state, cell
         if not still_complete(bound, umax2, strain_since_build(bound, B)):
             status = LIST_EXPIRED
             break
-    return status, steps, state
+    return status, steps, _plain(state)
 
 
-@numba.njit(cache=True)
+@jit
 def _matmul_2x2(A, B):
     out = np.empty((2, 2))
     for r in range(2):
@@ -491,6 +504,7 @@ class FIRE(RadiiTrajectory, Optimizer):
         else:
             status, done, state, x_new = fire_fixed_cell(pairs, bound, vel, params, state,
                                                          fmax2, max_steps)
+        state = FireState(*state)
         self.dt, self.a, self.Nsteps = float(state.dt), float(state.a), int(state.n_pos)
         self._started = bool(state.started)
         self._vel_internal, self._vel_list, self._vel_builds = vel, nl, nl.builds
@@ -513,7 +527,7 @@ class FIRE(RadiiTrajectory, Optimizer):
         return status, done
 
 
-@numba.njit(cache=True)
+@jit
 def _write_fixed_cell(positions, order, x_old, x_new):
     """The optimiser's moves into the user's positions, in place (z untouched):
     ``p_u += x_new - x_old``, which keeps every disc at the user's periodic image."""
@@ -523,7 +537,7 @@ def _write_fixed_cell(positions, order, x_old, x_new):
         positions[u, 1] += x_new[k, 1] - x_old[k, 1]
 
 
-@numba.njit(cache=True)
+@jit
 def _write_free_cell(positions, order, x_old, x_new, M):
     """Free cell: ``p_u = x_new + (p_u - x_old) M``.
 

@@ -1,4 +1,11 @@
 """The compiled FIRE: ASE's algorithm step for step, the same minima, ASE's interface."""
+import os
+import random
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from ase.io import Trajectory
@@ -182,3 +189,46 @@ def test_list_expiry_near_a_minimum_matches_ase(skin):
     AseFIRE(b, logfile=None).run(fmax=1e-30, steps=300)
     assert a.calc.neighbour_list.builds == b.calc.neighbour_list.builds > 3
     assert np.abs(a.positions - b.positions).max() < 1e-11
+
+
+# one FIRE step per run: the compiled loop returns (and boxes its results) thousands of times
+# a second, so a Ctrl-C often lands in that boxing
+_INTERRUPTED_FIRE = """
+from ase_granular import GranularCalculator, random_packing
+from ase_granular.optimize import FIRE, fire_parameters
+atoms = random_packing(64, 0.9, seed=1)
+atoms.calc = GranularCalculator()
+opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+opt.run(fmax=1e-30, steps=1)
+print("running", flush=True)
+while True:
+    opt.run(fmax=1e-30, steps=1)
+"""
+
+
+def test_ctrl_c_in_the_compiled_fire_never_kills_the_process():
+    """A Ctrl-C at a random moment of FIRE runs ends in a KeyboardInterrupt, not a crash.
+
+    When the compiled loop returned its state as a named tuple, boxing it ran
+    Python code (the class's ``__new__``) unchecked by numba, and about a
+    third of such interrupts ended in a segmentation fault (9 of 30 measured);
+    12 clean ends in a row would then happen by chance about once in 70.
+    (Boxing an array can still end as a SystemError chained from the
+    KeyboardInterrupt: the CLI and the examples guard against that.)
+    """
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    chance = random.Random(7)
+    for _ in range(12):
+        proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_FIRE], env=env, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        assert proc.stdout.readline().strip() == "running"
+        try:
+            signal_at = chance.uniform(0.02, 0.2)
+            proc.wait(timeout=signal_at)
+        except subprocess.TimeoutExpired:
+            pass
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode in (-signal.SIGINT, 1), (proc.returncode, err[-500:])
+        assert "KeyboardInterrupt" in err, err[-500:]
