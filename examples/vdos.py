@@ -211,7 +211,7 @@ def run_timing(n, out):
     vibrational_modes(atoms, n_modes=20)
     modes_s = time.perf_counter() - t0
     result = dict(n=n, relaxed=bool(converged), relax_s=relax_s, nnz=int(H.nnz),
-                  pairs_listed=int(len(calc.neighbour_list.pi)),
+                  pairs_listed=int(calc.neighbour_list.n_pairs),
                   forces_stress_ms=1e3 * float(np.median(f_s)),
                   hessian_ms=1e3 * float(np.median(h_s)),
                   ratio=float(np.median(h_s) / np.median(f_s)),
