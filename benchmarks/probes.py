@@ -67,18 +67,34 @@ def _reset_peak():
 
 
 def compile_probe():
+    """First use of each entry point, in this order (each one compiles what the earlier ones
+    did not): energy, forces, stress, per-disc values, the compiled FIRE, the Hessian,
+    the elastic constants (of a relaxed packing), Newton (from a perturbed minimum)."""
     import numpy as np
-    from ase_granular import GranularCalculator, random_packing
+    from ase_granular import GranularCalculator, elastic_constants, random_packing
+    from ase_granular.newton import Newton
     from ase_granular.optimize import FIRE
     import_s = time.perf_counter() - T_START
     atoms = random_packing(64, 0.9, tilt=0.1, seed=1)
     atoms.calc = GranularCalculator()
+
+    def relaxed():
+        FIRE(atoms, logfile=None).run(fmax=1e-11, steps=100_000)
+        return atoms
+
+    def newton():
+        atoms.positions[:, :2] += np.random.default_rng(0).normal(0.0, 1e-5, (len(atoms), 2))
+        Newton(atoms, logfile=None).run(fmax=1e-11, steps=200)
+
     paths = {
         "E": lambda: atoms.get_potential_energy(),
         "E+F": lambda: atoms.get_forces(),
         "E+F+S": lambda: (atoms.get_forces(), atoms.get_stress()),
         "per-disc E+S": lambda: (atoms.get_potential_energies(), atoms.get_stresses()),
         "FIRE": lambda: FIRE(atoms, logfile=None).run(fmax=1e-30, steps=3),
+        "Hessian": lambda: atoms.calc.get_hessian(atoms),
+        "elastic constants": lambda: elastic_constants(relaxed()),
+        "Newton": newton,
     }
     calls = {name: [] for name in paths}
     for _ in range(2):
