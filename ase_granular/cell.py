@@ -218,10 +218,14 @@ def deformation_in_basis(H0, H0_inv, H, B, B_inv):
     m11 = np.rint(H0[1, 0] * i01 + H0[1, 1] * i11)
     if abs(m00 * m11 - m01 * m10) != 1.0:
         return -1.0
-    for r, (ma, mb) in enumerate(((m00, m01), (m10, m11))):
-        B[r, 0] = dot2(ma, H[0, 0], mb, H[1, 0])
-        B[r, 1] = dot2(ma, H[0, 1], mb, H[1, 1])
-    B_inv[:] = inverse_2x2(B)
+    # scalars only: a loop over a tuple of tuples, or a slice assignment, costs seconds of
+    # compilation here
+    B[0, 0] = dot2(m00, H[0, 0], m01, H[1, 0])
+    B[0, 1] = dot2(m00, H[0, 1], m01, H[1, 1])
+    B[1, 0] = dot2(m10, H[0, 0], m11, H[1, 0])
+    B[1, 1] = dot2(m10, H[0, 1], m11, H[1, 1])
+    inv = inverse_2x2(B)
+    B_inv[0, 0], B_inv[0, 1], B_inv[1, 0], B_inv[1, 1] = inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1]
     return deformation_norm(H0_inv, B)
 
 
