@@ -5,13 +5,16 @@ workflows; everything else lives in namespaces, one module a room, in layers
 (data flows one way: Atoms -> cell -> neighbour list -> pair view -> kernel
 -> results):
 
-- the ASE face: :mod:`~ase_granular.calculator`;
+- the ASE face: :mod:`~ase_granular.calculator`, :mod:`~ase_granular.ase_plugin`;
 - the core: :mod:`~ase_granular.neighbours` (matscipy list, its cache and
   reuse bound, the pair view), :mod:`~ase_granular.cell` (2D cell geometry),
   :mod:`~ase_granular.contact` (the contact law and test),
-  :mod:`~ase_granular.kernels` (compiled pair kernels);
+  :mod:`~ase_granular.kernels` (compiled pair kernels), :mod:`~ase_granular.jit`
+  (the numba decorators);
 - minimisers: :mod:`~ase_granular.optimize` (compiled FIRE, relaxation) and
-  :mod:`~ase_granular.newton` (Newton on the exact Hessian, fixed cell);
+  :mod:`~ase_granular.newton` (Newton on the exact Hessian), with
+  :mod:`~ase_granular.ldl` (its factorisation) and :mod:`~ase_granular.precon`
+  (a preconditioner for ASE's optimisers);
 - workflows: :mod:`~ase_granular.packing`, :mod:`~ase_granular.jamming`,
   :mod:`~ase_granular.shear`;
 - analysis: :mod:`~ase_granular.analysis`, :mod:`~ase_granular.hessian`,
@@ -19,22 +22,41 @@ workflows; everything else lives in namespaces, one module a room, in layers
 - IO and ensembles: :mod:`~ase_granular.io`, :mod:`~ase_granular.progress`,
   :mod:`~ase_granular.ensemble` (Dask, optional), :mod:`~ase_granular.cli`,
   :mod:`~ase_granular.plotting` (matplotlib, optional).
-"""
-from . import analysis, cell, contact, elasticity, hessian, io, jamming, kernels, modes, \
-    neighbours, newton, optimize, packing, shear
-from .calculator import GranularCalculator
-from .elasticity import ElasticConstants, NotRelaxed, UnstablePacking, elastic_constants
-from .jamming import jam, jamming_scaling, pressure_series
-from .modes import density_of_states, vibrational_modes
-from .optimize import relax
-from .packing import random_packing
-from .shear import first_contact_change, quasistatic_shear
 
-__all__ = ["GranularCalculator", "random_packing",
-           "jam", "jamming_scaling", "pressure_series", "relax",
-           "quasistatic_shear", "first_contact_change",
-           "elastic_constants", "ElasticConstants", "NotRelaxed", "UnstablePacking",
-           "vibrational_modes", "density_of_states",
-           "analysis", "cell", "contact", "elasticity", "hessian", "io", "jamming", "kernels",
-           "modes", "neighbours", "newton", "optimize", "packing", "shear"]
+Names and namespaces are imported on first access (PEP 562): ASE imports
+:mod:`~ase_granular.ase_plugin` whenever ``ase.io`` is imported, and that
+must not cost every ASE user numba, scipy and matscipy.
+"""
+import importlib
+
+#: the top-level names, and the module each comes from
+_NAMES = {
+    "GranularCalculator": "calculator",
+    "random_packing": "packing",
+    "jam": "jamming", "jamming_scaling": "jamming", "pressure_series": "jamming",
+    "relax": "optimize",
+    "quasistatic_shear": "shear", "first_contact_change": "shear",
+    "elastic_constants": "elasticity", "ElasticConstants": "elasticity",
+    "NotRelaxed": "elasticity", "UnstablePacking": "elasticity",
+    "vibrational_modes": "modes", "density_of_states": "modes",
+}
+_NAMESPACES = ("analysis", "cell", "contact", "elasticity", "hessian", "io", "jamming",
+               "kernels", "modes", "neighbours", "newton", "optimize", "packing", "shear")
+
+__all__ = list(_NAMES) + list(_NAMESPACES)
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    if name in _NAMES:
+        value = getattr(importlib.import_module(f".{_NAMES[name]}", __name__), name)
+    elif name in _NAMESPACES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value          # once: later accesses are plain attribute lookups
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -60,6 +60,18 @@ def test_entry_points_are_registered():
     assert formats["granular-extxyz"] == "ase_granular.ase_plugin:granular_extxyz"
 
 
+def test_loading_the_plugin_costs_ase_users_no_numba_or_matscipy():
+    """ASE imports the plugin module on every ``import ase.io``: the package's namespaces
+    load on first use only (its ``__init__``), so that import stays light."""
+    loaded = _run("import sys, ase.io, ase_granular.ase_plugin; "
+                  "print(sorted(m for m in ('numba', 'matscipy', 'ase_granular.io', "
+                  "'ase_granular.calculator') if m in sys.modules))")
+    assert loaded.strip() == "[]"
+    used = _run("import sys, ase_granular; ase_granular.GranularCalculator; "
+                "print(all(m in sys.modules for m in ('numba', 'ase_granular.calculator')))")
+    assert used.strip() == "True"
+
+
 def test_ase_io_formats_registry():
     jbb = ioformats["jambashbulk"]
     assert (jbb.code, jbb.module_name, jbb.extensions) == ("1F", "ase_granular.io", ["jbb"])
