@@ -385,7 +385,9 @@ def test_a_users_mistake_as_a_user_meets_it(tmp_path, arguments, message):
 
 def test_the_entry_point_is_installed():
     import shutil
-    command = shutil.which("ase-granular")
+    # this interpreter's own script (its venv's bin), else the first on PATH
+    beside = Path(sys.executable).parent / "ase-granular"
+    command = str(beside) if beside.exists() else shutil.which("ase-granular")
     if command is None:
         pytest.skip("the package is not installed with its scripts")
     assert run([command, "--version"]).stdout.strip().endswith(version("ase-granular"))
