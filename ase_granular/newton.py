@@ -792,6 +792,7 @@ class Newton(RadiiTrajectory, Optimizer):
         self._warming = self.newton_from is not None and not getattr(self, "_predicted", False)
         self._predicted = False
         self._goal = None
+        self._fire_run = None
         self._fire_factor = 0.1
         self._shifted_steps = 0
         self._previous_norm = None
@@ -830,6 +831,7 @@ class Newton(RadiiTrajectory, Optimizer):
         if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
             self.last_method = CELL_STEP       # the discs are relaxed: move the cell
             self._goal = None
+            self._fire_run = None
             self._cell_step()
             return
         if self._warming:
@@ -838,6 +840,7 @@ class Newton(RadiiTrajectory, Optimizer):
             _, forces = self._evaluate()
             if threshold is not None and _largest(forces) > threshold:
                 self._goal = max(threshold, fmax)
+                self._fire_run = None
         if self._goal is not None:
             _, forces = self._evaluate()
             if _largest(forces) > self._goal:
@@ -845,6 +848,7 @@ class Newton(RadiiTrajectory, Optimizer):
                 self._fire()
                 return
             self._goal = None
+            self._fire_run = None
             self._chunk = self.fire_steps
         outcome = self._newton_step()
         if outcome is not None:
@@ -859,6 +863,7 @@ class Newton(RadiiTrajectory, Optimizer):
         if threshold is not None:
             goal = min(goal, threshold)
         self._goal = max(goal, fmax)
+        self._fire_run = None
         self.last_method = FIRE_STEPS
         self._fire()
 
@@ -1420,10 +1425,13 @@ class Newton(RadiiTrajectory, Optimizer):
         atoms = self.atoms
         self.n_fallbacks += 1
         self._previous_norm = None
-        opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+        if self._fire_run is None:       # a new goal: a fresh FIRE; else it goes on
+            self._fire_run = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+        opt = self._fire_run
+        start = opt.nsteps
         opt.run(fmax=self._goal, steps=self._chunk)
-        self.n_fallback_steps += int(opt.nsteps)
-        self.n_force_calls += int(opt.nsteps) + 1
+        self.n_fallback_steps += int(opt.nsteps - start)
+        self.n_force_calls += int(opt.nsteps - start) + 1
         if self._factor is not None:
             self._factor.current = False       # kept: it still preconditions
         self._chunk = min(2 * self._chunk, self.max_fire_steps)
