@@ -149,8 +149,9 @@ factor's direction hand the atoms to the package's compiled
 :func:`~ase_granular.optimize.fire_parameters`) until every force is a tenth
 of what it was where Newton failed (a hundredth after a second failure in
 the same run, and so on; and below the start threshold, next), in FIRE runs
-of ``fire_steps`` steps doubling up to ``max_fire_steps``; then Newton tries
-again.  Why each failure happened is counted in ``Newton.failures``.  Each
+of ``fire_steps`` steps doubling up to ``max_fire_steps`` (one FIRE goes on
+from run to run towards the same goal, its time step and velocities kept);
+then Newton tries again.  Why each failure happened is counted in ``Newton.failures``.  Each
 run also starts with FIRE while some force exceeds ``newton_from`` times the
 median contact force (default ``1e-3``): far from a minimum the contact set
 changes at every step and Newton's model of it is wrong (after a strain
