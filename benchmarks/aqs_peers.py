@@ -46,24 +46,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing  # noqa: E402
+from ase_granular import GranularCalculator, quasistatic_shear  # noqa: E402
 from ase_granular.newton import Newton  # noqa: E402
-from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
-from ase_granular.shear import wrap_positions  # noqa: E402
+from newton import jammed  # noqa: E402  (benchmarks/newton.py: the same packing recipe)
 
 PEERS = Path(__file__).resolve().parent.parent.parent / "shared" / "peers" / "workflows"
 FMAX = 1e-12
 STRAIN_STEP = 1e-4
-
-
-def jammed_config(n=1024):
-    """The peer workflows' AQS start (``wf_ours.py configs``; other ``n``: the same recipe)."""
-    atoms = random_packing(n, 0.84, seed=7)
-    atoms.calc = GranularCalculator()
-    jam(atoms, 1e-3)
-    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=FMAX, steps=10**7)
-    wrap_positions(atoms)
-    return atoms
 
 
 def ours(base, steps, newton):
@@ -112,7 +101,7 @@ def main(argv=None):
     if args.lammps_python and (args.steps not in (50, 500) or args.n != 1024):
         parser.error("with LAMMPS, --steps is 500 or 50 and --n 1024 (what wf_lammps.py aqs "
                      "runs)")
-    base = jammed_config(args.n)
+    base = jammed(args.n)      # the peer workflows' AQS start (wf_ours.py configs) at 1024
     ours(base, 2, False)
     ours(base, 2, True)                                   # compile, untimed
     runs = {"ours FIRE": [], "ours Newton": []}
