@@ -16,14 +16,14 @@ pressures within ``--fit-range``; O'Hern, Silbert, Liu and Nagel (PRE 68,
 The fit window starts at p = 1e-4 because G ~ dphi**(1/2) needs many excess
 contacts (N**2 dphi >> 1; Goodrich, Liu and Nagel, PRL 109, 095704, 2012).
 
-    python examples/vdos.py --n 64 --packings 3             # ~10 s (too small to scale)
-    python examples/vdos.py                                 # N = 256, 8 packings, ~30 s
-    python examples/vdos.py --n 1024 --packings 8           # ~20 min (docs/workflows.md)
+    python examples/vdos.py --n 64 --packings 3             # a few s (too small to scale)
+    python examples/vdos.py                                 # N = 256, 8 packings, ~6 s
+    python examples/vdos.py --n 1024 --packings 8           # ~1.5 min (docs/workflows.md)
     python examples/vdos.py --timing 16384                  # the performance figures, ~1 min
 
 (Wall times with a warm numba cache on a shared 2-core machine; a first run
-also compiles the kernels.  At N = 1024 a packing's fixed-pressure descent
-takes 100 to 250 s, at N = 256 a few seconds.)
+also compiles the kernels.)  Each pressure is reached by the package FIRE at
+fixed pressure to ``--ftol`` times p, then polished at fixed cell by Newton.
 
 Writes ``moduli.csv`` (one row per packing and pressure), ``summary.json``
 and ``vdos_N<n>.png`` to ``--out``.  ``--timing N`` instead times, at N discs,
@@ -43,6 +43,7 @@ from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_c
 from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import density_of_states, vibrational_modes
+from ase_granular.newton import Newton
 from ase_granular.optimize import FIRE, fire_parameters
 
 PUBLISHED_EXPONENT = 0.5
@@ -62,7 +63,12 @@ def decompress(atoms, pressures, ftol, steps):
         if not opt.run(fmax=ftol * p, steps=steps):
             print(f"  p = {p:.1e}: not converged in {steps} steps, skipped")
             continue
-        FIRE(atoms, logfile=None).run(fmax=max(1e-3 * ftol * p, 1e-14), steps=steps)
+        # polished well below the tolerance by Newton (from here one factorisation or two),
+        # but not below the double-precision floor of the forces, about 2 eps L k
+        # (docs/theory.md, "The precision floor"), which FIRE nears only in ~1e6 steps
+        side = np.sqrt(abs(np.linalg.det(atoms.cell.array[:2, :2])))
+        floor = 8 * np.finfo(float).eps * side * atoms.calc.parameters["k"]
+        Newton(atoms, logfile=None).run(fmax=max(1e-3 * ftol * p, floor), steps=50)
         yield p, atoms
 
 
