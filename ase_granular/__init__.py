@@ -28,6 +28,7 @@ Names and namespaces are imported on first access (PEP 562): ASE imports
 must not cost every ASE user numba, scipy and matscipy.
 """
 import importlib
+import importlib.util
 
 #: the top-level names, and the module each comes from
 _NAMES = {
@@ -50,8 +51,9 @@ __version__ = "0.1.0"
 def __getattr__(name):
     if name in _NAMES:
         value = getattr(importlib.import_module(f".{_NAMES[name]}", __name__), name)
-    elif name in _NAMESPACES:
-        value = importlib.import_module(f".{name}", __name__)
+    elif name in _NAMESPACES or (not name.startswith("_") and
+                                 importlib.util.find_spec(f".{name}", __name__) is not None):
+        value = importlib.import_module(f".{name}", __name__)    # any module of the package
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value          # once: later accesses are plain attribute lookups

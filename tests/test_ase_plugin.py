@@ -70,6 +70,13 @@ def test_loading_the_plugin_costs_ase_users_no_numba_or_matscipy():
     used = _run("import sys, ase_granular; ase_granular.GranularCalculator; "
                 "print(all(m in sys.modules for m in ('numba', 'ase_granular.calculator')))")
     assert used.strip() == "True"
+    # every module of the package is an attribute on first access, as when it was eager
+    reached = _run("import ase_granular as g; print(g.calculator.GranularCalculator is "
+                   "g.GranularCalculator, g.ldl.LDLFactor.__name__, g.progress.__name__)")
+    assert reached.split() == ["True", "LDLFactor", "ase_granular.progress"]
+    missing = _run("import ase_granular as g\ntry:\n    g.no_such_thing\n"
+                   "except AttributeError as e:\n    print(e)")
+    assert "has no attribute 'no_such_thing'" in missing
 
 
 def test_ase_io_formats_registry():
