@@ -44,7 +44,10 @@ def _listen():
             module = getattr(function, "__module__", None) or ""
             if module.split(".")[0] == __name__.split(".")[0]:
                 self.printed = True
-                print(NOTICE, file=sys.stderr, flush=True)
+                try:                            # an exception here would fail the compilation
+                    print(NOTICE, file=sys.stderr, flush=True)
+                except (OSError, ValueError, AttributeError):   # stderr closed, a broken pipe
+                    pass
 
         def on_end(self, ev):
             pass

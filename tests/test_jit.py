@@ -18,10 +18,10 @@ print("done")
 """
 
 
-def run(cache):
+def run(cache, prefix=""):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache),
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
+    return subprocess.run([sys.executable, "-c", prefix + SCRIPT], env=env, capture_output=True,
                           text=True, timeout=300, check=True)
 
 
@@ -33,3 +33,10 @@ def test_one_line_on_first_compilation_and_silence_from_the_cache(tmp_path):
     assert warm.stdout.strip() == "done"
     assert NOTICE not in warm.stderr, warm.stderr
 
+
+
+def test_a_closed_stderr_does_not_break_the_compilation(tmp_path):
+    """The notice is printed from inside numba's compile event, where an exception would
+    fail the compilation (and the call): with file descriptor 2 closed it is dropped."""
+    done = run(tmp_path, prefix="import os\nos.close(2)\n")
+    assert done.stdout.strip() == "done"
