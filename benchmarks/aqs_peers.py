@@ -110,8 +110,7 @@ def main(argv=None):
             configs = Path(folder) / "configs"
             configs.mkdir()
             np.savez(configs / "jammed_p0.001_N1024.npz", positions=base.positions[:, :2],
-                     radii=base.arrays["radius"] if "radius" in base.arrays
-                     else base.calc.radii(base), cell=base.cell.array,
+                     radii=base.arrays["radius"], cell=base.cell.array,
                      meta=json.dumps({"by": "benchmarks/aqs_peers.py"}))
             runs.update({"LAMMPS fire": [], "LAMMPS cg": []})
         methods = ["ours FIRE", "ours Newton"] + (["LAMMPS"] if args.lammps_python else [])

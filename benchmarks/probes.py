@@ -73,13 +73,14 @@ def compile_probe():
     import numpy as np
     from ase_granular import GranularCalculator, elastic_constants, random_packing
     from ase_granular.newton import Newton
-    from ase_granular.optimize import FIRE
+    from ase_granular.optimize import FIRE, fire_parameters
     import_s = time.perf_counter() - T_START
     atoms = random_packing(64, 0.9, tilt=0.1, seed=1)
     atoms.calc = GranularCalculator()
 
     def relaxed():
-        FIRE(atoms, logfile=None).run(fmax=1e-11, steps=100_000)
+        assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=1e-11,
+                                                                       steps=100_000)
         return atoms
 
     def newton():

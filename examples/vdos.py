@@ -39,7 +39,9 @@ from pathlib import Path
 import numpy as np
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.analysis import contact_network
 from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
+from ase_granular.contact import stiffness_array
 from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import density_of_states, vibrational_modes
@@ -64,11 +66,16 @@ def decompress(atoms, pressures, ftol, steps):
             print(f"  p = {p:.1e}: not converged in {steps} steps, skipped")
             continue
         # polished well below the tolerance by Newton (from here one factorisation or two),
-        # but not below the double-precision floor of the forces, about 2 eps L k
-        # (docs/theory.md, "The precision floor"), which FIRE nears only in ~1e6 steps
+        # but not below the double-precision floor of the forces, about 2 eps L phi''
+        # (docs/theory.md, "The precision floor"; 4 times that here, a margin), which FIRE
+        # nears only in ~1e6 steps
+        network = contact_network(atoms)
+        k, alpha = atoms.calc.parameters["k"], atoms.calc.parameters["alpha"]
+        stiffness = float(np.median(stiffness_array(network.overlap, k, alpha)))
         side = np.sqrt(abs(np.linalg.det(atoms.cell.array[:2, :2])))
-        floor = 8 * np.finfo(float).eps * side * atoms.calc.parameters["k"]
-        Newton(atoms, logfile=None).run(fmax=max(1e-3 * ftol * p, floor), steps=50)
+        polish = max(1e-3 * ftol * p, 8 * np.finfo(float).eps * side * stiffness)
+        if not Newton(atoms, logfile=None).run(fmax=polish, steps=50):
+            print(f"  p = {p:.1e}: the polish stopped short of {polish:.1e} (kept)")
         yield p, atoms
 
 
