@@ -24,7 +24,7 @@ jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 inline = numba.njit(cache=True, inline="always")
 
 NOTICE = ("ase-granular: compiling its kernels on first use (cached on disk afterwards): "
-          "a few seconds for energy, forces and stress, up to a minute for every path")
+          "about 10 s for energy, forces and stress, half a minute for every path")
 
 
 def _listen():
