@@ -68,16 +68,23 @@ def ours(base, steps, newton):
             "methods": [r["method"] for r in records]}
 
 
-def lammps(python, folder, steps):
-    """``wf_lammps.py aqs`` on the configuration in ``folder``; its FIRE and CG runs."""
+def peer_lammps(python, folder, workflow, quick=False):
+    """``wf_lammps.py <workflow>`` (``aqs`` or ``min``) on the configurations in ``folder``
+    (``configs/``, as ``wf_ours.py configs`` writes them); its runs, from its JSON."""
     env = dict(os.environ, PEER_OUT=str(folder),
                PYTHONPATH=str(PEERS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    args = [python, str(PEERS / "wf_lammps.py"), "aqs"] + (["--quick"] if steps == 50 else [])
+    args = [python, str(PEERS / "wf_lammps.py"), workflow] + (["--quick"] if quick else [])
     subprocess.run(args, env=env, check=True, stdout=subprocess.DEVNULL)
-    with open(Path(folder) / "results" / "wf2_aqs_lammps.json") as f:
-        data = json.load(f)
+    name = {"aqs": "wf2_aqs_lammps", "min": "wf1_min_lammps"}[workflow]
+    with open(Path(folder) / "results" / f"{name}.json") as f:
+        return json.load(f)["runs"]
+
+
+def lammps(python, folder, steps):
+    """``wf_lammps.py aqs`` on the configuration in ``folder``; its FIRE and CG runs."""
+    runs = peer_lammps(python, folder, "aqs", quick=steps == 50)
     return {run["case"]: {"wall_s": run["wall_s"], "force_evaluations": run["force_evaluations"],
-                          "tau": run.get("tau")} for run in data["runs"]}
+                          "tau": run.get("tau")} for run in runs}
 
 
 def first_drop(tau):
