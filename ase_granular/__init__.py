@@ -10,7 +10,7 @@ workflows; everything else lives in namespaces, one module a room, in layers
   reuse bound, the pair view), :mod:`~ase_granular.cell` (2D cell geometry),
   :mod:`~ase_granular.contact` (the contact law and test),
   :mod:`~ase_granular.kernels` (compiled pair kernels), :mod:`~ase_granular.jit`
-  (the numba decorators);
+  (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them);
 - minimisers: :mod:`~ase_granular.optimize` (compiled FIRE, relaxation) and
   :mod:`~ase_granular.newton` (Newton on the exact Hessian), with
   :mod:`~ase_granular.ldl` (its factorisation) and :mod:`~ase_granular.precon`

@@ -6,14 +6,12 @@ Also what the examples share with it (:class:`ArgumentParser`,
 missing file) is one line on stderr and exit code 2, an interrupt (Ctrl-C)
 one line and exit code 130; anything else, a bug, keeps its traceback.
 """
-import _thread
 import argparse
-import contextlib
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
+
+from .interrupts import safe_interrupts
 
 #: The exceptions that a user's mistake raises: the package's refusals of bad
 #: input (ValueError, TypeError, naming the problem and the fix) and files
@@ -92,7 +90,7 @@ def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
     """
     prog = prog or Path(sys.argv[0]).name
     try:
-        with _safe_interrupts():
+        with safe_interrupts():
             return main(*args) or 0
     except KeyboardInterrupt as interrupt:
         from .ensemble import SweepInterrupted
@@ -105,60 +103,6 @@ def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
         return EXIT_INTERRUPTED
     except user_errors as error:
         return user_error(prog, error)
-
-
-@contextlib.contextmanager
-def _safe_interrupts():
-    """Ctrl-C raises KeyboardInterrupt, but not in Python code that compiled code calls.
-
-    Compiled (numba) code calls Python code while it boxes what it returns:
-    the class of a returned array (or named tuple) from
-    ``numba.core.serialize._numba_unpickle``, and a named tuple's
-    ``__new__``.  numba does not check for an exception raised there, and a
-    KeyboardInterrupt raised there ends the call in a SystemError (or, in a
-    named tuple's ``__new__``, killed the process: no compiled loop returns
-    one any more, :func:`ase_granular.optimize._plain`).  Such an interrupt is
-    raised again 10 ms later, in whatever runs then.  Only in the main thread,
-    and only over Python's own handler (a handler of the caller's is kept).
-    """
-    if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, _on_sigint)
-    _GUARDING.set()
-    try:
-        yield
-    finally:
-        _GUARDING.clear()
-        signal.signal(signal.SIGINT, previous)
-
-
-_GUARDING = threading.Event()   # set while _safe_interrupts is in force
-
-
-def _interrupt_again():
-    if _GUARDING.is_set():     # not once the command is over
-        _thread.interrupt_main()
-
-
-def _called_by_compiled_code(frame):
-    """Whether ``frame`` is a named tuple's ``__new__`` or runs under numba's unpickling
-    of a constant (see :func:`_safe_interrupts`)."""
-    if frame.f_code.co_filename == "<string>" and frame.f_code.co_name in ("<lambda>", "__new__"):
-        return True
-    while frame is not None:
-        if frame.f_code.co_name == "_numba_unpickle":
-            return True
-        frame = frame.f_back
-    return False
-
-
-def _on_sigint(signum, frame):
-    if frame is not None and _called_by_compiled_code(frame):
-        threading.Timer(0.01, _interrupt_again).start()
-        return
-    raise KeyboardInterrupt
 
 
 def user_error(prog, error):

@@ -36,6 +36,7 @@ from .analysis import (cell_area, contact_network, isostatic_coordination, mean_
                        model_parameters, packing_fraction, packing_summary, power_law_fit,
                        pressure, rattlers)
 from .contact import overlap_for_force, stiffness_array
+from .interrupts import guarded
 from .optimize import fire_parameters, relax  # noqa: F401 (fire_parameters: old home)
 
 FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
@@ -64,6 +65,7 @@ def reduced_overlap(p, k, alpha, diameter):
     return overlap_for_force(p * diameter, k, alpha) / diameter
 
 
+@guarded
 def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
         rtol: float = PRESSURE_TOLERANCE, optimizer=None, optimizer_kwargs=None,
         max_iterations: int = 60, steps: int = 1_000_000) -> dict:

@@ -203,6 +203,7 @@ from .calculator import GranularCalculator
 from .elasticity import affine_part
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
+from .interrupts import safe_interrupts
 from .jit import inline, jit
 from .kernels import pair_geometry, pair_vector
 from .io import RadiiTrajectory
@@ -821,8 +822,9 @@ class Newton(RadiiTrajectory, Optimizer):
 
     def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
         converged = False
-        for converged in self.irun(fmax=fmax, steps=steps):
-            pass
+        with safe_interrupts():       # Ctrl-C: a clean KeyboardInterrupt (interrupts.py)
+            for converged in self.irun(fmax=fmax, steps=steps):
+                pass
         return converged
 
     def step(self):

@@ -36,6 +36,7 @@ from .analysis import contact_network, mean_diameter, model_parameters
 from .calculator import GranularCalculator
 from .cell import cartesian, inverse_2x2, to_cartesian
 from .contact import stiffness_array
+from .interrupts import safe_interrupts
 from .io import RadiiTrajectory
 from .jit import inline, jit
 from .kernels import accumulate_forces_virial, add_forces
@@ -458,8 +459,9 @@ class FIRE(RadiiTrajectory, Optimizer):
 
     def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
         converged = False
-        for converged in self.irun(fmax=fmax, steps=steps):
-            pass
+        with safe_interrupts():       # Ctrl-C: a clean KeyboardInterrupt (interrupts.py)
+            for converged in self.irun(fmax=fmax, steps=steps):
+                pass
         return converged
 
     def _advance(self, max_steps, fmax2):

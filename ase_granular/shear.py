@@ -18,6 +18,7 @@ from ase import Atoms
 
 from .analysis import contact_network, mean_diameter, packing_summary, pressure, rattlers
 from .cell import box_flipped_cell, wrapped_positions
+from .interrupts import guarded
 from .io import RecordWriter
 from .jamming import FORCE_TOLERANCE
 from .optimize import relax
@@ -62,6 +63,7 @@ def default_fmax(atoms, ftol=FORCE_TOLERANCE):
 
 
 # ------------------------------------------------------------------ AQS
+@guarded
 def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
                       fmax: float | None = None, optimizer=None, optimizer_kwargs=None,
                       records=None, progress: bool = True, callback=None,

@@ -206,15 +206,17 @@ while True:
 """
 
 
-def test_ctrl_c_in_the_compiled_fire_never_kills_the_process():
-    """A Ctrl-C at a random moment of FIRE runs ends in a KeyboardInterrupt, not a crash.
+def test_ctrl_c_in_the_compiled_fire_is_a_clean_keyboard_interrupt():
+    """A Ctrl-C at a random moment of FIRE runs ends in a KeyboardInterrupt: no crash, no
+    SystemError.
 
     When the compiled loop returned its state as a named tuple, boxing it ran
     Python code (the class's ``__new__``) unchecked by numba, and about a
     third of such interrupts ended in a segmentation fault (9 of 30 measured);
-    12 clean ends in a row would then happen by chance about once in 70.
-    (Boxing an array can still end as a SystemError chained from the
-    KeyboardInterrupt: the CLI and the examples guard against that.)
+    boxing a returned array still does, and without ``FIRE.run``'s guard
+    (:mod:`ase_granular.interrupts`) about half of them ended in a SystemError
+    (14 of 30).  12 clean ends in a row would then happen by chance less than
+    once in 4000.
     """
     root = Path(__file__).resolve().parent.parent
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -230,5 +232,8 @@ def test_ctrl_c_in_the_compiled_fire_never_kills_the_process():
             pass
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
-        assert proc.returncode in (-signal.SIGINT, 1), (proc.returncode, err[-500:])
-        assert "KeyboardInterrupt" in err, err[-500:]
+        assert proc.returncode == -signal.SIGINT, (proc.returncode, err[-500:])
+        raised = [line for line in err.splitlines() if line and not line[0].isspace()
+                  and line.split(":")[0].isidentifier()]     # the exceptions' own lines
+        assert raised[-1] == "KeyboardInterrupt", err[-500:]
+        assert not any(line.startswith("SystemError") for line in raised), err[-500:]
