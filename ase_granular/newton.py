@@ -151,10 +151,10 @@ of what it was where Newton failed (a hundredth after a second failure in
 the same run, and so on; and below the start threshold, next), in FIRE runs
 of ``fire_steps`` steps doubling up to ``max_fire_steps`` (one FIRE goes on
 from run to run towards the same goal, its time step and velocities kept);
-then Newton tries again.  Why each failure happened is counted in ``Newton.failures``.  Each
-run also starts with FIRE while some force exceeds ``newton_from`` times the
-median contact force (default ``1e-3``): far from a minimum the contact set
-changes at every step and Newton's model of it is wrong (after a strain
+then Newton tries again.  Why each failure happened is counted in
+``Newton.failures``.  Each run also starts with FIRE while some force
+exceeds ``newton_from`` times the median contact force (default
+``1e-3``): far from a minimum the contact set changes at every step and Newton's model of it is wrong (after a strain
 increment the backbone Hessian is often indefinite), while FIRE gets there
 cheaply; ``newton_from=None`` starts with Newton.  If FIRE reaches ``fmax``
 itself, the run is over.  One ``step()`` of this optimiser is one Newton
@@ -793,8 +793,7 @@ class Newton(RadiiTrajectory, Optimizer):
         self._chunk = self.fire_steps
         self._warming = self.newton_from is not None and not getattr(self, "_predicted", False)
         self._predicted = False
-        self._goal = None
-        self._fire_run = None
+        self._set_goal(None)
         self._fire_factor = 0.1
         self._shifted_steps = 0
         self._previous_norm = None
@@ -833,8 +832,7 @@ class Newton(RadiiTrajectory, Optimizer):
         fmax = self.fmax or 0.0
         if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
             self.last_method = CELL_STEP       # the discs are relaxed: move the cell
-            self._goal = None
-            self._fire_run = None
+            self._set_goal(None)
             self._cell_step()
             return
         if self._warming:
@@ -842,16 +840,14 @@ class Newton(RadiiTrajectory, Optimizer):
             threshold = self._threshold()
             _, forces = self._evaluate()
             if threshold is not None and _largest(forces) > threshold:
-                self._goal = max(threshold, fmax)
-                self._fire_run = None
+                self._set_goal(max(threshold, fmax))
         if self._goal is not None:
             _, forces = self._evaluate()
             if _largest(forces) > self._goal:
                 self.last_method = FIRE_STEPS
                 self._fire()
                 return
-            self._goal = None
-            self._fire_run = None
+            self._set_goal(None)
             self._chunk = self.fire_steps
         outcome = self._newton_step()
         if outcome is not None:
@@ -865,8 +861,7 @@ class Newton(RadiiTrajectory, Optimizer):
         threshold = self._threshold()
         if threshold is not None:
             goal = min(goal, threshold)
-        self._goal = max(goal, fmax)
-        self._fire_run = None
+        self._set_goal(max(goal, fmax))
         self.last_method = FIRE_STEPS
         self._fire()
 
@@ -1421,6 +1416,12 @@ class Newton(RadiiTrajectory, Optimizer):
             return None
         network = contact_network(self.atoms)
         return self.newton_from * (float(np.median(network.force)) if len(network) else 0.0)
+
+    def _set_goal(self, goal):
+        """FIRE's goal (largest force; None: Newton's turn), and a fresh FIRE for it: the
+        one FIRE of :meth:`_fire` goes on from run to run only towards the same goal."""
+        self._goal = goal
+        self._fire_run = None
 
     def _fire(self):
         """One FIRE run from the current state towards the goal, of ``_chunk`` steps at most
