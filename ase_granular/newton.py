@@ -142,8 +142,8 @@ rounding (``10 eps L ||F||_1``), a step is accepted if it lowers ``||F||``.
 Fallback to FIRE, and the start
 -------------------------------
 An indefinite Hessian that no shift up to ``max_shift`` makes positive
-definite, ``max_shifted_steps`` shifted steps in a row, a singular factor,
-a rattler that cannot be moved, or a line search that fails along a fresh
+definite, ``max_shifted_steps`` shifted steps in a row, a singular factor, a
+rattler that cannot be moved, or a line search that fails along a fresh
 factor's direction hand the atoms to the package's compiled
 :class:`~ase_granular.optimize.FIRE` (with
 :func:`~ase_granular.optimize.fire_parameters`) until every force is a tenth
@@ -151,14 +151,14 @@ of what it was where Newton failed (a hundredth after a second failure in
 the same run, and so on; and below the start threshold, next), in FIRE runs
 of ``fire_steps`` steps doubling up to ``max_fire_steps`` (one FIRE goes on
 from run to run towards the same goal, its time step and velocities kept);
-then Newton tries again.  Why each failure happened is counted in
-``Newton.failures``.  Each run also starts with FIRE while some force
-exceeds ``newton_from`` times the median contact force (default
-``1e-3``): far from a minimum the contact set changes at every step and Newton's model of it is wrong (after a strain
-increment the backbone Hessian is often indefinite), while FIRE gets there
-cheaply; ``newton_from=None`` starts with Newton.  If FIRE reaches ``fmax``
-itself, the run is over.  One ``step()`` of this optimiser is one Newton
-iteration or one such FIRE run.
+then Newton tries again. Why each failure happened is counted in
+``Newton.failures``. Each run also starts with FIRE while some force exceeds
+``newton_from`` times the median contact force (default ``1e-3``): far from
+a minimum the contact set changes at every step and Newton's model of it is
+wrong (after a strain increment the backbone Hessian is often indefinite),
+while FIRE gets there cheaply; ``newton_from=None`` starts with Newton. If
+FIRE reaches ``fmax`` itself, the run is over. One ``step()`` of this
+optimiser is one Newton iteration or one such FIRE run.
 
 Fixed pressure
 --------------
