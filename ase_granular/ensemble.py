@@ -1504,9 +1504,7 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
         if futures and not own:
             client.cancel(list(futures))
         if cluster is not None:
-            if client is not None:
-                client.close()
-            cluster.close()
+            _close_cluster(client, cluster)
 
 
 def _local_cluster(workers):
@@ -1585,12 +1583,7 @@ def _stop_cluster(client, cluster, pids):
     only this process writes records, and a worker's half-written packing is
     a temporary file, removed by the next run.
     """
-    import logging
-    loggers = [logging.getLogger(name) for name in ("distributed", "tornado")]
-    levels = [logger.level for logger in loggers]
-    for logger in loggers:
-        logger.setLevel(logging.CRITICAL + 1)
-    try:
+    with _distributed_silenced():
         pids = set(pids)
         for nanny in list(cluster.workers.values()):
             with contextlib.suppress(Exception):
@@ -1605,6 +1598,51 @@ def _stop_cluster(client, cluster, pids):
             cluster.close(timeout=2)
         if cluster.status.name != "closed":
             cluster.shutdown_on_close = False   # nor wait for it at exit (distributed's atexit)
+
+
+def _close_cluster(client, cluster):
+    """Close a LocalCluster this run started (and its ``client``, if not None), quietly.
+
+    Every task is done or given up by then, so what distributed logs while
+    its servers shut down is noise: a worker's heartbeat in flight while its
+    own connections close logs an ERROR with two tracebacks ("Failed to
+    communicate with scheduler during heartbeat", a known race of
+    distributed's shutdown, dask/distributed#7105; rare: once in CI, none in
+    55 sweeps run to reproduce it).  Its logging is silenced in the workers
+    and their nannies first, then in this process (the scheduler's) while it
+    closes.
+    """
+    if client is not None:
+        for nanny in (False, True):
+            with contextlib.suppress(Exception):
+                client.run(_silence_distributed, nanny=nanny)
+    with _distributed_silenced():
+        if client is not None:
+            client.close()
+        cluster.close()
+
+
+_DISTRIBUTED_LOGGERS = ("distributed", "tornado")
+
+
+def _silence_distributed():
+    """Silence the logging of distributed and tornado in this process for good (a Dask
+    worker or nanny about to be closed)."""
+    import logging
+    for name in _DISTRIBUTED_LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
+@contextlib.contextmanager
+def _distributed_silenced():
+    """Silence the logging of distributed and tornado in this process inside the block."""
+    import logging
+    loggers = [logging.getLogger(name) for name in _DISTRIBUTED_LOGGERS]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
     finally:
         for logger, level in zip(loggers, levels):
             logger.setLevel(level)

@@ -436,3 +436,47 @@ def test_a_held_claim_is_kept_fresh_by_its_heartbeat(tmp_path):
         theirs.close()
         mine.close()
     assert not (tmp_path / "t").exists()
+
+
+# ---------------------------------------------------------------- a quiet shutdown
+SHUTDOWN = """
+import logging, sys
+from dask.distributed import Client, WorkerPlugin
+from ase_granular import ensemble
+
+class NoisyTeardown(WorkerPlugin):
+    # stands for distributed's own shutdown noise (a heartbeat in flight while the
+    # worker's connections close logs an ERROR with tracebacks; a race, rare)
+    def teardown(self, worker):
+        logging.getLogger("distributed.worker").error("noise while the worker closes")
+
+if __name__ == "__main__":
+    cluster, pids = ensemble._local_cluster(1)
+    client = Client(cluster)
+    client.wait_for_workers(1, timeout=60)
+    client.register_plugin(NoisyTeardown())
+    if sys.argv[1] == "package":
+        ensemble._close_cluster(client, cluster)
+    else:
+        client.close()
+        cluster.close()
+    print("closed")
+"""
+
+
+@pytest.mark.parametrize("closing", ["package", "plain"])
+def test_closing_its_cluster_after_a_sweep_prints_nothing_from_distributed(tmp_path, closing):
+    """What distributed's workers log while the run's own LocalCluster closes, after every
+    task is done, does not reach the user (ensemble._close_cluster); the plain close
+    shows that the noise would otherwise be printed."""
+    pytest.importorskip("dask.distributed")
+    script = tmp_path / "shutdown.py"
+    script.write_text(SHUTDOWN)
+    done = subprocess.run([sys.executable, str(script), closing], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "closed"
+    noisy = "noise while the worker closes" in done.stderr
+    assert noisy == (closing == "plain"), done.stderr
+    if closing == "package":
+        assert "ERROR" not in done.stderr and "Traceback" not in done.stderr, done.stderr
