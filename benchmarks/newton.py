@@ -177,8 +177,9 @@ def random_case(base, repeats):
 
 
 # ------------------------------------------------------------------ AQS chains
-def chain(base, steps, strain_step=STRAIN_STEP):
-    """``steps`` AQS steps with Newton + predictor and with FIRE, each its own chain."""
+def chain(base, steps, strain_step=STRAIN_STEP, fmax=FMAX):
+    """``steps`` AQS steps with Newton + predictor and with FIRE, each its own chain, every
+    relaxation to ``fmax``."""
     reference = base.cell.array.copy()
     out = {}
     for method in ("newton+predictor", "fire"):
@@ -191,13 +192,13 @@ def chain(base, steps, strain_step=STRAIN_STEP):
             if opt is not None:
                 before = (opt.n_force_calls, opt.n_factorisations)
                 opt.shear_predictor(strain, reference)
-                assert opt.run(fmax=FMAX, steps=10_000)
+                assert opt.run(fmax=fmax, steps=10_000)
                 calls.append(opt.n_force_calls - before[0])
                 facts.append(opt.n_factorisations - before[1])
             else:
                 apply_shear(atoms, strain, reference)
                 f = FIRE(atoms, logfile=None, **fire_parameters(atoms))
-                assert f.run(fmax=FMAX, steps=10**7)
+                assert f.run(fmax=fmax, steps=10**7)
                 calls.append(int(f.nsteps) + 1)
                 facts.append(0)
             walls.append(time.perf_counter() - t0)
