@@ -11,36 +11,61 @@ A compiled FIRE run returns thousands of times a second, so a Ctrl-C lands
 there often.
 
 :func:`safe_interrupts` delays such an interrupt by 10 ms, to whatever runs
-then.  The long-running entry points use it (the package FIRE's and
+then, or to the end of the guarded block if that comes first.  The
+long-running entry points use it (the package FIRE's and
 Newton's ``run``, ``jam``, ``quasistatic_shear``, and every command of the
 CLI and the examples).  It acts only in the main thread, and only over
 Python's own SIGINT handler: a handler of the caller's (IPython's, Dask's)
 is kept as it is, and nested uses are free.
 """
 import _thread
-import contextlib
 import functools
 import signal
 import threading
 
-_GUARDING = threading.Event()   # set while safe_interrupts is in force
+
+class _State:
+    generation = 0    # advanced at each guard's start and end: a timer of another is void
+    deferred = 0      # interrupts deferred in this guard and not yet raised
 
 
-@contextlib.contextmanager
-def safe_interrupts():
+_STATE = _State()
+_LOCK = threading.Lock()   # a timer's hand-over against the guard's end (never in a handler)
+
+
+class safe_interrupts:
     """Within: Ctrl-C raises KeyboardInterrupt, but not inside Python code that compiled
-    code calls while it boxes its results (there, 10 ms later)."""
-    if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, _on_sigint)
-    _GUARDING.set()
-    try:
-        yield
-    finally:
-        _GUARDING.clear()
-        signal.signal(signal.SIGINT, previous)
+    code calls while it boxes its results (there, 10 ms later, or at the end of the
+    block if that comes first).
+
+    An interrupt is never lost: a deferred one that no timer has handed on
+    yet (a loaded machine runs a timer late) is raised when the block ends.
+    The SIGINT handler takes no lock (it runs in the main thread, which may
+    hold one), and defers inside the guard's own entry and exit, so that
+    the guard always puts the previous handler back.
+    """
+
+    def __enter__(self):
+        self._previous = None
+        if threading.current_thread() is not threading.main_thread() \
+                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            return self            # another thread, another handler, or nested: nothing
+        with _LOCK:
+            _STATE.generation += 1
+            _STATE.deferred = 0
+        self._previous = signal.signal(signal.SIGINT, _on_sigint)
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        if self._previous is None:
+            return False
+        with _LOCK:
+            _STATE.generation += 1                      # its pending timers are void
+            signal.signal(signal.SIGINT, self._previous)
+            deferred, _STATE.deferred = _STATE.deferred, 0
+        if deferred and not (kind is not None and issubclass(kind, KeyboardInterrupt)):
+            raise KeyboardInterrupt
+        return False
 
 
 def guarded(function):
@@ -52,9 +77,11 @@ def guarded(function):
     return wrapper
 
 
-def _interrupt_again():
-    if _GUARDING.is_set():     # not once the guarded call is over
-        _thread.interrupt_main()
+def _interrupt_again(generation):
+    """Hand a deferred interrupt on to the main thread, if its guard is still in force."""
+    with _LOCK:
+        if generation == _STATE.generation and _STATE.deferred:
+            _thread.interrupt_main()   # to the SIGINT handler in force when it is handled
 
 
 def _called_by_compiled_code(frame):
@@ -69,8 +96,13 @@ def _called_by_compiled_code(frame):
     return False
 
 
+_GUARD_CODE = (safe_interrupts.__enter__.__code__, safe_interrupts.__exit__.__code__)
+
+
 def _on_sigint(signum, frame):
-    if frame is not None and _called_by_compiled_code(frame):
-        threading.Timer(0.01, _interrupt_again).start()
+    if frame is not None and (frame.f_code in _GUARD_CODE or _called_by_compiled_code(frame)):
+        _STATE.deferred += 1
+        threading.Timer(0.01, _interrupt_again, args=(_STATE.generation,)).start()
         return
+    _STATE.deferred = 0
     raise KeyboardInterrupt
