@@ -1468,6 +1468,7 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
     own = client is None
     cluster = None
     futures = {}
+    finished = False
     try:
         if own:
             workers = workers or os.cpu_count()
@@ -1494,6 +1495,7 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
             results.append(record)
             results.release(task["id"])
             bar.update(1, f"{record['status']} {task['id'][:8]}")
+        finished = True
     except KeyboardInterrupt:
         if cluster is not None:
             with _sigint_ignored():
@@ -1504,7 +1506,7 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
         if futures and not own:
             client.cancel(list(futures))
         if cluster is not None:
-            _close_cluster(client, cluster)
+            _close_cluster(client, cluster, finished)
 
 
 def _local_cluster(workers):
@@ -1600,47 +1602,55 @@ def _stop_cluster(client, cluster, pids):
             cluster.shutdown_on_close = False   # nor wait for it at exit (distributed's atexit)
 
 
-def _close_cluster(client, cluster):
+def _close_cluster(client, cluster, finished):
     """Close a LocalCluster this run started (and its ``client``, if not None), quietly.
 
-    Every task is done or given up by then, so what distributed logs while
-    its servers shut down is noise: a worker's heartbeat in flight while its
-    own connections close logs an ERROR with two tracebacks ("Failed to
-    communicate with scheduler during heartbeat", a known race of
-    distributed's shutdown, dask/distributed#7105; rare: once in CI, none in
-    55 sweeps run to reproduce it).  Its logging is silenced in the workers
-    and their nannies first, then in this process (the scheduler's) while it
-    closes.
+    What distributed logs while its servers shut down is noise: a worker's
+    heartbeat in flight while its own connections close logs an ERROR with
+    two tracebacks ("Failed to communicate with scheduler during heartbeat",
+    a known race of distributed's shutdown, dask/distributed#7105; rare:
+    once in CI, none in 55 sweeps run to reproduce it).  So its logging is
+    silenced in this process (the scheduler's and the nannies') while it
+    closes, and, when the run ``finished`` (every task recorded: nothing a
+    worker says now concerns a task), in the worker processes first.
     """
-    if client is not None:
-        for nanny in (False, True):
-            with contextlib.suppress(Exception):
-                client.run(_silence_distributed, nanny=nanny)
     with _distributed_silenced():
+        if finished and client is not None:
+            with _sigint_deferred(), contextlib.suppress(Exception):
+                client.run(_silence_distributed)
         if client is not None:
             client.close()
         cluster.close()
 
 
-_DISTRIBUTED_LOGGERS = ("distributed", "tornado")
+_DISTRIBUTED_LOGGERS = ("distributed", "tornado", "asyncio")
+
+
+def _distributed_loggers():
+    """The loggers of distributed, tornado and asyncio in this process, children with a
+    level of their own included (distributed's logging configuration gives
+    ``distributed.client`` and ``tornado.application`` theirs)."""
+    import logging
+    names = [name for name in list(logging.root.manager.loggerDict)
+             if name.split(".")[0] in _DISTRIBUTED_LOGGERS]
+    return [logging.getLogger(name) for name in sorted(set(names) | set(_DISTRIBUTED_LOGGERS))]
 
 
 def _silence_distributed():
-    """Silence the logging of distributed and tornado in this process for good (a Dask
-    worker or nanny about to be closed)."""
+    """Silence the loggers of distributed, tornado and asyncio in this process (for good:
+    a Dask worker about to be closed)."""
     import logging
-    for name in _DISTRIBUTED_LOGGERS:
-        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+    for logger in _distributed_loggers():
+        logger.setLevel(logging.CRITICAL + 1)
 
 
 @contextlib.contextmanager
 def _distributed_silenced():
-    """Silence the logging of distributed and tornado in this process inside the block."""
-    import logging
-    loggers = [logging.getLogger(name) for name in _DISTRIBUTED_LOGGERS]
+    """The loggers of distributed, tornado and asyncio silenced in this process inside the
+    block, their levels put back after it."""
+    loggers = _distributed_loggers()
     levels = [logger.level for logger in loggers]
-    for logger in loggers:
-        logger.setLevel(logging.CRITICAL + 1)
+    _silence_distributed()
     try:
         yield
     finally:

@@ -441,8 +441,10 @@ def test_a_held_claim_is_kept_fresh_by_its_heartbeat(tmp_path):
 # ---------------------------------------------------------------- a quiet shutdown
 SHUTDOWN = """
 import logging, sys
-from dask.distributed import Client, WorkerPlugin
+import dask.distributed
+from dask.distributed import WorkerPlugin
 from ase_granular import ensemble
+from ase_granular.ensemble import Sweep, run_sweep
 
 class NoisyTeardown(WorkerPlugin):
     # stands for distributed's own shutdown noise (a heartbeat in flight while the
@@ -450,32 +452,41 @@ class NoisyTeardown(WorkerPlugin):
     def teardown(self, worker):
         logging.getLogger("distributed.worker").error("noise while the worker closes")
 
+class NoisyClient(dask.distributed.Client):     # the sweep's own client gets the plugin
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.register_plugin(NoisyTeardown())
+
+def plain_close(client, cluster, finished):
+    client.close()
+    cluster.close()
+
 if __name__ == "__main__":
-    cluster, pids = ensemble._local_cluster(1)
-    client = Client(cluster)
-    client.wait_for_workers(1, timeout=60)
-    client.register_plugin(NoisyTeardown())
-    if sys.argv[1] == "package":
-        ensemble._close_cluster(client, cluster)
-    else:
-        client.close()
-        cluster.close()
-    print("closed")
+    dask.distributed.Client = NoisyClient
+    if sys.argv[2] == "plain":
+        ensemble._close_cluster = plain_close
+    def levels():
+        return {logger.name: logger.level for logger in ensemble._distributed_loggers()}
+    before = levels()
+    records = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), sys.argv[1], workers=1,
+                        progress=False)
+    after = levels()
+    print(len(records), records[0]["status"], all(after[k] == v for k, v in before.items()))
 """
 
 
 @pytest.mark.parametrize("closing", ["package", "plain"])
-def test_closing_its_cluster_after_a_sweep_prints_nothing_from_distributed(tmp_path, closing):
-    """What distributed's workers log while the run's own LocalCluster closes, after every
-    task is done, does not reach the user (ensemble._close_cluster); the plain close
-    shows that the noise would otherwise be printed."""
+def test_a_finished_sweep_prints_nothing_from_distributed_shutdown(tmp_path, closing):
+    """What distributed's workers log while the sweep's own LocalCluster closes, after every
+    task is recorded, does not reach the user, and this process's logging is as it was
+    (ensemble._close_cluster); with a plain close the noise is printed."""
     pytest.importorskip("dask.distributed")
     script = tmp_path / "shutdown.py"
     script.write_text(SHUTDOWN)
-    done = subprocess.run([sys.executable, str(script), closing], capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "store"), closing],
+                          capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "closed"
+    assert done.stdout.split() == ["1", "ok", "True"], done.stdout
     noisy = "noise while the worker closes" in done.stderr
     assert noisy == (closing == "plain"), done.stderr
     if closing == "package":
