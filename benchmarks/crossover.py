@@ -16,7 +16,9 @@ or with ``--ftol`` to ``ftol p dbar`` (``quasistatic_shear``'s default
 ``fmax``, ``ftol = 1e-4``; ``shear.default_fmax``).  Reported
 per case: ``delta``, the wall time of each chain, FIRE's time over Newton's
 (above 1: Newton is faster), force evaluations and factorisations per step,
-and the steps on which the two chains stay on one branch (their shear
+the stress drops of FIRE's chain (``chain``'s count: a drop of more than
+4 % of an elastic step), and the steps on which the two chains stay on one
+branch (their shear
 stresses within 3e-4 of an elastic step's increment: meaningful at 1e-12,
 not at a loose ``ftol``).  ``--rounds``
 repeats each chain pair; the ratio's range over the rounds is printed.
@@ -24,6 +26,7 @@ Nothing asserts on a time.
 """
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -32,24 +35,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from newton import FMAX, chain, warm_up  # noqa: E402
+from compare import git_commit  # noqa: E402
+from newton import FMAX, chain, jammed, warm_up  # noqa: E402
 
 from ase_granular import GranularCalculator, jam, random_packing  # noqa: E402
 from ase_granular.analysis import contact_network  # noqa: E402
-from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
-from ase_granular.shear import default_fmax, wrap_positions  # noqa: E402
-
-
-def jammed(n, alpha, pressure, seed):
-    atoms = random_packing(n, 0.84, seed=seed)
-    atoms.calc = GranularCalculator(alpha=alpha)
-    jam(atoms, pressure)
-    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=FMAX, steps=10**7)
-    wrap_positions(atoms)
-    return atoms
+from ase_granular.shear import default_fmax  # noqa: E402
 
 
 def median_overlap(atoms):
@@ -61,7 +56,7 @@ def median_overlap(atoms):
 
 def case(n, alpha, pressure, seed, steps, rounds, ftol=None):
     t0 = time.perf_counter()
-    base = jammed(n, alpha, pressure, seed)
+    base = jammed(n, seed, pressure, alpha)
     delta = median_overlap(base)
     strain_step = 0.1 * delta
     fmax = FMAX if ftol is None else default_fmax(base, ftol)
@@ -80,6 +75,7 @@ def case(n, alpha, pressure, seed, steps, rounds, ftol=None):
             "factorisations_per_step": statistics.mean(
                 last["newton+predictor"]["factorisations"]),
             "same_branch_steps": last["same_branch_steps"],
+            "fire_stress_drops": len(last["fire_stress_drops_at"]),
             "setup_s": time.perf_counter() - t0}
 
 
@@ -91,12 +87,14 @@ def row(r):
             f"{r['strain_step']:.1e} | {r['fmax']:.1e} | {statistics.median(r['newton_wall_s']):.2f} | "
             f"{statistics.median(r['fire_wall_s']):.2f} | {spread} | "
             f"{r['newton_calls_per_step']:.0f} / {r['fire_calls_per_step']:.0f} | "
-            f"{r['factorisations_per_step']:.1f} | {r['same_branch_steps']} / {r['steps']} |")
+            f"{r['factorisations_per_step']:.1f} | {r['fire_stress_drops']} | "
+            f"{r['same_branch_steps']} / {r['steps']} |")
 
 
 HEADER = ("| N | alpha | p | delta | strain step | fmax | Newton s | FIRE s | FIRE / Newton | "
-          "evaluations per step, Newton / FIRE | factorisations per step | same branch |\n"
-          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "evaluations per step, Newton / FIRE | factorisations per step | FIRE's stress drops | "
+          "same branch |\n"
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
 
 
 def main(argv=None):
@@ -127,8 +125,10 @@ def main(argv=None):
                     results.append(r)
                     print(row(r), flush=True)
     if args.json is not None:
-        args.json.write_text(json.dumps({"machine": platform.platform(), "results": results},
-                                        indent=1))
+        meta = {"commit": git_commit(ROOT), "machine": platform.platform(),
+                "python": platform.python_version(), "cpu_count": os.cpu_count(),
+                "load_average_end": os.getloadavg(), "settings": vars(args) | {"json": None}}
+        args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1))
 
 
 if __name__ == "__main__":

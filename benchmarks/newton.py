@@ -87,9 +87,9 @@ def copy_of(atoms):
     return out
 
 
-def jammed(n, seed=7, pressure=1e-3):
+def jammed(n, seed=7, pressure=1e-3, alpha=2.0):
     atoms = random_packing(n, 0.84, seed=seed)
-    atoms.calc = GranularCalculator()
+    atoms.calc = GranularCalculator(alpha=alpha)
     jam(atoms, pressure)
     assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=FMAX, steps=10**7)
     wrap_positions(atoms)

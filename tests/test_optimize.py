@@ -224,14 +224,21 @@ def test_ctrl_c_in_the_compiled_fire_is_a_clean_keyboard_interrupt():
     for _ in range(12):
         proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_FIRE], env=env, text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        assert proc.stdout.readline().strip() == "running"
         try:
-            signal_at = chance.uniform(0.02, 0.2)
-            proc.wait(timeout=signal_at)
-        except subprocess.TimeoutExpired:
-            pass
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+            assert proc.stdout.readline().strip() == "running"
+            try:
+                proc.wait(timeout=chance.uniform(0.02, 0.2))
+            except subprocess.TimeoutExpired:
+                pass
+            proc.send_signal(signal.SIGINT)
+            try:
+                _, err = proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                pytest.fail("the interrupt was lost: FIRE ran on for 60 s after a Ctrl-C")
+        finally:
+            if proc.poll() is None:      # never leave it running
+                proc.kill()
+                proc.communicate()
         assert proc.returncode == -signal.SIGINT, (proc.returncode, err[-500:])
         raised = [line for line in err.splitlines() if line and not line[0].isspace()
                   and line.split(":")[0].isidentifier()]     # the exceptions' own lines
