@@ -1615,12 +1615,14 @@ def _close_cluster(client, cluster, finished):
     worker says now concerns a task), in the worker processes first.
     """
     with _distributed_silenced():
-        if finished and client is not None:
-            with _sigint_deferred(), contextlib.suppress(Exception):
-                client.run(_silence_distributed)
-        if client is not None:
-            client.close()
-        cluster.close()
+        try:
+            if finished and client is not None:
+                with contextlib.suppress(Exception):
+                    client.run(_silence_distributed)
+        finally:                 # closed even when a Ctrl-C cuts the workers' silencing short
+            if client is not None:
+                client.close()
+            cluster.close()
 
 
 _DISTRIBUTED_LOGGERS = ("distributed", "tornado", "asyncio")

@@ -42,7 +42,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from compare import git_commit  # noqa: E402
 from newton import FMAX, chain, jammed, warm_up  # noqa: E402
 
-from ase_granular import GranularCalculator, jam, random_packing  # noqa: E402
 from ase_granular.analysis import contact_network  # noqa: E402
 from ase_granular.shear import default_fmax  # noqa: E402
 
