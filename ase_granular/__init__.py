@@ -11,10 +11,9 @@ workflows; everything else lives in namespaces, one module a room, in layers
   :mod:`~ase_granular.contact` (the contact law and test),
   :mod:`~ase_granular.kernels` (compiled pair kernels), :mod:`~ase_granular.jit`
   (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them);
-- minimisers: :mod:`~ase_granular.optimize` (compiled FIRE, relaxation) and
-  :mod:`~ase_granular.newton` (Newton on the exact Hessian), with
-  :mod:`~ase_granular.ldl` (its factorisation) and :mod:`~ase_granular.precon`
-  (a preconditioner for ASE's optimisers);
+- optimisers: :mod:`~ase_granular.optimize` (a subpackage, as ``ase.optimize``:
+  the compiled FIRE, Newton on the exact Hessian, a preconditioner for ASE's
+  optimisers, relaxation), with :mod:`~ase_granular.ldl` (the factorisation);
 - workflows: :mod:`~ase_granular.packing`, :mod:`~ase_granular.jamming`,
   :mod:`~ase_granular.shear`;
 - analysis: :mod:`~ase_granular.analysis`, :mod:`~ase_granular.hessian`,

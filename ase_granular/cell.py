@@ -296,3 +296,25 @@ def wrapped_positions(positions, H):
     s = np.asarray(positions, dtype=float)[:, :2] @ np.linalg.inv(H)
     s -= np.floor(s)
     return s @ H
+
+
+# ------------------------------------------------------------------ on Atoms
+def wrap_positions(atoms):
+    """Translate every disc by a lattice vector into the box-flipped cell (cell unchanged)."""
+    positions = atoms.positions.copy()
+    positions[:, :2] = wrapped_positions(positions, box_flipped_cell(atoms.cell.array[:2, :2]))
+    atoms.positions = positions
+
+
+def apply_shear(atoms, strain, reference_cell):
+    """Set the cell to ``reference_cell`` sheared by ``strain``; positions follow affinely.
+
+    ``reference_cell`` must have its first vector along x (``[[L, 0, 0], ...]``);
+    the tilt component becomes ``reference_cell[1, 0] + strain * H``.
+    """
+    reference_cell = np.asarray(reference_cell, dtype=float)
+    if reference_cell[0, 1] != 0.0:
+        raise ValueError("simple shear needs the first cell vector along x: [[L, 0, 0], ...]")
+    cell = reference_cell.copy()
+    cell[1, 0] = reference_cell[1, 0] + strain * reference_cell[1, 1]
+    atoms.set_cell(cell, scale_atoms=True)

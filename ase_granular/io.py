@@ -52,7 +52,7 @@ class RadiiTrajectory:
     """Optimiser mixin: ``trajectory=`` frames keep ``arrays['radius']``.
 
     Put it first among the bases of an ``ase.optimize.Optimizer`` subclass
-    (:class:`ase_granular.optimize.FIRE` and :class:`ase_granular.newton.Newton`
+    (:class:`ase_granular.optimize.FIRE` and :class:`ase_granular.optimize.newton.Newton`
     have it).  A trajectory named ``*.extxyz`` or ``*.xyz`` gets one exact
     extxyz frame a step (:func:`write_packing`, appended), which
     ``ase.io.read`` reads with its radii; any other name (ASE's ``.traj``) is

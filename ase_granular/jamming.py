@@ -37,7 +37,7 @@ from .analysis import (cell_area, contact_network, isostatic_coordination, mean_
                        pressure, rattlers)
 from .contact import overlap_for_force, stiffness_array
 from .interrupts import guarded
-from .optimize import fire_parameters, relax  # noqa: F401 (fire_parameters: old home)
+from .optimize import relax
 
 FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
 PRESSURE_TOLERANCE = 1e-2   # relative

@@ -1,6 +1,6 @@
 r"""Sparse symmetric ``L D L^T`` factorisation, compiled: the Newton minimiser's solver.
 
-Layer: core linear algebra, below :mod:`ase_granular.newton`; no physics.
+Layer: core linear algebra, below :mod:`ase_granular.optimize.newton`; no physics.
 
 A symmetric matrix ``A`` (CSR arrays; for a symmetric matrix CSR and CSC
 are the same arrays) is factorised in a fill-reducing order ``q`` as

@@ -17,34 +17,12 @@ import numpy as np
 from ase import Atoms
 
 from .analysis import contact_network, mean_diameter, packing_summary, pressure, rattlers
-from .cell import box_flipped_cell, wrapped_positions
+from .cell import apply_shear, wrap_positions
 from .interrupts import guarded
 from .io import RecordWriter
 from .jamming import FORCE_TOLERANCE
 from .optimize import relax
 from .progress import ProgressBar
-
-
-# ------------------------------------------------------------------ geometry
-def wrap_positions(atoms):
-    """Translate every disc by a lattice vector into the box-flipped cell (cell unchanged)."""
-    positions = atoms.positions.copy()
-    positions[:, :2] = wrapped_positions(positions, box_flipped_cell(atoms.cell.array[:2, :2]))
-    atoms.positions = positions
-
-
-def apply_shear(atoms, strain, reference_cell):
-    """Set the cell to ``reference_cell`` sheared by ``strain``; positions follow affinely.
-
-    ``reference_cell`` must have its first vector along x (``[[L, 0, 0], ...]``);
-    the tilt component becomes ``reference_cell[1, 0] + strain * H``.
-    """
-    reference_cell = np.asarray(reference_cell, dtype=float)
-    if reference_cell[0, 1] != 0.0:
-        raise ValueError("simple shear needs the first cell vector along x: [[L, 0, 0], ...]")
-    cell = reference_cell.copy()
-    cell[1, 0] = reference_cell[1, 0] + strain * reference_cell[1, 1]
-    atoms.set_cell(cell, scale_atoms=True)
 
 
 def stable_pairs(network):
@@ -71,7 +49,7 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     """Shear ``atoms`` quasistatically to ``max_strain`` in increments of ``strain_step``.
 
     Each step applies the strain increment affinely through the cell tilt
-    (:func:`apply_shear`) and minimises the energy at fixed cell until every
+    (:func:`ase_granular.cell.apply_shear`) and minimises the energy at fixed cell until every
     force is below ``fmax``.  The initial state is relaxed first and recorded
     as step 0.
 
@@ -117,10 +95,10 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     ``"newton+fire"`` when Newton fell back to FIRE in that step, or the
     optimiser's name).
 
-    With ``optimizer=ase_granular.newton.Newton`` (any optimiser class with a
+    With ``optimizer=ase_granular.optimize.newton.Newton`` (any optimiser class with a
     ``shear_predictor``) one optimiser is kept over the whole run, and each
     increment starts from the affine strain plus the backbone's non-affine
-    linear response (:meth:`~ase_granular.newton.Newton.shear_predictor`)
+    linear response (:meth:`~ase_granular.optimize.newton.Newton.shear_predictor`)
     before Newton corrects it.  The default stays the package FIRE (the
     measured comparison, and why: ``docs/performance.md``).
     """
@@ -135,7 +113,7 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     bar = ProgressBar(len(strains), label="shear", enabled=progress)
     out = []
     pairs = None
-    # a second-order optimiser (ase_granular.newton.Newton) is kept from step to step,
+    # a second-order optimiser (ase_granular.optimize.newton.Newton) is kept from step to step,
     # its factor with it, and each increment starts from its linear-response prediction
     predicting = optimizer is not None and hasattr(optimizer, "shear_predictor")
     opt = optimizer(atoms, logfile=None, **(optimizer_kwargs or {})) if predicting else None

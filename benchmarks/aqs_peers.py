@@ -47,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ase_granular import GranularCalculator, quasistatic_shear  # noqa: E402
-from ase_granular.newton import Newton  # noqa: E402
+from ase_granular.optimize import Newton  # noqa: E402
 from newton import jammed  # noqa: E402  (benchmarks/newton.py: the same packing recipe)
 
 PEERS = Path(__file__).resolve().parent.parent.parent / "shared" / "peers" / "workflows"

@@ -103,7 +103,7 @@ from ase import Atoms  # noqa: E402
 from ase_granular import GranularCalculator, random_packing  # noqa: E402
 from ase_granular.elasticity import affine_part  # noqa: E402
 from ase_granular.modes import negative_pivots, symmetric_lu  # noqa: E402
-from ase_granular.newton import _typical, backbone_matrix, backbone_rattlers  # noqa: E402
+from ase_granular.optimize.newton import _typical, backbone_matrix, backbone_rattlers  # noqa: E402
 from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
 from ase_granular.shear import apply_shear  # noqa: E402
 

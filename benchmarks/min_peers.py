@@ -9,7 +9,7 @@ seed=20251101)`` (the peers' configuration, the same numbers) relaxed at
 fixed cell to ``max|F_i| < 1e-12``:
 
 - ``ours FIRE``: the package FIRE with ``fire_parameters`` (the default path);
-- ``ours Newton``: :class:`ase_granular.newton.Newton` with its defaults,
+- ``ours Newton``: :class:`ase_granular.optimize.newton.Newton` with its defaults,
   which is FIRE finished by Newton (FIRE while a force exceeds 1e-3 of the
   median contact force, then Newton);
 - ``LAMMPS fire``, ``LAMMPS cg``: ``wf_lammps.py min`` in its own venv
@@ -19,7 +19,7 @@ fixed cell to ``max|F_i| < 1e-12``:
 Rounds rotate the order (ours FIRE, ours Newton, LAMMPS).  Printed: a table
 per size (wall seconds, median and range over rounds; evaluations; ratios
 to LAMMPS' FIRE measured in this run) and each method's final energy per
-disc.  ``PreconLBFGS`` with :class:`ase_granular.precon.ContactPrecon` is
+disc.  ``PreconLBFGS`` with :class:`ase_granular.optimize.precon.ContactPrecon` is
 ``benchmarks/precon.py``'s.  Nothing asserts on a time.
 """
 import argparse
@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ase_granular import GranularCalculator, random_packing  # noqa: E402
-from ase_granular.newton import Newton  # noqa: E402
+from ase_granular.optimize import Newton  # noqa: E402
 from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
 from aqs_peers import peer_lammps  # noqa: E402
 

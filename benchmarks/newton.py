@@ -1,4 +1,4 @@
-"""Newton on the exact Hessian (ase_granular.newton) against the compiled FIRE, one run.
+"""Newton on the exact Hessian (ase_granular.optimize.newton) against the compiled FIRE, one run.
 
     python benchmarks/newton.py                  # all cases, 5 repeats
     python benchmarks/newton.py --quick          # N = 1024 only, 3 repeats, 20 AQS steps
@@ -67,7 +67,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from ase_granular import GranularCalculator, jam, random_packing  # noqa: E402
 from ase_granular.analysis import contact_network, packing_fraction, shear_stress  # noqa: E402,E501
 from ase_granular.contact import stiffness_array  # noqa: E402
-from ase_granular.newton import Newton  # noqa: E402
+from ase_granular.optimize import Newton  # noqa: E402
 from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
 from ase_granular.shear import apply_shear, wrap_positions  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""ContactPrecon (ase_granular.precon) in ASE's PreconLBFGS / PreconFIRE, against the package FIRE.
+"""ContactPrecon (ase_granular.optimize.precon) in ASE's PreconLBFGS / PreconFIRE, against the package FIRE.
 
     python benchmarks/precon.py                  # N = 1024 and 16384, 3 interleaved repeats
     python benchmarks/precon.py --quick          # N = 1024 only
@@ -80,7 +80,7 @@ from ase.optimize.precon import PreconFIRE, PreconLBFGS  # noqa: E402
 from ase_granular import GranularCalculator, random_packing  # noqa: E402
 from ase_granular.analysis import contact_network  # noqa: E402
 from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
-from ase_granular.precon import ContactPrecon  # noqa: E402
+from ase_granular.optimize.precon import ContactPrecon  # noqa: E402
 
 FMAX = 1e-12
 SEED = 20251101
@@ -200,7 +200,7 @@ class _Records(logging.Handler):
 def why_stopped(atoms):
     """``F . P^-1 F / 2`` (the decrease a preconditioned step could make) against the energy's
     resolution ``eps max|x| (sum_c f_c**2)**(1/2)`` (worst case ``eps max|x| sum_c f_c``;
-    the module docstring of ase_granular.precon, "Near the force floor")."""
+    the module docstring of ase_granular.optimize.precon, "Near the force floor")."""
     precon = ContactPrecon()
     precon.make_precon(atoms)
     f = atoms.get_forces().reshape(-1)

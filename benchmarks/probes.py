@@ -72,7 +72,7 @@ def compile_probe():
     the elastic constants (of a relaxed packing), Newton (from a perturbed minimum)."""
     import numpy as np
     from ase_granular import GranularCalculator, elastic_constants, random_packing
-    from ase_granular.newton import Newton
+    from ase_granular.optimize import Newton
     from ase_granular.optimize import FIRE, fire_parameters
     import_s = time.perf_counter() - T_START
     atoms = random_packing(64, 0.9, tilt=0.1, seed=1)

@@ -1,4 +1,4 @@
-"""Robustness of Newton (ase_granular.newton) on random scenes: AQS runs and jam runs.
+"""Robustness of Newton (ase_granular.optimize.newton) on random scenes: AQS runs and jam runs.
 
     python benchmarks/robustness.py                      # 100 AQS runs, 100 jam runs
     python benchmarks/robustness.py --aqs 20 --jam 20    # fewer
@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing  # noqa: E402
-from ase_granular.newton import Newton  # noqa: E402
+from ase_granular.optimize import Newton  # noqa: E402
 
 
 class Counting(Newton):

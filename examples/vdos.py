@@ -45,7 +45,7 @@ from ase_granular.contact import stiffness_array
 from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import density_of_states, vibrational_modes
-from ase_granular.newton import Newton
+from ase_granular.optimize import Newton
 from ase_granular.optimize import FIRE, fire_parameters
 
 PUBLISHED_EXPONENT = 0.5

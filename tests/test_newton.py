@@ -1,4 +1,4 @@
-"""Newton on the exact Hessian (ase_granular.newton): the force floor, FIRE's minima, the
+"""Newton on the exact Hessian (ase_granular.optimize.newton): the force floor, FIRE's minima, the
 fallback, the rattlers, the ASE protocol, the linear-response shear predictor."""
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ from ase.io import Trajectory
 
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, rattler_mask
-from ase_granular.newton import (Newton, backbone_forces, backbone_rattlers, energy_change,
+from ase_granular.optimize.newton import (Newton, backbone_forces, backbone_rattlers, energy_change,
                                  preconditioned_cg)
 from ase_granular.optimize import FIRE, fire_parameters
 from ase_granular.shear import apply_shear, stable_pairs

@@ -1,4 +1,4 @@
-"""ContactPrecon (ase_granular.precon) with ASE's PreconLBFGS and PreconFIRE: the package
+"""ContactPrecon (ase_granular.optimize.precon) with ASE's PreconLBFGS and PreconFIRE: the package
 FIRE's minima, the matrix against an independent assembly, the rebuild policy, bad input."""
 import contextlib
 import copy
@@ -18,7 +18,7 @@ from reference import matscipy_contacts
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, rattler_mask
 from ase_granular.optimize import FIRE, fire_parameters
-from ase_granular.precon import BLOCKS, ContactPrecon
+from ase_granular.optimize.precon import BLOCKS, ContactPrecon
 
 OPTIMISERS = {
     "lbfgs-armijo": lambda atoms, precon: PreconLBFGS(atoms, precon=precon, logfile=None),
@@ -32,7 +32,7 @@ OPTIMISERS = {
 # test_same_minimum_as_the_package_fire); the others are asked for 1e-8
 FMAX = {"fire-armijo": 1e-7}
 # the ones whose acceptance of a step does not hang on energy differences alone near the
-# minimum (module docstring of ase_granular.precon: "Near the force floor")
+# minimum (module docstring of ase_granular.optimize.precon: "Near the force floor")
 DEEP = ("lbfgs-wolfe", "fire")
 
 
@@ -126,7 +126,7 @@ def test_same_minimum_as_the_package_fire(perturbed, name):
     residual force implies.
 
     PreconFIRE's ``use_armijo`` test compares the energy decrease ``0.1 dt**2 F . P^-1 F``
-    with the energy's rounding (module docstring of ase_granular.precon); at max|F| ~ 1e-8
+    with the energy's rounding (module docstring of ase_granular.optimize.precon); at max|F| ~ 1e-8
     here the decrease is ~4e-17 against a resolution of ~1e-16, so whether it reaches
     1e-8 is a matter of rounding (it did in 10 of 12 packings and perturbations of 1e-3
     tried).

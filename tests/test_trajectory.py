@@ -7,7 +7,7 @@ from ase.optimize import BFGS
 
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.io import attach_radii, read_trajectory
-from ase_granular.newton import Newton
+from ase_granular.optimize import Newton
 from ase_granular.optimize import FIRE
 
 

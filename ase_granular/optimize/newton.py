@@ -197,19 +197,18 @@ import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
-from .analysis import contact_network, mean_diameter
-from .cell import thickness
-from .calculator import GranularCalculator
-from .elasticity import affine_part
-from .contact import energy as contact_energy
-from .contact import energy_difference, force_magnitude, in_contact
-from .interrupts import safe_interrupts
-from .jit import inline, jit
-from .kernels import pair_geometry, pair_vector
-from .io import RadiiTrajectory
-from .ldl import LDLFactor, ldl_solve_into
-from .optimize import FIRE, fire_parameters
-from .shear import apply_shear
+from ..analysis import contact_network, mean_diameter
+from ..cell import apply_shear, thickness
+from ..calculator import GranularCalculator
+from ..elasticity import affine_part
+from ..contact import energy as contact_energy
+from ..contact import energy_difference, force_magnitude, in_contact
+from ..interrupts import safe_interrupts
+from ..jit import inline, jit
+from ..kernels import pair_geometry, pair_vector
+from ..io import RadiiTrajectory
+from ..ldl import LDLFactor, ldl_solve_into
+from .fire import FIRE, fire_parameters
 
 _EPS = float(np.finfo(float).eps)
 
@@ -718,7 +717,7 @@ class Newton(RadiiTrajectory, Optimizer):
                  pressure=None, cell_mask=(True, True, True), cell_factor=None,
                  max_strain_step=0.02, **kwargs):
         if not isinstance(atoms, Atoms):
-            raise TypeError("ase_granular.newton.Newton works on an Atoms object directly")
+            raise TypeError("ase_granular.optimize.newton.Newton works on an Atoms object directly")
         _check_atoms(atoms)
         if restart is not None:
             raise ValueError("Newton keeps no restart file: pass restart=None")
@@ -1264,7 +1263,7 @@ class Newton(RadiiTrajectory, Optimizer):
         """Apply a simple-shear strain increment with the linear-response prediction.
 
         From the current state (a minimum), sets the cell to ``reference_cell``
-        sheared by ``strain`` (:func:`ase_granular.shear.apply_shear`: the discs
+        sheared by ``strain`` (:func:`ase_granular.cell.apply_shear`: the discs
         follow affinely) and adds the non-affine response of the backbone to
         the increment, ``u = -A^-1 Xi d(gamma)`` with ``Xi`` the affine forces
         of the shear (:func:`ase_granular.elasticity.affine_part`, column
@@ -1477,7 +1476,7 @@ def _reorder(mask_n, old_order, new_order):
 
 def _check_atoms(atoms):
     if not isinstance(atoms.calc, GranularCalculator):
-        raise TypeError("ase_granular.newton.Newton needs atoms.calc to be a GranularCalculator")
+        raise TypeError("ase_granular.optimize.newton.Newton needs atoms.calc to be a GranularCalculator")
     if atoms.constraints:      # checked at every run and step: they may come later
-        raise ValueError("ase_granular.newton.Newton does not support constraints "
+        raise ValueError("ase_granular.optimize.newton.Newton does not support constraints "
                          f"({atoms.constraints}): remove them, or use an ase.optimize optimiser")

@@ -25,22 +25,21 @@ leave the loop only when converged, out of steps, or past the list's reuse
 bound (:func:`~ase_granular.neighbours.still_complete`), for the calculator
 to rebuild the list.  FIRE needs no energy, so none is summed.
 """
-import inspect
 from typing import NamedTuple
 
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
-from .analysis import contact_network, mean_diameter, model_parameters
-from .calculator import GranularCalculator
-from .cell import cartesian, inverse_2x2, to_cartesian
-from .contact import stiffness_array
-from .interrupts import safe_interrupts
-from .io import RadiiTrajectory
-from .jit import inline, jit
-from .kernels import accumulate_forces_virial, add_forces
-from .neighbours import moved, still_complete, strain_since_build
+from ..analysis import contact_network, mean_diameter, model_parameters
+from ..calculator import GranularCalculator
+from ..cell import cartesian, inverse_2x2, to_cartesian
+from ..contact import stiffness_array
+from ..interrupts import safe_interrupts
+from ..io import RadiiTrajectory
+from ..jit import inline, jit
+from ..kernels import accumulate_forces_virial, add_forces
+from ..neighbours import moved, still_complete, strain_since_build
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 GO_ON = -1                  # fire_step: take the step
@@ -572,51 +571,3 @@ def fire_parameters(atoms):
         delta = network.overlap.max() if alpha > 2.0 else np.median(network.overlap)
     dtmax = 0.5 / float(np.sqrt(stiffness_array(delta, k, alpha)))
     return {"dt": 0.2 * dtmax, "dtmax": dtmax, "maxstep": mean_diameter(atoms)}
-
-
-#: optimiser steps between checks of the FIRE time step in :func:`relax`
-ADAPT_EVERY = 5000
-
-
-def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000):
-    """Minimise the energy at fixed cell until every force is below ``fmax``.
-
-    Parameters
-    ----------
-    atoms : ase.Atoms
-        With a GranularCalculator attached; changed in place.
-    fmax : float
-        Force tolerance (energy / length).
-    optimizer : ase.optimize.Optimizer subclass, optional
-        Run silently; default :class:`FIRE`.  For FIRE-like optimisers (those
-        taking ``dtmax``) without ``optimizer_kwargs`` the time steps come from
-        :func:`fire_parameters` and are renewed every ``ADAPT_EVERY`` steps if
-        the contacts have softened (Hertzian discs relaxing towards jamming),
-        by restarting the optimiser.
-    optimizer_kwargs : dict, optional
-    steps : int
-        Most optimiser steps.
-
-    Returns
-    -------
-    int
-        The number of optimiser steps.  Raises RuntimeError if not converged
-        after ``steps``.
-    """
-    optimizer = FIRE if optimizer is None else optimizer
-    adaptive = optimizer_kwargs is None and "dtmax" in inspect.signature(optimizer).parameters
-    kwargs = fire_parameters(atoms) if adaptive else dict(optimizer_kwargs or {})
-    opt = optimizer(atoms, logfile=None, **kwargs)
-    done = 0   # steps of earlier, restarted optimisers
-    while True:
-        chunk = min(ADAPT_EVERY, steps - done - opt.nsteps) if adaptive else steps
-        if opt.run(fmax=fmax, steps=chunk):
-            return done + int(opt.nsteps)
-        if done + opt.nsteps >= steps:
-            raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
-                               f"in {steps} steps")
-        renewed = fire_parameters(atoms)
-        if not 0.7 < renewed["dtmax"] / kwargs["dtmax"] < 1.4:
-            done += int(opt.nsteps)
-            kwargs = renewed
-            opt = optimizer(atoms, logfile=None, **kwargs)

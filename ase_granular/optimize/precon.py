@@ -1,7 +1,7 @@
 r"""A preconditioner for ASE's own optimisers, from the contact network.
 
 Layer: minimisers, beside :mod:`ase_granular.optimize` and
-:mod:`ase_granular.newton`, on the calculator's public seam
+:mod:`ase_granular.optimize.newton`, on the calculator's public seam
 (:func:`ase_granular.analysis.contact_network`, i.e.
 :meth:`~ase_granular.GranularCalculator.pair_view`) and the contact law
 (:mod:`ase_granular.contact`).
@@ -11,7 +11,7 @@ Layer: minimisers, beside :mod:`ase_granular.optimize` and
 J. Chem. Phys. 144, 164109, 2016)::
 
     from ase.optimize.precon import PreconLBFGS
-    from ase_granular.precon import ContactPrecon
+    from ase_granular.optimize import ContactPrecon
 
     atoms.calc = GranularCalculator()
     PreconLBFGS(atoms, precon=ContactPrecon(), logfile=None).run(fmax=1e-8)
@@ -116,7 +116,7 @@ preconditioner (``benchmarks/precon.py`` reports where and the two
 figures).  ``PreconLBFGS(use_armijo=False)`` (ASE's More-Thuente line
 search, which also uses the slope ``-F . p``) and
 ``PreconFIRE(use_armijo=False)`` (no energies at all) reached
-``max|F| < 1e-12`` there; :class:`ase_granular.newton.Newton` sums pairwise
+``max|F| < 1e-12`` there; :class:`ase_granular.optimize.newton.Newton` sums pairwise
 energy changes instead of differencing totals and goes to the force floor.
 """
 import numpy as np
@@ -126,11 +126,11 @@ from ase.constraints import FixAtoms
 from ase.filters import Filter
 from ase.optimize.precon import Precon
 
-from .analysis import contact_network, disc_radii
-from .calculator import GranularCalculator
-from .contact import stiffness_array
-from .kernels import contact_mask
-from .modes import symmetric_lu
+from ..analysis import contact_network, disc_radii
+from ..calculator import GranularCalculator
+from ..contact import stiffness_array
+from ..kernels import contact_mask
+from ..modes import symmetric_lu
 
 BLOCKS = ("normal", "isotropic")
 

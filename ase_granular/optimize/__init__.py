@@ -1,0 +1,19 @@
+"""Optimisers for discs under GranularCalculator, one room each, as ``ase.optimize`` has them.
+
+- :mod:`~ase_granular.optimize.fire`: the compiled FIRE (fixed cell, or fixed
+  pressure with the cell free) and its parameters;
+- :mod:`~ase_granular.optimize.newton`: Newton's method on the exact Hessian,
+  globalised by a line search, with a FIRE fallback;
+- :mod:`~ase_granular.optimize.precon`: a contact-network preconditioner for
+  ASE's preconditioned optimisers;
+- :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them.
+
+Every optimiser here is an ``ase.optimize.Optimizer``.
+"""
+from .fire import FIRE, CellParameters, FireParameters, FireState, fire_parameters
+from .newton import Newton
+from .precon import ContactPrecon
+from .relaxation import ADAPT_EVERY, relax
+
+__all__ = ["FIRE", "Newton", "ContactPrecon", "relax", "fire_parameters", "FireParameters",
+           "FireState", "CellParameters", "ADAPT_EVERY"]
