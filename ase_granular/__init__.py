@@ -10,10 +10,12 @@ workflows; everything else lives in namespaces, one module a room, in layers
   reuse bound, the pair view), :mod:`~ase_granular.cell` (2D cell geometry),
   :mod:`~ase_granular.contact` (the contact law and test),
   :mod:`~ase_granular.kernels` (compiled pair kernels), :mod:`~ase_granular.jit`
-  (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them);
+  (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them),
+  :mod:`~ase_granular.linalg` (one factorisation with its inertia, one CG, the
+  pinned solve; :mod:`~ase_granular.ldl` its compiled kernels);
 - optimisers: :mod:`~ase_granular.optimize` (a subpackage, as ``ase.optimize``:
   the compiled FIRE, Newton on the exact Hessian, a preconditioner for ASE's
-  optimisers, relaxation), with :mod:`~ase_granular.ldl` (the factorisation);
+  optimisers, relaxation);
 - workflows: :mod:`~ase_granular.packing`, :mod:`~ase_granular.jamming`,
   :mod:`~ase_granular.shear`;
 - analysis: :mod:`~ase_granular.analysis`, :mod:`~ase_granular.hessian`,
@@ -41,7 +43,7 @@ _NAMES = {
     "vibrational_modes": "modes", "density_of_states": "modes",
 }
 _NAMESPACES = ("analysis", "cell", "contact", "elasticity", "hessian", "io", "jamming",
-               "kernels", "modes", "neighbours", "newton", "optimize", "packing", "shear")
+               "kernels", "linalg", "modes", "neighbours", "optimize", "packing", "shear")
 
 __all__ = list(_NAMES) + list(_NAMESPACES)
 __version__ = "0.1.0"

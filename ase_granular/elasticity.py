@@ -60,9 +60,9 @@ their contacts, from the affine terms too: in equilibrium those contacts carry
 no force, and a rattler would add zero modes to ``H``.  On the remaining
 backbone ``H`` has the two rigid translations as null space, and ``Xi`` is
 orthogonal to them (each contact adds ``+X`` and ``-X``).  ``H u = Xi`` is
-solved exactly by pinning one disc (deleting its two rows and columns, which
-leaves ``H`` positive definite for a stable packing) and factorising the rest
-with a sparse LU (SuperLU, symmetric minimum-degree ordering, diagonal
+solved exactly by pinning one disc (:func:`ase_granular.linalg.solve_translation_free`,
+which leaves ``H`` positive definite for a stable packing) and factorising it
+once (:func:`ase_granular.linalg.factorise`, minimum-degree ordering, diagonal
 pivots).  Then ``Xi^T u = Xi^T H^+ Xi`` whatever translation ``u`` carries.
 A direct factorisation is used because near jamming ``H`` is very
 ill-conditioned (``omega_min -> 0``), where conjugate gradients would need many
@@ -107,31 +107,20 @@ the default; ``check=False`` computes the numbers anyway):
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from .analysis import contacts, granular_calculator, rattler_mask  # noqa: F401 (re-export)
 from .analysis import contact_network, rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .jit import jit
 from .kernels import pair_vector
-from .modes import lowest_eigenpairs, negative_pivots, symmetric_lu
+from .linalg import RESIDUAL_TOLERANCE, UnstablePacking, best_connected, solve_translation_free  # noqa: F401
 
 
 #: Voigt order of the strain and stress components: (a, b) of xx, yy, xy
 VOIGT = ((0, 0), (1, 1), (0, 1))
-#: residual ||H u - Xi|| / ||Xi|| above which the backbone is declared unstable
-RESIDUAL_TOLERANCE = 1e-6
 #: largest residual force on a backbone disc, in units of the backbone's median contact
 #: force, for which :func:`elastic_constants` computes moduli (see the module docstring)
 FORCE_BALANCE_TOLERANCE = 1e-3
-#: most rows for which the lowest eigenvalue of an unstable backbone is found densely
-_DENSE_EIGENVALUE_LIMIT = 4000
-
-
-class UnstablePacking(RuntimeError):
-    """The backbone Hessian has zero modes beyond the two translations, or negative eigenvalues."""
-
-
 class NotRelaxed(ValueError):
     """The packing is not in mechanical equilibrium: its moduli would mean nothing."""
 
@@ -392,75 +381,6 @@ class ElasticConstants:
         return out
 
 
-# ------------------------------------------------------------------ the solve
-def solve_translation_free(H, rhs, pin=0, *, check_stable=True):
-    """Solve ``H u = rhs`` for a Hessian whose null space is the two translations.
-
-    ``rhs`` (``2n x m``) must be orthogonal to the translations.  Disc
-    ``pin`` is held fixed (its two rows and columns deleted); the rest is
-    factorised once by SuperLU (:func:`ase_granular.modes.symmetric_lu`).
-    Returns ``u`` with ``u[pin] = 0``.  Raises :class:`UnstablePacking` if the
-    residual ``|H u - rhs| / |rhs|`` exceeds ``RESIDUAL_TOLERANCE`` (zero
-    modes besides the translations) and, with ``check_stable``, if the
-    factor has a negative pivot: ``H`` has that many negative eigenvalues
-    (a saddle, see the module docstring).
-    """
-    size = H.shape[0]
-    rhs = np.asarray(rhs, dtype=float).reshape(size, -1)
-    free = np.ones(size, dtype=bool)
-    free[2 * pin:2 * pin + 2] = False
-    Hr = H[free][:, free].tocsc()
-    u = np.zeros_like(rhs)
-    if Hr.shape[0]:
-        try:
-            lu = symmetric_lu(Hr)
-        except RuntimeError as err:   # "Factor is exactly singular"
-            raise UnstablePacking(f"the backbone Hessian is singular: {err}") from None
-        if check_stable:
-            _check_positive_definite(H, lu)
-        u[free] = lu.solve(rhs[free])
-    norm = np.linalg.norm(rhs)
-    residual = np.linalg.norm(H @ u - rhs)
-    if not np.all(np.isfinite(u)) or residual > RESIDUAL_TOLERANCE * max(norm, 1e-300):
-        raise UnstablePacking(f"H u = Xi has no accurate solution (relative residual "
-                              f"{residual / max(norm, 1e-300):.2e}): the backbone has zero modes "
-                              "beyond the translations (not relaxed, or not jammed)")
-    return u
-
-
-def _check_positive_definite(H, lu):
-    """UnstablePacking unless ``H`` is positive definite but for the translations.
-
-    ``lu`` factorises ``H`` with one disc pinned; its negative pivots count the
-    negative eigenvalues of ``H`` (module docstring).  The lowest eigenvalue,
-    of ``H`` itself, is computed for the message only.
-    """
-    negative = negative_pivots(lu)
-    if negative == 0:
-        return
-    scale = float(np.abs(H.diagonal()).max())
-    if H.shape[0] <= _DENSE_EIGENVALUE_LIMIT:
-        values = scipy.linalg.eigh(H.toarray(), eigvals_only=True)
-    else:
-        values = lowest_eigenpairs(H, 3)[0]
-    lowest = float(values.min())
-    if negative is None:      # SuperLU left the diagonal: judge by the eigenvalues
-        negative = int(np.count_nonzero(values < -1e-10 * scale))
-        if negative == 0:
-            return
-    if lowest < -1e-10 * scale:
-        raise UnstablePacking(
-            f"the backbone Hessian has {negative} negative eigenvalue(s), the lowest "
-            f"{lowest:.3e} ({lowest / scale:.2e} of its largest diagonal entry): the packing "
-            "is a saddle of the energy, not a minimum, and its moduli mean nothing. Relax it "
-            "to a minimum (perturb it slightly, then e.g. FIRE(atoms).run(fmax=...)), or pass "
-            "check=False to compute the numbers anyway")
-    raise UnstablePacking(
-        f"the backbone Hessian is singular to rounding (lowest eigenvalue {lowest:.3e}, "
-        f"{lowest / scale:.2e} of its largest diagonal entry): zero modes beyond the "
-        "translations (not relaxed, not jammed, or rattlers kept)")
-
-
 def affine_part(atoms, discs=None):
     """The affine terms of the contacts between ``discs`` (default: all).
 
@@ -540,9 +460,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True
     if n_kept > 1:
         H = hessian_matrix(calc, atoms, ndim=2, discs=keep)
         X = xi.reshape(2 * n_kept, 3)
-        # pin the best-connected disc: the reduced matrix is then best conditioned
-        pin = int(np.argmax(np.diff(H.indptr)[0::2]))
-        u = solve_translation_free(H, X, pin=pin, check_stable=check)
+        u = solve_translation_free(H, X, best_connected(H), check_stable=check)
         relaxation = X.T @ u / area
         relaxation = 0.5 * (relaxation + relaxation.T)
     return ElasticConstants(born=born, relaxation=relaxation, sigma=sigma, area=float(area),

@@ -13,148 +13,25 @@ The lowest modes of a large packing
 negative ones included (an unstable packing, a saddle of the energy).  ARPACK's
 shift-invert mode returns the eigenvalues *nearest* its shift ``sigma``, which
 are the lowest only if no eigenvalue lies below ``sigma``.  That is checked,
-not assumed: ``H - sigma I`` is factorised by SuperLU with a symmetric
-ordering and diagonal pivots, ``P (H - sigma I) P^T = L D L^T`` in effect, and
-by Sylvester's law of inertia the number of negative pivots (the diagonal of
-``U = D L^T``) is the number of eigenvalues below ``sigma``
-(:func:`negative_pivots`).  With none, the same factorisation serves the
+not assumed: ``H - sigma I`` is factorised with diagonal pivots,
+``P (H - sigma I) P^T = L D L^T`` (:func:`ase_granular.linalg.factorise`), and
+by Sylvester's law of inertia the number of negative pivots is the number of
+eigenvalues below ``sigma``.  With none, the same factorisation serves the
 shift-invert iterations.  Otherwise the lowest eigenvalue is estimated (a
 Lanczos run for the smallest algebraic eigenvalue), the shift is put below it
 and the count checked again, moving down to the Gershgorin bound (below every
-eigenvalue) if needed; see :func:`shift_below_spectrum`.
+eigenvalue) if needed; see :func:`ase_granular.linalg.shift_below_spectrum`.
 """
 import numpy as np
 import scipy.linalg
 import scipy.sparse
-import scipy.sparse.linalg
 
 from .analysis import rattler_mask
 from .hessian import hessian_matrix
+from .linalg import nearest_eigenpairs, lowest_eigenpairs
 
 #: most discs :func:`vibrational_modes` diagonalises densely (``n_modes=None``)
 DENSE_LIMIT = 2048
-
-
-# ------------------------------------------------------------------ inertia
-def symmetric_lu(A):
-    """SuperLU factorisation of the symmetric sparse ``A`` with a symmetric ordering.
-
-    Minimum degree on ``A + A^T``, diagonal pivots (``diag_pivot_thresh=0``),
-    ``SymmetricMode``: the rows are permuted as the columns, so the
-    factorisation is ``P A P^T = L U`` with ``U = D L^T`` and ``D`` its
-    pivots.  Raises ``RuntimeError`` ("exactly singular") for a zero pivot.
-    """
-    return scipy.sparse.linalg.splu(scipy.sparse.csc_matrix(A), permc_spec="MMD_AT_PLUS_A",
-                                    diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-
-
-def negative_pivots(lu):
-    """Number of negative pivots of :func:`symmetric_lu`: the negative eigenvalues of ``A``.
-
-    Sylvester's law of inertia: ``P A P^T = L D L^T`` has as many negative
-    eigenvalues as ``D``.  Returns None if SuperLU permuted a row away from
-    its column (a pivot off the diagonal), when the count does not apply.
-    """
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        return None
-    return int(np.count_nonzero(lu.U.diagonal() < 0.0))
-
-
-def gershgorin_lower_bound(A):
-    """``min_i (A_ii - sum_{j != i} |A_ij|)``: no eigenvalue of the symmetric ``A`` is below it."""
-    A = scipy.sparse.csr_matrix(A)
-    diagonal = A.diagonal()
-    off = np.asarray(abs(A).sum(axis=1)).ravel() - np.abs(diagonal)
-    return float(np.min(diagonal - off)) if A.shape[0] else 0.0
-
-
-def shift_below_spectrum(A, sigma):
-    """A shift ``s <= sigma`` below the spectrum of the symmetric ``A``, and the LU of ``A - s I``.
-
-    ``sigma`` is kept if ``A - sigma I`` has no negative pivot
-    (:func:`negative_pivots`, exact by the law of inertia).  Otherwise the
-    lowest eigenvalue ``l`` is estimated (Lanczos, smallest algebraic) and
-    ``s = l - gap`` tried with ``gap`` growing tenfold until the count is 0,
-    ending at the Gershgorin bound.  Returns ``(s, lu, n_below)`` with
-    ``n_below`` the number of eigenvalues below ``sigma`` (None if ``A - sigma
-    I`` is exactly singular).
-    """
-    size = A.shape[0]
-    identity = scipy.sparse.identity(size, format="csc")
-    A = scipy.sparse.csc_matrix(A)
-    scale = float(np.abs(A.diagonal()).max()) if size else 1.0
-    scale = scale or 1.0
-    floor = gershgorin_lower_bound(A) - 1e-8 * scale
-    n_below, estimate, gap = None, None, max(abs(sigma), 1e-8 * scale)
-    shift = sigma
-    for attempt in range(40):
-        try:
-            lu = symmetric_lu(A - shift * identity)
-            count = negative_pivots(lu)
-        except RuntimeError:           # exactly singular: an eigenvalue at the shift
-            lu, count = None, -1
-        if count is None:
-            raise RuntimeError("the symmetric factorisation pivoted off the diagonal: "
-                               "cannot count the eigenvalues below the shift")
-        if attempt == 0 and count >= 0:
-            n_below = count
-        if count == 0:
-            return shift, lu, n_below
-        if shift <= floor:
-            break
-        if estimate is None:
-            estimate = _lowest_estimate(A)
-            gap = max(gap, 1e-3 * abs(estimate))
-        else:
-            gap *= 10.0
-        shift = max(min(estimate, shift) - gap, floor)
-    raise RuntimeError("no shift below the spectrum found (the factorisation is unstable)")
-
-
-def _lowest_estimate(A):
-    """The smallest algebraic eigenvalue of ``A``, roughly (Lanczos; Gershgorin if it fails)."""
-    size = A.shape[0]
-    v0 = np.random.default_rng(0).standard_normal(size)
-    try:
-        values = scipy.sparse.linalg.eigsh(A, k=1, which="SA", v0=v0, tol=1e-6,
-                                           maxiter=1000,
-                                           return_eigenvectors=False)
-        return float(values.min())
-    except scipy.sparse.linalg.ArpackNoConvergence as err:
-        if len(err.eigenvalues):
-            return float(np.min(err.eigenvalues))
-    return gershgorin_lower_bound(A)
-
-
-def lowest_eigenpairs(A, k, sigma=None):
-    """The ``k`` lowest eigenvalues (ascending) and eigenvectors of the symmetric sparse ``A``.
-
-    Negative eigenvalues included: ARPACK's shift-invert iterations about a
-    shift proved to lie below every eigenvalue (:func:`shift_below_spectrum`,
-    starting from ``sigma``, default ``-1e-8`` times the largest diagonal
-    entry).  ``k < A.shape[0]``.
-    """
-    A = scipy.sparse.csc_matrix(A)
-    scale = float(np.abs(A.diagonal()).max() or 1.0)
-    if sigma is None:
-        sigma = -1e-8 * scale
-    shift, lu, _ = shift_below_spectrum(A, sigma)
-    values, vecs = _shift_invert(A, k, shift, lu)
-    if values.min() < shift - 1e-10 * scale:   # would mean a wrong inertia count
-        raise RuntimeError(f"eigenvalue {values.min():.3e} below the shift {shift:.3e}")
-    return values, vecs
-
-
-def _shift_invert(A, k, shift, lu=None):
-    """ARPACK's ``k`` eigenpairs nearest ``shift`` (ascending); ``lu``: of ``A - shift I``."""
-    size = A.shape[0]
-    inverse = None if lu is None else scipy.sparse.linalg.LinearOperator(
-        (size, size), matvec=lu.solve, dtype=float)
-    v0 = np.random.default_rng(0).standard_normal(size)
-    values, vecs = scipy.sparse.linalg.eigsh(A, k=k, sigma=shift, which="LM", OPinv=inverse,
-                                             v0=v0)
-    order = np.argsort(values)
-    return values[order], vecs[:, order]
 
 
 def translation_modes(n, ndim=2):
@@ -271,7 +148,7 @@ def vibrational_modes(atoms, n_modes=None, *, remove_rattlers=True, drop_transla
         if sigma is None:
             values, vecs = lowest_eigenpairs(H, want)
         else:
-            values, vecs = _shift_invert(H.tocsc(), want, float(sigma))
+            values, vecs = nearest_eigenpairs(H.tocsc(), want, float(sigma))
     dropped = 0
     if drop_translations and len(values) >= 2:
         weight = np.sum((trans.T @ vecs) ** 2, axis=0)

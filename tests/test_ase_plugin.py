@@ -72,8 +72,8 @@ def test_loading_the_plugin_costs_ase_users_no_numba_or_matscipy():
     assert used.strip() == "True"
     # every module of the package is an attribute on first access, as when it was eager
     reached = _run("import ase_granular as g; print(g.calculator.GranularCalculator is "
-                   "g.GranularCalculator, g.ldl.LDLFactor.__name__, g.progress.__name__)")
-    assert reached.split() == ["True", "LDLFactor", "ase_granular.progress"]
+                   "g.GranularCalculator, g.linalg.Factor.__name__, g.progress.__name__)")
+    assert reached.split() == ["True", "Factor", "ase_granular.progress"]
     missing = _run("import ase_granular as g\ntry:\n    g.no_such_thing\n"
                    "except AttributeError as e:\n    print(e)")
     assert "has no attribute 'no_such_thing'" in missing

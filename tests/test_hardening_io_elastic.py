@@ -12,8 +12,8 @@ from ase_granular.elasticity import (FORCE_BALANCE_TOLERANCE, NotRelaxed, Unstab
                                      elastic_constants, force_balance)
 from ase_granular.hessian import hessian_matrix
 from ase_granular.io import read_packing, write_packing
-from ase_granular.modes import (negative_pivots, symmetric_lu, translation_modes,
-                                vibrational_modes)
+from ase_granular.linalg import factorise
+from ase_granular.modes import translation_modes, vibrational_modes
 from ase_granular.optimize import FIRE
 
 
@@ -302,22 +302,22 @@ def test_lowest_pivots_count_the_negative_eigenvalues_with_a_disc_pinned():
         for pin in (0, 5):
             free = np.ones(H.shape[0], dtype=bool)
             free[2 * pin:2 * pin + 2] = False
-            lu = symmetric_lu(H[free][:, free])
-            assert negative_pivots(lu) == np.count_nonzero(values < -1e-10 * scale)
+            lu = factorise(H[free][:, free])
+            assert lu.negative == np.count_nonzero(values < -1e-10 * scale)
 
 
 def test_lowest_modes_do_not_trust_the_estimate_of_the_lowest_eigenvalue(monkeypatch):
     """The shift is proved below the spectrum by the inertia count, whatever Lanczos said."""
-    import ase_granular.modes as modes
+    import ase_granular.linalg as linalg
     atoms = force_balanced_saddle()
     reference = _dense_spectrum_without_translations(atoms)
     for wrong in (1.0, 0.0, -1e-6, 0.5 * reference[0]):
-        monkeypatch.setattr(modes, "_lowest_estimate", lambda A, wrong=wrong: wrong)
+        monkeypatch.setattr(linalg, "_lowest_estimate", lambda A, wrong=wrong: wrong)
         low = vibrational_modes(atoms, n_modes=3)
         np.testing.assert_allclose(low.eigenvalues, reference[:3], atol=1e-10)
-    shift, lu, below = modes.shift_below_spectrum(hessian_matrix(atoms.calc, atoms), -1e-8)
+    shift, lu, below = linalg.shift_below_spectrum(hessian_matrix(atoms.calc, atoms), -1e-8)
     assert shift < reference[0] and below == np.count_nonzero(reference < 0)
-    assert modes.negative_pivots(lu) == 0
+    assert lu.negative == 0
 
 
 @pytest.mark.parametrize("name", ["my column", "a:b", 'q"', "pos"])

@@ -6,7 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.ldl import LDLFactor, disc_ordering, ldl_numeric, ldl_symbolic
+from ase_granular.ldl import disc_ordering, ldl_numeric, ldl_symbolic
+from ase_granular.linalg import factorise
 
 from reference import ldl_matrix
 
@@ -36,7 +37,7 @@ def reconstructed(factor):
 @pytest.mark.parametrize("shift", [1.0, 0.3, -0.2])
 def test_factor_solve_and_inertia_against_dense(seed, shift, method):
     dense = block_matrix(40, seed, shift)
-    factor = LDLFactor(scipy.sparse.csr_matrix(dense), method=method)
+    factor = factorise(scipy.sparse.csr_matrix(dense), method=method)
     assert factor.method == method
     eigenvalues = np.linalg.eigvalsh(dense)
     assert not factor.breakdown
@@ -56,39 +57,39 @@ def test_the_ordering_keeps_each_disc_s_rows_together_and_reduces_fill():
     q = disc_ordering(H.indptr, H.indices)
     assert sorted(q) == list(range(512))
     assert np.array_equal(q[0::2] % 2, np.zeros(256)) and np.array_equal(q[1::2], q[0::2] + 1)
-    ordered = LDLFactor(H, q)
+    ordered = factorise(H, q)
     discs = np.random.default_rng(0).permutation(256)
-    shuffled = LDLFactor(H, (2 * discs[:, None] + np.arange(2)).ravel())
+    shuffled = factorise(H, (2 * discs[:, None] + np.arange(2)).ravel())
     assert ordered.nnz < 0.5 * shuffled.nnz
     assert np.allclose(ordered.solve(np.ones(512)), shuffled.solve(np.ones(512)), rtol=1e-8)
 
 
 def test_a_zero_pivot_is_a_breakdown_not_a_number():
     dense = np.array([[0.0, 1.0], [1.0, 0.0]])         # indefinite, zero leading pivot
-    factor = LDLFactor(scipy.sparse.csr_matrix(dense), np.arange(2), method="ldl")
+    factor = factorise(scipy.sparse.csr_matrix(dense), np.arange(2), method="ldl")
     assert factor.breakdown and not factor.positive_definite
     with pytest.raises(ValueError, match="broke down"):
         factor.solve(np.ones(2))
     singular = scipy.sparse.csr_matrix(np.ones((2, 2)))
     for method in ("ldl", "superlu"):
-        assert not LDLFactor(singular, np.arange(2), method=method).positive_definite
+        assert not factorise(singular, np.arange(2), method=method).positive_definite
 
 
 def test_auto_takes_the_supernodal_factorisation_for_large_matrices():
-    from ase_granular.ldl import SUPERNODAL_FROM
+    from ase_granular.linalg import SUPERNODAL_FROM
     small = scipy.sparse.identity(8, format="csr")
     large = scipy.sparse.identity(SUPERNODAL_FROM + 2, format="csr")
-    assert LDLFactor(small).method == "ldl"
-    assert LDLFactor(large).method == "superlu"
-    assert np.array_equal(LDLFactor(large).solve(np.arange(SUPERNODAL_FROM + 2.0)),
+    assert factorise(small).method == "ldl"
+    assert factorise(large).method == "superlu"
+    assert np.array_equal(factorise(large).solve(np.arange(SUPERNODAL_FROM + 2.0)),
                           np.arange(SUPERNODAL_FROM + 2.0))
     with pytest.raises(ValueError, match="method"):
-        LDLFactor(small, method="cholmod")
+        factorise(small, method="cholmod")
 
 
 def test_rejects_a_non_square_matrix():
     with pytest.raises(ValueError, match="square"):
-        LDLFactor(scipy.sparse.csr_matrix(np.ones((2, 3))))
+        factorise(scipy.sparse.csr_matrix(np.ones((2, 3))))
 
 
 @settings(max_examples=40, deadline=None)

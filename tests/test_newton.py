@@ -8,8 +8,8 @@ from ase.io import Trajectory
 
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, rattler_mask
-from ase_granular.optimize.newton import (Newton, backbone_forces, backbone_rattlers, energy_change,
-                                 preconditioned_cg)
+from ase_granular.linalg import STATUS, cg
+from ase_granular.optimize.newton import Newton, backbone_forces, backbone_rattlers, energy_change
 from ase_granular.optimize import FIRE, fire_parameters
 from ase_granular.shear import apply_shear, stable_pairs
 
@@ -298,10 +298,12 @@ def test_pairwise_energy_change(jammed):
 def test_truncated_cg_stops_at_negative_curvature():
     A = np.diag([2.0, 1.0, -1.0])
     b = np.array([1.0, 1.0, 1.0])
-    x, iterations, status = preconditioned_cg(A, b, lambda r: r.copy(), 1e-12, 10)
+    x, code, iterations = cg(A, b, rtol=0.0, atol=1e-12, maxiter=10, M=lambda r: r.copy())
+    status = STATUS[code]
     assert status == "curvature" and float(x @ b) > 0.0
-    x, _, status = preconditioned_cg(np.diag([2.0, 1.0, 4.0]), b, lambda r: r.copy(),
-                                     1e-12, 10)
+    x, code, _ = cg(np.diag([2.0, 1.0, 4.0]), b, rtol=0.0, atol=1e-12, maxiter=10,
+                    M=lambda r: r.copy())
+    status = STATUS[code]
     assert status == "converged" and np.allclose(x, [0.5, 1.0, 0.25])
 
 

@@ -207,7 +207,7 @@ from ..interrupts import safe_interrupts
 from ..jit import inline, jit
 from ..kernels import pair_geometry, pair_vector
 from ..io import RadiiTrajectory
-from ..ldl import LDLFactor, ldl_solve_into
+from ..linalg import STATUS, cg, factorise
 from .fire import FIRE, fire_parameters
 
 _EPS = float(np.finfo(float).eps)
@@ -494,7 +494,7 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
 
 # ------------------------------------------------------------------ linear algebra
 class _Factor:
-    """A factorised, positive definite Newton matrix (:class:`~ase_granular.ldl.LDLFactor`),
+    """A factorised, positive definite Newton matrix (:class:`~ase_granular.linalg.Factor`),
     its pin, its relative shift (0: the exact matrix), and whether it is current (of this
     iterate's matrix)."""
 
@@ -509,100 +509,6 @@ class _Factor:
 
     def solve(self, b):
         return self.ldl.solve(b)
-
-
-def preconditioned_cg(A, b, solve, tol, maxiter, row_tol=0.0):
-    """Truncated conjugate gradients on ``A x = b``, preconditioned by ``solve``.
-
-    Nocedal and Wright, Algorithm 5.3 (preconditioned CG) with the
-    truncation of their Algorithm 7.1 (line search Newton-CG): from ``x = 0``
-    until ``||b - A x|| <= tol`` or every disc's residual ``|r_i| <= row_tol``
-    (rows ``x_i, y_i``: the residual is the next step's force, to first order);
-    if a direction of non-positive curvature
-    ``d^T A d <= 0`` is met, the iterate so far is returned (at the first
-    iteration the preconditioned force ``M^-1 b``, a descent direction for a
-    positive definite preconditioner).  Returns ``(x, iterations, status)``,
-    status ``"converged"``, ``"maxiter"`` or ``"curvature"``.
-    """
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = solve(r)
-    d = z.copy()
-    rz = float(r @ z)
-    for it in range(1, maxiter + 1):
-        Ad = A @ d
-        dAd = float(d @ Ad)
-        if not dAd > 0.0:
-            return (x if it > 1 else z), it, "curvature"
-        step = rz / dAd
-        x += step * d
-        r -= step * Ad
-        if float(np.sqrt(r @ r)) <= tol or row_tol > 0.0 and _largest(r.reshape(-1, 2)) <= row_tol:
-            return x, it, "converged"
-        if it == maxiter:
-            break
-        z = solve(r)
-        rz_new = float(r @ z)
-        d *= rz_new / rz
-        d += z
-        rz = rz_new
-    return x, maxiter, "maxiter"
-
-
-@jit
-def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
-    """:func:`preconditioned_cg` in one compiled loop: ``A`` in CSR arrays, the
-    preconditioner an ``L D L^T`` factor (:func:`ase_granular.ldl.ldl_solve_into`).  Returns ``(x, iterations,
-    status)`` with status 0 converged, 1 out of iterations, 2 non-positive curvature."""
-    n = b.shape[0]
-    x = np.zeros(n)
-    r = b.copy()
-    z = np.empty(n)
-    y = np.empty(n)
-    d = np.empty(n)
-    Ad = np.empty(n)
-    ldl_solve_into(factors, r, y, z)
-    rz = 0.0
-    for i in range(n):
-        d[i] = z[i]
-        rz += r[i] * z[i]
-    for it in range(1, maxiter + 1):
-        dAd = 0.0
-        for row in range(n):
-            acc = 0.0
-            for w in range(indptr[row], indptr[row + 1]):
-                acc += data[w] * d[indices[w]]
-            Ad[row] = acc
-            dAd += d[row] * acc
-        if not dAd > 0.0:
-            if it == 1:
-                return z, it, 2
-            return x, it, 2
-        step = rz / dAd
-        rr = 0.0
-        worst = 0.0
-        for i in range(n):
-            x[i] += step * d[i]
-            r[i] -= step * Ad[i]
-            rr += r[i] * r[i]
-        for q in range(n // 2):
-            worst = max(worst, r[2 * q] * r[2 * q] + r[2 * q + 1] * r[2 * q + 1])
-        if math.sqrt(rr) <= tol or (row_tol > 0.0 and math.sqrt(worst) <= row_tol):
-            return x, it, 0
-        if it == maxiter:
-            break
-        ldl_solve_into(factors, r, y, z)
-        rz_new = 0.0
-        for i in range(n):
-            rz_new += r[i] * z[i]
-        beta = rz_new / rz
-        for i in range(n):
-            d[i] = z[i] + beta * d[i]
-        rz = rz_new
-    return x, maxiter, 1
-
-
-_STATUS = ("converged", "maxiter", "curvature")
 
 
 def _cubic_minimiser(a, fa, ga, b, fb, gb):
@@ -1052,12 +958,12 @@ class Newton(RadiiTrajectory, Optimizer):
         return False
 
     def _ldl(self, A):
-        """:class:`~ase_granular.ldl.LDLFactor` of ``A`` in the kept order (counted)."""
+        """:func:`~ase_granular.linalg.factorise` ``A`` in the kept order (counted)."""
         self.n_factorisations += 1
         order = self._ordering
         if order is not None and len(order) != A.shape[0]:
             order = None
-        ldl = LDLFactor(A, order)
+        ldl = factorise(A, order)
         if order is None:
             self._ordering = ldl.q
             self._fill = ldl.nnz
@@ -1068,14 +974,9 @@ class Newton(RadiiTrajectory, Optimizer):
     def _cg(self, A, b, tol, maxiter, row_tol=0.0):
         """Truncated CG on ``A x = b`` preconditioned with the factor (compiled when the
         factor's arrays are at hand); counts the iterations and the solves."""
-        factor = self._factor
-        if factor.arrays is not None:
-            x, iterations, code = compiled_cg(A.indptr, A.indices, A.data, factor.arrays, b,
-                                              float(tol), int(maxiter), float(row_tol))
-            status = _STATUS[code]
-        else:
-            x, iterations, status = preconditioned_cg(A, b, factor.solve, tol, maxiter,
-                                                      row_tol)
+        x, code, iterations = cg(A, b, rtol=0.0, atol=float(tol), maxiter=int(maxiter),
+                                 M=self._factor.ldl, row_atol=float(row_tol))
+        status = STATUS[code]
         self.n_cg_iterations += int(iterations)
         self.n_solves += int(iterations)
         return x, int(iterations), status

@@ -69,8 +69,8 @@ the right size.
 
 The factorisation and when it is rebuilt
 ----------------------------------------
-``P_xy`` is factorised by SuperLU with a symmetric minimum-degree ordering
-and diagonal pivots (:func:`ase_granular.modes.symmetric_lu`; the
+``P_xy`` is factorised with a minimum-degree ordering and diagonal pivots
+(:func:`ase_granular.linalg.factorise`; the
 isotropic block factorises the N x N scalar Laplacian once for x and y), the
 z rows are divided out.  The optimisers call
 :meth:`ContactPrecon.make_precon` at every step; it reads the contacting
@@ -130,9 +130,14 @@ from ..analysis import contact_network, disc_radii
 from ..calculator import GranularCalculator
 from ..contact import stiffness_array
 from ..kernels import contact_mask
-from ..modes import symmetric_lu
+from ..linalg import factorise
 
 BLOCKS = ("normal", "isotropic")
+
+
+def _factorise(A, block):
+    """The factor of ``P_xy``: rows in 2 x 2 disc blocks (``"normal"``) or one a disc."""
+    return factorise(A, block=2 if block == "normal" else 1)
 
 
 def _check_atoms(atoms):
@@ -339,7 +344,7 @@ class ContactPrecon(Precon):
         self.stiffness_cap = float(stiffness_cap)
         self.n_builds = self.n_calls = self.n_solves = 0
         self.s = None
-        self._lu = self._A = self._P = None
+        self._factor = self._A = self._P = None
         self._key = self._pairs = None
         self._n = 0
         self._age = 0
@@ -360,7 +365,7 @@ class ContactPrecon(Precon):
         k, alpha = float(calc.parameters["k"]), float(calc.parameters["alpha"])
         key = (n, k, alpha, fixed.tobytes())
         pairs = contact_keys(calc.pair_view(atoms))
-        if (self._lu is not None and not reinitialize and key == self._key
+        if (self._factor is not None and not reinitialize and key == self._key
                 and (self.max_age is None or self._age < self.max_age)):
             if np.array_equal(pairs, self._pairs):
                 return
@@ -386,12 +391,12 @@ class ContactPrecon(Precon):
         A = (L + scipy.sparse.diags(diagonal, format="csr")).tocsr()
         A = (0.5 * (A + A.T)).tocsr()     # exactly symmetric (sums of duplicates in any order)
         A.sort_indices()
-        self._lu = symmetric_lu(A)
+        self._factor = _factorise(A, self.block)
         self._A, self.s, self._P, self._n = A, s, None, n
         self.n_builds += 1
 
     def _require(self):
-        if self._lu is None:
+        if self._factor is None:
             raise RuntimeError("ContactPrecon: call make_precon(atoms) first")
 
     def _vector(self, x):
@@ -408,9 +413,9 @@ class ContactPrecon(Precon):
         y = np.empty_like(x)
         xy = np.ascontiguousarray(x[:, :2])
         if self.block == "normal":
-            y[:, :2] = self._lu.solve(xy.reshape(-1)).reshape(-1, 2)
+            y[:, :2] = self._factor.solve(xy.reshape(-1)).reshape(-1, 2)
         else:
-            y[:, :2] = self._lu.solve(xy)
+            y[:, :2] = self._factor.solve(xy)
         y[:, 2] = x[:, 2] / self.s
         self.n_solves += 1
         return y.reshape(-1)
@@ -448,15 +453,15 @@ class ContactPrecon(Precon):
         return self.P.toarray()
 
     def __getstate__(self):
-        # SuperLU factors do not pickle: the matrix does, and is factorised again on loading
+        # the matrix is pickled, and factorised again on loading
         state = self.__dict__.copy()
-        state["_lu"] = state["_P"] = None
+        state["_factor"] = state["_P"] = None
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         if self._A is not None:
-            self._lu = symmetric_lu(self._A)
+            self._factor = _factorise(self._A, self.block)
 
     def copy(self):
         """A new, unbuilt ContactPrecon with the same parameters (``copy.deepcopy`` keeps the
