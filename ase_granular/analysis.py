@@ -22,13 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .backbone import DIMENSION, find_rattlers
+from .backbone import rattlers as pair_rattlers
 from .cell import planar_cell, thickness
 from .contact import force_array
 from .kernels import contact_mask
 
-DIMENSION = 2
-# a disc needs d + 1 contacts to be held in place in d dimensions
-MIN_CONTACTS = DIMENSION + 1
 
 
 # ------------------------------------------------------------------- basics
@@ -174,29 +173,8 @@ def contacts(atoms):
 
 
 # ------------------------------------------------------------------ rattlers
-def find_rattlers(i, j, n_discs, min_contacts=MIN_CONTACTS):
-    """Discs not held by the network: iteratively fewer than ``min_contacts`` contacts.
-
-    ``i, j`` list the contacts (any order, repeats are separate contacts).
-    A disc with fewer than ``min_contacts`` (3 in 2D) contacts is a rattler;
-    removing it can leave its neighbours short of contacts, so the removal is
-    repeated until every remaining disc has enough.  Returns a boolean mask.
-    """
-    i = np.asarray(i, dtype=np.int64)
-    j = np.asarray(j, dtype=np.int64)
-    rattler = np.zeros(n_discs, dtype=bool)
-    while True:
-        alive = ~rattler[i] & ~rattler[j]
-        count = (np.bincount(i[alive], minlength=n_discs)
-                 + np.bincount(j[alive], minlength=n_discs))
-        new = ~rattler & (count < min_contacts)
-        if not new.any():
-            return rattler
-        rattler |= new
-
-
 def rattlers(network):
-    """Rattler mask of a :class:`ContactNetwork` (see :func:`find_rattlers`).
+    """Rattler mask of a :class:`ContactNetwork` (:func:`ase_granular.backbone.find_rattlers`).
 
     Contacts of a disc with its own image (tiny cells only) move with the disc
     and cannot hold it, so they do not count.
@@ -206,8 +184,9 @@ def rattlers(network):
 
 
 def rattler_mask(atoms):
-    """Rattlers of ``atoms`` (boolean mask): :func:`rattlers` of its :func:`contact_network`."""
-    return rattlers(contact_network(atoms))
+    """Rattlers of ``atoms`` (boolean mask), by the one rule
+    (:func:`ase_granular.backbone.find_rattlers`) on its calculator's contacts."""
+    return pair_rattlers(granular_calculator(atoms).pair_view(atoms))
 
 
 def coordination(network, rattler=None):

@@ -108,12 +108,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .analysis import contacts, granular_calculator, rattler_mask  # noqa: F401 (re-export)
-from .analysis import contact_network, rattlers as network_rattlers
+from .analysis import contact_network, granular_calculator
+from .analysis import rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .jit import jit
 from .kernels import pair_vector
-from .linalg import RESIDUAL_TOLERANCE, UnstablePacking, best_connected, solve_translation_free  # noqa: F401
+from .linalg import UnstablePacking, best_connected, solve_translation_free
 
 
 #: Voigt order of the strain and stress components: (a, b) of xx, yy, xy

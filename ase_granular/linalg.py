@@ -321,10 +321,8 @@ def pin(A, disc, value=None):
     (the largest diagonal entry of ``A`` if that is zero).  ``A`` must be CSR
     with both diagonal entries of the disc stored.  Returns ``value``.
     """
-    diagonal = A.diagonal()
     if value is None:
-        value = 0.5 * float(diagonal[2 * disc] + diagonal[2 * disc + 1]) or \
-            float(diagonal.max(initial=0.0)) or 1.0
+        value = pin_value(A.diagonal(), disc)
     for row in (2 * disc, 2 * disc + 1):
         start, stop = A.indptr[row], A.indptr[row + 1]
         hit = np.flatnonzero(A.indices[start:stop] == row)
@@ -332,6 +330,12 @@ def pin(A, disc, value=None):
             raise ValueError(f"pin: row {row} has no stored diagonal entry")
         A.data[start + hit[0]] += value
     return value
+
+
+def pin_value(diagonal, disc):
+    """The stiffness :func:`pin` adds: the disc's mean diagonal entry (else the largest, else 1)."""
+    return 0.5 * float(diagonal[2 * disc] + diagonal[2 * disc + 1]) or \
+        float(diagonal.max(initial=0.0)) or 1.0
 
 
 def best_connected(A, excluded=None):

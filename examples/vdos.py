@@ -42,7 +42,8 @@ from ase_granular import GranularCalculator, random_packing
 from ase_granular.analysis import contact_network
 from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
 from ase_granular.contact import stiffness_array
-from ase_granular.elasticity import affine_part, elastic_constants, rattler_mask
+from ase_granular.analysis import rattler_mask
+from ase_granular.elasticity import affine_part, elastic_constants
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import density_of_states, vibrational_modes
 from ase_granular.optimize import Newton

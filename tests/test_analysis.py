@@ -8,7 +8,8 @@ from ase import Atoms
 from matplotlib.image import imread
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.analysis import (contact_network, contact_stress, coordination, find_rattlers,
+from ase_granular.backbone import find_rattlers
+from ase_granular.analysis import (contact_network, contact_stress, coordination,
                                    isostatic_coordination, packing_fraction, packing_summary,
                                    power_law_fit, pressure, rattlers, shear_stress)
 from ase_granular.io import RecordWriter, read_packing, read_records, write_packing

@@ -5,9 +5,9 @@ import scipy.linalg
 from ase import Atoms
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.elasticity import (UnstablePacking, affine_part, contacts, elastic_constants,
-                                     rattler_mask, stress_strain_tensor, tensor_to_voigt,
-                                     voigt_to_tensor)
+from ase_granular.analysis import contacts, rattler_mask
+from ase_granular.elasticity import (UnstablePacking, affine_part, elastic_constants,
+                                     stress_strain_tensor, tensor_to_voigt, voigt_to_tensor)
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import translation_modes
 from ase_granular.optimize import FIRE

@@ -5,7 +5,7 @@ import scipy.linalg
 from ase import Atoms
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.elasticity import rattler_mask
+from ase_granular.analysis import rattler_mask
 from ase_granular.hessian import hessian_matrix
 from ase_granular.modes import density_of_states, translation_modes, vibrational_modes
 from ase_granular.optimize import FIRE

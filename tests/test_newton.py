@@ -2,16 +2,19 @@
 fallback, the rattlers, the ASE protocol, the linear-response shear predictor."""
 import numpy as np
 import pytest
-import scipy.sparse
 from ase.constraints import FixAtoms
 from ase.io import Trajectory
 
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, rattler_mask
+from ase_granular.analysis import rattlers as rattlers_of_network
 from ase_granular.linalg import STATUS, cg
-from ase_granular.optimize.newton import Newton, backbone_forces, backbone_rattlers, energy_change
+from ase_granular.backbone import energy_change, rattlers
+from ase_granular.elasticity import force_balance
+from ase_granular.optimize import Newton
 from ase_granular.optimize import FIRE, fire_parameters
-from ase_granular.shear import apply_shear, stable_pairs
+from ase_granular.cell import apply_shear
+from ase_granular.shear import stable_pairs
 
 from reference import ldl_matrix
 
@@ -26,9 +29,7 @@ def largest_force(atoms):
 def largest_backbone_force(atoms):
     """max |F_i| of the contacts between non-rattlers, what Newton's step acts on (the
     rattlers are relaxed apart, and the backbone can push into them on the way)."""
-    pairs = atoms.calc.pair_view(atoms)
-    forces = backbone_forces(pairs, ~rattler_mask(atoms)[pairs.order_n])
-    return float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max()))
+    return force_balance(contact_network(atoms), ~rattler_mask(atoms)).residual
 
 
 def fire_relax(atoms, fmax, steps=1_000_000):
@@ -189,8 +190,7 @@ def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
     # shifted back by 0.9 s m (a tenth of the shift left) it is not
     M = ldl_matrix(opt._factor.arrays)
     size = len(M)
-    pattern = scipy.sparse.csr_matrix(H)
-    keep = np.repeat(~backbone_rattlers(pattern.indptr, pattern.indices, len(atoms)), 2)
+    keep = np.repeat(~rattlers(atoms.calc.pair_view(atoms)), 2)
     disc = np.arange(size) // 2
     off = (disc[:, None] != disc[None, :]) & np.outer(keep, keep)
     assert np.allclose(M[off], H[off], rtol=0, atol=1e-12)
@@ -258,13 +258,12 @@ def test_converged_start_takes_no_step(jammed):
 
 
 # ------------------------------------------------------------------ pieces
-def test_rattlers_from_the_hessian_pattern(jammed):
+def test_rattlers_of_the_pair_view_are_the_contact_network_s(jammed):
     start, alpha = jammed
     atoms = with_calc(start, alpha)
     apply_shear(atoms, 1e-3, start.cell.array)
-    H = atoms.calc.get_hessian(atoms)
-    assert np.array_equal(backbone_rattlers(H.indptr, H.indices, len(atoms)),
-                          rattler_mask(atoms))
+    assert np.array_equal(rattlers(atoms.calc.pair_view(atoms)),
+                          rattlers_of_network(contact_network(atoms)))
 
 
 def test_pairwise_energy_change(jammed):

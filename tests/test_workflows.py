@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.analysis import (cell_area, contact_network, find_rattlers,
-                                   isostatic_coordination, pressure, shear_stress)
+from ase_granular.analysis import (cell_area, contact_network, isostatic_coordination,
+                                   pressure, shear_stress)
+from ase_granular.backbone import find_rattlers
 from ase_granular.io import read_records
 from ase_granular.jamming import jam, jamming_scaling, pressure_series
 from ase_granular.optimize import relax

@@ -198,300 +198,20 @@ from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network, mean_diameter
+from ..backbone import (backbone_matrix, choose_pin, energy_change, flagged_energy, rattlers,
+                        relax_rattlers, typical_stiffness)
 from ..cell import apply_shear, thickness
 from ..calculator import GranularCalculator
 from ..elasticity import affine_part
-from ..contact import energy as contact_energy
-from ..contact import energy_difference, force_magnitude, in_contact
 from ..interrupts import safe_interrupts
-from ..jit import inline, jit
-from ..kernels import pair_geometry, pair_vector
 from ..io import RadiiTrajectory
-from ..linalg import STATUS, cg, factorise
+from ..linalg import STATUS, cg, factorise, pin_value
 from .fire import FIRE, fire_parameters
 
 _EPS = float(np.finfo(float).eps)
 
 #: what a ``step()`` did, in :attr:`Newton.last_method` and the log
 NEWTON_STEP, FIRE_STEPS, RATTLER_STEP, CELL_STEP = "newton", "fire", "rattlers", "cell"
-#: fewest contacts that hold a disc in 2D (rattlers have fewer, iteratively)
-_MIN_CONTACTS = 3
-
-
-# ------------------------------------------------------------------ kernels
-@jit
-def backbone_rattlers(indptr, indices, n):
-    """Rattler mask from the block pattern of a 2D Hessian (CSR, ``2n`` rows, user order).
-
-    A disc's contacts are the off-diagonal blocks of its rows; discs with
-    fewer than 3 are removed, iteratively (their neighbours lose a contact),
-    as :func:`ase_granular.analysis.find_rattlers` does on the contact list.
-    """
-    count = np.empty(n, np.int64)
-    rattler = np.zeros(n, np.bool_)
-    stack = np.empty(n, np.int64)
-    top = 0
-    for q in range(n):
-        count[q] = (indptr[2 * q + 1] - indptr[2 * q]) // 2 - 1
-        if count[q] < _MIN_CONTACTS:
-            rattler[q] = True
-            stack[top] = q
-            top += 1
-    while top:
-        top -= 1
-        q = stack[top]
-        for w in range(indptr[2 * q], indptr[2 * q + 1], 2):
-            c = indices[w] >> 1
-            if c == q or rattler[c]:
-                continue
-            count[c] -= 1
-            if count[c] < _MIN_CONTACTS:
-                rattler[c] = True
-                stack[top] = c
-                top += 1
-    return rattler
-
-
-@jit
-def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
-    """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (module docstring).
-
-    Blocks of contacts with a rattler on either side are zeroed (diagonal
-    blocks adjusted: what is left is the Hessian of the backbone's own
-    contacts), each rattler's diagonal gets ``floor``, and disc ``pin``
-    (-1: none) gets ``pin_value``.  Rows ``2q, 2q + 1`` hold the blocks of
-    disc ``q`` in the same columns, as
-    :func:`ase_granular.hessian.hessian_csr` writes them.
-    """
-    n = rattler.shape[0]
-    for q in range(n):
-        r0 = indptr[2 * q]
-        r1 = indptr[2 * q + 1]
-        diag = -1
-        axx = axy = ayy = 0.0
-        for w in range(0, r1 - r0, 2):
-            c = indices[r0 + w] >> 1
-            if c == q:
-                diag = w
-                continue
-            if not (rattler[q] or rattler[c]):
-                continue
-            axx += data[r0 + w]          # the block is -K: adding it removes +K
-            axy += data[r0 + w + 1]
-            ayy += data[r1 + w + 1]
-            data[r0 + w] = 0.0
-            data[r0 + w + 1] = 0.0
-            data[r1 + w] = 0.0
-            data[r1 + w + 1] = 0.0
-        if diag < 0:
-            continue
-        d0 = r0 + diag
-        d1 = r1 + diag
-        if rattler[q]:
-            data[d0] = floor
-            data[d0 + 1] = 0.0
-            data[d1] = 0.0
-            data[d1 + 1] = floor
-            continue
-        data[d0] += axx
-        data[d0 + 1] += axy
-        data[d1] += axy
-        data[d1 + 1] += ayy
-        if q == pin:
-            data[d0] += pin_value
-            data[d1 + 1] += pin_value
-
-
-@jit
-def backbone_forces(pairs, keep_n):
-    """Forces (N x 2, internal order) of the contacts between discs with ``keep_n``."""
-    n = pairs.x_nc.shape[0]
-    f = np.zeros((n, 2))
-    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
-        if i == j or not (keep_n[i] and keep_n[j]):
-            continue
-        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
-        if not (in_contact(delta) and d > 0.0):
-            continue
-        c = force_magnitude(delta, k, alpha) / d
-        f[j, 0] += c * dx
-        f[j, 1] += c * dy
-        f[i, 0] -= c * dx
-        f[i, 1] -= c * dy
-    return f
-
-
-@jit
-def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
-    """``E(x + t u) - E(x)`` over the contacts between ``keep_n`` discs, summed pair by pair.
-
-    ``D`` the pair vectors at ``x`` (:meth:`~ase_granular.neighbours.PairView.branch_vectors`), ``i_p, j_p`` the
-    entries' discs and ``radius_n`` their radii, ``u_n`` the step (internal
-    order).  Accurate to the rounding of the change, not of the energy (see
-    the module docstring); compensated (Neumaier) summation.
-    """
-    total = 0.0
-    comp = 0.0
-    for p in range(D.shape[0]):
-        i = i_p[p]
-        j = j_p[p]
-        if i == j or not (keep_n[i] and keep_n[j]):
-            continue
-        ex = t * (u_n[j, 0] - u_n[i, 0])
-        ey = t * (u_n[j, 1] - u_n[i, 1])
-        dx = D[p, 0]
-        dy = D[p, 1]
-        sigma = radius_n[i] + radius_n[j]
-        d0 = math.sqrt(dx * dx + dy * dy)
-        nx = dx + ex
-        ny = dy + ey
-        d1 = math.sqrt(nx * nx + ny * ny)
-        delta0 = sigma - d0
-        delta1 = sigma - d1
-        if not (in_contact(delta0) or in_contact(delta1)):
-            continue
-        # delta1 - delta0 = d0 - d1 = -(2 D.e + e.e) / (d0 + d1), without cancellation
-        change = -(2.0 * (dx * ex + dy * ey) + ex * ex + ey * ey) / (d0 + d1)
-        term = energy_difference(delta0, delta1, change, k, alpha)
-        s = total + term
-        if abs(total) >= abs(term):
-            comp += (total - s) + term
-        else:
-            comp += (term - s) + total
-        total = s
-    return total + comp
-
-
-@jit
-def flagged_energy(pairs, flag_n):
-    """Energy of the contacts with a flagged disc (``flag_n``, internal order) on either side."""
-    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    total = 0.0
-    for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
-        if i == j or not (flag_n[i] or flag_n[j]):
-            continue
-        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
-        total += contact_energy(delta, k, alpha)
-    return total
-
-
-@inline
-def _rattler_terms(pairs, x, adjacency, start, r, px, py):
-    """Energy of disc ``r`` at ``(px, py)`` against its neighbours at ``x``, its force,
-    and the Gauss-Newton matrix ``sum (f / delta) n n^T`` of its overlaps."""
-    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    energy = fx = fy = gxx = gxy = gyy = 0.0
-    for w in range(start[r], start[r + 1]):
-        p = adjacency[w]
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        o = pairs.image_p[p]
-        if i == r:       # vector from the neighbour's (j's) image to r
-            vx = px - x[j, 0] - pairs.offset_sc[o, 0]
-            vy = py - x[j, 1] - pairs.offset_sc[o, 1]
-        else:
-            vx = px - x[i, 0] + pairs.offset_sc[o, 0]
-            vy = py - x[i, 1] + pairs.offset_sc[o, 1]
-        d, delta = pair_geometry(vx, vy, radii[i] + radii[j])
-        if not (in_contact(delta) and d > 0.0):
-            continue
-        f = force_magnitude(delta, k, alpha)
-        energy += contact_energy(delta, k, alpha)
-        nx = vx / d
-        ny = vy / d
-        fx += f * nx
-        fy += f * ny
-        s = f / delta
-        gxx += s * nx * nx
-        gxy += s * nx * ny
-        gyy += s * ny * ny
-    return energy, fx, fy, gxx, gxy, gyy
-
-
-@jit
-def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
-    """Move each rattler off its overlaps, its neighbours held (module docstring).
-
-    Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
-    order, mask ``rattler_n``) while one of them has a force above ``ftol``;
-    each rattler's whole move stays within ``cap`` (a quarter of the list's
-    skin: two rattlers then approach by at most half of it, and the pairs
-    given still hold all their contacts).  Returns the displacements (N x 2, internal order; zero for the rest) and
-    the largest rattler force left.
-    """
-    n = pairs.x_nc.shape[0]
-    m = pairs.i_p.shape[0]
-    start = np.zeros(n + 1, np.int64)
-    for p in range(m):
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        if i != j and (rattler_n[i] or rattler_n[j]):
-            if rattler_n[i]:
-                start[i + 1] += 1
-            if rattler_n[j]:
-                start[j + 1] += 1
-    for q in range(n):
-        start[q + 1] += start[q]
-    fill = start[:-1].copy()
-    adjacency = np.empty(start[n], np.int64)
-    for p in range(m):
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        if i != j and (rattler_n[i] or rattler_n[j]):
-            if rattler_n[i]:
-                adjacency[fill[i]] = p
-                fill[i] += 1
-            if rattler_n[j]:
-                adjacency[fill[j]] = p
-                fill[j] += 1
-    x = pairs.x_nc.copy()
-    u = np.zeros((n, 2))
-    worst = 0.0
-    for sweep in range(sweeps):
-        worst = 0.0
-        for r in range(n):
-            if not rattler_n[r]:
-                continue
-            e0, fx, fy, gxx, gxy, gyy = _rattler_terms(pairs, x, adjacency, start, r,
-                                                       x[r, 0], x[r, 1])
-            force = math.sqrt(fx * fx + fy * fy)
-            worst = max(worst, force)
-            if force <= ftol:
-                continue
-            mu = shift * (gxx + gyy)
-            axx = gxx + mu
-            ayy = gyy + mu
-            det = axx * ayy - gxy * gxy
-            if not det > 0.0:
-                continue
-            sx = (1.0 + overshoot) * (ayy * fx - gxy * fy) / det
-            sy = (1.0 + overshoot) * (axx * fy - gxy * fx) / det
-            length = math.sqrt(sx * sx + sy * sy)
-            room = cap - math.sqrt(u[r, 0] * u[r, 0] + u[r, 1] * u[r, 1])
-            if not room > 0.0:
-                continue
-            if length > room:          # every rattler stays within cap of its start,
-                sx *= room / length    # where the pairs given hold all its contacts
-                sy *= room / length
-            for _ in range(30):        # halve until the rattler's own energy decreases
-                e1 = _rattler_terms(pairs, x, adjacency, start, r, x[r, 0] + sx,
-                                    x[r, 1] + sy)[0]
-                if e1 < e0:
-                    x[r, 0] += sx
-                    x[r, 1] += sy
-                    u[r, 0] += sx
-                    u[r, 1] += sy
-                    break
-                sx *= 0.5
-                sy *= 0.5
-        if worst <= ftol:
-            break
-    return u, worst
-
-
 # ------------------------------------------------------------------ linear algebra
 class _Factor:
     """A factorised, positive definite Newton matrix (:class:`~ase_granular.linalg.Factor`),
@@ -808,7 +528,7 @@ class Newton(RadiiTrajectory, Optimizer):
         _, forces = self._evaluate()
         H = calc.get_hessian(atoms)
         self.n_hessian_calls += 1
-        rattler = backbone_rattlers(H.indptr, H.indices, n)
+        rattler = rattlers(atoms.calc.pair_view(atoms))
         moved_rattlers = False
         if rattler.any():
             moved_rattlers = self._relax_rattlers(rattler, forces, fmax)
@@ -831,15 +551,13 @@ class Newton(RadiiTrajectory, Optimizer):
         if pin < 0:
             return self._fail("no backbone")
         diagonal = H.diagonal()
-        scale = float(diagonal.max(initial=0.0)) or 1.0
-        pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
-        backbone_matrix(H.indptr, H.indices, H.data, rattler, _typical(diagonal, rattler),
-                        pin, pin_value)
+        backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
+                        pin, pin_value(diagonal, pin))
         tol = self._forcing(norm) * norm
         for attempt in range(2):
             refresh = (self._factor is None or self._factor.pin != pin or attempt == 1 or
                        self._factor.shift > 0.0)
-            if refresh and not self._factorise(H, pin, _typical(diagonal, rattler)):
+            if refresh and not self._factorise(H, pin, typical_stiffness(diagonal, rattler)):
                 return self._fail("indefinite")
             stale = not self._factor.current
             if self._factor.shift > 0.0:           # the shifted matrix's own solution
@@ -905,14 +623,9 @@ class Newton(RadiiTrajectory, Optimizer):
         return True
 
     def _pin(self, H, rattler):
-        """The pinned disc: the factor's, while it is in the backbone; else the best connected."""
-        if self._factor is not None and self._factor.pin >= 0 and \
-                not rattler[self._factor.pin]:
-            return self._factor.pin
-        if rattler.all():
-            return -1
-        blocks = np.where(rattler, -1, np.diff(H.indptr)[0::2])
-        return int(np.argmax(blocks))
+        """The pinned disc: the factor's, while it is in the backbone (:func:`~ase_granular.backbone.choose_pin`)."""
+        previous = self._factor.pin if self._factor is not None else -1
+        return choose_pin(H, rattler, previous)
 
     def _factorise(self, A, pin, typical):
         """Factorise ``A``, or ``A + s m I`` if ``A`` is not positive definite.
@@ -1131,15 +844,13 @@ class Newton(RadiiTrajectory, Optimizer):
         n = len(atoms)
         H = atoms.calc.get_hessian(atoms)
         self.n_hessian_calls += 1
-        rattler = backbone_rattlers(H.indptr, H.indices, n)
+        rattler = rattlers(atoms.calc.pair_view(atoms))
         pin = self._pin(H, rattler)
         if pin < 0:
             return np.zeros((n, 2))
         diagonal = H.diagonal()
-        scale = float(diagonal.max(initial=0.0)) or 1.0
-        pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
-        backbone_matrix(H.indptr, H.indices, H.data, rattler, _typical(diagonal, rattler),
-                        pin, pin_value)
+        backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
+                        pin, pin_value(diagonal, pin))
         b = np.array(rhs, dtype=float).reshape(n, 2)
         b[rattler] = 0.0
         b = b.ravel()
@@ -1148,7 +859,7 @@ class Newton(RadiiTrajectory, Optimizer):
             if self._factor is None or self._factor.pin != pin or attempt == 1 or \
                     self._factor.shift > 0.0:
                 self._shift = 0.0
-                if not self._factorise(H, pin, _typical(diagonal, rattler)):
+                if not self._factorise(H, pin, typical_stiffness(diagonal, rattler)):
                     return None
                 if self._factor.shift > 0.0:   # indefinite: the shifted (damped) response
                     self.n_solves += 1
@@ -1183,7 +894,7 @@ class Newton(RadiiTrajectory, Optimizer):
         reference = np.asarray(reference_cell, dtype=float)
         increment = strain - (cell[1, 0] - reference[1, 0]) / reference[1, 1]
         H = atoms.calc.get_hessian(atoms)
-        rattler = backbone_rattlers(H.indptr, H.indices, len(atoms))
+        rattler = rattlers(atoms.calc.pair_view(atoms))
         keep = ~rattler
         u = None
         if keep.any() and increment != 0.0:
@@ -1256,7 +967,7 @@ class Newton(RadiiTrajectory, Optimizer):
         self.n_cell_steps += 1
         self._previous_norm = None
         H = atoms.calc.get_hessian(atoms)
-        keep = ~backbone_rattlers(H.indptr, H.indices, n)
+        keep = ~rattlers(atoms.calc.pair_view(atoms))
         born, _, xi = affine_part(atoms, keep)
         area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
         columns = np.zeros((3, n, 2))              # Xi, one strain a column
@@ -1342,37 +1053,9 @@ class Newton(RadiiTrajectory, Optimizer):
 
 
 # ------------------------------------------------------------------ helpers
-def _typical(diagonal, rattler):
-    """A typical backbone stiffness: the median diagonal entry of the backbone's rows.
-
-    The rattlers' decoupled rows get it: their value does not change the
-    solution (their right-hand side is zero), and a disc that joins or
-    leaves the rattlers then leaves the stale preconditioner's eigenvalues
-    near 1 instead of adding an outlier.
-    """
-    rows = diagonal.reshape(-1, 2)[~rattler]
-    return float(np.median(rows)) if rows.size and np.median(rows) > 0 else 1.0
-
-
 def _largest(forces):
     """``max_i |F_i|`` of an N x 2 array."""
     return float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max(initial=0.0)))
-
-
-def _user_order(values_n, order_n):
-    """Rows in the list's internal order -> the user's order."""
-    out = np.empty_like(values_n)
-    out[order_n] = values_n
-    return out
-
-
-def _reorder(mask_n, old_order, new_order):
-    """A per-disc mask in one internal order -> another (the same array if unchanged)."""
-    if new_order is old_order or np.array_equal(new_order, old_order):
-        return mask_n
-    user = np.empty_like(mask_n)
-    user[old_order] = mask_n
-    return user[new_order]
 
 
 def _check_atoms(atoms):

@@ -1,0 +1,311 @@
+r"""The backbone: the rattler rule, the pin, the backbone matrix, rattlers relaxed apart.
+
+Layer: core, above the pair view (:mod:`ase_granular.neighbours`), the
+contact law (:mod:`ase_granular.contact`) and :mod:`ase_granular.linalg`.
+Every consumer that asks which discs are rattlers (the analysis, the elastic
+constants, the modes, Newton) asks :func:`find_rattlers`: a disc with fewer
+than :data:`MIN_CONTACTS` contacts (``d + 1``, 3 in 2D) is a rattler, and
+the removal is repeated to a fixed point.  Two contacts through distinct
+images of one pair are two contacts; a contact with the disc's own image
+does not hold it and does not count.
+
+Here too: the pin of a translation-free solve (:func:`choose_pin`), the
+Newton matrix of the backbone (:func:`backbone_matrix`), the typical
+backbone stiffness, the rattlers' own relaxation against fixed neighbours
+(:func:`relax_rattlers`) and the pairwise energy changes a line search needs
+(:func:`energy_change`, :func:`flagged_energy`).  Derivations:
+``docs/theory.md``, "Newton on the exact Hessian".
+
+Why the masked pair loops here are written out rather than one loop taking
+a "visit" function: numba does not cache on disk a function one of whose
+arguments is another compiled function, so such a loop would be compiled
+again in every process (``docs/performance.md``, "First use: compilation").
+"""
+import math
+
+import numpy as np
+
+from .contact import energy as contact_energy
+from .contact import energy_difference, force_magnitude, in_contact
+from .jit import inline, jit
+from .kernels import contact_mask, pair_geometry, pair_vector
+from .linalg import best_connected
+
+DIMENSION = 2
+#: fewest contacts that hold a disc in place in ``d`` dimensions: ``d + 1``
+MIN_CONTACTS = DIMENSION + 1
+
+
+# ------------------------------------------------------------------ rattlers
+def find_rattlers(i, j, n_discs, min_contacts=MIN_CONTACTS):
+    """Discs not held by the network: iteratively fewer than ``min_contacts`` contacts.
+
+    ``i, j`` list the contacts (any order, repeats are separate contacts:
+    two contacts through distinct images of one pair count twice; contacts of
+    a disc with its own image must be left out by the caller).  A disc with
+    fewer than ``min_contacts`` (3 in 2D) contacts is a rattler; removing it
+    can leave its neighbours short of contacts, so the removal is repeated
+    until every remaining disc has enough.  Returns a boolean mask.
+    """
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    rattler = np.zeros(n_discs, dtype=bool)
+    while True:
+        alive = ~rattler[i] & ~rattler[j]
+        count = (np.bincount(i[alive], minlength=n_discs)
+                 + np.bincount(j[alive], minlength=n_discs))
+        new = ~rattler & (count < min_contacts)
+        if not new.any():
+            return rattler
+        rattler |= new
+
+
+def rattlers(pairs):
+    """The rattler mask (the user's order) of the contacts of a pair view (:func:`find_rattlers`)."""
+    touching = contact_mask(pairs)
+    i_p, j_p = pairs.i_p[touching], pairs.j_p[touching]
+    other = i_p != j_p                   # a disc's contact with its own image does not hold it
+    order = pairs.order_n
+    return find_rattlers(order[i_p[other]], order[j_p[other]], len(order))
+
+
+# ------------------------------------------------------------------ the pin and the matrix
+def choose_pin(H, rattler, previous=-1):
+    """The disc to pin in a translation-free solve of the backbone of ``H``.
+
+    ``previous`` while it is in the backbone (a kept factor stays valid);
+    else the best-connected backbone disc (:func:`ase_granular.linalg.best_connected`);
+    -1 if every disc is a rattler.
+    """
+    if previous >= 0 and not rattler[previous]:
+        return previous
+    return best_connected(H, rattler)
+
+
+@jit
+def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
+    """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (module docstring).
+
+    Blocks of contacts with a rattler on either side are zeroed (diagonal
+    blocks adjusted: what is left is the Hessian of the backbone's own
+    contacts), each rattler's diagonal gets ``floor``, and disc ``pin``
+    (-1: none) gets ``pin_value``.  Rows ``2q, 2q + 1`` hold the blocks of
+    disc ``q`` in the same columns, as
+    :func:`ase_granular.hessian.hessian_csr` writes them.
+    """
+    n = rattler.shape[0]
+    for q in range(n):
+        r0 = indptr[2 * q]
+        r1 = indptr[2 * q + 1]
+        diag = -1
+        axx = axy = ayy = 0.0
+        for w in range(0, r1 - r0, 2):
+            c = indices[r0 + w] >> 1
+            if c == q:
+                diag = w
+                continue
+            if not (rattler[q] or rattler[c]):
+                continue
+            axx += data[r0 + w]          # the block is -K: adding it removes +K
+            axy += data[r0 + w + 1]
+            ayy += data[r1 + w + 1]
+            data[r0 + w] = 0.0
+            data[r0 + w + 1] = 0.0
+            data[r1 + w] = 0.0
+            data[r1 + w + 1] = 0.0
+        if diag < 0:
+            continue
+        d0 = r0 + diag
+        d1 = r1 + diag
+        if rattler[q]:
+            data[d0] = floor
+            data[d0 + 1] = 0.0
+            data[d1] = 0.0
+            data[d1 + 1] = floor
+            continue
+        data[d0] += axx
+        data[d0 + 1] += axy
+        data[d1] += axy
+        data[d1 + 1] += ayy
+        if q == pin:
+            data[d0] += pin_value
+            data[d1 + 1] += pin_value
+
+
+
+def typical_stiffness(diagonal, rattler):
+    """A typical backbone stiffness: the median diagonal entry of the backbone's rows.
+
+    The rattlers' decoupled rows get it: their value does not change the
+    solution (their right-hand side is zero), and a disc that joins or
+    leaves the rattlers then leaves the stale preconditioner's eigenvalues
+    near 1 instead of adding an outlier.
+    """
+    rows = diagonal.reshape(-1, 2)[~rattler]
+    return float(np.median(rows)) if rows.size and np.median(rows) > 0 else 1.0
+
+
+
+@jit
+def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
+    """``E(x + t u) - E(x)`` over the contacts between ``keep_n`` discs, summed pair by pair.
+
+    ``D`` the pair vectors at ``x`` (:meth:`~ase_granular.neighbours.PairView.branch_vectors`), ``i_p, j_p`` the
+    entries' discs and ``radius_n`` their radii, ``u_n`` the step (internal
+    order).  Accurate to the rounding of the change, not of the energy
+    (``docs/theory.md``, the line search); compensated (Neumaier) summation.
+    """
+    total = 0.0
+    comp = 0.0
+    for p in range(D.shape[0]):
+        i = i_p[p]
+        j = j_p[p]
+        if i == j or not (keep_n[i] and keep_n[j]):
+            continue
+        ex = t * (u_n[j, 0] - u_n[i, 0])
+        ey = t * (u_n[j, 1] - u_n[i, 1])
+        dx = D[p, 0]
+        dy = D[p, 1]
+        sigma = radius_n[i] + radius_n[j]
+        d0, delta0 = pair_geometry(dx, dy, sigma)
+        d1, delta1 = pair_geometry(dx + ex, dy + ey, sigma)
+        if not (in_contact(delta0) or in_contact(delta1)):
+            continue
+        # delta1 - delta0 = d0 - d1 = -(2 D.e + e.e) / (d0 + d1), without cancellation
+        change = -(2.0 * (dx * ex + dy * ey) + ex * ex + ey * ey) / (d0 + d1)
+        term = energy_difference(delta0, delta1, change, k, alpha)
+        s = total + term
+        if abs(total) >= abs(term):
+            comp += (total - s) + term
+        else:
+            comp += (term - s) + total
+        total = s
+    return total + comp
+
+
+@jit
+def flagged_energy(pairs, flag_n):
+    """Energy of the contacts with a flagged disc (``flag_n``, internal order) on either side."""
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    total = 0.0
+    for p in range(pairs.i_p.shape[0]):
+        i, j, dx, dy = pair_vector(pairs, p)
+        if i == j or not (flag_n[i] or flag_n[j]):
+            continue
+        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
+        total += contact_energy(delta, k, alpha)
+    return total
+
+
+@inline
+def _rattler_terms(pairs, x, adjacency, start, r, px, py):
+    """Energy of disc ``r`` at ``(px, py)`` against its neighbours at ``x``, its force,
+    and the Gauss-Newton matrix ``sum (f / delta) n n^T`` of its overlaps."""
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    energy = fx = fy = gxx = gxy = gyy = 0.0
+    for w in range(start[r], start[r + 1]):
+        p = adjacency[w]
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        o = pairs.image_p[p]
+        if i == r:       # vector from the neighbour's (j's) image to r
+            vx = px - x[j, 0] - pairs.offset_sc[o, 0]
+            vy = py - x[j, 1] - pairs.offset_sc[o, 1]
+        else:
+            vx = px - x[i, 0] + pairs.offset_sc[o, 0]
+            vy = py - x[i, 1] + pairs.offset_sc[o, 1]
+        d, delta = pair_geometry(vx, vy, radii[i] + radii[j])
+        if not (in_contact(delta) and d > 0.0):
+            continue
+        f = force_magnitude(delta, k, alpha)
+        energy += contact_energy(delta, k, alpha)
+        nx = vx / d
+        ny = vy / d
+        fx += f * nx
+        fy += f * ny
+        s = f / delta
+        gxx += s * nx * nx
+        gxy += s * nx * ny
+        gyy += s * ny * ny
+    return energy, fx, fy, gxx, gxy, gyy
+
+
+@jit
+def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
+    """Move each rattler off its overlaps, its neighbours held (module docstring).
+
+    Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
+    order, mask ``rattler_n``) while one of them has a force above ``ftol``;
+    each rattler's whole move stays within ``cap`` (a quarter of the list's
+    skin: two rattlers then approach by at most half of it, and the pairs
+    given still hold all their contacts).  Returns the displacements (N x 2, internal order; zero for the rest) and
+    the largest rattler force left.
+    """
+    n = pairs.x_nc.shape[0]
+    m = pairs.i_p.shape[0]
+    start = np.zeros(n + 1, np.int64)
+    for p in range(m):
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        if i != j and (rattler_n[i] or rattler_n[j]):
+            if rattler_n[i]:
+                start[i + 1] += 1
+            if rattler_n[j]:
+                start[j + 1] += 1
+    for q in range(n):
+        start[q + 1] += start[q]
+    fill = start[:-1].copy()
+    adjacency = np.empty(start[n], np.int64)
+    for p in range(m):
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        if i != j and (rattler_n[i] or rattler_n[j]):
+            if rattler_n[i]:
+                adjacency[fill[i]] = p
+                fill[i] += 1
+            if rattler_n[j]:
+                adjacency[fill[j]] = p
+                fill[j] += 1
+    x = pairs.x_nc.copy()
+    u = np.zeros((n, 2))
+    worst = 0.0
+    for sweep in range(sweeps):
+        worst = 0.0
+        for r in range(n):
+            if not rattler_n[r]:
+                continue
+            e0, fx, fy, gxx, gxy, gyy = _rattler_terms(pairs, x, adjacency, start, r,
+                                                       x[r, 0], x[r, 1])
+            force = math.sqrt(fx * fx + fy * fy)
+            worst = max(worst, force)
+            if force <= ftol:
+                continue
+            mu = shift * (gxx + gyy)
+            axx = gxx + mu
+            ayy = gyy + mu
+            det = axx * ayy - gxy * gxy
+            if not det > 0.0:
+                continue
+            sx = (1.0 + overshoot) * (ayy * fx - gxy * fy) / det
+            sy = (1.0 + overshoot) * (axx * fy - gxy * fx) / det
+            length = math.sqrt(sx * sx + sy * sy)
+            room = cap - math.sqrt(u[r, 0] * u[r, 0] + u[r, 1] * u[r, 1])
+            if not room > 0.0:
+                continue
+            if length > room:          # every rattler stays within cap of its start,
+                sx *= room / length    # where the pairs given hold all its contacts
+                sy *= room / length
+            for _ in range(30):        # halve until the rattler's own energy decreases
+                e1 = _rattler_terms(pairs, x, adjacency, start, r, x[r, 0] + sx,
+                                    x[r, 1] + sy)[0]
+                if e1 < e0:
+                    x[r, 0] += sx
+                    x[r, 1] += sy
+                    u[r, 0] += sx
+                    u[r, 1] += sy
+                    break
+                sx *= 0.5
+                sy *= 0.5
+        if worst <= ftol:
+            break
+    return u, worst
