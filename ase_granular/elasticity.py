@@ -105,6 +105,7 @@ the default; ``check=False`` computes the numbers anyway):
   count reads the diagonal of the factor that the solve needs anyway.
 """
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -399,6 +400,79 @@ def affine_part(atoms, discs=None):
     return _born_voigt(born) / area, sigma, xi
 
 
+class LinearResponse(NamedTuple):
+    """The first-order response of a minimum to strains (:func:`nonaffine_response`).
+
+    ``born`` (3 x 3 Voigt) and ``sigma`` (2 x 2) per area, ``xi`` the affine
+    forces (``n_kept x 2 x 3``), ``keep`` the discs kept, ``area``; ``u``
+    (``n_kept x 2 x m``) the non-affine displacements ``-H^-1 Xi e`` of the
+    ``m`` strains asked for (zero where the solve failed).
+    """
+
+    born: np.ndarray
+    sigma: np.ndarray
+    xi: np.ndarray
+    u: np.ndarray
+    keep: np.ndarray
+    area: float
+
+    def relaxation(self):
+        """``Xi^T H^-1 Xi / A`` (3 x 3, symmetrised): of the responses to the three unit
+        strains (``strains = np.eye(3)``), the relaxation of the elastic constants."""
+        X = self.xi.reshape(-1, 3)
+        if self.u.shape[2] != 3:
+            raise ValueError("the relaxation needs the responses to the three unit strains: "
+                             "nonaffine_response(atoms, np.eye(3), ...)")
+        R = -X.T @ self.u.reshape(len(X), 3) / self.area
+        return 0.5 * (R + R.T)
+
+
+def nonaffine_response(atoms, strains, keep=None, solve=None, *, check=True):
+    """The non-affine response ``u = -H^-1 Xi e`` of the discs ``keep`` to each strain ``e``.
+
+    The one linear response of the package: the elastic constants, Newton's
+    shear predictor and its cell step all take it from here.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        At a minimum (the formulas assume it), with a GranularCalculator.
+    strains : array (3,) or (3, m)
+        Strains ``e`` in Voigt form ``(xx, yy, 2 xy)``, one a column.
+    keep : bool mask, optional
+        The backbone (default: every disc).
+    solve : callable, optional
+        ``rhs (2 n_kept x m) -> H^-1 rhs`` (None: no solution, the column
+        left zero), for a caller with a factor of its own; default the
+        pinned solve of the kept discs' Hessian
+        (:func:`ase_granular.linalg.solve_translation_free`, with its
+        stability check if ``check``).
+
+    Returns
+    -------
+    LinearResponse
+    """
+    n = len(atoms)
+    keep = np.ones(n, dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
+    strains = np.asarray(strains, dtype=float)
+    columns = strains.reshape(3, -1)
+    born, sigma, xi = affine_part(atoms, keep)
+    area = abs(np.linalg.det(granular_calculator(atoms).pair_view(atoms).cell))
+    n_kept = len(xi)
+    rhs = -(xi.reshape(2 * n_kept, 3) @ columns)
+    u = np.zeros_like(rhs)
+    if n_kept > 1 and rhs.any():
+        if solve is None:
+            H = hessian_matrix(granular_calculator(atoms), atoms, ndim=2, discs=keep)
+            u = solve_translation_free(H, rhs, best_connected(H), check_stable=check)
+        else:
+            solved = solve(rhs)
+            if solved is not None:
+                u = solved
+    return LinearResponse(born=born, sigma=sigma, xi=xi, u=u.reshape(n_kept, 2, columns.shape[1]),
+                          keep=keep, area=float(area))
+
+
 def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True,
                       force_tolerance: float = FORCE_BALANCE_TOLERANCE) -> "ElasticConstants":
     """Elastic constants of the relaxed packing ``atoms``.
@@ -435,7 +509,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True
         The backbone has zero modes beyond the translations, or (``check``)
         negative eigenvalues: a saddle.
     """
-    calc = granular_calculator(atoms)
+    granular_calculator(atoms)              # a TypeError naming the fix, if not ours
     n = len(atoms)
     network = contact_network(atoms)
     rattlers = network_rattlers(network) if remove_rattlers else np.zeros(n, dtype=bool)
@@ -453,15 +527,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True
                 f"force_tolerance={force_tolerance:g}), and the moduli assume equilibrium. "
                 f"Relax the packing first, e.g. FIRE(atoms).run(fmax={fmax:.1e}) with "
                 "ase_granular.optimize.FIRE, or pass check=False to compute them anyway")
-    born, sigma, xi = affine_part(atoms, keep)
-    n_kept = len(xi)
-    area = abs(np.linalg.det(calc.pair_view(atoms).cell))
-    relaxation = np.zeros((3, 3))
-    if n_kept > 1:
-        H = hessian_matrix(calc, atoms, ndim=2, discs=keep)
-        X = xi.reshape(2 * n_kept, 3)
-        u = solve_translation_free(H, X, best_connected(H), check_stable=check)
-        relaxation = X.T @ u / area
-        relaxation = 0.5 * (relaxation + relaxation.T)
-    return ElasticConstants(born=born, relaxation=relaxation, sigma=sigma, area=float(area),
-                            n_backbone=n_kept, rattlers=rattlers)
+    response = nonaffine_response(atoms, np.eye(3), keep, check=check)
+    return ElasticConstants(born=response.born, relaxation=response.relaxation(),
+                            sigma=response.sigma, area=response.area,
+                            n_backbone=len(response.xi), rattlers=rattlers)

@@ -177,6 +177,7 @@ def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
     for _ in range(5):
         e0 = atoms.get_potential_energy()
         H = atoms.calc.get_hessian(atoms).toarray()
+        rattler = rattlers(atoms.calc.pair_view(atoms))   # of the Hessian's state
         opt.step()
         if opt.last_method == "newton" and opt._factor.shift > 0.0:
             break
@@ -190,7 +191,7 @@ def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
     # shifted back by 0.9 s m (a tenth of the shift left) it is not
     M = ldl_matrix(opt._factor.arrays)
     size = len(M)
-    keep = np.repeat(~rattlers(atoms.calc.pair_view(atoms)), 2)
+    keep = np.repeat(~rattler, 2)
     disc = np.arange(size) // 2
     off = (disc[:, None] != disc[None, :]) & np.outer(keep, keep)
     assert np.allclose(M[off], H[off], rtol=0, atol=1e-12)

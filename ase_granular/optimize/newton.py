@@ -202,7 +202,7 @@ from ..backbone import (backbone_matrix, choose_pin, energy_change, flagged_ener
                         relax_rattlers, typical_stiffness)
 from ..cell import apply_shear, thickness
 from ..calculator import GranularCalculator
-from ..elasticity import affine_part
+from ..elasticity import nonaffine_response
 from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
 from ..linalg import STATUS, cg, factorise, pin_value
@@ -871,6 +871,28 @@ class Newton(RadiiTrajectory, Optimizer):
                 return None
         return None
 
+    def _response_solve(self, keep, rtol):
+        """:meth:`backbone_solve` as :func:`~ase_granular.elasticity.nonaffine_response`
+        asks for it: rows of the discs ``keep``, one column a strain (a column without
+        a solution left zero; ``solved`` says whether every column had one)."""
+        n = len(self.atoms)
+
+        def solve(rhs):
+            out = np.zeros_like(rhs)
+            solve.solved = True
+            for c in range(rhs.shape[1]):
+                full = np.zeros((n, 2))
+                full[keep] = rhs[:, c].reshape(-1, 2)
+                u = self.backbone_solve(full, rtol=rtol)
+                if u is None:
+                    solve.solved = False
+                else:
+                    out[:, c] = u[keep].ravel()
+            return out
+
+        solve.solved = False
+        return solve
+
     def shear_predictor(self, strain, reference_cell, *, refresh=False):
         """Apply a simple-shear strain increment with the linear-response prediction.
 
@@ -893,17 +915,16 @@ class Newton(RadiiTrajectory, Optimizer):
         cell = atoms.cell.array
         reference = np.asarray(reference_cell, dtype=float)
         increment = strain - (cell[1, 0] - reference[1, 0]) / reference[1, 1]
-        H = atoms.calc.get_hessian(atoms)
-        rattler = rattlers(atoms.calc.pair_view(atoms))
-        keep = ~rattler
+        keep = ~rattlers(atoms.calc.pair_view(atoms))
         u = None
         if keep.any() and increment != 0.0:
-            _, _, xi = affine_part(atoms, keep)
-            rhs = np.zeros((len(atoms), 2))
-            rhs[keep] = -xi[:, :, 2] * increment
             if refresh and self._factor is not None:
                 self._factor = None
-            u = self.backbone_solve(rhs, rtol=1e-3)
+            solve = self._response_solve(keep, rtol=1e-3)
+            response = nonaffine_response(atoms, [0.0, 0.0, increment], keep, solve)
+            if solve.solved:
+                u = np.zeros((len(atoms), 2))
+                u[keep] = response.u[:, :, 0]
         apply_shear(atoms, strain, reference)
         if self._factor is not None:
             self._factor.current = False
@@ -966,18 +987,13 @@ class Newton(RadiiTrajectory, Optimizer):
         n = len(atoms)
         self.n_cell_steps += 1
         self._previous_norm = None
-        H = atoms.calc.get_hessian(atoms)
         keep = ~rattlers(atoms.calc.pair_view(atoms))
-        born, _, xi = affine_part(atoms, keep)
         area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        columns = np.zeros((3, n, 2))              # Xi, one strain a column
-        columns[:, keep] = np.moveaxis(xi, 2, 0)
-        responses = np.zeros((3, n, 2))            # A_B^-1 Xi
-        for c in range(3):
-            u = self.backbone_solve(columns[c], rtol=1e-8) if keep.any() else None
-            if u is not None:
-                responses[c] = u
-        relaxed = born - np.einsum("cqa,dqa->cd", columns, responses) / area
+        response = nonaffine_response(atoms, np.eye(3), keep,
+                                      self._response_solve(keep, rtol=1e-8))
+        relaxed = response.born - response.relaxation()
+        responses = np.zeros((3, n, 2))            # -A_B^-1 Xi, one unit strain a row
+        responses[:, keep] = np.moveaxis(response.u, 2, 0)
         g, _ = self._cell_residual()
         free = np.flatnonzero(self.cell_mask)
         strain = np.zeros(3)
@@ -1009,7 +1025,7 @@ class Newton(RadiiTrajectory, Optimizer):
             limit = 0.5 * max(abs(self.pressure), abs(now))
             if limit > 0.0 and change > limit:
                 strain *= limit / change
-        response = -np.einsum("c,cqa->qa", strain, responses)
+        response = np.einsum("c,cqa->qa", strain, responses)
         cell = atoms.cell.array.copy()
         deformation = np.array([[1.0 + strain[0], 0.0], [strain[2], 1.0 + strain[1]]])
         cell[:2, :2] = cell[:2, :2] @ deformation
