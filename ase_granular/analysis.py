@@ -4,8 +4,8 @@ Layer: analysis, on top of the calculator's pairs.  Every function here reads
 the contacts from the attached calculator's neighbour list through its public
 :meth:`~ase_granular.GranularCalculator.pair_view`, with the same contact
 test as the energy (:mod:`ase_granular.contact`), so the contacts, the
-rattlers and the moduli of a packing all come from one source.  Nothing here
-imports the calculator.
+rattlers and the moduli of a packing all come from one source
+(:func:`ase_granular.calculator.granular_calculator` checks the calculator).
 
 Conventions
 -----------
@@ -24,6 +24,7 @@ import numpy as np
 
 from .backbone import DIMENSION, find_rattlers
 from .backbone import rattlers as pair_rattlers
+from .calculator import GranularCalculator, granular_calculator
 from .cell import planar_cell, thickness
 from .contact import force_array
 from .kernels import contact_mask
@@ -31,18 +32,10 @@ from .kernels import contact_mask
 
 
 # ------------------------------------------------------------------- basics
-def granular_calculator(atoms):
-    """The attached calculator, if it offers the pairs (a GranularCalculator); else ValueError."""
-    calc = atoms.calc
-    if calc is None or not hasattr(calc, "pair_view"):
-        raise ValueError("attach a GranularCalculator first: atoms.calc = GranularCalculator()")
-    return calc
-
-
 def disc_radii(atoms):
     """Radii of the discs: the calculator's ``radii`` if set, else ``atoms.arrays['radius']``."""
     calc = atoms.calc
-    given = getattr(calc, "parameters", {}).get("radii") if hasattr(calc, "pair_view") else None
+    given = calc.parameters.get("radii") if isinstance(calc, GranularCalculator) else None
     if given is not None:
         return np.asarray(given, dtype=float)
     if "radius" not in atoms.arrays:

@@ -369,6 +369,26 @@ class GranularCalculator(Calculator):
         return 0.4 * float(radii.mean()) if skin is None else float(skin)
 
 
+class NotGranular(TypeError, ValueError):
+    """``atoms.calc`` is not a GranularCalculator (a TypeError; a ValueError too, as the
+    analysis functions raised before)."""
+
+
+def granular_calculator(atoms, who="ase_granular"):
+    """``atoms.calc`` if it is a :class:`GranularCalculator`, else :class:`NotGranular`.
+
+    The package's one test of "is this our calculator", for every consumer
+    that needs the pair view, the list or the Hessian; ``who`` names the
+    consumer in the message.
+    """
+    calc = atoms.calc
+    if not isinstance(calc, GranularCalculator):
+        got = "no calculator" if calc is None else type(calc).__name__
+        raise NotGranular(f"{who} needs atoms.calc to be a GranularCalculator (got {got}): "
+                          "atoms.calc = GranularCalculator()")
+    return calc
+
+
 class _State:
     """The configuration the current results belong to (the calculator's own copies).
 

@@ -109,7 +109,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .analysis import contact_network, granular_calculator
+from .analysis import contact_network
+from .calculator import granular_calculator
 from .analysis import rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .jit import jit

@@ -32,7 +32,7 @@ from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network, mean_diameter, model_parameters
-from ..calculator import GranularCalculator
+from ..calculator import granular_calculator
 from ..cell import cartesian, inverse_2x2, to_cartesian
 from ..contact import stiffness_array
 from ..interrupts import safe_interrupts
@@ -369,9 +369,7 @@ class FIRE(RadiiTrajectory, Optimizer):
         if not isinstance(atoms, Atoms):
             raise TypeError("ase_granular.optimize.FIRE works on an Atoms object directly "
                             "(for filters use ase.optimize.FIRE)")
-        if not isinstance(atoms.calc, GranularCalculator):
-            raise TypeError("ase_granular.optimize.FIRE needs atoms.calc to be a "
-                            "GranularCalculator")
+        granular_calculator(atoms, "ase_granular.optimize.FIRE")
         if atoms.constraints:
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "
                              f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
@@ -474,9 +472,7 @@ class FIRE(RadiiTrajectory, Optimizer):
         if atoms.constraints:      # checked at every run and step: they may come later
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "
                              f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
-        if not isinstance(calc, GranularCalculator):
-            raise TypeError("ase_granular.optimize.FIRE needs atoms.calc to be a "
-                            "GranularCalculator")
+        granular_calculator(atoms, "ase_granular.optimize.FIRE")
         free = self.pressure is not None
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):

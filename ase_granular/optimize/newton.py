@@ -201,7 +201,7 @@ from ..analysis import contact_network, mean_diameter
 from ..backbone import (backbone_matrix, choose_pin, energy_change, flagged_energy, rattlers,
                         relax_rattlers, typical_stiffness)
 from ..cell import apply_shear, thickness
-from ..calculator import GranularCalculator
+from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
 from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
@@ -1075,8 +1075,7 @@ def _largest(forces):
 
 
 def _check_atoms(atoms):
-    if not isinstance(atoms.calc, GranularCalculator):
-        raise TypeError("ase_granular.optimize.newton.Newton needs atoms.calc to be a GranularCalculator")
+    granular_calculator(atoms, "ase_granular.optimize.Newton")
     if atoms.constraints:      # checked at every run and step: they may come later
         raise ValueError("ase_granular.optimize.newton.Newton does not support constraints "
                          f"({atoms.constraints}): remove them, or use an ase.optimize optimiser")

@@ -127,7 +127,7 @@ from ase.filters import Filter
 from ase.optimize.precon import Precon
 
 from ..analysis import contact_network, disc_radii
-from ..calculator import GranularCalculator
+from ..calculator import granular_calculator
 from ..contact import stiffness_array
 from ..kernels import contact_mask
 from ..linalg import factorise
@@ -149,11 +149,7 @@ def _check_atoms(atoms):
                         "ase_granular.optimize.FIRE(atoms, pressure=p)")
     if not isinstance(atoms, Atoms):
         raise TypeError(f"ContactPrecon needs an ase.Atoms, got {type(atoms).__name__}")
-    if not isinstance(atoms.calc, GranularCalculator):
-        got = "no calculator" if atoms.calc is None else type(atoms.calc).__name__
-        raise TypeError("ContactPrecon needs atoms.calc to be a GranularCalculator "
-                        f"(got {got}): atoms.calc = GranularCalculator()")
-    return atoms.calc
+    return granular_calculator(atoms, "ContactPrecon")
 
 
 def fixed_discs(atoms):
