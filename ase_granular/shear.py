@@ -22,6 +22,7 @@ from .interrupts import guarded
 from .io import RecordWriter
 from .jamming import FORCE_TOLERANCE
 from .optimize import relax
+from .optimize.protocol import capabilities
 from .progress import ProgressBar
 
 
@@ -95,8 +96,8 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     ``"newton+fire"`` when Newton fell back to FIRE in that step, or the
     optimiser's name).
 
-    With ``optimizer=ase_granular.optimize.newton.Newton`` (any optimiser class with a
-    ``shear_predictor``) one optimiser is kept over the whole run, and each
+    With ``optimizer=ase_granular.optimize.Newton`` (any optimiser class that
+    predicts, :mod:`ase_granular.optimize.protocol`) one optimiser is kept over the whole run, and each
     increment starts from the affine strain plus the backbone's non-affine
     linear response (:meth:`~ase_granular.optimize.newton.Newton.shear_predictor`)
     before Newton corrects it.  The default stays the package FIRE (the
@@ -113,24 +114,27 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     bar = ProgressBar(len(strains), label="shear", enabled=progress)
     out = []
     pairs = None
-    # a second-order optimiser (ase_granular.optimize.newton.Newton) is kept from step to step,
+    # an optimiser that predicts (ase_granular.optimize.Newton) is kept from step to step,
     # its factor with it, and each increment starts from its linear-response prediction
-    predicting = optimizer is not None and hasattr(optimizer, "shear_predictor")
+    # (the optimiser protocol: ase_granular.optimize.protocol)
+    predicting = optimizer is not None and capabilities(optimizer).predicts
     opt = optimizer(atoms, logfile=None, **(optimizer_kwargs or {})) if predicting else None
     try:
         for step, strain in enumerate(strains):
             if predicting:
-                before = (opt.nsteps, opt.n_force_calls, opt.n_solves, opt.n_fallbacks)
+                before = opt.counters()
                 if step:
                     opt.shear_predictor(strain, reference)
                 if not opt.run(fmax=fmax, steps=steps):
                     raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
                                        f"in {steps} steps at strain {strain:.6g}")
-                n_steps = opt.nsteps - before[0]
-                counts = {"force_evaluations": opt.n_force_calls - before[1],
-                          "solves": opt.n_solves - before[2],
-                          "method": "newton" if opt.n_fallbacks == before[3] else
-                                    "newton+fire"}
+                after = opt.counters()
+                n_steps = after.steps - before.steps
+                name = optimizer.__name__.lower()
+                counts = {"force_evaluations": after.force_evaluations - before.force_evaluations,
+                          "solves": after.solves - before.solves,
+                          "method": name if after.fallbacks == before.fallbacks else
+                                    f"{name}+fire"}
             else:
                 if step:
                     apply_shear(atoms, strain, reference)

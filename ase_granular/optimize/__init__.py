@@ -6,14 +6,19 @@
   globalised by a line search, with a FIRE fallback;
 - :mod:`~ase_granular.optimize.precon`: a contact-network preconditioner for
   ASE's preconditioned optimisers;
-- :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them.
+- :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them;
+- :mod:`~ase_granular.optimize.protocol`: what a workflow may ask of an
+  optimiser beyond ASE's ``Optimizer`` (FIRE-like time steps, a shear
+  predictor, counters), declared by each optimiser class.
 
 Every optimiser here is an ``ase.optimize.Optimizer``.
 """
 from .fire import FIRE, CellParameters, FireParameters, FireState, fire_parameters
-from .newton import Newton
+from .protocol import Capabilities, Counters, GranularOptimizer, capabilities
+from .newton import Newton, NewtonOptions
 from .precon import ContactPrecon
 from .relaxation import ADAPT_EVERY, relax
 
 __all__ = ["FIRE", "Newton", "ContactPrecon", "relax", "fire_parameters", "FireParameters",
-           "FireState", "CellParameters", "ADAPT_EVERY"]
+           "FireState", "CellParameters", "NewtonOptions", "ADAPT_EVERY", "Capabilities",
+           "Counters", "GranularOptimizer", "capabilities"]

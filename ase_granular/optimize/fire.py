@@ -40,6 +40,7 @@ from ..io import RadiiTrajectory
 from ..jit import inline, jit
 from ..kernels import accumulate_forces_virial, add_forces
 from ..neighbours import moved, still_complete, strain_since_build
+from .protocol import GranularOptimizer
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 GO_ON = -1                  # fire_step: take the step
@@ -316,7 +317,7 @@ def _matmul_2x2(A, B):
     return out
 
 
-class FIRE(RadiiTrajectory, Optimizer):
+class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
     """FIRE (Bitzek et al., PRL 97, 170201, 2006) for GranularCalculator, compiled.
 
     Drop-in for ``ase.optimize.FIRE`` on an Atoms whose calculator is a
@@ -361,6 +362,8 @@ class FIRE(RadiiTrajectory, Optimizer):
     ``dt``, ``dtmax`` and ``maxstep`` from the contact stiffness, which
     converges where the defaults restart over and over.
     """
+
+    fire_like = True        # the optimiser protocol: relax may choose its time steps
 
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, dt=0.1,
                  maxstep=None, dtmax=1.0, Nmin=5, finc=1.1, fdec=0.5, astart=0.1,

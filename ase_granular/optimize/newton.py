@@ -192,6 +192,7 @@ soft discs, quasistatic shear): H. Wang and L. Zhang, Electronic Research
 Archive 28, 405 (2020), arXiv:1911.08305.
 """
 import math
+from typing import NamedTuple
 
 import numpy as np
 from ase import Atoms
@@ -207,6 +208,7 @@ from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
 from ..linalg import STATUS, cg, factorise, pin_value
 from .fire import FIRE, fire_parameters
+from .protocol import Counters, GranularOptimizer
 
 _EPS = float(np.finfo(float).eps)
 
@@ -249,8 +251,95 @@ def _cubic_minimiser(a, fa, ga, b, fb, gb):
     return min(max(t, lo + margin), hi - margin)
 
 
+# ------------------------------------------------------------------ options and state
+class NewtonOptions(NamedTuple):
+    """Newton's options, checked (:meth:`checked`); their meaning is in :class:`Newton`."""
+
+    maxstep: float
+    newton_from: float | None
+    fire_steps: int
+    max_fire_steps: int
+    cg_maxiter: int
+    c1: float
+    c2: float
+    max_evaluations: int
+    rattler_shift: float
+    rattler_overshoot: float
+    min_shift: float
+    max_shift: float
+    max_shifted_steps: int
+    pressure: float | None
+    cell_mask: tuple
+    cell_factor: float
+    max_strain_step: float
+
+    @classmethod
+    def checked(cls, atoms, *, maxstep=None, newton_from=1e-3, fire_steps=200,
+                max_fire_steps=25_600, cg_maxiter=10, c1=1e-4, c2=0.5, max_evaluations=12,
+                rattler_shift=1e-6, rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0,
+                max_shifted_steps=0, pressure=None, cell_mask=(True, True, True),
+                cell_factor=None, max_strain_step=0.02):
+        """The options for ``atoms``, each checked (ValueError naming it), defaults filled in."""
+        if maxstep is not None and not (np.isfinite(maxstep) and maxstep > 0):
+            raise ValueError(f"maxstep must be positive and finite, got {maxstep!r}")
+        for name, value in (("fire_steps", fire_steps), ("max_fire_steps", max_fire_steps),
+                            ("cg_maxiter", cg_maxiter), ("max_evaluations", max_evaluations)):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not 0.0 < c1 < c2 < 1.0:
+            raise ValueError(f"need 0 < c1 < c2 < 1, got c1={c1!r}, c2={c2!r}")
+        if newton_from is not None and not newton_from >= 0.0:
+            raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
+        if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
+            raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
+        if not 0.0 < min_shift <= max_shift < np.inf:
+            raise ValueError(f"need 0 < min_shift <= max_shift < inf, got {min_shift!r}, "
+                             f"{max_shift!r}")
+        if isinstance(max_shifted_steps, bool) or int(max_shifted_steps) != max_shifted_steps \
+                or max_shifted_steps < 0:
+            raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
+                             f"{max_shifted_steps!r}")
+        if pressure is not None and not np.isfinite(pressure):
+            raise ValueError(f"pressure must be finite (energy per area), got {pressure!r}")
+        cell_mask = tuple(bool(m) for m in cell_mask)
+        if len(cell_mask) != 3:
+            raise ValueError(f"cell_mask is (xx, yy, xy): three flags, got {cell_mask!r}")
+        if cell_factor is not None and not (np.isfinite(cell_factor) and cell_factor > 0):
+            raise ValueError(f"cell_factor must be positive and finite, got {cell_factor!r}")
+        if not (np.isfinite(max_strain_step) and max_strain_step > 0):
+            raise ValueError(f"max_strain_step must be positive, got {max_strain_step!r}")
+        return cls(
+            maxstep=float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep),
+            newton_from=None if newton_from is None else float(newton_from),
+            fire_steps=int(fire_steps), max_fire_steps=int(max_fire_steps),
+            cg_maxiter=int(cg_maxiter), c1=float(c1), c2=float(c2),
+            max_evaluations=int(max_evaluations), rattler_shift=float(rattler_shift),
+            rattler_overshoot=float(rattler_overshoot), min_shift=float(min_shift),
+            max_shift=float(max_shift), max_shifted_steps=int(max_shifted_steps),
+            pressure=None if pressure is None else float(pressure), cell_mask=cell_mask,
+            cell_factor=float(len(atoms) if cell_factor is None else cell_factor),
+            max_strain_step=float(max_strain_step))
+
+
+class Fallback(NamedTuple):
+    """Newton's FIRE fallback between steps (``docs/theory.md``, the fallback to FIRE).
+
+    ``warming``: the run is to start with FIRE (while a force is far above
+    the start threshold); ``goal``: FIRE's goal, the largest force (None:
+    Newton's turn); ``chunk``: the FIRE steps of the next FIRE run;
+    ``factor``: the next goal's fraction of the force where Newton failed;
+    ``fire``: the FIRE that goes on towards the goal (None: a fresh one).
+    """
+
+    warming: bool
+    goal: float | None
+    chunk: int
+    factor: float
+    fire: object
+
+
 # ------------------------------------------------------------------ the optimiser
-class Newton(RadiiTrajectory, Optimizer):
+class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
     """Newton's method on the exact Hessian for GranularCalculator, at fixed cell or pressure.
 
     An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,
@@ -318,11 +407,14 @@ class Newton(RadiiTrajectory, Optimizer):
 
     Attributes
     ----------
+    options : NewtonOptions
+        The parameters above, checked; each is also a read-only attribute
+        (``opt.maxstep``, ``opt.c1``, ...).
     n_force_calls : int
         Evaluations of energy and forces through the calculator (FIRE's
         counted as its steps + 1 a run, as the peer workflows count them).
     n_hessian_calls, n_factorisations, n_solves, n_cg_iterations : int
-        Hessian assemblies, sparse LU factorisations, triangular solves with
+        Hessian assemblies, sparse factorisations, triangular solves with
         a factor (one per CG iteration), CG iterations.
     n_newton_steps, n_rattler_steps, n_fallbacks, n_fallback_steps : int
         Accepted Newton steps, rattler relaxations, FIRE runs (the first of
@@ -336,6 +428,8 @@ class Newton(RadiiTrajectory, Optimizer):
         rattlers had to move), ``"fire"`` or ``"cell"``.
     """
 
+    predicts = True         # the optimiser protocol: shear_predictor, kept over a shear run
+
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, *, maxstep=None,
                  newton_from=1e-3, fire_steps=200, max_fire_steps=25_600, cg_maxiter=10,
                  c1=1e-4, c2=0.5, max_evaluations=12, rattler_shift=1e-6,
@@ -343,57 +437,19 @@ class Newton(RadiiTrajectory, Optimizer):
                  pressure=None, cell_mask=(True, True, True), cell_factor=None,
                  max_strain_step=0.02, **kwargs):
         if not isinstance(atoms, Atoms):
-            raise TypeError("ase_granular.optimize.newton.Newton works on an Atoms object directly")
+            raise TypeError("ase_granular.optimize.Newton works on an Atoms object directly")
         _check_atoms(atoms)
         if restart is not None:
             raise ValueError("Newton keeps no restart file: pass restart=None")
-        if maxstep is not None and not (np.isfinite(maxstep) and maxstep > 0):
-            raise ValueError(f"maxstep must be positive and finite, got {maxstep!r}")
-        for name, value in (("fire_steps", fire_steps), ("max_fire_steps", max_fire_steps),
-                            ("cg_maxiter", cg_maxiter), ("max_evaluations", max_evaluations)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not 0.0 < c1 < c2 < 1.0:
-            raise ValueError(f"need 0 < c1 < c2 < 1, got c1={c1!r}, c2={c2!r}")
-        if newton_from is not None and not newton_from >= 0.0:
-            raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
-        if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
-            raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
-        if not 0.0 < min_shift <= max_shift < np.inf:
-            raise ValueError(f"need 0 < min_shift <= max_shift < inf, got {min_shift!r}, "
-                             f"{max_shift!r}")
-        if isinstance(max_shifted_steps, bool) or int(max_shifted_steps) != max_shifted_steps \
-                or max_shifted_steps < 0:
-            raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
-                             f"{max_shifted_steps!r}")
-        if pressure is not None and not np.isfinite(pressure):
-            raise ValueError(f"pressure must be finite (energy per area), got {pressure!r}")
-        cell_mask = tuple(bool(m) for m in cell_mask)
-        if len(cell_mask) != 3:
-            raise ValueError(f"cell_mask is (xx, yy, xy): three flags, got {cell_mask!r}")
-        if cell_factor is not None and not (np.isfinite(cell_factor) and cell_factor > 0):
-            raise ValueError(f"cell_factor must be positive and finite, got {cell_factor!r}")
-        if not (np.isfinite(max_strain_step) and max_strain_step > 0):
-            raise ValueError(f"max_strain_step must be positive, got {max_strain_step!r}")
-        self.pressure = None if pressure is None else float(pressure)
-        self.cell_mask = cell_mask
-        self.cell_factor = float(len(atoms) if cell_factor is None else cell_factor)
-        self.max_strain_step = float(max_strain_step)
+        self.options = NewtonOptions.checked(
+            atoms, maxstep=maxstep, newton_from=newton_from, fire_steps=fire_steps,
+            max_fire_steps=max_fire_steps, cg_maxiter=cg_maxiter, c1=c1, c2=c2,
+            max_evaluations=max_evaluations, rattler_shift=rattler_shift,
+            rattler_overshoot=rattler_overshoot, min_shift=min_shift, max_shift=max_shift,
+            max_shifted_steps=max_shifted_steps, pressure=pressure, cell_mask=cell_mask,
+            cell_factor=cell_factor, max_strain_step=max_strain_step)
         self.n_cell_steps = 0
         self._compression = 0.0
-        self.maxstep = float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep)
-        self.newton_from = None if newton_from is None else float(newton_from)
-        self.fire_steps = int(fire_steps)
-        self.max_fire_steps = int(max_fire_steps)
-        self.cg_maxiter = int(cg_maxiter)
-        self.c1 = float(c1)
-        self.c2 = float(c2)
-        self.max_evaluations = int(max_evaluations)
-        self.rattler_shift = float(rattler_shift)
-        self.rattler_overshoot = float(rattler_overshoot)
-        self.min_shift = float(min_shift)
-        self.max_shift = float(max_shift)
-        self.max_shifted_steps = int(max_shifted_steps)
         self.n_force_calls = 0
         self.n_hessian_calls = 0
         self.n_factorisations = 0
@@ -415,14 +471,18 @@ class Newton(RadiiTrajectory, Optimizer):
         self._start_run()
 
     def _start_run(self):
-        self._chunk = self.fire_steps
-        self._warming = self.newton_from is not None and not getattr(self, "_predicted", False)
+        warming = self.newton_from is not None and not getattr(self, "_predicted", False)
         self._predicted = False
-        self._set_goal(None)
-        self._fire_factor = 0.1
+        self._fallback = Fallback(warming=warming, goal=None, chunk=self.fire_steps,
+                                  factor=0.1, fire=None)
         self._shifted_steps = 0
         self._previous_norm = None
         self._eta = 0.1
+
+    def counters(self):
+        """The optimiser protocol's :class:`~ase_granular.optimize.protocol.Counters`."""
+        return Counters(steps=int(self.nsteps), force_evaluations=self.n_force_calls,
+                        solves=self.n_solves, fallbacks=self.n_fallbacks)
 
     def todict(self):
         out = super().todict()
@@ -460,20 +520,20 @@ class Newton(RadiiTrajectory, Optimizer):
             self._set_goal(None)
             self._cell_step()
             return
-        if self._warming:
-            self._warming = False
+        if self._fallback.warming:
+            self._fallback = self._fallback._replace(warming=False)
             threshold = self._threshold()
             _, forces = self._evaluate()
             if threshold is not None and _largest(forces) > threshold:
                 self._set_goal(max(threshold, fmax))
-        if self._goal is not None:
+        if self._fallback.goal is not None:
             _, forces = self._evaluate()
-            if _largest(forces) > self._goal:
+            if _largest(forces) > self._fallback.goal:
                 self.last_method = FIRE_STEPS
                 self._fire()
                 return
             self._set_goal(None)
-            self._chunk = self.fire_steps
+            self._fallback = self._fallback._replace(chunk=self.fire_steps)
         outcome = self._newton_step()
         if outcome is not None:
             self.last_method = outcome
@@ -481,8 +541,9 @@ class Newton(RadiiTrajectory, Optimizer):
         # Newton failed here: FIRE until the forces are a tenth of these (and below the
         # start threshold), in runs of a growing number of steps, then Newton again
         _, forces = self._evaluate()
-        goal = self._fire_factor * _largest(forces)
-        self._fire_factor *= 0.1               # failed again in this run: FIRE goes further
+        goal = self._fallback.factor * _largest(forces)
+        # failed again in this run: FIRE goes further
+        self._fallback = self._fallback._replace(factor=0.1 * self._fallback.factor)
         threshold = self._threshold()
         if threshold is not None:
             goal = min(goal, threshold)
@@ -1047,25 +1108,36 @@ class Newton(RadiiTrajectory, Optimizer):
     def _set_goal(self, goal):
         """FIRE's goal (largest force; None: Newton's turn), and a fresh FIRE for it: the
         one FIRE of :meth:`_fire` goes on from run to run only towards the same goal."""
-        self._goal = goal
-        self._fire_run = None
+        self._fallback = self._fallback._replace(goal=goal, fire=None)
 
     def _fire(self):
-        """One FIRE run from the current state towards the goal, of ``_chunk`` steps at most
+        """One FIRE run from the current state towards the goal, of ``chunk`` steps at most
         (doubled for the next run, up to ``max_fire_steps``)."""
         atoms = self.atoms
         self.n_fallbacks += 1
         self._previous_norm = None
-        if self._fire_run is None:       # a new goal: a fresh FIRE; else it goes on
-            self._fire_run = FIRE(atoms, logfile=None, **fire_parameters(atoms))
-        opt = self._fire_run
+        fallback = self._fallback
+        opt = fallback.fire
+        if opt is None:                  # a new goal: a fresh FIRE; else it goes on
+            opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+            self._fallback = fallback = fallback._replace(fire=opt)
         start = opt.nsteps
-        opt.run(fmax=self._goal, steps=self._chunk)
+        opt.run(fmax=fallback.goal, steps=fallback.chunk)
         self.n_fallback_steps += int(opt.nsteps - start)
         self.n_force_calls += int(opt.nsteps - start) + 1
         if self._factor is not None:
             self._factor.current = False       # kept: it still preconditions
-        self._chunk = min(2 * self._chunk, self.max_fire_steps)
+        self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps))
+
+
+def _option(name):
+    return property(lambda self: getattr(self.options, name),
+                    doc=f"The option ``{name}`` (read-only: :attr:`Newton.options`).")
+
+
+for _name in NewtonOptions._fields:      # opt.maxstep, opt.c1, ...: as ASE's optimisers have them
+    setattr(Newton, _name, _option(_name))
+del _name
 
 
 # ------------------------------------------------------------------ helpers

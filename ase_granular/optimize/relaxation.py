@@ -1,7 +1,6 @@
 """Relaxation at fixed cell with any ASE optimiser: :func:`relax` (default the package FIRE)."""
-import inspect
-
 from .fire import FIRE, fire_parameters
+from .protocol import capabilities
 
 
 #: optimiser steps between checks of the FIRE time step in :func:`relax`
@@ -18,8 +17,9 @@ def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000
     fmax : float
         Force tolerance (energy / length).
     optimizer : ase.optimize.Optimizer subclass, optional
-        Run silently; default :class:`FIRE`.  For FIRE-like optimisers (those
-        taking ``dtmax``) without ``optimizer_kwargs`` the time steps come from
+        Run silently; default :class:`FIRE`.  For FIRE-like optimisers
+        (:mod:`ase_granular.optimize.protocol`: the package's FIRE, ASE's FIRE
+        and FIRE2) without ``optimizer_kwargs`` the time steps come from
         :func:`fire_parameters` and are renewed every ``ADAPT_EVERY`` steps if
         the contacts have softened (Hertzian discs relaxing towards jamming),
         by restarting the optimiser.
@@ -34,7 +34,7 @@ def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000
         after ``steps``.
     """
     optimizer = FIRE if optimizer is None else optimizer
-    adaptive = optimizer_kwargs is None and "dtmax" in inspect.signature(optimizer).parameters
+    adaptive = optimizer_kwargs is None and capabilities(optimizer).fire_like
     kwargs = fire_parameters(atoms) if adaptive else dict(optimizer_kwargs or {})
     opt = optimizer(atoms, logfile=None, **kwargs)
     done = 0   # steps of earlier, restarted optimisers

@@ -1,0 +1,71 @@
+"""What a workflow may ask of an optimiser: the package's optimiser protocol.
+
+Every optimiser is an ``ase.optimize.Optimizer`` (``Optimizer(atoms,
+logfile=None, **kwargs)``, ``run(fmax, steps) -> bool``, ``nsteps``).  The
+workflows (:func:`~ase_granular.optimize.relax`, :func:`~ase_granular.jam`,
+:func:`~ase_granular.quasistatic_shear`) ask three things more, which an
+optimiser class *declares* (none is sniffed from its signature or methods):
+
+- ``fire_like``: it takes FIRE's time steps (``dt``, ``dtmax``, ``maxstep``)
+  as keywords, so :func:`~ase_granular.optimize.relax` may choose them with
+  :func:`~ase_granular.optimize.fire_parameters` and renew them as the
+  contacts soften;
+- ``predicts``: it has ``shear_predictor(strain, reference_cell)``, the
+  linear-response prediction of a strain increment, so one optimiser is kept
+  over a whole quasistatic shear run;
+- ``counters()``: its work so far, as :class:`Counters`.
+
+The package's optimisers declare them as :class:`GranularOptimizer`, a
+mix-in with the defaults.  For any other class :func:`capabilities` answers
+from ASE's hierarchy: ``ase.optimize.FIRE`` and ``FIRE2`` (and their
+subclasses) are FIRE-like, and nothing else predicts.
+"""
+from typing import NamedTuple
+
+from ase.optimize import FIRE as AseFIRE
+
+try:                                    # ASE >= 3.23
+    from ase.optimize import FIRE2 as AseFIRE2
+    _ASE_FIRE_LIKE = (AseFIRE, AseFIRE2)
+except ImportError:                     # pragma: no cover - older ASE
+    _ASE_FIRE_LIKE = (AseFIRE,)
+
+
+class Counters(NamedTuple):
+    """An optimiser's work so far: steps, energy and force evaluations, solves with a
+    factor (0 for first-order methods), and fallback runs (another method took over)."""
+
+    steps: int
+    force_evaluations: int
+    solves: int
+    fallbacks: int
+
+
+class Capabilities(NamedTuple):
+    """What an optimiser class declares (module docstring)."""
+
+    fire_like: bool
+    predicts: bool
+
+
+class GranularOptimizer:
+    """Mix-in of the package's optimisers: the protocol's declarations, with defaults.
+
+    ``counters()`` defaults to ``nsteps`` steps, ``nsteps + 1`` evaluations
+    (one a step, and the first), no solves and no fallbacks.
+    """
+
+    fire_like = False
+    predicts = False
+
+    def counters(self):
+        return Counters(steps=int(self.nsteps), force_evaluations=int(self.nsteps) + 1,
+                        solves=0, fallbacks=0)
+
+
+def capabilities(optimizer):
+    """The :class:`Capabilities` of an optimiser class (or instance)."""
+    cls = optimizer if isinstance(optimizer, type) else type(optimizer)
+    if issubclass(cls, GranularOptimizer):
+        return Capabilities(fire_like=bool(cls.fire_like), predicts=bool(cls.predicts))
+    return Capabilities(fire_like=issubclass(cls, _ASE_FIRE_LIKE), predicts=False)
