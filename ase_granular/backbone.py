@@ -29,7 +29,7 @@ from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .jit import inline, jit
 from .kernels import contact_mask, pair_geometry, pair_vector
-from .linalg import best_connected
+from .linalg import STATUS, best_connected, cg, factorise, pin_value
 
 DIMENSION = 2
 #: fewest contacts that hold a disc in place in ``d`` dimensions: ``d + 1``
@@ -131,6 +131,23 @@ def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
             data[d0] += pin_value
             data[d1 + 1] += pin_value
 
+
+
+def backbone_system(H, rattler, previous_pin=-1):
+    """Make ``H`` (the Hessian, CSR, rows in the user's order) the backbone's Newton matrix,
+    in place: rattlers decoupled (:func:`backbone_matrix`), a disc pinned
+    (:func:`choose_pin`, :func:`ase_granular.linalg.pin_value`).
+
+    Returns ``(pin, typical)``, the pinned disc (-1: no backbone, ``H``
+    unchanged) and the typical backbone stiffness.
+    """
+    pin = choose_pin(H, rattler, previous_pin)
+    if pin < 0:
+        return pin, 0.0
+    diagonal = H.diagonal()
+    typical = typical_stiffness(diagonal, rattler)
+    backbone_matrix(H.indptr, H.indices, H.data, rattler, typical, pin, pin_value(diagonal, pin))
+    return pin, typical
 
 
 def typical_stiffness(diagonal, rattler):
@@ -309,3 +326,138 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
         if worst <= ftol:
             break
     return u, worst
+
+
+# ------------------------------------------------------------------ the kept factor
+class KeptFactor:
+    """A factorised, positive definite Newton matrix (:class:`~ase_granular.linalg.Factor`),
+    its pin, its relative shift (0: the exact matrix), and whether it is current (of this
+    iterate's matrix)."""
+
+    __slots__ = ("ldl", "pin", "shift", "current", "arrays")
+
+    def __init__(self, ldl, pin, shift):
+        self.ldl = ldl
+        self.pin = pin
+        self.shift = shift
+        self.current = True
+        self.arrays = ldl.arrays
+
+    def solve(self, b):
+        return self.ldl.solve(b)
+
+
+class BackboneSolver:
+    """Solves with backbone Newton matrices, one factorisation kept from matrix to matrix.
+
+    A fresh factor solves its own matrix; a stale one (the positions have
+    moved) preconditions CG on the next matrices (inexact Newton), until CG
+    needs a fresh one.  Where a matrix is indefinite, :meth:`factorise`
+    shifts it (Levenberg-Marquardt, :attr:`shift`) until the factor's inertia
+    says positive definite.  The fill-reducing order of the first
+    factorisation is kept while the fill grows by less than a quarter.
+    Derivation and policy: ``docs/theory.md``, "Newton on the exact Hessian".
+
+    Counts its work in ``n_factorisations``, ``n_solves`` (one per CG
+    iteration, or per direct solve) and ``n_cg_iterations``.
+    """
+
+    def __init__(self, min_shift, max_shift, max_shifted_steps):
+        self.min_shift = min_shift
+        self.max_shift = max_shift
+        self.max_shifted_steps = max_shifted_steps
+        self.factor = None          # the KeptFactor, or None
+        self.shift = 0.0            # the relative shift of the next factorisation
+        self._ordering = None
+        self._fill = 0
+        self.n_factorisations = 0
+        self.n_solves = 0
+        self.n_cg_iterations = 0
+
+    def pin(self, H, rattler):
+        """The disc to pin: the factor's, while it is in the backbone (:func:`choose_pin`)."""
+        return choose_pin(H, rattler, self.factor.pin if self.factor is not None else -1)
+
+    def system(self, H, rattler):
+        """:func:`backbone_system` of ``H``, pinning :meth:`pin`'s disc."""
+        return backbone_system(H, rattler, self.factor.pin if self.factor is not None else -1)
+
+    def stale(self):
+        """The positions moved: the factor, if any, is kept only as a preconditioner."""
+        if self.factor is not None:
+            self.factor.current = False
+
+    def needs_factor(self, pin):
+        """Whether :meth:`factorise` must run before a solve with pin ``pin``."""
+        return self.factor is None or self.factor.pin != pin or self.factor.shift > 0.0
+
+    def factorise(self, A, pin, typical):
+        """Factorise ``A``, or ``A + s m I`` if ``A`` is not positive definite.
+
+        ``m`` is the typical backbone stiffness and ``s`` the relative shift
+        (Levenberg and Marquardt's): while ``A`` is indefinite, the first of
+        ``s_0, 10 s_0, ...`` up to ``max_shift`` that makes it positive
+        definite, found by the factor's inertia (``s_0``: the last shift, or
+        on entering a tenth of the most negative pivot of ``A``'s factor
+        relative to ``m``, at least ``min_shift``).  Returns False if no shift
+        up to ``max_shift`` is enough (or shifts are not allowed).
+        """
+        if self.shift == 0.0:
+            ldl = self._ldl(A)
+            if ldl.positive_definite:
+                self.factor = KeptFactor(ldl, pin, 0.0)
+                return True
+            self.stale()                       # the last positive definite one stays,
+            if self.max_shifted_steps == 0:    # as a preconditioner for later steps
+                return False
+            # a first guess from the most negative pivot (a tenth of it, relative)
+            pivot = float(np.min(ldl.arrays[3], initial=0.0))
+            self.shift = min(max(self.min_shift, -0.1 * pivot / typical), self.max_shift)
+        diagonal = A.diagonal()
+        shifted = A.copy()
+        while self.shift <= self.max_shift:
+            shifted.setdiag(diagonal + self.shift * typical)
+            ldl = self._ldl(shifted)
+            if ldl.positive_definite:
+                self.factor = KeptFactor(ldl, pin, self.shift)
+                return True
+            self.shift *= 10.0
+        self.shift = 0.0
+        self.stale()
+        return False
+
+    def accepted(self):
+        """A step with the factor was taken: the shift is lowered by 0.3 (below
+        ``min_shift``: the exact matrix next), and the factor is stale."""
+        self.stale()
+        self.shift = 0.3 * self.shift if self.shift > self.min_shift else 0.0
+
+    def _ldl(self, A):
+        """:func:`~ase_granular.linalg.factorise` ``A`` in the kept order (counted)."""
+        self.n_factorisations += 1
+        order = self._ordering
+        if order is not None and len(order) != A.shape[0]:
+            order = None
+        ldl = factorise(A, order)
+        if order is None:
+            self._ordering = ldl.q
+            self._fill = ldl.nnz
+        elif ldl.nnz > 1.25 * self._fill:
+            self._ordering = None                # the next factorisation orders afresh
+        return ldl
+
+    def solve(self, b):
+        """The factor's own solution of its (shifted) matrix, counted."""
+        self.n_solves += 1
+        return self.factor.solve(b)
+
+    def cg(self, A, b, tol, maxiter, row_tol=0.0):
+        """Truncated CG on ``A x = b`` preconditioned with the factor
+        (:func:`ase_granular.linalg.cg`, compiled); counts the iterations and the solves.
+        Returns ``(x, iterations, status)``, status a name of
+        :data:`ase_granular.linalg.STATUS`."""
+        x, code, iterations = cg(A, b, rtol=0.0, atol=float(tol), maxiter=int(maxiter),
+                                 M=self.factor.ldl, row_atol=float(row_tol))
+        self.n_cg_iterations += int(iterations)
+        self.n_solves += int(iterations)
+        return x, int(iterations), STATUS[code]

@@ -179,17 +179,17 @@ def test_shifts_an_indefinite_hessian_until_it_is_positive_definite():
         H = atoms.calc.get_hessian(atoms).toarray()
         rattler = rattlers(atoms.calc.pair_view(atoms))   # of the Hessian's state
         opt.step()
-        if opt.last_method == "newton" and opt._factor.shift > 0.0:
+        if opt.last_method == "newton" and opt.solver.factor.shift > 0.0:
             break
     else:
         pytest.fail("no shifted Newton step in five steps")
-    shift = opt._factor.shift
+    shift = opt.solver.factor.shift
     assert opt.min_shift <= shift <= opt.max_shift
     assert atoms.get_potential_energy() < e0
     # the factor is of the backbone matrix shifted by s m: rebuilt from L D L^T, its
     # backbone off-diagonal blocks are the Hessian's, it is positive definite, and
     # shifted back by 0.9 s m (a tenth of the shift left) it is not
-    M = ldl_matrix(opt._factor.arrays)
+    M = ldl_matrix(opt.solver.factor.arrays)
     size = len(M)
     keep = np.repeat(~rattler, 2)
     disc = np.arange(size) // 2

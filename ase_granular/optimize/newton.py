@@ -199,14 +199,12 @@ from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network, mean_diameter
-from ..backbone import (backbone_matrix, choose_pin, energy_change, flagged_energy, rattlers,
-                        relax_rattlers, typical_stiffness)
+from ..backbone import BackboneSolver, energy_change, flagged_energy, rattlers, relax_rattlers
 from ..cell import apply_shear, thickness
 from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
 from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
-from ..linalg import STATUS, cg, factorise, pin_value
 from .fire import FIRE, fire_parameters
 from .protocol import Counters, GranularOptimizer
 
@@ -215,24 +213,6 @@ _EPS = float(np.finfo(float).eps)
 #: what a ``step()`` did, in :attr:`Newton.last_method` and the log
 NEWTON_STEP, FIRE_STEPS, RATTLER_STEP, CELL_STEP = "newton", "fire", "rattlers", "cell"
 # ------------------------------------------------------------------ linear algebra
-class _Factor:
-    """A factorised, positive definite Newton matrix (:class:`~ase_granular.linalg.Factor`),
-    its pin, its relative shift (0: the exact matrix), and whether it is current (of this
-    iterate's matrix)."""
-
-    __slots__ = ("ldl", "pin", "shift", "current", "arrays")
-
-    def __init__(self, ldl, pin, shift):
-        self.ldl = ldl
-        self.pin = pin
-        self.shift = shift
-        self.current = True
-        self.arrays = ldl.arrays
-
-    def solve(self, b):
-        return self.ldl.solve(b)
-
-
 def _cubic_minimiser(a, fa, ga, b, fb, gb):
     """The minimiser of the cubic through ``(a, fa, ga)`` and ``(b, fb, gb)`` (values and
     slopes), kept a tenth of the interval from either end (Nocedal-Wright eq. 3.59)."""
@@ -452,9 +432,6 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         self._compression = 0.0
         self.n_force_calls = 0
         self.n_hessian_calls = 0
-        self.n_factorisations = 0
-        self.n_solves = 0
-        self.n_cg_iterations = 0
         self.n_newton_steps = 0
         self.n_rattler_steps = 0
         self.n_fallbacks = 0
@@ -464,10 +441,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         super().__init__(atoms, None, logfile, trajectory, **kwargs)
 
     def initialize(self):
-        self._factor = None
-        self._ordering = None
-        self._fill = 0
-        self._shift = 0.0
+        self.solver = BackboneSolver(self.min_shift, self.max_shift, self.max_shifted_steps)
         self._start_run()
 
     def _start_run(self):
@@ -608,26 +582,23 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         norm = float(np.sqrt(b @ b))
         if _largest(b.reshape(n, 2)) < fmax:
             return RATTLER_STEP if moved_rattlers else self._fail("rattlers only")
-        pin = self._pin(H, rattler)
+        solver = self.solver
+        pin, typical = solver.system(H, rattler)
         if pin < 0:
             return self._fail("no backbone")
-        diagonal = H.diagonal()
-        backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
-                        pin, pin_value(diagonal, pin))
         tol = self._forcing(norm) * norm
         for attempt in range(2):
-            refresh = (self._factor is None or self._factor.pin != pin or attempt == 1 or
-                       self._factor.shift > 0.0)
-            if refresh and not self._factorise(H, pin, typical_stiffness(diagonal, rattler)):
+            if (attempt == 1 or solver.needs_factor(pin)) and \
+                    not solver.factorise(H, pin, typical):
                 return self._fail("indefinite")
-            stale = not self._factor.current
-            if self._factor.shift > 0.0:           # the shifted matrix's own solution
+            factor = solver.factor
+            stale = not factor.current
+            if factor.shift > 0.0:                 # the shifted matrix's own solution
                 self._shifted_steps += 1
                 if self._shifted_steps > self.max_shifted_steps:
-                    self._shift = 0.0
+                    solver.shift = 0.0
                     return self._fail("still indefinite")
-                p = self._factor.solve(b)
-                self.n_solves += 1
+                p = solver.solve(b)
                 status = "shifted"
                 if not float(p @ b) > 0.0:
                     return self._fail("not a descent direction")
@@ -639,10 +610,9 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
                     return self._fail("not a descent direction")
             if self._line_search(p, keep_n):
                 self._previous_norm = norm if status == "converged" else None
-                self._factor.current = False       # the positions moved
-                if self._factor.shift == 0.0:
+                if factor.shift == 0.0:
                     self._shifted_steps = 0
-                self._shift = 0.3 * self._shift if self._shift > self.min_shift else 0.0
+                solver.accepted()                  # the positions moved; the shift lowered
                 self.n_newton_steps += 1
                 return NEWTON_STEP
             if not stale:
@@ -683,84 +653,12 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         self.n_rattler_steps += 1
         return True
 
-    def _pin(self, H, rattler):
-        """The pinned disc: the factor's, while it is in the backbone (:func:`~ase_granular.backbone.choose_pin`)."""
-        previous = self._factor.pin if self._factor is not None else -1
-        return choose_pin(H, rattler, previous)
-
-    def _factorise(self, A, pin, typical):
-        """Factorise ``A``, or ``A + s m I`` if ``A`` is not positive definite.
-
-        ``m`` is the typical backbone stiffness and ``s`` the relative shift
-        (Levenberg and Marquardt's): while ``A`` is indefinite, the first of
-        ``s_0, 10 s_0, ...`` up to ``max_shift`` that makes it positive
-        definite, found by the factor's inertia (``s_0``: the last shift, or
-        on entering a tenth of the most negative pivot of ``A``'s factor
-        relative to ``m``, at least ``min_shift``); each accepted step then
-        lowers it by 0.3, and below ``min_shift`` the exact ``A`` is tried
-        again.  Returns False if no shift up to
-        ``max_shift`` is enough (FIRE takes over).
-
-        The fill-reducing order of the first factorisation is kept and reused
-        while the pattern (the contact network) changes little; a fresh one is
-        made when the factor's fill has grown by a quarter.
-        """
-        if self._shift == 0.0:
-            ldl = self._ldl(A)
-            if ldl.positive_definite:
-                self._factor = _Factor(ldl, pin, 0.0)
-                return True
-            if self._factor is not None:       # the last positive definite one stays,
-                self._factor.current = False   # as a preconditioner for later steps
-            if self.max_shifted_steps == 0:
-                return False
-            # a first guess from the most negative pivot (a tenth of it, relative)
-            pivot = float(np.min(ldl.arrays[3], initial=0.0))
-            self._shift = min(max(self.min_shift, -0.1 * pivot / typical), self.max_shift)
-        diagonal = A.diagonal()
-        shifted = A.copy()
-        while self._shift <= self.max_shift:
-            shifted.setdiag(diagonal + self._shift * typical)
-            ldl = self._ldl(shifted)
-            if ldl.positive_definite:
-                self._factor = _Factor(ldl, pin, self._shift)
-                return True
-            self._shift *= 10.0
-        self._shift = 0.0
-        if self._factor is not None:
-            self._factor.current = False
-        return False
-
-    def _ldl(self, A):
-        """:func:`~ase_granular.linalg.factorise` ``A`` in the kept order (counted)."""
-        self.n_factorisations += 1
-        order = self._ordering
-        if order is not None and len(order) != A.shape[0]:
-            order = None
-        ldl = factorise(A, order)
-        if order is None:
-            self._ordering = ldl.q
-            self._fill = ldl.nnz
-        elif ldl.nnz > 1.25 * self._fill:
-            self._ordering = None                # the next factorisation orders afresh
-        return ldl
-
-    def _cg(self, A, b, tol, maxiter, row_tol=0.0):
-        """Truncated CG on ``A x = b`` preconditioned with the factor (compiled when the
-        factor's arrays are at hand); counts the iterations and the solves."""
-        x, code, iterations = cg(A, b, rtol=0.0, atol=float(tol), maxiter=int(maxiter),
-                                 M=self._factor.ldl, row_atol=float(row_tol))
-        status = STATUS[code]
-        self.n_cg_iterations += int(iterations)
-        self.n_solves += int(iterations)
-        return x, int(iterations), status
-
     def _direction(self, A, b, tol, row_tol):
         """``(p, status)``: the Newton direction by CG preconditioned with the factor.
 
         ``p`` is None if it is not a descent direction (or not finite).
         """
-        p, iterations, status = self._cg(A, b, tol, self.cg_maxiter, row_tol)
+        p, iterations, status = self.solver.cg(A, b, tol, self.cg_maxiter, row_tol)
         if not (np.all(np.isfinite(p)) and float(p @ b) > 0.0):
             return None, status
         return p, status
@@ -906,29 +804,25 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         H = atoms.calc.get_hessian(atoms)
         self.n_hessian_calls += 1
         rattler = rattlers(atoms.calc.pair_view(atoms))
-        pin = self._pin(H, rattler)
+        solver = self.solver
+        pin, typical = solver.system(H, rattler)
         if pin < 0:
             return np.zeros((n, 2))
-        diagonal = H.diagonal()
-        backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
-                        pin, pin_value(diagonal, pin))
         b = np.array(rhs, dtype=float).reshape(n, 2)
         b[rattler] = 0.0
         b = b.ravel()
         tol = rtol * float(np.sqrt(b @ b))
         for attempt in range(2):
-            if self._factor is None or self._factor.pin != pin or attempt == 1 or \
-                    self._factor.shift > 0.0:
-                self._shift = 0.0
-                if not self._factorise(H, pin, typical_stiffness(diagonal, rattler)):
+            if attempt == 1 or solver.needs_factor(pin):
+                solver.shift = 0.0
+                if not solver.factorise(H, pin, typical):
                     return None
-                if self._factor.shift > 0.0:   # indefinite: the shifted (damped) response
-                    self.n_solves += 1
-                    return self._factor.solve(b).reshape(n, 2)
-            u, _, status = self._cg(H, b, tol, 4 * self.cg_maxiter)
+                if solver.factor.shift > 0.0:  # indefinite: the shifted (damped) response
+                    return solver.solve(b).reshape(n, 2)
+            u, _, status = solver.cg(H, b, tol, 4 * self.cg_maxiter)
             if status == "converged":
                 return u.reshape(n, 2)
-            if status == "curvature" and self._factor.current:
+            if status == "curvature" and solver.factor.current:
                 return None
         return None
 
@@ -979,16 +873,15 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         keep = ~rattlers(atoms.calc.pair_view(atoms))
         u = None
         if keep.any() and increment != 0.0:
-            if refresh and self._factor is not None:
-                self._factor = None
+            if refresh:
+                self.solver.factor = None
             solve = self._response_solve(keep, rtol=1e-3)
             response = nonaffine_response(atoms, [0.0, 0.0, increment], keep, solve)
             if solve.solved:
                 u = np.zeros((len(atoms), 2))
                 u[keep] = response.u[:, :, 0]
         apply_shear(atoms, strain, reference)
-        if self._factor is not None:
-            self._factor.current = False
+        self.solver.stale()
         if u is None:
             return None
         positions = atoms.arrays["positions"]
@@ -1093,8 +986,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         positions = atoms.arrays["positions"]
         positions[:, :2] = positions[:, :2] @ deformation + response
         atoms.set_cell(cell, scale_atoms=False)
-        if self._factor is not None:
-            self._factor.current = False
+        self.solver.stale()
         self._predicted = True
 
     # ------------------------------------------------------------ FIRE
@@ -1125,8 +1017,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         opt.run(fmax=fallback.goal, steps=fallback.chunk)
         self.n_fallback_steps += int(opt.nsteps - start)
         self.n_force_calls += int(opt.nsteps - start) + 1
-        if self._factor is not None:
-            self._factor.current = False       # kept: it still preconditions
+        self.solver.stale()                    # kept: it still preconditions
         self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps))
 
 
@@ -1137,6 +1028,9 @@ def _option(name):
 
 for _name in NewtonOptions._fields:      # opt.maxstep, opt.c1, ...: as ASE's optimisers have them
     setattr(Newton, _name, _option(_name))
+for _name in ("n_factorisations", "n_solves", "n_cg_iterations"):     # the solver's counts
+    setattr(Newton, _name, property(lambda self, _n=_name: getattr(self.solver, _n),
+                                    doc=f"``{_name}`` of :attr:`Newton.solver`."))
 del _name
 
 
