@@ -6,6 +6,8 @@ cell.  Data flows one way: Atoms -> cell checks (:mod:`~ase_granular.cell`)
 (:mod:`~ase_granular.kernels`) -> results.  The calculator owns the snapshot
 of the configuration its results belong to; consumers that need the pairs
 themselves (minimisers, Hessian, analysis) ask :meth:`GranularCalculator.pair_view`.
+Conventions (cell, properties, units, the stress sign): ``docs/theory.md``,
+section "Cell, properties and units".
 """
 import copy
 import numbers

@@ -1,32 +1,25 @@
 """2D periodic cells: input checks, the model's reading of a 3x3 cell, lattice (tilt) reduction.
 
-Row convention throughout, as in ASE: the rows of a cell are its lattice
-vectors and a Cartesian position is ``x = s @ H`` for fractional ``s``.
+Layer: core.  Row convention throughout, as in ASE: the rows of a cell are its
+lattice vectors and a Cartesian position is ``x = s @ H`` for fractional ``s``.
 The granular cell is ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]`` with
 ``pbc = (True, True, False)``; a simple-sheared cell is
 ``[[L, 0, 0], [e*L, H, 0], [0, 0, Lz]]`` with tilt ``e``.
 
-Out-of-plane parts
-------------------
-Any 3x3 cell whose xy projection is a lattice is accepted, read the way
-the model reads positions (z is ignored):
+Any 3x3 cell whose xy projection is a lattice is accepted and read as the
+model reads positions (z ignored): the discs' lattice is ``H = cell[:2, :2]``,
+the xy projection of ``a1`` and ``a2``; the stress is divided by ASE's volume
+``V = |det(cell)|`` (:func:`planar_cell`); ``a1`` and ``a2`` span a plane
+``z = p . c`` (:func:`plane_slope`, ``c = 0`` in the xy-plane) whose tilt
+gives the stress its ``xz`` and ``yz``.  The cells the model cannot read (an
+xy projection with no area, or no volume) are refused by :func:`planar_cell`
+with their values and the fix.  :func:`reduce_lattice` and
+:func:`deformation_in_basis` express a cell in a reduced basis (the
+Lees-Edwards box flip) and in the basis of the list's build.
 
-- the in-plane lattice is the xy projection of the first two vectors,
-  ``H = cell[:2, :2]``; the z components of ``a1`` and ``a2`` and the whole
-  third vector ``a3`` do not enter the energy or the forces;
-- the volume that divides the stress is ASE's, ``V = |det(cell)|``
-  (:func:`planar_cell`), so a tilted ``a3`` changes the stress through V;
-- ``a1`` and ``a2`` span a plane ``z = p . c`` over the xy-plane
-  (:func:`plane_slope`), with ``c = 0`` when they lie in the xy-plane.  An
-  ASE strain with ``xz`` or ``yz`` parts tilts that plane, which moves its
-  xy projection: the stress's ``xz`` and ``yz`` are then ``c``-weighted
-  in-plane stresses (derived in the notes of
-  :class:`~ase_granular.calculator.GranularCalculator`).
-
-So ASE's cell filters without a mask and its finite-difference stress work
-(docs/theory.md, "Out-of-plane cell parts").  The cells the model cannot
-read (an xy projection with no area, or no volume) are refused by
-:func:`planar_cell` with their values and the fix.
+Derivation: ``docs/theory.md``, sections "Out-of-plane cell parts and ASE's
+cell tools" (the stress of a general cell) and "Tilt reduction
+(Lees-Edwards)".
 """
 import math
 

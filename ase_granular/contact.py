@@ -1,17 +1,15 @@
 r"""The contact law and the contact test: the only definition of both.
 
-Two discs of radii ``r_i`` and ``r_j`` at distance ``d`` (to the other disc or
-to any periodic image of it) overlap by
+Layer: core, below every consumer.  Two discs of radii ``r_i`` and ``r_j`` at
+distance ``d`` (to the other disc or to any periodic image of it) overlap by
 
 .. math:: \delta = \sigma - d, \qquad \sigma = r_i + r_j .
 
 **The contact test** is ``delta > 0``, computed exactly so, from the same
-``d`` by every consumer (energy, forces, stress, Hessian, elastic terms,
-contacts and rattlers): a pair exactly at contact, within rounding or not, is
-out of contact for all of them.
-
+``d``, by every consumer (energy, forces, stress, Hessian, elastic terms,
+contacts and rattlers): a pair exactly at contact is out of contact for all.
 **The contact law** is the pair energy and its first two derivatives with
-respect to the distance,
+respect to the distance, for ``delta > 0`` (0 otherwise):
 
 .. math::
 
@@ -19,15 +17,12 @@ respect to the distance,
     \phi'(d)  &= -k \, \delta^{\alpha - 1}               \\
     \phi''(d) &= k (\alpha - 1) \, \delta^{\alpha - 2}
 
-for ``delta > 0`` and 0 otherwise (``alpha = 2`` harmonic, ``alpha = 2.5``
-Hertzian; O'Hern, Silbert, Liu and Nagel, PRE 68, 011306, 2003).  ``-phi'``
-is the magnitude of the repulsive contact force and ``phi''`` the normal
-contact stiffness.  ``phi''`` is continuous at contact only for
-``alpha >= 2``; for ``1 < alpha < 2`` it diverges as the contact opens.
-
-Each function exists twice: compiled (numba, inlined into the kernels) and as
-a numpy twin of the same name with a trailing ``_array`` for analysis code on
-arrays of overlaps.  A new law is a change here and nowhere else.
+(``alpha = 2`` harmonic, ``alpha = 2.5`` Hertzian; O'Hern, Silbert, Liu and
+Nagel, PRE 68, 011306, 2003).  Each function exists compiled (numba, inlined
+into the kernels) and as a numpy twin with a trailing ``_array``; a new law
+is a change here and nowhere else.  :func:`energy_difference` forms
+``phi(delta1) - phi(delta0)`` without subtracting two energies.  The model
+and its conventions: ``docs/theory.md``, section "The model".
 """
 import numpy as np
 

@@ -1,7 +1,7 @@
 """Compiled pair kernels (numba) on a :class:`~ase_granular.neighbours.PairView`.
 
-Every kernel walks the half list of the view and forms the pair vector from
-Cartesian positions in the current cell::
+Layer: core.  Every kernel walks the half list of the view and forms the pair
+vector from Cartesian positions in the current cell::
 
     D = x_nc[j] - x_nc[i] + offset_sc[image]      (from disc i to an image of disc j)
 
@@ -12,31 +12,15 @@ pair in contact (:mod:`ase_granular.contact`: ``delta = r_i + r_j - |D| > 0``)::
     force   f   = k delta**(alpha - 1) D / |D|      (on j; -f on i)
     virial  W   = sum D (x) f,    ASE stress = -W / V
 
-Per-disc results are written in the user's order (``rank_u``); the suffix
-convention of the array names is in :class:`~ase_granular.neighbours.PairView`.
-
-Two discs at exactly the same place (``|D| = 0``) keep their finite energy
-``k sigma**alpha / alpha`` but get zero force and zero virial: the direction
-of the repulsion is undefined there and zero is the symmetric element of the
-(Clarke) sub-gradient.  Nothing here can produce NaN from finite input.
-Plain IEEE arithmetic (no fastmath): every kernel computes a pair's terms
-with the same operations, so the energy alone and the energy with forces
-agree to the last bit.
-
-Performance notes
------------------
-The entries of the zero shift (all but the few pairs across the boundary of
-the list's cell) come first and are looped over without loading or adding an
-image vector (:func:`inner_count`).  The virial is summed as
-``sum_n x_n (x) f_n`` plus the image-vector part of the boundary pairs
-instead of six operations for every pair; its rounding, about
-``eps |x| |f_n|`` a disc, is below the precision floor of the pair forces.
-The contact test is branch-free (``max(delta, 0)``): in a list with a skin
-it is about as likely to fail as to pass, so a branch would often mispredict.
-Numba types a named tuple argument in Python but plain arguments in C, so the
-calculator's hot path calls the ``*_spread`` entry points with the view's
-fields spread out (``energy_forces_spread(*view)``); they rebuild the view
-inside the compiled code and cost a fraction of a microsecond less a call.
+Per-disc results are written in the user's order (``rank_u``).  Coincident
+discs (``|D| = 0``) keep their finite energy but get zero force and virial;
+nothing here produces NaN from finite input.  Plain IEEE arithmetic (no
+fastmath), every kernel forming a pair's terms with the same operations, so
+the energy alone and the energy with forces agree to the last bit.  The
+``*_spread`` entry points take the view's fields spread out, for the
+calculator's hot path.  Derivation: ``docs/theory.md``, sections "The pair
+vector from a cached list" and "Virial and stress sign"; the performance
+choices: ``docs/performance.md``, "How the per-call cost was brought down".
 """
 import numpy as np
 

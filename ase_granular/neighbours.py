@@ -1,39 +1,22 @@
 """The neighbour list of disc pairs, built by matscipy and reused while provably complete.
 
-A build asks ``matscipy.neighbours.neighbour_list`` for every pair (and every
-periodic image of a pair, self-images included) closer than
-``r_i + r_j + skin`` (per-atom cutoffs ``r_i + skin/2``), in a reduced basis of
-the cell, and keeps each physical pair once (a half list with integer shifts,
-stored as an index into the few distinct shifts, so that the kernels add
-precomputed Cartesian image vectors).
-Discs are renumbered internally in a spatial order (bins of the reduced cell,
-row by row) so that the pair loop reads memory almost sequentially at any N;
-the user's order is restored in the kernels' outputs.
+Layer: core, between the calculator and the kernels.  A build asks
+``matscipy.neighbours.neighbour_list`` for every pair, and every periodic
+image of a pair (self-images included), closer than ``r_i + r_j + skin``
+(per-atom cutoffs ``r_i + skin/2``) in a reduced basis of the cell, and keeps
+each physical pair once: a half list of ``(i, j, S)`` with integer shifts,
+stored as an index into the few distinct shifts, the zero shift first.
+Discs are renumbered internally in a spatial order; :class:`PairView`
+carries both orders and the suffix convention of the array names.
 
-Reuse bound
------------
-Let the list be built with cell ``H0`` (rows = lattice vectors) and fractional
-positions ``s0``, and let the current cell, in the same lattice basis, be ``B``
-with fractional positions ``s`` (each disc taken at the image nearest its
-build-time one).  For an entry ``(i, j, S)`` the pair vector is
-``D = (s_j - s_i + S) B`` and at build time ``D0 = (s0_j - s0_i + S) H0``, so::
-
-    D - D0 = (u_j - u_i) + D0 E,   u_i = (s_i - s0_i) B,   E = H0^-1 B - I.
-
-A pair absent from the list had ``|D0| >= sigma_ij + skin`` and therefore::
-
-    |D| >= |D0| (1 - |E|_2) - 2 max|u| >= (sigma_ij + skin)(1 - |E|_2) - 2 max|u|.
-
-It cannot be in contact (``|D| < sigma_ij``) while::
-
-    2 max_i |u_i| + |E|_2 (2 r_max + skin) < skin,
-
-with ``|E|_2`` the spectral norm of the deformation since the build.  Then the
-cached list gives exactly the result a fresh build would; otherwise it is
-rebuilt.  Pure motion gives the familiar "twice the largest displacement below
-the skin"; a shear step of strain ``g`` costs ``|E|_2 ~ g``.  Wrapping discs
-back into the cell, unwrapped coordinates and a tilt changed by an integer
-(``e -> e +/- 1``, the same lattice) are not motion and cost nothing.
+Promise: a reused list gives exactly what a fresh build would.  It is reused
+while ``2 max|u| + |E|_2 (2 r_max + skin) < skin`` (``u`` the discs' motion
+since the build in the current cell, ``E = H0^-1 B - I`` the cell's
+deformation since the build, ``|E|_2`` its spectral norm), and rebuilt
+otherwise.  Wrapping, unwrapped coordinates and a tilt changed by an integer
+(a box flip) are not motion and cost nothing.  Derivation: ``docs/theory.md``,
+sections "The list-reuse bound", "Wrapping and unwrapped positions" and
+"Tilt reduction (Lees-Edwards)".
 """
 import math
 from typing import NamedTuple
