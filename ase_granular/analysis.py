@@ -17,6 +17,9 @@ Conventions
 - A contact is a pair of discs, or a disc and a periodic image of another,
   closer than the sum of their radii: overlap ``delta = r_i + r_j - d > 0``.
   Its repulsive normal force is ``k * delta**(alpha - 1)``.
+- Rattlers follow the one rule of :func:`ase_granular.backbone.find_rattlers`
+  (iteratively fewer than 3 contacts; why 3: ``docs/theory.md``, section
+  "Elastic constants").
 """
 from dataclasses import dataclass
 

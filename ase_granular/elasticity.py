@@ -1,108 +1,32 @@
 """Elastic constants of relaxed 2D packings: affine (Born) part and non-affine relaxation.
 
-Strain
-------
-A homogeneous deformation takes positions and cell as ``x -> x F`` (rows, as
-ASE), ``F = I + e`` with the displacement gradient ``e_ab = du_b / dx_a``.
-Simple shear ``x -> x + gamma y`` (the tilt of the cell grows by ``gamma H /
-L``) is ``e_yx = gamma``.  The energy depends on ``F`` only through the
-Lagrangian strain ``eta = (F F^T - I) / 2``, written in Voigt form
-``(eta_xx, eta_yy, 2 eta_xy)``.
+Layer: analysis, on the calculator's pair view and :mod:`ase_granular.hessian`.
+Conventions: a strain takes positions and cell as ``x -> x F``, ``F = I + e``
+(rows, as ASE; ``e_ab = du_b / dx_a``, simple shear ``e_yx = gamma``); Voigt
+order ``(eta_xx, eta_yy, 2 eta_xy)`` of the Lagrangian strain; stresses and
+moduli 2D, energy per area, ASE's sign (``sigma = stress * Lz``).
 
-What is computed
-----------------
-For a packing in mechanical equilibrium, with ``A`` the current cell area:
+:func:`elastic_constants` returns the Born term, the relaxation
+``(1/A) Xi^T H^+ Xi``, the energy tensor (their difference: the second
+derivative of the relaxed energy per area) and, as "the" elastic constants
+(``tensor``, ``voigt``, ``C11`` ...), Wallace's stress-strain coefficients of
+the pre-stressed state; ``response`` and ``simple_shear_slope`` answer a
+general displacement gradient.  Rattlers are removed with their contacts;
+:func:`nonaffine_response` solves ``H u = -Xi e`` on the backbone, by default
+with one disc pinned and one factorisation shared by the strain columns
+(:func:`ase_granular.linalg.solve_translation_free`).
 
-- ``born``: ``(1/A) d2E / d eta d eta`` with the discs moved affinely (fixed
-  fractional coordinates).  For pairs,
-  ``C_abcd = (1/A) sum_contacts (d**2 phi'' - d phi') n_a n_b n_c n_d``,
-  self-image contacts included (their branch vector strains with the cell).
-- ``relaxation``: ``(1/A) Xi^T H^+ Xi`` with ``H`` the Hessian of the
-  positions and ``Xi_{i,I} = d2E / du_i d eta_I`` the forces the affine strain
-  puts on the discs (``u_i`` displacement in the undeformed frame).  For a
-  contact ``(i, j)``, on ``j`` (minus on ``i``; self-images give 0):
-  ``Xi_c,ab = (phi'' - phi'/d) d n_a n_b n_c + phi' (delta_ac n_b + delta_bc n_a)``.
-- ``energy_tensor = born - relaxation``: the second derivative of the energy
-  per area with the discs relaxed, ``(1/A) d2E_relaxed / d eta d eta``.  It has
-  the major symmetry.
-- ``tensor`` (and the Voigt ``voigt``, ``C11`` ...): the *stress-strain
-  coefficients* returned as "the" elastic constants, the change of the
-  (Cauchy) stress ``sigma`` per symmetric strain ``eps`` from the current,
-  pre-stressed state (Wallace's ``B``):
+Promise (``check=True``, the default): numbers only for a stable
+equilibrium.  :class:`NotRelaxed` if the residual force on a backbone disc
+exceeds :data:`FORCE_BALANCE_TOLERANCE` (``force_tolerance``) times the
+backbone's median contact force;
+:class:`~ase_granular.linalg.UnstablePacking` if the pinned backbone Hessian
+has a negative pivot (a saddle: Sylvester's law of inertia counts its
+negative eigenvalues) or zero modes beyond the translations.
 
-      d sigma_ab / d eps_cd = C_abcd + (sigma_ac d_bd + sigma_bc d_ad
-                              + sigma_ad d_bc + sigma_bd d_ac) / 2 - sigma_ab d_cd
-
-  with ``C = energy_tensor``.  For a pre-stressed packing these differ from
-  the energy derivatives by terms of order the pressure: with an isotropic
-  stress ``-p I``, ``C66 = energy C66 - p`` and ``C11 + C12`` unchanged.
-  Under an anisotropic stress ``voigt`` loses its major symmetry
-  (``C12 - C21 = sigma_yy - sigma_xx``).
-- ``response``: ``d sigma_ab / d e_cd`` for a general (non-symmetric)
-  displacement gradient, ``C_abcd + d_ad sigma_bc + d_bd sigma_ac - sigma_ab d_cd``.
-  Its ``[x, y, y, x]`` entry, :attr:`ElasticConstants.simple_shear_slope`
-  ``= C66_energy + sigma_yy``, is the slope ``d sigma_xy / d gamma`` of a
-  quasistatic simple shear that relaxes after each step; it differs from
-  ``C66`` by the rotation term ``(sigma_yy - sigma_xx) / 2``, which vanishes
-  for an isotropically stressed packing (relaxed at fixed pressure).
-
-Moduli (energy per area): shear ``G = C66`` (simple shear along x),
-``G_pure = (C11 + C22 - C12 - C21) / 4`` (pure shear), ``G_mean`` their mean
-(the isotropic average), bulk ``B = (C11 + C22 + C12 + C21) / 4`` (``-dp /
-d ln A``).  Stresses are 2D, energy / area, ASE's sign (negative under
-compression): ``sigma = stress * Lz`` for the calculator's Voigt stress.
-
-Rattlers and the solve
-----------------------
-Rattlers (discs with, iteratively, fewer than 3 contacts; contacts with a
-disc's own image do not hold it and are not counted) are removed with all
-their contacts, from the affine terms too: in equilibrium those contacts carry
-no force, and a rattler would add zero modes to ``H``.  On the remaining
-backbone ``H`` has the two rigid translations as null space, and ``Xi`` is
-orthogonal to them (each contact adds ``+X`` and ``-X``).  ``H u = Xi`` is
-solved exactly by pinning one disc (:func:`ase_granular.linalg.solve_translation_free`,
-which leaves ``H`` positive definite for a stable packing) and factorising it
-once (:func:`ase_granular.linalg.factorise`, minimum-degree ordering, diagonal
-pivots).  Then ``Xi^T u = Xi^T H^+ Xi`` whatever translation ``u`` carries.
-A direct factorisation is used because near jamming ``H`` is very
-ill-conditioned (``omega_min -> 0``), where conjugate gradients would need many
-iterations for a modest accuracy; the 3 strain columns share one
-factorisation.  A packing with floppy modes beyond the translations (not
-relaxed, or not jammed) makes the system singular: ``solve`` raises
-:class:`UnstablePacking` when the residual shows it.
-
-When the numbers mean something: the checks
--------------------------------------------
-The formulas above hold for a stable equilibrium, and nothing in them fails
-loudly elsewhere: an unrelaxed packing, a relaxed one moved slightly, or a
-force-balanced saddle all give finite "moduli" (a negative G, or one far
-off).  So :func:`elastic_constants` checks both conditions first (``check=True``,
-the default; ``check=False`` computes the numbers anyway):
-
-- *force balance*: the residual force on every backbone disc, summed over
-  its contacts with other backbone discs (the contacts the formulas keep),
-  must be below ``force_tolerance`` (default :data:`FORCE_BALANCE_TOLERANCE`
-  ``= 1e-3``) times the median contact force of the backbone, the packing's
-  own force scale (about ``p dbar`` in 2D).  Otherwise :class:`NotRelaxed`
-  (a ``ValueError``) with the figure and the fix.  Packings of 64 to 128
-  discs at ``p = 1e-6 ... 3e-2`` moved off their minimum at random kept G to
-  a relative ``1e-4`` up to a residual of about ``1e-2`` median forces; from
-  ``0.07`` on, the error was anything from ``1e-4`` to several times G
-  (when contacts open or close), and at ``1`` always tens of per cent or
-  more.  The default ``1e-3`` keeps a margin; :func:`ase_granular.jamming.jam`
-  with its default ``ftol = 1e-4`` leaves about ``1.2e-4``.  A rattler that
-  still carries force (it would not be a rattler in equilibrium) shows up
-  here too: its contacts are removed, and the backbone discs they pushed are
-  left out of balance.
-- *stability*: the pinned backbone Hessian must be positive definite, a
-  minimum and not a saddle.  Its sparse LU has diagonal pivots in a symmetric
-  order, so by Sylvester's law of inertia its negative pivots count its
-  negative eigenvalues (:func:`ase_granular.modes.negative_pivots`); pinning a
-  disc removes exactly the two translations, as every displacement differs
-  from one with the pinned disc at rest by a translation, which costs no
-  energy.  A negative pivot raises :class:`UnstablePacking` with the count
-  and the lowest eigenvalue (computed then, on the error path only).  The
-  count reads the diagonal of the factor that the solve needs anyway.
+Derivation: ``docs/theory.md``, sections "Elastic constants" and "The two
+translations, and pinning one disc"; the tolerance: ``docs/performance.md``,
+"The force-balance tolerance of the moduli".
 """
 from dataclasses import dataclass, field
 from typing import NamedTuple

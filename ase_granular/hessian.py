@@ -1,66 +1,26 @@
 """Exact sparse Hessian (dynamical matrix) of the disc energy.
 
 Layer: analysis, on the calculator's pair view; the modes built on it are in
-:mod:`ase_granular.modes`.
+:mod:`ase_granular.modes`.  Each contact (``delta > 0``, the energy's test;
+``D`` from disc i to the image of disc j, ``d = |D|``, ``n = D / d``) adds
+the 2x2 block ``K = phi'' n n^T + (phi' / d)(I - n n^T)`` (the law of
+:mod:`ase_granular.contact`) as ``+K`` on the diagonal blocks ``(i, i)``,
+``(j, j)`` and ``-K`` on ``(i, j)``, ``(j, i)``.  Contacts with a disc's own
+image and coincident discs add nothing.  The matrix is the exact Hessian at
+the given configuration; for ``alpha < 2`` it diverges as a contact opens,
+and for ``alpha <= 2`` a finite-difference check across a contact change
+cannot agree with it.
 
-The Hessian
------------
-For an overlapping pair (list entry ``(i, j, S)``, ``D`` the vector from
-disc i to the image S of disc j, ``d = |D|``, ``n = D / d``, overlap
-``delta = r_i + r_j - d > 0``) the pair energy ``phi(d) = k delta**alpha / alpha``
-has
+Layout: a ``scipy.sparse`` CSR matrix in the user's disc order, rows
+``x0, y0, x1, y1, ...`` (``ndim=2``) or with empty z rows and columns
+(``ndim=3``, for ASE tools), sorted column indices, no duplicates (contacts of
+one pair through several images summed), every disc's diagonal block present;
+entries in energy / length**2.  One compiled kernel assembles it from the
+cached list, reusing per-thread scratch arrays (``_workspace``).
 
-    phi'(d)  = -k delta**(alpha - 1)            (minus the contact force)
-    phi''(d) =  k (alpha - 1) delta**(alpha - 2)
-
-and its second derivative with respect to ``D`` is the 2x2 block
-
-    K = phi'' n n^T + (phi' / d) (I - n n^T).
-
-The second term is the tangential ("stress") term: negative for repulsive
-contacts, it softens transverse motion in proportion to the contact force and
-matters for stressed packings.  ``K`` enters the Hessian as ``+K`` on the
-diagonal blocks ``(i, i)`` and ``(j, j)`` and ``-K`` on ``(i, j)`` and
-``(j, i)``.  A disc touching its own periodic image (``i == j``, a cell
-narrower than a diameter) contributes nothing: ``D = S B`` does not change
-when the disc moves.  (It does contribute to the affine elastic terms, see
-:mod:`ase_granular.elasticity`.)
-
-Contacts and their onset
-------------------------
-Only contacts with ``delta > 0`` contribute; pairs exactly at contact or apart
-contribute 0, the same rule as the energy kernel.  Coincident discs
-(``d = 0``) contribute 0 too (the force is 0 there by the calculator's
-convention and its derivative is undefined).  ``phi''`` is continuous at
-``delta = 0`` only for ``alpha >= 2``: at ``alpha = 2`` it jumps from 0 to
-``k``, and for ``1 < alpha < 2`` it diverges as ``delta**(alpha - 2)`` when a
-contact opens.  The matrix returned is the exact Hessian at the given
-configuration (finite for every ``delta > 0``), but for ``alpha < 2`` it is
-unbounded over configurations and a finite-difference check near a contact
-change cannot agree with it.
-
-Layout
-------
-Rows and columns in the user's disc order, ``x0, y0, x1, y1, ...``
-(``ndim=2``, shape ``2N x 2N``), or ``x0, y0, z0, ...`` (``ndim=3``, shape
-``3N x 3N``, the z rows and columns empty) for ASE tools that expect
-3 coordinates per atom.  The matrix is assembled in CSR form by one compiled
-kernel from the calculator's cached neighbour list: sorted column indices, no
-duplicates (two contacts of the same pair through different images are
-summed), the diagonal block of every disc present even if it is zero.  The
-kernel reuses per-thread scratch arrays between calls (see ``_workspace``) and
-allocates only the three CSR arrays.
-Energies are in the calculator's units, so entries are energy / length**2;
-with unit masses the eigenvalues are the squared angular frequencies.
-
-Performance notes
------------------
-A simpler assembly (compiled COO triplets in user numbering, then scipy's
-conversion to CSR) gives the same matrix bit for bit but costs about twice as
-much: scipy's conversion alone, a scatter of eight triplets per contact into
-random user rows and a sort of every row, costs more than this whole kernel
-(measured in ``docs/performance.md``).  Hence the gather in spatial order,
-the sorting network and the reused scratch arrays.
+Derivation: ``docs/theory.md``, section "The Hessian"; why the assembly is a
+gather with a sorting network: ``docs/performance.md``, "Why the assembly
+keeps its sorting network".
 """
 import threading
 

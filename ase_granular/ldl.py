@@ -1,40 +1,27 @@
-r"""Sparse symmetric ``L D L^T`` factorisation, compiled: the Newton minimiser's solver.
+r"""Sparse symmetric ``L D L^T`` factorisation, compiled: the kernels of the Newton minimiser's solver.
 
-Layer: core linear algebra, below :mod:`ase_granular.optimize.newton`; no physics.
-
-A symmetric matrix ``A`` (CSR arrays; for a symmetric matrix CSR and CSC
-are the same arrays) is factorised in a fill-reducing order ``q`` as
+Layer: core linear algebra, below :mod:`ase_granular.linalg` (which chooses
+between these kernels and SuperLU and owns the inertia); no physics.  A
+symmetric matrix ``A`` (CSR arrays; for a symmetric matrix CSR and CSC are
+the same arrays) is factorised in a fill-reducing order ``q``, without
+pivoting:
 
 .. math:: A[q][:, q] = L D L^T, \qquad L \text{ unit lower triangular},
           \quad D \text{ diagonal},
 
-without pivoting (T. A. Davis, "Algorithm 849: a concise sparse Cholesky
-factorization package", ACM TOMS 31, 587 (2005): the elimination tree and
-the column counts first, :func:`ldl_symbolic`; then the up-looking numeric
-factorisation, row ``k`` of ``L`` from a sparse triangular solve along the
-tree, :func:`ldl_numeric`).  By Sylvester's law of inertia the number of
-negative entries of ``D`` is the number of negative eigenvalues of ``A``
-(``D`` is congruent to ``A``), so one factorisation says whether a Newton
-matrix is positive definite; without pivoting an indefinite matrix may meet a
-zero pivot, reported as a breakdown (the matrix is then not positive
-definite either).
-
-Why not SuperLU (``scipy.sparse.linalg.splu``): for the Newton matrices of
-disc packings (2 x 2 blocks, about six neighbours a disc) this factorisation
-takes a third to a quarter of SuperLU's time in its symmetric mode, its
-factor has half the entries of SuperLU's ``L + U`` (so each triangular solve
-costs half), and its arrays go straight into the compiled CG loop
-(``docs/performance.md``, "Newton on the exact Hessian").
-
-The ordering is minimum degree on the graph of the discs (SuperLU's
-``MMD_AT_PLUS_A`` applied to the disc-level pattern, :func:`disc_ordering`),
-each disc's two rows kept together: the 2 x 2 blocks stay dense blocks of
-the factor, and the ordering costs a quarter of one on the full pattern.
-
-Arrays: ``Lp, Li, Lx`` the strictly lower part of ``L`` by columns (column
-``j`` holds rows ``> j``, in the order the factorisation found them), ``D``
-the diagonal, ``q`` the order (``A[q][:, q]`` is factorised: row ``k`` of the
-factorised matrix is row ``q[k]`` of ``A``).
+by T. A. Davis's up-looking algorithm (ACM TOMS 31, 587, 2005): the
+elimination tree and the column counts first (:func:`ldl_symbolic`), then row
+``k`` of ``L`` from a sparse triangular solve along the tree
+(:func:`ldl_numeric`), which reports the negative pivots and a zero pivot (a
+breakdown).  The order (:func:`disc_ordering`) is minimum degree on the graph
+of the discs, each disc's two rows kept together, so the 2 x 2 blocks stay
+dense blocks of the factor.  Arrays: ``Lp, Li, Lx`` the strictly lower part
+of ``L`` by columns, ``D`` the diagonal, ``q`` the order (row ``k`` of the
+factorised matrix is row ``q[k]`` of ``A``), as :func:`ldl_solve_into` takes
+them.  Why the negative pivots count the negative eigenvalues:
+``docs/theory.md``, "Counting negative eigenvalues: Sylvester's law of
+inertia"; why this factorisation: ``docs/linalg.md`` and
+``docs/performance.md``, "Newton on the exact Hessian".
 """
 import numpy as np
 import scipy.sparse

@@ -1,26 +1,21 @@
 """Vibrational modes and the density of states of a packing, from its exact Hessian.
 
-Layer: analysis.  With unit masses the eigenvalues of the Hessian
-(:func:`ase_granular.hessian.hessian_matrix`) are the squared angular
-frequencies ``omega**2``; with masses ``m_i`` those of the dynamical matrix
-``M^-1/2 H M^-1/2``.  Rattlers add zero modes and are removed by default,
-and the two rigid translations of a periodic packing are exact zero modes,
-dropped by default.
+Layer: analysis, on :func:`ase_granular.hessian.hessian_matrix` and
+:mod:`ase_granular.linalg`.  With unit masses the eigenvalues are the squared
+angular frequencies ``omega**2``; with masses ``m_i`` those of the dynamical
+matrix ``M^-1/2 H M^-1/2``.  Rattlers add zero modes and are removed by
+default, and the two rigid translations of a periodic packing, exact zero
+modes, are dropped by default.
 
-The lowest modes of a large packing
------------------------------------
 ``vibrational_modes(atoms, n_modes=k)`` returns the ``k`` lowest eigenvalues,
-negative ones included (an unstable packing, a saddle of the energy).  ARPACK's
-shift-invert mode returns the eigenvalues *nearest* its shift ``sigma``, which
-are the lowest only if no eigenvalue lies below ``sigma``.  That is checked,
-not assumed: ``H - sigma I`` is factorised with diagonal pivots,
-``P (H - sigma I) P^T = L D L^T`` (:func:`ase_granular.linalg.factorise`), and
-by Sylvester's law of inertia the number of negative pivots is the number of
-eigenvalues below ``sigma``.  With none, the same factorisation serves the
-shift-invert iterations.  Otherwise the lowest eigenvalue is estimated (a
-Lanczos run for the smallest algebraic eigenvalue), the shift is put below it
-and the count checked again, moving down to the Gershgorin bound (below every
-eigenvalue) if needed; see :func:`ase_granular.linalg.shift_below_spectrum`.
+negative ones included (an unstable packing, a saddle of the energy), by
+ARPACK's shift-invert mode about a shift *proved* to lie below the spectrum
+(:func:`ase_granular.linalg.shift_below_spectrum`): the negative pivots of a
+factor of ``H - sigma I`` with diagonal pivots count the eigenvalues below
+``sigma`` (Sylvester's law of inertia), the shift moves down (a Lanczos
+estimate, then the Gershgorin bound) until there are none, and the same
+factor serves the iterations.  Derivation: ``docs/theory.md``, section
+"Counting negative eigenvalues: Sylvester's law of inertia".
 """
 import numpy as np
 import scipy.linalg
