@@ -1,14 +1,10 @@
 r"""A preconditioner for ASE's own optimisers, from the contact network.
 
-Layer: minimisers, beside :mod:`ase_granular.optimize` and
-:mod:`ase_granular.optimize.newton`, on the calculator's public seam
+Layer: minimisers, on the calculator's public seam
 (:func:`ase_granular.analysis.contact_network`, i.e.
 :meth:`~ase_granular.GranularCalculator.pair_view`) and the contact law
-(:mod:`ase_granular.contact`).
-
-:class:`ContactPrecon` is an :class:`ase.optimize.precon.Precon` for
-``ase.optimize.precon.PreconLBFGS`` and ``PreconFIRE`` (Packwood et al.,
-J. Chem. Phys. 144, 164109, 2016)::
+(:mod:`ase_granular.contact`).  :class:`ContactPrecon` is an
+:class:`ase.optimize.precon.Precon` for ``PreconLBFGS`` and ``PreconFIRE``::
 
     from ase.optimize.precon import PreconLBFGS
     from ase_granular.optimize import ContactPrecon
@@ -16,108 +12,26 @@ J. Chem. Phys. 144, 164109, 2016)::
     atoms.calc = GranularCalculator()
     PreconLBFGS(atoms, precon=ContactPrecon(), logfile=None).run(fmax=1e-8)
 
-The matrix
-----------
-For every contact ``c = (i, j)`` between two different discs (overlap
-``delta > 0`` by the energy's test, branch vector ``D`` from ``i`` to the
-contacting image of ``j``, ``n = D / |D|``), with the normal contact
-stiffness ``w_c = phi''(d)`` of :mod:`ase_granular.contact` (for
-``alpha < 2``, where ``phi''`` diverges as a contact opens, capped at
-``stiffness_cap`` times the median), the 2x2 block
+The matrix: in the plane ``P = L + mu0 s I``, ``L`` the Laplacian of the
+contact network with the 2x2 blocks ``K_c = w_c n n^T`` (``block='normal'``,
+the exact Hessian without its tangential term, so positive semi-definite and
+at least as stiff) or ``w_c I`` (``block='isotropic'``), ``w_c = phi''`` of
+each contact (capped at ``stiffness_cap`` times the median for
+``alpha < 2``), ``s`` the median ``w_c`` and ``mu0`` a relative shift; z rows
+and ``FixAtoms`` discs get ``s I``, decoupled.  Rows are ASE's
+(``x0, y0, z0, x1, ...``), units the Hessian's.  ``P`` is factorised by
+:func:`ase_granular.linalg.factorise` and rebuilt only (1) when never
+built, on ``reinitialize=True`` or a change of N, ``k``, ``alpha`` or the
+fixed discs, (2) when more than ``rebuild_fraction`` of the contacts of the
+last build were made or broken (``0``: any change), or (3) after
+``max_age`` calls (``None``: never for age); between builds ``P`` and its
+factors stay exactly the same.  ``n_builds``, ``n_calls`` and ``n_solves``
+count.
 
-.. math::
-
-    K_c = w_c\, n n^T \quad (\text{``block='normal'``, default}), \qquad
-    K_c = w_c\, I \quad (\text{``block='isotropic'``})
-
-enters as ``+K_c`` on the diagonal blocks ``(i, i)``, ``(j, j)`` and ``-K_c``
-on ``(i, j)``, ``(j, i)``: a weighted graph Laplacian of the contact network.
-The normal block is the exact Hessian without its tangential ("stress") term
-``(phi'/d)(I - n n^T)``, which is negative for repulsive contacts: so ``L`` is
-positive semi-definite, and at least as stiff as the Hessian in every
-direction.  Contacts of a disc with its own image do not depend on its
-position and add nothing (as in :mod:`ase_granular.hessian`).
-
-In the plane, the preconditioner is
-
-.. math:: P_{xy} = L + \mu_0\, s\, I_{2N},
-
-``s`` the *reference stiffness*, the median ``w_c`` over the contacts
-(``phi''`` at an overlap of 1 % of the mean diameter when there are none; for
-harmonic discs ``s = k``), and ``mu0`` (default ``0.1``) a *relative* shift:
-it makes ``P`` positive definite and so regular on the null space of ``L``:
-the two translations, the rattlers (discs with fewer contacts than it takes
-to hold them) and the tangential direction of a disc held by a single
-contact.  A right-hand side orthogonal to a translation (a sum of pair
-forces always is) stays orthogonal to it (the translations are
-eigenvectors of ``P``), so the shift does not move the packing as a whole;
-it sets the length of the steps along the soft directions, at most
-``1 / (mu0 s)`` per unit force, and damps the preconditioning of the
-longest waves, whose stiffness in ``L`` is of order ``s (d / L_box)**2``.
-From random at N = 1024 (two seeds; the steps scatter by some 30 % between
-seeds), ``mu0`` from 0.03 to 0.3 took about as many steps, 1e-2 and 1 about
-half as many again.
-The z coordinates (ASE's positions are 3D, the discs live in x, y, and the
-calculator's z forces are 0) get ``s I``, decoupled.  Rows are ASE's:
-``x0, y0, z0, x1, ...`` (3N).  A disc held by ``FixAtoms`` gets ``s I`` in
-its rows, decoupled from the rest (its contacts still stiffen the free discs
-they touch), as ASE's own preconditioners treat fixed atoms.
-
-Units: ``P`` is in energy / length**2, the Hessian's, so ``P^-1 F`` is a
-step in length, and ``PreconLBFGS``' first trial step of 1 is already of
-the right size.
-
-The factorisation and when it is rebuilt
-----------------------------------------
-``P_xy`` is factorised with a minimum-degree ordering and diagonal pivots
-(:func:`ase_granular.linalg.factorise`; the
-isotropic block factorises the N x N scalar Laplacian once for x and y), the
-z rows are divided out.  The optimisers call
-:meth:`ContactPrecon.make_precon` at every step; it reads the contacting
-pairs from the calculator's cached list (:func:`contact_keys`: one compiled
-contact test, no geometry, no Hessian) and rebuilds and refactorises ``P``
-only when
-
-1. it has never been built, ``reinitialize=True`` is passed, or the number
-   of discs, ``k``, ``alpha`` or the fixed discs changed; or
-2. the contacts have changed: more than ``rebuild_fraction`` (default 5 %)
-   of the contacts of the last build have been made or broken
-   (``rebuild_fraction=0``: any change); or
-3. ``max_age`` calls (default 20) have passed since the last build, so that
-   the contact normals and, for ``alpha != 2``, the stiffnesses follow the
-   relaxation however little the contact set changes.
-
-``max_age=None`` rebuilds only on (1) and (2).  Between builds ``P`` and its
-factors stay exactly the same.  Why these defaults: a factorisation costs
-about 40 solves (9 ms against 0.23 ms at N = 1024, 0.45 s against 8 ms at
-N = 16384, one core) and about four of ``PreconLBFGS``' own steps, and from
-random the contact set changes at almost every step for hundreds of steps.
-From random at N = 1024, rebuilding at any change saved up to a third of
-the steps but took six times the factorisations; 20 % saved a third of the
-factorisations and took up to 60 % more steps; without ``max_age`` the
-stale normals cost ``PreconFIRE`` two to four times the steps (with 20 %:
-not converged in 8000).  ``n_builds`` counts the factorisations, ``n_calls`` the calls
-and ``n_solves`` the solves.
-
-Near the force floor
---------------------
-``PreconLBFGS`` with its default Armijo line search, and ``PreconFIRE``
-with its default ``use_armijo=True``, accept a step only if the energy
-decreased enough.  Near a minimum a step lowers the energy by about
-``F . P^-1 F / 2``, while the energy itself is only resolved to about
-``eps max|x| (sum_c f_c**2)**(1/2)`` (each overlap carries the rounding of
-the positions, ``eps max|x|``, times its contact force ``f_c``; at worst
-``eps max|x| sum_c f_c``).  Once the decrease is below that resolution the
-comparison is noise: ``PreconFIRE`` keeps halving its time step, and the
-Armijo line search backtracks below its ``a_min`` until ``PreconLBFGS``
-stops with a ``RuntimeError`` ("Armijo linesearch failed after reset of
-Hessian").  This limits how small a force those two reach, whatever the
-preconditioner (``benchmarks/precon.py`` reports where and the two
-figures).  ``PreconLBFGS(use_armijo=False)`` (ASE's More-Thuente line
-search, which also uses the slope ``-F . p``) and
-``PreconFIRE(use_armijo=False)`` (no energies at all) reached
-``max|F| < 1e-12`` there; :class:`ase_granular.optimize.newton.Newton` sums pairwise
-energy changes instead of differencing totals and goes to the force floor.
+Derivation, and why ASE's energy-based line searches stall near the force
+floor whatever the preconditioner: ``docs/theory.md``, section "The contact
+preconditioner"; the choice of the defaults: ``docs/performance.md``, "The
+contact preconditioner: its shift and its rebuilds".
 """
 import numpy as np
 import scipy.sparse
