@@ -19,7 +19,7 @@ backbone stiffness, the rattlers' own relaxation against fixed neighbours
 Why the masked pair loops here are written out rather than one loop taking
 a "visit" function: numba does not cache on disk a function one of whose
 arguments is another compiled function, so such a loop would be compiled
-again in every process (``docs/performance.md``, "First use: compilation").
+again in every process (``docs/performance.md``, "Memory and compilation").
 """
 import math
 
@@ -84,7 +84,7 @@ def choose_pin(H, rattler, previous=-1):
 
 @jit
 def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
-    """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (module docstring).
+    """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (``docs/theory.md``, "One iteration").
 
     Blocks of contacts with a rattler on either side are zeroed (diagonal
     blocks adjusted: what is left is the Hessian of the backbone's own
@@ -170,7 +170,7 @@ def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
     ``D`` the pair vectors at ``x`` (:meth:`~ase_granular.neighbours.PairView.branch_vectors`), ``i_p, j_p`` the
     entries' discs and ``radius_n`` their radii, ``u_n`` the step (internal
     order).  Accurate to the rounding of the change, not of the energy
-    (``docs/theory.md``, the line search); compensated (Neumaier) summation.
+    (``docs/theory.md``, "The energy change, pair by pair"); compensated (Neumaier) summation.
     """
     total = 0.0
     comp = 0.0
@@ -249,7 +249,8 @@ def _rattler_terms(pairs, x, adjacency, start, r, px, py):
 
 @jit
 def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
-    """Move each rattler off its overlaps, its neighbours held (module docstring).
+    """Move each rattler off its overlaps, its neighbours held
+    (``docs/theory.md``, "The rattlers' relaxation: Gauss-Newton on the overlaps").
 
     Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
     order, mask ``rattler_n``) while one of them has a force above ``ftol``;

@@ -50,7 +50,7 @@ def planar_cell(cell, pbc):
     which is ``A |Lz|`` for ``[[a1x, a1y, 0], [a2x, a2y, 0], [0, 0, Lz]]``
     (exactly: the other two products are then exact zeros).  Out-of-plane
     parts (z components of ``a1``, ``a2``; a tilted ``a3``) are accepted;
-    see the module docstring.
+    see ``docs/theory.md``, "Out-of-plane cell parts and ASE's cell tools".
 
     Raises ValueError naming the problem, the values and the fix for what
     the model cannot describe: non-finite entries, a periodic z or

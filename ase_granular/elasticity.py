@@ -45,7 +45,8 @@ from .linalg import UnstablePacking, best_connected, solve_translation_free
 #: Voigt order of the strain and stress components: (a, b) of xx, yy, xy
 VOIGT = ((0, 0), (1, 1), (0, 1))
 #: largest residual force on a backbone disc, in units of the backbone's median contact
-#: force, for which :func:`elastic_constants` computes moduli (see the module docstring)
+#: force, for which :func:`elastic_constants` computes moduli (``docs/performance.md``,
+#: "The force-balance tolerance of the moduli")
 FORCE_BALANCE_TOLERANCE = 1e-3
 class NotRelaxed(ValueError):
     """The packing is not in mechanical equilibrium: its moduli would mean nothing."""
@@ -208,7 +209,7 @@ def displacement_gradient_response(energy_tensor, sigma):
 
 @dataclass(frozen=True)
 class ElasticConstants:
-    """2D elastic constants of a packing (energy per area), see the module docstring.
+    """2D elastic constants of a packing (energy per area), ``docs/theory.md``, "Elastic constants".
 
     Voigt matrices are 3x3 over ``(xx, yy, xy)``, engineering shear strain.
     """
@@ -414,7 +415,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True
     check : bool
         Check that the backbone is in force balance (:class:`NotRelaxed`
         otherwise) and that its Hessian is positive definite
-        (:class:`UnstablePacking` otherwise), see the module docstring.
+        (:class:`UnstablePacking` otherwise): ``docs/theory.md``, "Elastic constants".
         False skips both and returns whatever the formulas give.
     force_tolerance : float
         Largest residual force on a backbone disc, in units of the

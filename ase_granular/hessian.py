@@ -317,7 +317,7 @@ def hessian_matrix(calc, atoms, ndim=2, discs=None):
     adds an empty z row and column per disc).  ``discs`` (mask or indices)
     restricts the matrix to a subsystem: the Hessian of the energy of the
     contacts *between kept discs*, rows of the kept discs only, in their order
-    (e.g. the rigid backbone with rattlers removed).  See the module docstring
+    (e.g. the rigid backbone with rattlers removed).  See ``docs/theory.md``, "The Hessian",
     for the formula and the treatment of self-images and contact onset.
     """
     if ndim not in (2, 3):

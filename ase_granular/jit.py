@@ -7,7 +7,7 @@ constant arguments fold away).  numba compiles a function on its first call
 and caches the machine code on disk (in ``__pycache__`` next to the module,
 or in ``NUMBA_CACHE_DIR``), so only the first use of a path after an install
 or an upgrade waits for the compiler; later processes load the cache.
-``docs/performance.md`` ("First use: compilation") has the measured times
+``docs/performance.md`` ("Memory and compilation") has the measured times
 per entry point.
 
 That first compilation prints one line to stderr (:data:`NOTICE`), once per

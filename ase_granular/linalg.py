@@ -316,8 +316,7 @@ def pin(A, disc, value=None):
     pinning the disc: the result has the inertia of ``H`` with the disc's rows
     and columns deleted, plus two positive eigenvalues, and for a right-hand
     side orthogonal to the translations its solution is the pinned solution
-    (``docs/theory.md``, "Newton on the exact Hessian", the two
-    translations).  ``value`` defaults to the disc's mean diagonal stiffness
+    (``docs/theory.md``, "The two translations, and pinning one disc").  ``value`` defaults to the disc's mean diagonal stiffness
     (the largest diagonal entry of ``A`` if that is zero).  ``A`` must be CSR
     with both diagonal entries of the disc stored.  Returns ``value``.
     """

@@ -77,7 +77,7 @@ def vibrational_modes(atoms, n_modes=None, *, remove_rattlers=True, drop_transla
         ``DENSE_LIMIT`` discs).  An integer: the ``n_modes`` lowest
         (algebraically: negative eigenvalues of an unstable packing first) by
         ``scipy.sparse.linalg.eigsh`` in shift-invert mode about a shift
-        proved to lie below the spectrum (see the module docstring).
+        proved to lie below the spectrum (:func:`ase_granular.linalg.shift_below_spectrum`).
     remove_rattlers : bool
         Drop the rattlers (iteratively fewer than 3 contacts, see
         :func:`ase_granular.analysis.rattler_mask`) and their contacts; each

@@ -103,7 +103,8 @@ def strain_since_build(bound, B):
 
 @inline
 def still_complete(bound, umax2, strain):
-    """The reuse bound ``2 max|u| + |E|_2 (2 r_max + skin) < skin`` (module docstring).
+    """The reuse bound ``2 max|u| + |E|_2 (2 r_max + skin) < skin``
+    (``docs/theory.md``, "The list-reuse bound").
 
     ``umax2`` is the largest squared displacement of a disc since the build
     (in the current cell, each disc at its list image), ``strain`` the

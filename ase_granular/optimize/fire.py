@@ -1,29 +1,22 @@
-"""Minimisers for discs under GranularCalculator: compiled FIRE, and relaxation.
+"""The compiled FIRE: discs at fixed cell, or discs and cell at a fixed 2D pressure.
 
-Layer: minimisers, on the calculator's public seams (its
-:class:`~ase_granular.neighbours.PairView` and the list's
-:class:`~ase_granular.neighbours.ReuseBound`).
-
-FIRE (Bitzek, Koskinen, Gähler, Moseler and Gumbsch, PRL 97, 170201, 2006)
-runs here as two compiled loops, as JAX-MD separates ``fire_descent`` and
-``fire_descent_box``:
-
-- :func:`fire_fixed_cell` moves the discs at fixed cell;
-- :func:`fire_free_cell` moves discs and cell at a fixed 2D pressure ``p``,
-  minimising the enthalpy ``E + p A``.  The cell joins the degrees of
-  freedom the way ASE's ``UnitCellFilter`` adds it: ``H = H_ref F`` with a
-  deformation gradient ``F`` (rows convention, ``a1`` kept along x, so
-  ``F[0, 1] = 0``), discs move with it affinely plus their own
-  displacements, and ``cell_factor * F`` are the cell coordinates.  The
-  generalised force on them is ``F^-T (p A I - W) / cell_factor`` (``W`` the
-  virial), on the discs ``f F^T``.
-
-Both take the step of ``ase.optimize.FIRE`` (without downhill check): forces,
-convergence test (every generalised force row below ``fmax``), velocity
-mixing (:func:`fire_mix`), a move capped at ``maxstep`` (global norm), and
-leave the loop only when converged, out of steps, or past the list's reuse
-bound (:func:`~ase_granular.neighbours.still_complete`), for the calculator
-to rebuild the list.  FIRE needs no energy, so none is summed.
+Layer: minimisers (:mod:`ase_granular.optimize`), on the calculator's public
+seams (its :class:`~ase_granular.neighbours.PairView` and the list's
+:class:`~ase_granular.neighbours.ReuseBound`).  FIRE (Bitzek, Koskinen,
+Gähler, Moseler and Gumbsch, PRL 97, 170201, 2006) runs as two compiled
+loops, as JAX-MD separates ``fire_descent`` and ``fire_descent_box``:
+:func:`fire_fixed_cell` moves the discs; :func:`fire_free_cell` moves discs
+and cell at a fixed 2D pressure ``p``, minimising ``E + p A``, with the cell
+``H = H_ref F`` (rows, ``a1`` kept along x), ``cell_factor * F`` its
+coordinates and ``F^-T (W - p A I) / cell_factor`` their generalised force
+(``W = sum D (x) f`` the virial: minus the gradient of the enthalpy).  Both
+take the step of ``ase.optimize.FIRE`` without downhill check (convergence:
+every generalised force row below ``fmax``; velocity mixing, :func:`fire_mix`;
+a move capped at ``maxstep``, global norm) and leave the loop only when
+converged, out of steps, or past the list's reuse bound
+(:func:`~ase_granular.neighbours.still_complete`), for the calculator to
+rebuild the list.  FIRE needs no energy, so none is summed.  Derivation of
+the fixed-pressure force: ``docs/theory.md``, section "FIRE at fixed pressure".
 """
 from typing import NamedTuple
 

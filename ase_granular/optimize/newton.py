@@ -1,195 +1,25 @@
-r"""Newton's method on the exact Hessian, globalised, with a FIRE fallback.
+r"""Newton's method on the exact Hessian, globalised by a line search, with a FIRE fallback.
 
-Layer: minimisers, beside :mod:`ase_granular.optimize`, on the calculator's
-public seams (:meth:`~ase_granular.GranularCalculator.get_hessian`,
-:meth:`~ase_granular.GranularCalculator.pair_view`).
-
-One iteration
--------------
-1. *Rattlers* (discs with, iteratively, fewer than 3 contacts) are moved off
-   their overlaps with the rest held fixed (below).
-2. *The backbone* (all other discs) takes a Newton step: with ``F_B`` the
-   whole forces on the backbone discs (their contacts with rattlers
-   included) and ``H_B`` the exact Hessian of the energy of the contacts
-   between backbone discs (:mod:`ase_granular.hessian`, rows
-   ``x0, y0, x1, y1, ...`` in the user's order), the direction solves
-
-   .. math:: A p = F_B, \qquad A = H_B + c\,P_\text{pin} + m\,P_\text{rattlers},
-
-   and the discs move to ``x + t p`` with ``t`` from a line search on the
-   energy.
-
-The rattlers' contacts enter the right-hand side but not the matrix: the
-backbone step and the rattlers' relaxation alternate (block Gauss-Seidel),
-and a rattler wedged between two backbone discs (two opposite stressed
-contacts, no force of its own to move it) still pushes them apart.  At the
-end every force vanishes, the rattlers' included.
-
-Rattlers: removed, and relaxed apart
-------------------------------------
-Rattlers are read from the block pattern of ``H`` (the off-diagonal blocks
-of a disc's rows are its contacts), as
-:func:`ase_granular.analysis.rattler_mask` reads them from the contact list
-(a pair touching through two images counts once here; cells that small have
-no rattlers to speak of).  Their contact blocks are removed from ``A`` and
-their rows, decoupled, get a typical backbone stiffness ``m`` (the median
-diagonal entry; with a zero right-hand side they do not move in the backbone
-step, and a disc that joins or leaves the rattlers leaves a stale
-preconditioner's spectrum near 1), so the step and the inertia are those of
-the backbone alone: a
-rattler held by one or two stressed contacts has a negative tangential
-stiffness ``phi'/d < 0``, and Newton on it would climb (and every step would
-count a negative pivot).  Nor are they left where they are: after a strain
-increment the affine move pushes them into the backbone, and they then carry
-forces far above ``fmax``; and kept in the system they sit exactly at contact
-after each resolved step, right where the next backbone step bumps into them.
-
-So each rattler is relaxed on its own, in compiled code, against its
-neighbours held fixed (Gauss-Seidel sweeps over the rattlers): a Gauss-Newton
-step on its overlaps with the secant stiffness ``s = f / delta`` of each
-contact, ``(G + mu tr(G) I) u = (1 + o) F_r`` with ``G = sum s n n^T``
-(``n`` from the neighbour to the rattler, ``F_r`` its force): for ``o = 0``
-the step that closes every overlap at once (in the linearised geometry,
-for any ``alpha``: the exact ``phi''`` would only divide a Hertzian overlap by
-3 per iteration, the minimum being degenerate); ``o = rattler_overshoot``
-(default 1) lands it at a gap as wide as the overlap was, out of the way of
-the backbone's next step.  The move is halved until the rattler's own
-energy decreases, and capped at a quarter of the neighbour list's skin.
-
-The two translations
---------------------
-``H_B`` has the two rigid translations as null space.  One backbone disc
-("the pin", the best connected) gets ``c I`` added to its diagonal block
-(``c`` its mean diagonal stiffness).  That is pinning it: with the pinned
-disc's rows first, ``A`` has the Schur complement
-``c I + (H_pp - H_pf H_ff^-1 H_fp) = c I`` (the bracket vanishes because
-``H_B`` has rank ``2 N_B - 2`` with ``H_ff`` regular), so ``A`` has the
-inertia of the pinned ``H_ff`` plus two positive eigenvalues, and for a
-right-hand side orthogonal to the translations (pair forces balance:
-``sum_i F_B,i = 0``) its solution is the pinned solution exactly.  No rows
-are deleted: the matrix keeps its size and pattern, and its CSR arrays are
-modified in place.
-
-Inertia and factorisations
---------------------------
-``A`` is factorised as ``L D L^T`` (:mod:`ase_granular.ldl`: compiled,
-unpivoted, in a minimum-degree order of the discs), so by Sylvester's law of
-inertia its negative pivots count the negative eigenvalues of the pinned
-backbone Hessian.  A factor is reused:
-it preconditions conjugate gradients on the next iterations' ``A`` (inexact
-Newton; J. Nocedal and S. J. Wright, *Numerical Optimization*, 2nd ed.,
-Springer 2006, Algorithm 5.3 with the truncation of Algorithm 7.1, and the
-forcing term ``||A p - F_B|| <= eta ||F_B||`` of Eisenstat and Walker,
-choice 2, ``eta_k = 0.9 (||F_k|| / ||F_{k-1}||)**2`` at most 0.1).  Between
-iterations the contact set changes little, ``A`` by a low-rank term, and the
-preconditioned matrix is the identity plus that term: a few iterations.
-``A`` is factorised afresh when CG on a stale factor needs more than
-``cg_maxiter`` iterations or meets non-positive curvature, when the line
-search fails along a stale factor's direction, or when the pin joins the
-rattlers; CG stops early once every disc's residual is below ``fmax / 4``
-(the residual is the next step's force, to first order).  The fill-reducing
-order of the first factorisation is kept while the fill grows by less than
-a quarter; CG and the triangular solves run in one compiled loop.
-
-Indefinite Hessians: Levenberg-Marquardt shifts
------------------------------------------------
-Where a fresh factor of ``A`` has a negative (or zero) pivot, the step
-solves ``(A + s m I) p = F_B`` instead (``m`` the typical backbone
-stiffness) with the first shift ``s = s_0, 10 s_0, ...`` whose factor is
-positive definite (``s_0`` a tenth of the most negative pivot relative to
-``m``, then the last shift; at most ``max_shift``); each accepted step
-lowers ``s`` by 0.3 and, once below ``min_shift``, the exact ``A`` is tried
-again.  The shifted direction is a descent direction, shorter along the soft
-and negative modes, and the line search below takes it on the real energy.
-After ``max_shifted_steps`` shifted steps in a row (the packing is crossing
-an instability, a long way from any minimum), FIRE takes over (below).  The
-default is no shifted step at all: each costs a factorisation, worth many
-FIRE steps, and in none of the measured workflows (AQS steps, relaxations,
-``jam``) did shifts pay for themselves (``docs/performance.md``).
-
-Globalisation: a line search on the real energy
------------------------------------------------
-The step is capped (largest disc move ``maxstep``) and ``t`` is found by a
-line search for the strong Wolfe conditions (Nocedal and Wright,
-Algorithms 3.5 and 3.6, cubic interpolation, eq. 3.59):
-``E(x + t p) - E(x) <= -c1 t F . p`` and ``|F(t) . p| <= c2 F . p``,
-``t = 1`` first, on the energy with the rattlers relaxed: at each trial point
-the rattlers are moved off the backbone's way again (so the whole energy
-decreases from step to step, and its slope along ``p`` is ``-F . p`` with
-``F`` all the forces, the rattlers being at rest).  The energy is piecewise
-smooth (contacts open and close), so
-the quadratic model is never trusted: every step is checked against the
-energy itself.  Not plain backtracking: a contact that closes at
-``t_c < 1`` makes ``t = 1`` fail, a backtracked ``t < t_c`` leaves it out of
-the next Hessian, whose direction is then the same, and the iteration creeps
-towards ``t_c``; zooming onto the minimiser along the line crosses it.
-
-Near a minimum the energy change of a Newton step, ``~ F . p``, falls below
-the rounding of a sum of pair energies (``~ eps L sum_c f_c``) long before
-the forces reach their own floor.  So the change is summed pair by pair from
-the pair vectors ``D`` at ``x`` and the step ``Delta D = t (p_j - p_i)``:
-``d' - d = (2 D . Delta D + |Delta D|^2) / (d + d')`` and
-``phi(delta') - phi(delta) = (k / alpha) delta**alpha expm1(alpha log1p((delta' - delta) / delta))``
-(``alpha = 2``: ``(k / 2)(delta' - delta)(delta' + delta)``), accurate to the
-rounding of the change itself.  It needs the pairs of ``x`` to hold every
-contact of ``x + t p``: true when the calculator kept its list (it is then
-proved complete at ``x + t p``); otherwise (a long step) the plain difference
-of energies is used, which is then far above its rounding.  The rattlers'
-contacts add their own change, summed directly (their energy is small, and
-so is its rounding).  Where even the pairwise change is below its own
-rounding (``10 eps L ||F||_1``), a step is accepted if it lowers ``||F||``.
-
-Fallback to FIRE, and the start
--------------------------------
-An indefinite Hessian that no shift up to ``max_shift`` makes positive
-definite, ``max_shifted_steps`` shifted steps in a row, a singular factor, a
-rattler that cannot be moved, or a line search that fails along a fresh
-factor's direction hand the atoms to the package's compiled
-:class:`~ase_granular.optimize.FIRE` (with
-:func:`~ase_granular.optimize.fire_parameters`) until every force is a tenth
-of what it was where Newton failed (a hundredth after a second failure in
-the same run, and so on; and below the start threshold, next), in FIRE runs
-of ``fire_steps`` steps doubling up to ``max_fire_steps`` (one FIRE goes on
-from run to run towards the same goal, its time step and velocities kept);
-then Newton tries again. Why each failure happened is counted in
-``Newton.failures``. Each run also starts with FIRE while some force exceeds
-``newton_from`` times the median contact force (default ``1e-3``): far from
-a minimum the contact set changes at every step and Newton's model of it is
-wrong (after a strain increment the backbone Hessian is often indefinite),
-while FIRE gets there cheaply; ``newton_from=None`` starts with Newton. If
-FIRE reaches ``fmax`` itself, the run is over. One ``step()`` of this
-optimiser is one Newton iteration or one such FIRE run.
-
-Fixed pressure
---------------
-``pressure=p`` (2D, energy per area) also relaxes the cell in the plane, to
-the minimum of the enthalpy ``E + p A`` over the free strains
-``cell_mask = (xx, yy, xy)`` (``xy`` the simple shear that changes the tilt),
-as :class:`~ase_granular.optimize.FIRE` with ``pressure=p`` does.  The discs
-are relaxed at fixed cell (the steps above); then the cell takes a Newton
-step on the relaxed enthalpy, with the relaxed elastic constants and the
-discs' linear response (:meth:`Newton._cell_step`); and again, until both the
-forces and the generalised force on the cell (FIRE's: ``A (s + p I) /
-cell_factor``, rows ``(xx, 0)`` and ``(xy, yy)``) are below ``fmax``.
-
-Quasistatic shear: the linear-response predictor
-------------------------------------------------
-:meth:`Newton.shear_predictor` applies a simple-shear increment to a
-minimum as the affine strain plus the backbone's non-affine response
-``u = -A^-1 Xi d(gamma)`` (``Xi`` the affine forces of
-:func:`ase_granular.elasticity.affine_part`, the solve
-:func:`ase_granular.elasticity.elastic_constants` makes, here with the kept
-factor preconditioning CG), checked against the energy; the next run then
-starts with Newton.
-
-Convergence is ASE's: every ``|F_i|`` from ``atoms.get_forces()`` below
-``fmax``.  For harmonic packings this works down to ``fmax = 1e-12`` and
-below, towards the double-precision floor of the forces (``docs/theory.md``,
-"The precision floor").
-
-CG, quasi-Newton and preconditioned minimisers for these scenes (jammed
-soft discs, quasistatic shear): H. Wang and L. Zhang, Electronic Research
-Archive 28, 405 (2020), arXiv:1911.08305.
+Layer: minimisers (:mod:`ase_granular.optimize`), on the calculator's public
+seams (:meth:`~ase_granular.GranularCalculator.get_hessian`,
+:meth:`~ase_granular.GranularCalculator.pair_view`), the backbone
+(:mod:`ase_granular.backbone`) and the linear algebra (:mod:`ase_granular.linalg`).
+:class:`Newton` is an ``ase.optimize.Optimizer``; one ``step()`` is one Newton
+iteration or one bounded FIRE run.  An iteration relaxes the rattlers apart
+(a Gauss-Newton step on their overlaps, neighbours held), then moves the
+backbone along ``A p = F_B`` (the exact backbone Hessian, one disc pinned by
+``c I``, the rattlers' rows decoupled; a kept ``L D L^T`` factor
+preconditions truncated CG with Eisenstat-Walker forcing; optional
+Levenberg-Marquardt shifts) by a strong Wolfe line search on pairwise energy
+changes.  The compiled :class:`~ase_granular.optimize.fire.FIRE` runs while a
+force exceeds ``newton_from`` times the median contact force, and wherever a
+Newton step fails (why: :attr:`Newton.failures`).  ``pressure=p`` also relaxes
+the cell in the plane to a minimum of ``E + p A``; :meth:`Newton.shear_predictor`
+applies a simple-shear increment with the backbone's linear response.
+Convergence is ASE's (every ``|F_i|`` below ``fmax``; at fixed pressure the
+cell's generalised force too), down to the precision floor of the forces.
+Derivations: ``docs/theory.md``, section "Newton on the exact Hessian"; costs
+and where it beats FIRE: ``docs/performance.md``, "Newton on the exact Hessian".
 """
 import math
 from typing import NamedTuple
@@ -346,7 +176,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         of the mean diameter.
     newton_from : float or None
         FIRE first while a force exceeds this times the median contact force
-        (module docstring); None: Newton from the start.
+        (``docs/theory.md``, "The FIRE fallback, and the start"); None: Newton from the start.
     fire_steps, max_fire_steps : int
         Most FIRE steps of the first FIRE run towards a goal (at the start,
         or after a failed Newton step), doubled for each further run until
@@ -364,7 +194,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         ``(A + s m I) p = F_B`` with the smallest relative shift ``s`` (from a
         tenth of the most negative pivot, at least ``min_shift``, up tenfold)
         that is positive definite, at most
-        ``max_shift`` (Levenberg and Marquardt; module docstring), for at most
+        ``max_shift`` (Levenberg and Marquardt; ``docs/theory.md``, "Levenberg-Marquardt shifts"), for at most
         ``max_shifted_steps`` steps in a row before FIRE takes over
         (0, the default: FIRE at once; a shifted step costs a factorisation,
         and in none of the measured workflows did shifts pay for themselves:
@@ -376,7 +206,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
 
     pressure : float, optional
         2D pressure (energy per area): relax the cell in the plane too
-        (module docstring, "Fixed pressure").
+        (``docs/theory.md``, "Fixed pressure: the cell step").
     cell_mask : (bool, bool, bool)
         Which strains ``(xx, yy, xy)`` are free at fixed pressure.
     cell_factor : float, optional
