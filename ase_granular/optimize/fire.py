@@ -28,7 +28,6 @@ from ..analysis import contact_network, mean_diameter, model_parameters
 from ..calculator import granular_calculator
 from ..cell import cartesian, inverse_2x2, to_cartesian
 from ..contact import stiffness_array
-from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
 from ..jit import inline, jit
 from ..kernels import accumulate_forces_virial, add_forces
@@ -449,13 +448,6 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
             return True          # the generalised forces were tested; see the class notes
         forces = self.atoms.get_forces()
         return bool(np.einsum("ij,ij->i", forces, forces).max(initial=0.0) < fmax * fmax)
-
-    def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
-        converged = False
-        with safe_interrupts():       # Ctrl-C: a clean KeyboardInterrupt (interrupts.py)
-            for converged in self.irun(fmax=fmax, steps=steps):
-                pass
-        return converged
 
     def _advance(self, max_steps, fmax2):
         """Compiled steps from the current state of the atoms; write the result back.

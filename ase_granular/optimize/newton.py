@@ -33,7 +33,6 @@ from ..backbone import BackboneSolver, energy_change, flagged_energy, rattlers, 
 from ..cell import apply_shear, thickness
 from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
-from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
 from .fire import FIRE, fire_parameters
 from .protocol import Counters, GranularOptimizer
@@ -307,13 +306,6 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         self._start_run()
         self._evaluate()                   # counted here, not hidden in ASE's first call
         return super().irun(fmax=fmax, steps=steps)
-
-    def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
-        converged = False
-        with safe_interrupts():       # Ctrl-C: a clean KeyboardInterrupt (interrupts.py)
-            for converged in self.irun(fmax=fmax, steps=steps):
-                pass
-        return converged
 
     def step(self):
         """One Newton iteration (after the rattlers' relaxation), or one bounded FIRE run."""

@@ -23,6 +23,9 @@ subclasses) are FIRE-like, and nothing else predicts.
 from typing import NamedTuple
 
 from ase.optimize import FIRE as AseFIRE
+from ase.optimize.optimize import DEFAULT_MAX_STEPS
+
+from ..interrupts import safe_interrupts
 
 try:                                    # ASE >= 3.23
     from ase.optimize import FIRE2 as AseFIRE2
@@ -52,11 +55,21 @@ class GranularOptimizer:
     """Mix-in of the package's optimisers: the protocol's declarations, with defaults.
 
     ``counters()`` defaults to ``nsteps`` steps, ``nsteps + 1`` evaluations
-    (one a step, and the first), no solves and no fallbacks.
+    (one a step, and the first), no solves and no fallbacks.  ``run`` is
+    ASE's, under the package's Ctrl-C policy
+    (:class:`~ase_granular.interrupts.safe_interrupts`: a clean
+    KeyboardInterrupt out of compiled code).
     """
 
     fire_like = False
     predicts = False
+
+    def run(self, fmax=0.05, steps=DEFAULT_MAX_STEPS):
+        converged = False
+        with safe_interrupts():
+            for converged in self.irun(fmax=fmax, steps=steps):
+                pass
+        return converged
 
     def counters(self):
         return Counters(steps=int(self.nsteps), force_evaluations=int(self.nsteps) + 1,
