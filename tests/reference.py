@@ -8,6 +8,9 @@ the energy is half the ordered sum, so each physical pair counts once.
 The images are enumerated exactly: for a given n2 the overlapping n1 lie within
 sigma / |a1| of the projection of the pair vector on a1, and n2 is bounded by
 the distance between the lattice rows parallel to a1.
+
+:func:`long_double_forces_virial` is the same sum (harmonic discs) in long
+double, for the tests of round-off.
 """
 import numpy as np
 
@@ -122,3 +125,35 @@ def ldl_matrix(arrays):
     A = np.empty((size, size))
     A[np.ix_(q, q)] = (L * D) @ L.T
     return A
+
+
+LD = np.longdouble
+
+
+def long_double_forces_virial(positions, cell, radii):
+    """Forces (N x 2) and the virial ``[Wxx, Wyy, Wxy]`` with ``sum |D| |f|``, in long double."""
+    a1, a2 = np.asarray(cell[0, :2], dtype=LD), np.asarray(cell[1, :2], dtype=LD)
+    p = np.asarray(positions[:, :2], dtype=LD)
+    H = np.array([a1, a2])
+    p -= np.floor(p @ np.linalg.inv(H.astype(float)).astype(LD)) @ H   # wrap, in long double
+    r = np.asarray(radii, dtype=LD)
+    n = len(p)
+    F = np.zeros((n, 2), dtype=LD)
+    W = np.zeros(3, dtype=LD)
+    scale = LD(0)
+    sigma = r[:, None] + r[None, :]
+    for n1 in range(-2, 3):
+        for n2 in range(-2, 3):
+            D = p[None, :, :] - p[:, None, :] + n1 * a1 + n2 * a2   # from i to image of j
+            d = np.sqrt((D ** 2).sum(-1))
+            if n1 == 0 and n2 == 0:
+                d[np.arange(n), np.arange(n)] = np.inf
+            delta = np.maximum(sigma - d, 0)
+            f = (delta / d)[:, :, None] * D                 # on the image of j
+            F -= f.sum(1)                                   # force on i
+            # each pair twice (i -> j and j -> i)
+            W += 0.5 * np.array([(D[..., 0] * f[..., 0]).sum(), (D[..., 1] * f[..., 1]).sum(),
+                                 (D[..., 0] * f[..., 1]).sum()])
+            with np.errstate(invalid="ignore"):   # the self-term: inf * 0
+                scale += 0.5 * np.where(delta > 0, d * delta, 0).sum()
+    return F, W, scale

@@ -1,7 +1,7 @@
 """Bad input raises a clear error naming the problem, and nothing is cached from it."""
 import numpy as np
 import pytest
-from conftest import all_properties, assert_matches, reference_of
+from helpers import all_properties, assert_matches, reference_of
 
 from ase_granular import GranularCalculator, random_packing
 

@@ -1,7 +1,7 @@
 """The ASE calculator protocol: what is computed, when, and what is cached."""
 import numpy as np
 import pytest
-from conftest import assert_matches, all_properties, reference_of
+from helpers import assert_matches, all_properties, reference_of
 
 from ase_granular import GranularCalculator, random_packing
 

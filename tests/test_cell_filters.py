@@ -29,7 +29,7 @@ from ase import Atoms
 from ase.calculators.fd import FiniteDifferenceCalculator, calculate_numerical_stress
 from ase.filters import ExpCellFilter, FrechetCellFilter, UnitCellFilter
 from ase.optimize import BFGS
-from conftest import PROPERTIES, all_properties, assert_matches, reference_of
+from helpers import PROPERTIES, all_properties, assert_matches, reference_of
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from ase import Atoms
 from ase.constraints import FixAtoms, FixedLine
-from conftest import all_properties, assert_matches, reference_of
-from test_precision import LD, long_double_forces_virial
+from helpers import all_properties, assert_matches, reference_of
+from reference import LD, long_double_forces_virial
 
 from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing
 from ase_granular.analysis import contact_network, rattlers

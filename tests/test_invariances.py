@@ -1,7 +1,7 @@
 """Results do not depend on labels, origin, lattice basis or which image holds a disc."""
 import numpy as np
 import pytest
-from conftest import all_properties, assert_matches
+from helpers import all_properties, assert_matches
 
 from ase_granular import GranularCalculator, random_packing
 

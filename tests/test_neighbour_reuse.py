@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 from ase import Atoms
-from conftest import all_properties, assert_matches, reference_of
+from helpers import all_properties, assert_matches, reference_of
 
 from ase_granular import GranularCalculator, random_packing
 

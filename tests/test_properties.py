@@ -75,7 +75,7 @@ from fractions import Fraction
 
 import numpy as np
 from ase import Atoms
-from conftest import PROPERTIES, all_properties
+from helpers import PROPERTIES, all_properties
 from hypothesis import HealthCheck, Phase, example, given, note, settings
 from hypothesis import strategies as st
 from reference import brute_force

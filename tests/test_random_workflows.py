@@ -11,7 +11,7 @@ properties computed early), the answers must be the brute-force ones.
 """
 import numpy as np
 import pytest
-from conftest import assert_matches, reference_of
+from helpers import assert_matches, reference_of
 
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.optimize import FIRE

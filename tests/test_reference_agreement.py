@@ -1,7 +1,7 @@
 """Energy, forces and stress against the brute-force reference (all pairs, all images)."""
 import numpy as np
 import pytest
-from conftest import all_properties, assert_matches, reference_of
+from helpers import all_properties, assert_matches, reference_of
 
 from ase_granular import GranularCalculator, random_packing
 

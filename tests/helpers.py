@@ -1,0 +1,34 @@
+"""Helpers the tests share: every property through ASE, and the comparison with a reference."""
+import numpy as np
+
+from reference import brute_force
+
+PROPERTIES = ("energy", "energies", "forces", "stress", "stresses")
+
+
+def all_properties(atoms):
+    """Every property through the public ASE interface."""
+    return {"energy": atoms.get_potential_energy(),
+            "energies": atoms.get_potential_energies(),
+            "forces": atoms.get_forces(),
+            "stress": atoms.get_stress(),
+            "stresses": atoms.get_stresses()}
+
+
+def assert_matches(got, ref, rtol=1e-12, atol=1e-14, names=PROPERTIES):
+    """Each property within rtol of the reference relative to its largest entry.
+
+    atol covers quantities that are zero up to round-off (e.g. the net force
+    of self-images, which the reference sums to ~1e-16 instead of 0).
+    """
+    for name in names:
+        a, b = np.asarray(got[name], dtype=float), np.asarray(ref[name], dtype=float)
+        assert a.shape == b.shape, name
+        err = np.abs(a - b).max()
+        bound = rtol * np.abs(b).max() + atol
+        assert err <= bound, f"{name}: error {err:.2e} > {bound:.2e}"
+
+
+def reference_of(atoms, k=1.0, alpha=2.0):
+    return brute_force(atoms.positions, atoms.cell.array, atoms.arrays["radius"], k=k, alpha=alpha)
+
