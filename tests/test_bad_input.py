@@ -127,8 +127,8 @@ def test_bad_parameters(kwargs, error, match):
     assert calc.parameters["k"] == 1.0 and calc.parameters["alpha"] == 2.0  # left unchanged
 
 
-# Out-of-plane parts (z components of a1, a2; a tilted a3) are accepted since
-# issue 15 (the model reads the xy projection; tests/test_cell_filters.py);
+# Out-of-plane parts (z components of a1, a2; a tilted a3) are accepted
+# (the model reads the xy projection; tests/test_cell_filters.py);
 # what stays refused is a cell the model cannot read: an xy projection with no
 # area, or no volume.
 @pytest.mark.parametrize("edit,match", [

@@ -1,4 +1,4 @@
-"""Out-of-plane cell parts and ASE's cell tools (issue 15, part 3).
+"""Out-of-plane cell parts and ASE's cell tools.
 
 The model reads a 3x3 cell as it reads positions, z ignored: the discs'
 lattice is the xy projection ``cell[:2, :2]``, the third vector and the z
@@ -332,7 +332,7 @@ def test_out_of_plane_changes(change):
     """On a cached calculator: energy, per-disc energies and forces to the bit,
     no list rebuild, and the stress as the formula says: xx, yy, xy through V
     only, zz 0, (yz, xz) from the slope; cached and fresh calculators agree to
-    the bit (issue 15's "must not force a rebuild, but must change V")."""
+    the bit (a slope must not force a rebuild, but must change V)."""
     atoms = _base(tilt=0.3)
     flat = all_properties(atoms)
     builds = atoms.calc.neighbour_list.builds

@@ -28,7 +28,7 @@ of two evaluations ``e = 8 eps X`` with::
 (``b`` the reduced lattice basis: after the wrap a disc is within
 ``|b1| + |b2|`` of the origin, and image vectors reach ``2 r_max``; the
 user's own basis vectors do not enter: a skewed basis of the same lattice
-must cost no precision, issue 13 item 8).  Per
+must cost no precision).  Per
 contact (``delta = sigma - d``, ``f = k delta**(alpha-1)``) the force moves
 by at most::
 
@@ -60,9 +60,9 @@ of condition 1e4 the brute force itself is off by hundreds of ulps).
 Reproducibility: every test runs ``derandomize=True`` (examples fixed by the
 test's name; no example database), ``deadline=None``.
 
-Defects of issue 13 this layer reproduced at 48c5d68 are pinned as explicit
-``@example`` s next to the tests that found them (items 1, 7, 8, 9; fixed in
-c33081e and 88ffafb).  A test that fails because of a known, not yet fixed
+Defects this layer reproduced at 48c5d68 are pinned as explicit
+``@example`` s next to the tests that found them (fixed in c33081e and
+88ffafb).  A test that fails because of a known, not yet fixed
 defect gets ``@pytest.mark.xfail(strict=True, reason="issue N item M: ...")``,
 so that the suite stays green and the mark must go when the fix lands.
 """
@@ -513,7 +513,7 @@ def test_moderate_cells(system, ops):
 
 @settings(BASE, max_examples=20)
 @example(system=_two_discs(np.eye(3), [[0.2 + 10 ** 6, 0.5, 0.0], [0.85, 0.5, 0.0]]),
-         ops=[("wrap", ALL)])             # issue 13 item 7 at 48c5d68: 65x the floor
+         ops=[("wrap", ALL)])             # at 48c5d68: 65x the floor
 @given(system=systems(image_exp=6),
        ops=st.lists(operations(image_exp=6), min_size=3, max_size=10))
 def test_far_images_then_wraps(system, ops):

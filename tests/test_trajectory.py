@@ -1,4 +1,4 @@
-"""Trajectories that keep the radii (issue 15, part 4): the package's optimisers write
+"""Trajectories that keep the radii: the package's optimisers write
 them, ASE's optimisers get them back with attach_radii."""
 import ase.io
 import numpy as np

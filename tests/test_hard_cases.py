@@ -1,4 +1,5 @@
-"""Defects an adversarial pass found (issue 13), each as a general property."""
+"""Hard cases, each as a general property: units of length, exact contact, constraints,
+copies, far excursions, odd dtypes and shapes, workflow edges, image counts, skewed bases."""
 import copy
 
 import numpy as np
@@ -24,7 +25,7 @@ def scaled(atoms, s):
     return out
 
 
-# ------------------------------------------------------------------ 1. length scale
+# ------------------------------------------------------------------ length scale
 @pytest.mark.parametrize("alpha", [2.0, 2.5])
 def test_answers_do_not_depend_on_the_unit_of_length(alpha):
     """E(s) = s^alpha E(1) at fixed k, F(s) = s^(alpha-1) F(1), from 1e-12 to 1e12, and
@@ -56,7 +57,7 @@ def test_one_huge_disc_overlapping_another_has_its_energy():
     assert atoms.get_potential_energy() == pytest.approx(0.5e9 ** 2 / 2, rel=1e-12)
 
 
-# ------------------------------------------------------------------ 2. exact contact
+# ------------------------------------------------------------------ exact contact
 def lattice(kind, spacing, cols=6, rows=6, tilt=0.0):
     """Touching equal discs (diameter = spacing): triangular or square, optionally sheared."""
     h = spacing * np.sqrt(3) / 2 if kind == "triangular" else spacing
@@ -108,7 +109,7 @@ def test_random_pairs_within_ulps_of_contact(rng):
         assert touching == (abs(H).sum() > 0)
 
 
-# ------------------------------------------------------------------ 3. constraints, fmax
+# ------------------------------------------------------------------ constraints, fmax
 @pytest.mark.parametrize("constraint", [FixAtoms([0]), FixedLine(1, [1, 0, 0])])
 def test_fire_refuses_constraints_added_after_construction(constraint):
     atoms = random_packing(30, 0.9, seed=1)
@@ -134,7 +135,7 @@ def test_fire_converges_as_the_user_measures_it():
         assert np.sqrt((forces ** 2).sum(axis=1)).max() < fmax
 
 
-# ------------------------------------------------------------------ 6. copies
+# ------------------------------------------------------------------ copies
 def test_a_shallow_copy_of_the_calculator_is_independent():
     atoms = random_packing(40, 0.9, seed=2)
     atoms.calc = GranularCalculator()
@@ -149,7 +150,7 @@ def test_a_shallow_copy_of_the_calculator_is_independent():
     assert_matches(all_properties(atoms), reference_of(atoms))
 
 
-# ------------------------------------------------------------------ 7. far excursions
+# ------------------------------------------------------------------ far excursions
 @pytest.mark.parametrize("jump", [1e3, 1e6, 1e9, 1e12])
 def test_far_excursions_leave_no_rounding_in_a_cached_list(jump):
     """A disc translated by many lattice vectors and back: the cached calculator gives
@@ -175,7 +176,7 @@ def test_far_excursions_leave_no_rounding_in_a_cached_list(jump):
     assert atoms.calc.neighbour_list.builds == 1
 
 
-# ------------------------------------------------------------------ 9. dtypes, shapes
+# ------------------------------------------------------------------ dtypes, shapes
 @pytest.mark.parametrize("radius", [np.array(["0.5"] * 8), np.full(8, 0.5 + 0j),
                                     np.ones(8, dtype=bool), np.array([0.5] * 8, dtype=object)])
 def test_radii_of_odd_dtype_are_refused(radius):
@@ -204,7 +205,7 @@ def test_positions_of_odd_shape_are_refused(shape):
     assert atoms.get_potential_energy() == energy
 
 
-# ------------------------------------------------------------------ 11. workflow edges
+# ------------------------------------------------------------------ workflow edges
 def test_jam_refuses_an_overlap_below_the_resolution():
     atoms = random_packing(16, 0.85, seed=1)
     atoms.calc = GranularCalculator(alpha=1.001)
@@ -221,7 +222,7 @@ def test_shear_refuses_non_finite_strains(max_strain, step):
         quasistatic_shear(atoms, max_strain, step, fmax=1e-6, progress=False)
 
 
-# ------------------------------------------------------------------ 12. image counts
+# ------------------------------------------------------------------ image counts
 @pytest.mark.parametrize("skin, radius", [(1e6, None), (5000.0, None), (0.1, 2000.0)])
 def test_absurd_image_counts_are_refused_at_once(skin, radius):
     atoms = random_packing(20, 0.9, seed=1)
@@ -236,7 +237,7 @@ def test_absurd_image_counts_are_refused_at_once(skin, radius):
     assert atoms.calc.results == {}
 
 
-# ------------------------------------------------------------------ 8. skewed bases
+# ------------------------------------------------------------------ skewed bases
 def _unimodular(rng, size, steps):
     M = np.eye(2, dtype=np.int64)
     for _ in range(steps):
