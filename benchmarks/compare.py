@@ -1,13 +1,17 @@
-"""Before/after speed of two ase-granular source trees, interleaved, in one sitting.
+"""Before/after speed and answers of two ase-granular source trees, interleaved, in one sitting.
 
-    python benchmarks/compare.py --old /tmp/old --new /work/main --rounds 5 [--quick]
+    python benchmarks/compare.py --old <old tree> --new <new tree> --rounds 5 [--quick]
+    python benchmarks/compare.py --old <old tree> --new <new tree> --same-answers [--quick]
 
 Prints two markdown tables (case | old | new | new/old; see the statistics
-below) with the machine, the date, the exact command and the git commit of
-each tree, ready to paste into the docs, and writes the same results to ``benchmarks/results/compare.json``
-(``--json`` to change; ``benchmarks/results/`` is git-ignored).
+below) with the machine, the date, the load, the exact command and the git
+commit of each tree, ready to paste into the docs, and writes the same
+results to ``benchmarks/results/compare.json`` (``--json`` to change;
+``benchmarks/results/`` is git-ignored).  ``--same-answers`` times nothing
+and prints instead whether the two trees compute the same figures (below).
 
-Cases (public API only, the same in both trees):
+Cases (public API only, the same in both trees; the measuring code is
+``compare_worker.py``, whose docstring gives each case's recipe):
 
 1. ``atoms.get_forces(); atoms.get_stress()`` at N = 1024 (cached neighbour
    list): before each call (untimed) the positions are set to one of 8 sets
@@ -23,25 +27,53 @@ Cases (public API only, the same in both trees):
    ``atoms.get_forces()`` (5a, build + one evaluation), a cached
    ``get_forces()`` after a tiny move (5b), and their difference (5, the
    rebuild estimate); ms.
+6. ``ase_granular.elastic_constants(atoms)`` at N = 1024 (jammed at
+   p = 1e-3); ms per call.
+7. Newton near jamming: the N = 1024 packing jammed at p = 1e-5 after one
+   simple-shear step of 1e-6, Newton from the affine state to
+   max|F_i| < 1e-12; s per relaxation.
+8. 20 AQS steps of 1e-4 (``ase_granular.quasistatic_shear``, fmax 1e-12)
+   from the N = 1024 packing jammed at p = 1e-3, with the package FIRE (8a)
+   and with Newton (8b); s for the 20 steps.
+9. A 16-task serial sweep: ``run_sweep(Sweep("shear", {"seed": [0..15]},
+   {"n": 64}), <fresh folder>, client="serial")``; s.
+
+``Newton`` is taken from ``ase_granular.optimize`` where it is there, else
+from ``ase_granular.newton``; ``Sweep`` and ``run_sweep`` from
+``ase_granular.sweep``, else ``ase_granular.ensemble`` (the redesign moves
+them); the JSON names the paths each tree used.
 
 Systems: ``random_packing(n, 0.9, tilt=0.1, seed=1)`` relaxed with FIRE
-(N = 1024 to fmax 1e-6, N = 16384 to fmax 1e-3).  They are relaxed once per
-sitting by the *old* tree and saved (positions, cell, radii), so both trees
-time exactly the same configurations, whatever the new tree's FIRE does.
+(N = 1024 to fmax 1e-6, N = 16384 to fmax 1e-3), and the packings of
+``benchmarks/newton.py``'s ``jammed`` (N = 1024: seed 7 at p = 1e-3, seed 3
+at p = 1e-5).  They are made once per sitting by the *old* tree and saved
+(positions, cell, radii), so both trees time exactly the same
+configurations, whatever the new tree's FIRE or ``jam`` does.
+
+Same answers (``--same-answers``): each tree computes, from the same saved
+packings, the 20-step AQS curves of case 8 with both optimisers, every field
+and property of ``elastic_constants``' result (case 6's packing) and the
+records of case 9's sweep; the table gives the largest absolute difference
+and passes it against a tolerance: the shear stress and strain of each
+curve through its first stress drop (a step against the loading of more than
+4 % of a median step; the whole curve if none) to 1e-12, the moduli to 1e-10,
+and the sweep records identical once their time fields (``seconds``) are
+removed (the packings compared by the hash of their files).  Exit status 1
+when a check fails.
 
 Method: every measurement runs in a fresh subprocess with ``PYTHONPATH=<tree>``
-(this file invoked as ``--worker <case>``, JSON on stdout); the worker checks
-that ``ase_granular`` was imported from ``<tree>`` and fails otherwise (the
+(``compare_worker.py <case>``, JSON on stdout); the worker checks that
+``ase_granular`` was imported from ``<tree>`` and fails otherwise (the
 warm-up worker prints ``ase_granular.__file__`` to stderr).  Each tree is
 warmed once before timing (numba compiles into the tree's ``__pycache__``,
 and ``shear.py`` runs once untimed); each worker also makes untimed warm-up
-calls before its timed ones.  Rounds interleave the trees: for every round
-and every case the old and the new worker run back to back, and which goes
-first alternates from round to round.  Only one benchmark process runs at a
-time.  Within a round a worker times its calls in batches until it has at
-least the number of calls given above and at least 2 s of timed calls
-(1 s with ``--quick``; half that for 5b), so that its calls spread over a
-few seconds.
+calls before its timed ones (on a 64-disc packing for cases 7 and 8).
+Rounds interleave the trees: for every round and every case the old and the
+new worker run back to back, and which goes first alternates from round to
+round.  Only one benchmark process runs at a time.  Within a round a worker
+times its calls in batches until it has at least a number of calls and at
+least 2 s of timed calls (1 s with ``--quick``; half that for 5b), so that
+its calls spread over a few seconds.
 
 Each round gives two figures per case and tree: the median over all of the
 round's calls (the first table), and the least batch median (the second
@@ -54,9 +86,9 @@ tree mid-refactor) is reported and its cells show ``error``; the exit status
 is then 1, as when a tree's sources change during the run.
 """
 import argparse
-import gc
 import hashlib
 import json
+import math
 import os
 import platform
 import shlex
@@ -71,12 +103,7 @@ from pathlib import Path
 
 import numpy as np
 
-PHI, TILT, SEED = 0.9, 0.1, 1
-SMALL_N, LARGE_N = 1024, 16384
-RELAX_FMAX = {SMALL_N: 1e-6, LARGE_N: 1e-3}
-MOVE = 1e-4                 # size of the untimed moves, in mean diameters
-FIRE_STEPS = 300
-TIMED_SECONDS, QUICK_SECONDS = 2.0, 1.0   # least timed time per figure and round
+WORKER = Path(__file__).resolve().parent / "compare_worker.py"
 WORKER_TIMEOUT_S = 3600
 
 # (key, table label); the order of the table
@@ -88,227 +115,27 @@ METRICS = [
     ("fresh_forces_ms", "5a. fresh GranularCalculator + get_forces, N=16384 (ms)"),
     ("cached_forces_ms", "5b. cached get_forces after a tiny move, N=16384 (ms)"),
     ("rebuild_ms", "5. list rebuild estimate, 5a - 5b (ms)"),
+    ("elastic_ms", "6. elastic_constants, N=1024, p=1e-3 (ms/call)"),
+    ("newton_s", "7. Newton relaxation near jamming, N=1024, p=1e-5 (s)"),
+    ("aqs_fire_s", "8a. 20 AQS steps, FIRE, N=1024, p=1e-3 (s)"),
+    ("aqs_newton_s", "8b. 20 AQS steps, Newton, N=1024, p=1e-3 (s)"),
+    ("sweep_s", "9. 16-task serial sweep, shear, n=64 (s)"),
 ]
 # cases in the order each round runs them; "shear" runs in the parent
-CASES = ["forces", "fire", "hessian", "shear", "rebuild"]
+CASES = ["forces", "fire", "hessian", "shear", "rebuild", "elastic", "newton", "aqs_fire",
+         "aqs_newton", "sweep"]
 # a round's figure: the median over all its calls, or its least batch median
 STATS = {"median": "", "best": "_best"}
 STAT_TITLES = {
     "median": "Per round: the median over all of the round's calls.",
     "best": "Per round: the least median of a batch of calls (~100 calls of case 1, one FIRE "
-            "run of 300 steps, 2 Hessians, 1 build, 10 cached calls; case 4 as above), "
-            "less sensitive to other load on the machine.",
+            "run of 300 steps, 2 Hessians, 1 build, 10 cached calls, 5 moduli, 5 Newton "
+            "relaxations, one AQS run or sweep; case 4 as above), less sensitive to other "
+            "load on the machine.",
 }
-
-
-# ====================================================================== worker
-# Everything below up to the parent section runs inside a subprocess whose
-# PYTHONPATH is one tree; ase_granular is only imported here.
-
-def import_checked(tree, announce=False):
-    """Import ase_granular, fail unless it comes from ``tree``; return its file."""
-    import ase_granular
-    module = Path(ase_granular.__file__).resolve()
-    if not module.is_relative_to(Path(tree).resolve()):
-        sys.exit(f"ase_granular imported from {module}, not from the tree {tree}")
-    if announce:
-        print(f"[{tree}] ase_granular.__file__ = {ase_granular.__file__}", file=sys.stderr)
-    return str(module)
-
-
-def fire_parameters_function():
-    """``fire_parameters``: in ``optimize`` after the redesign, ``jamming`` before it."""
-    try:
-        from ase_granular.optimize import fire_parameters
-    except ImportError:
-        from ase_granular.jamming import fire_parameters
-    return fire_parameters
-
-
-def relaxed_packing(n, fmax):
-    """``random_packing(n, 0.9, tilt=0.1, seed=1)`` relaxed by FIRE to ``fmax``."""
-    from ase_granular import GranularCalculator, random_packing
-    from ase_granular.optimize import FIRE
-    atoms = random_packing(n, PHI, tilt=TILT, seed=SEED)
-    atoms.calc = GranularCalculator()
-    FIRE(atoms, logfile=None, **fire_parameters_function()(atoms)).run(fmax=fmax, steps=1_000_000)
-    return atoms
-
-
-def load_packing(data, n):
-    """The saved relaxed packing of ``n`` discs, with a fresh GranularCalculator."""
-    from ase_granular import GranularCalculator, random_packing
-    saved = np.load(Path(data) / f"relaxed_{n}.npz")
-    atoms = random_packing(n, PHI, tilt=TILT, seed=SEED)
-    atoms.set_cell(saved["cell"])
-    atoms.set_positions(saved["positions"])
-    atoms.arrays["radius"] = saved["radius"].copy()
-    atoms.calc = GranularCalculator()
-    return atoms
-
-
-def nearby_positions(atoms, count=8):
-    """``count`` position sets within ~``MOVE`` mean diameters of ``atoms``' positions."""
-    scale = MOVE * 2.0 * float(atoms.arrays["radius"].mean())
-    rng = np.random.default_rng(0)
-    frames = []
-    for _ in range(count):
-        p = atoms.get_positions()
-        p[:, :2] += rng.normal(scale=scale, size=(len(p), 2))
-        frames.append(p)
-    return frames
-
-
-def timed_batches(run, batch, min_calls, min_seconds, prepare=None):
-    """Time calls of ``run()`` in batches of ``batch``; return one array of seconds per batch.
-
-    Batches go on until there are at least ``min_calls`` calls and
-    ``min_seconds`` of timed calls, so that a round's calls spread over a
-    couple of seconds.  ``prepare(i)`` runs untimed before call ``i``.
-    """
-    batches, calls, total = [], 0, 0.0
-    gc.collect()
-    while calls < min_calls or total < min_seconds:
-        out = np.empty(batch)
-        for j in range(batch):
-            if prepare is not None:
-                prepare(calls + j)
-            t0 = time.perf_counter()
-            result = run()
-            out[j] = time.perf_counter() - t0
-            del result          # freeing a large result stays outside the clock
-        batches.append(out)
-        calls += batch
-        total += float(out.sum())
-    return batches
-
-
-def figures(key, batches, scale):
-    """``key``: median over all calls; ``key_best``: the least batch median (scaled)."""
-    calls = np.concatenate(batches)
-    return {key: scale * float(np.median(calls)),
-            f"{key}_best": scale * float(min(np.median(b) for b in batches)),
-            f"{key}_calls": int(len(calls))}
-
-
-def timed_seconds(args):
-    return QUICK_SECONDS if args.quick else TIMED_SECONDS
-
-
-def worker_prepare(args):
-    """Relax the two systems once and save them for every worker of both trees."""
-    for n, fmax in RELAX_FMAX.items():
-        t0 = time.perf_counter()
-        atoms = relaxed_packing(n, fmax)
-        np.savez(Path(args.data) / f"relaxed_{n}.npz", positions=atoms.get_positions(),
-                 cell=atoms.cell.array, radius=atoms.arrays["radius"])
-        print(f"relaxed N={n}: max |F| = {np.abs(atoms.get_forces()).max():.2g} "
-              f"in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return {}
-
-
-def worker_warm(args):
-    """Compile (or load from numba's cache) everything the cases use, on a small system."""
-    from ase_granular import GranularCalculator
-    atoms = relaxed_packing(64, 1e-6)
-    atoms.get_forces()
-    atoms.get_stress()
-    atoms.calc.get_hessian(atoms)
-    atoms.calc = GranularCalculator()
-    atoms.get_forces()
-    return {}
-
-
-def worker_forces(args):
-    """Case 1: get_forces + get_stress with a cached list, us per call."""
-    atoms = load_packing(args.data, SMALL_N)
-    frames = nearby_positions(atoms)
-
-    def move(i):
-        atoms.set_positions(frames[i % len(frames)])
-
-    def call():
-        atoms.get_forces()
-        atoms.get_stress()
-
-    timed_batches(call, 50, 50, 0.0, move)
-    batches = timed_batches(call, 100, 500 if args.quick else 2000, timed_seconds(args), move)
-    return figures("forces_stress_us", batches, 1e6)
-
-
-def worker_fire(args):
-    """Case 2: FIRE steps from a relaxed packing, us per step (a batch: one run)."""
-    from ase_granular.optimize import FIRE
-    atoms = load_packing(args.data, SMALL_N)
-    start = atoms.get_positions()
-    params = fire_parameters_function()(atoms)
-    current, steps = [], set()
-
-    def fresh_fire(i):
-        if current:
-            steps.add(current.pop().nsteps)
-        atoms.set_positions(start)
-        atoms.get_forces()      # the list is up to date before the clock starts
-        current.append(FIRE(atoms, logfile=None, **params))
-
-    def run():
-        current[-1].run(fmax=1e-14, steps=FIRE_STEPS)
-
-    timed_batches(run, 1, 2, 0.0, fresh_fire)
-    batches = timed_batches(run, 1, 3 if args.quick else 10, timed_seconds(args), fresh_fire)
-    steps.add(current.pop().nsteps)
-    if steps != {FIRE_STEPS}:
-        sys.exit(f"FIRE runs took {sorted(steps)} steps, not {FIRE_STEPS} (converged?)")
-    return figures("fire_step_us", batches, 1e6 / FIRE_STEPS)
-
-
-def worker_hessian(args):
-    """Case 3: the Hessian at N = 16384, ms per call."""
-    atoms = load_packing(args.data, LARGE_N)
-    atoms.get_forces()
-
-    def call():
-        return atoms.calc.get_hessian(atoms)
-
-    timed_batches(call, 2, 2, 0.0)
-    batches = timed_batches(call, 2, 5 if args.quick else 20, timed_seconds(args))
-    return figures("hessian_ms", batches, 1e3)
-
-
-def worker_rebuild(args):
-    """Case 5: fresh calculator + get_forces vs cached get_forces, N = 16384, ms."""
-    from ase_granular import GranularCalculator
-    atoms = load_packing(args.data, LARGE_N)
-    frames = nearby_positions(atoms, count=4)
-
-    def fresh(i):
-        atoms.set_positions(frames[i % len(frames)])
-        atoms.calc = GranularCalculator()
-
-    def move(i):
-        atoms.set_positions(frames[i % len(frames)])
-
-    timed_batches(atoms.get_forces, 1, 1, 0.0, fresh)
-    out = figures("fresh_forces_ms", timed_batches(
-        atoms.get_forces, 1, 3 if args.quick else 10, timed_seconds(args), fresh), 1e3)
-    timed_batches(atoms.get_forces, 3, 3, 0.0, move)
-    out.update(figures("cached_forces_ms", timed_batches(
-        atoms.get_forces, 10, 10 if args.quick else 30, timed_seconds(args) / 2, move), 1e3))
-    for suffix in ("", "_best"):
-        out[f"rebuild_ms{suffix}"] = out[f"fresh_forces_ms{suffix}"] - \
-            out[f"cached_forces_ms{suffix}"]
-    return out
-
-
-WORKERS = {"prepare": worker_prepare, "warm": worker_warm, "forces": worker_forces,
-           "fire": worker_fire, "hessian": worker_hessian, "rebuild": worker_rebuild}
-
-
-def worker_main(args):
-    module = import_checked(args.tree, announce=args.worker == "warm")
-    result = WORKERS[args.worker](args)
-    result["module"] = module
-    print(json.dumps(result))
+# --same-answers: the tolerances (absolute); None: identical
+AQS_TOLERANCE, ELASTIC_TOLERANCE = 1e-12, 1e-10
+DROP_FRACTION = 0.04        # a stress drop: against the loading by 4 % of a median step
 
 
 # ====================================================================== parent
@@ -326,9 +153,9 @@ def tree_env(tree):
 
 
 def run_worker(tree, case, args, scratch, show_stderr=False):
-    """Run this file as ``--worker case`` under ``tree``; return its JSON result."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", case,
-           "--tree", str(tree), "--data", str(scratch)] + (["--quick"] if args.quick else [])
+    """Run ``compare_worker.py case`` under ``tree``; return its JSON result."""
+    cmd = [sys.executable, str(WORKER), case, "--tree", str(tree), "--data", str(scratch)] + \
+        (["--quick"] if args.quick else [])
     proc = subprocess.run(cmd, env=tree_env(tree), cwd=scratch, text=True,
                           stdout=subprocess.PIPE, stderr=None if show_stderr else subprocess.PIPE,
                           timeout=WORKER_TIMEOUT_S)
@@ -392,7 +219,8 @@ def machine_info(args, trees):
         "host": platform.node(), "nproc": len(os.sched_getaffinity(0)),   # uname -n, nproc
         "python": platform.python_version(), "numpy": np.__version__,
         "numba": numba.__version__, "ase": ase.__version__,
-        "rounds": args.rounds, "quick": args.quick,
+        "rounds": args.rounds, "quick": args.quick, "same_answers": args.same_answers,
+        "load_average_start": os.getloadavg(),
         "trees": {label: {"path": str(tree), "commit": git_commit(tree),
                           "source_hash": source_hash(tree)}
                   for label, tree in trees.items()},
@@ -408,7 +236,8 @@ def warm_up(trees, args, scratch):
     for label, tree in trees.items():
         log(f"warming {label} ({tree}) ...")
         run_worker(tree, "warm", args, scratch, show_stderr=True)
-        run_shear(tree, args, scratch)
+        if not args.same_answers:
+            run_shear(tree, args, scratch)
     log("relaxing the systems with the old tree ...")
     run_worker(trees["old"], "prepare", args, scratch, show_stderr=True)
 
@@ -484,9 +313,12 @@ def header(info):
         f"Python {info['python']}, numpy {info['numpy']}, numba {info['numba']}, ase {info['ase']}",
         f"- old: `{trees['old']['path']}` at {trees['old']['commit']}",
         f"- new: `{trees['new']['path']}` at {trees['new']['commit']}",
+        "- load average (1, 5, 15 min) at the start: "
+        f"{', '.join(f'{x:.2f}' for x in info['load_average_start'])}; at the end: "
+        f"{', '.join(f'{x:.2f}' for x in info.get('load_average_end', ()))}",
+    ] + ([] if info["same_answers"] else [
         f"- {info['rounds']} interleaved rounds{' (--quick)' if info['quick'] else ''}; "
-        "each cell: median [min, max] over rounds; new/old: the per-round ratios",
-    ]
+        "each cell: median [min, max] over rounds; new/old: the per-round ratios"])
 
 
 def markdown_table(table):
@@ -505,6 +337,112 @@ def markdown(info, tables):
     return "\n".join(lines)
 
 
+# ------------------------------------------------------------------ same answers
+def leaves(value, path=""):
+    """``{path: leaf}`` of nested dicts and lists (a path like ``aqs/3/shear_stress``)."""
+    if isinstance(value, dict):
+        return {k: v for key, item in value.items() for k, v in leaves(item, f"{path}/{key}").items()}
+    if isinstance(value, list):
+        return {k: v for i, item in enumerate(value) for k, v in leaves(item, f"{path}/{i}").items()}
+    return {path or "/": value}
+
+
+def difference(a, b):
+    """``|a - b|`` of two numbers (NaN against NaN: 0); 0 or inf for anything else."""
+    numbers = (int, float)
+    if isinstance(a, numbers) and isinstance(b, numbers):
+        if math.isnan(a) or math.isnan(b):
+            return 0.0 if math.isnan(a) and math.isnan(b) else math.inf
+        return abs(float(a) - float(b))
+    return 0.0 if a == b and type(a) is type(b) else math.inf
+
+
+def compare_values(old, new, tolerance):
+    """Largest difference, where, and how many leaves differ by more than ``tolerance``
+    (a leaf on one side only counts, with an infinite difference)."""
+    a, b = leaves(old), leaves(new)
+    worst, where, failing = 0.0, "", 0
+    for key in sorted(set(a) | set(b)):
+        d = difference(a[key], b[key]) if key in a and key in b else math.inf
+        failing += d > tolerance
+        if d > worst:
+            worst, where = d, key
+    return {"max_abs_difference": worst, "where": where, "failing": failing,
+            "leaves": len(set(a) | set(b)), "tolerance": tolerance, "pass": failing == 0}
+
+
+def through_first_drop(records):
+    """The number of AQS records up to and with the first stress drop (all if none)."""
+    stress = np.array([r["shear_stress"] for r in records])
+    steps = np.diff(stress)
+    if len(steps) == 0:
+        return len(records)
+    loading = np.sign(np.median(steps)) or 1.0
+    typical = float(np.median(np.abs(steps)))
+    drops = np.flatnonzero(-loading * steps > DROP_FRACTION * typical)
+    return int(drops[0]) + 2 if len(drops) else len(records)
+
+
+def curve(records, end):
+    """The stress-strain curve of AQS records, up to record ``end``."""
+    return [{"strain": r["strain"], "shear_stress": r["shear_stress"]} for r in records[:end]]
+
+
+def same_answers(old, new):
+    """The checks of ``--same-answers``: ``{name: comparison}`` (see compare_values).
+
+    Each AQS curve is checked through its first stress drop (what must agree)
+    and, for information, over all its steps (``"counts": False``: after a
+    drop two correct codes may land in different minima)."""
+    checks = {}
+    for name, label in (("fire", "FIRE"), ("newton", "Newton")):
+        a, b = old["aqs"][name], new["aqs"][name]
+        end = through_first_drop(a)
+        drop = "no stress drop" if end == len(a) else f"the first drop at step {end - 1}"
+        for upto, what, counts in ((end, f"steps 0-{end - 1}, through {drop}", True),
+                                   (len(a), f"all {len(a)} steps (information)", False)):
+            result = compare_values(curve(a, upto), curve(b, upto), AQS_TOLERANCE)
+            if len(a) != len(b):            # a run cut short fails, even before the drop
+                result.update({"pass": False, "failing": result["failing"] + 1})
+            result["counts"] = counts
+            checks[f"AQS with {label}: strain and shear stress, {what}"] = result
+    checks[f"elastic_constants: {len(old['elastic'])} fields and properties"] = \
+        compare_values(old["elastic"], new["elastic"], ELASTIC_TOLERANCE)
+    checks[f"sweep records ({len(old['sweep'])} and {len(new['sweep'])}), time fields "
+           "removed"] = compare_values(old["sweep"], new["sweep"], 0.0)
+    return checks
+
+
+def answers_table(checks):
+    lines = ["| check | max abs difference (where) | leaves differing | tolerance | result |",
+             "|---|---|---|---|---|"]
+    for name, c in checks.items():
+        tolerance = "identical" if c["tolerance"] == 0 else f"{c['tolerance']:g}"
+        where = f" ({c['where']})" if c["where"] else ""
+        verdict = "pass" if c["pass"] else "FAIL" if c.get("counts", True) else "differs"
+        lines.append(f"| {name} | {c['max_abs_difference']:.3g}{where} | {c['failing']} of "
+                     f"{c['leaves']} | {tolerance} | {verdict} |")
+    return lines
+
+
+def run_same_answers(trees, args, scratch):
+    """Each tree's figures (one worker each), compared; the checks and the errors."""
+    results, errors = {}, []
+    for label, tree in trees.items():
+        log(f"answers of {label} ...")
+        try:
+            results[label] = run_worker(tree, "answers", args, scratch)
+        except (WorkerError, subprocess.TimeoutExpired) as exc:
+            errors.append(f"answers, {label}: {exc}")
+    if errors:
+        return None, errors
+    checks = same_answers(results["old"], results["new"])
+    errors += [f"not the same answers: {name}" for name, c in checks.items()
+               if not c["pass"] and c.get("counts", True)]
+    return {"checks": checks, "api": {label: r.pop("api") for label, r in results.items()},
+            "answers": results}, errors
+
+
 def write_json(path, info, table, errors):
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"info": info, "results": table, "errors": errors}, indent=1) + "\n")
@@ -513,45 +451,54 @@ def write_json(path, info, table, errors):
 def parse_args(argv=None):
     here = Path(__file__).resolve().parent
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--old", type=Path, help="the tree before the change")
-    p.add_argument("--new", type=Path, help="the tree after the change")
+    p.add_argument("--old", type=Path, required=True, help="the tree before the change")
+    p.add_argument("--new", type=Path, required=True, help="the tree after the change")
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="fewer calls; shear.py to strain 0.05")
-    p.add_argument("--json", type=Path, default=here / "results" / "compare.json")
-    p.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
-    p.add_argument("--tree", help=argparse.SUPPRESS)
-    p.add_argument("--data", help=argparse.SUPPRESS)
+    p.add_argument("--same-answers", action="store_true",
+                   help="time nothing: check that both trees compute the same figures")
+    p.add_argument("--json", type=Path, default=None,
+                   help="default: benchmarks/results/compare.json (compare_answers.json)")
     args = p.parse_args(argv)
-    if args.worker is None:
-        if args.old is None or args.new is None:
-            p.error("--old and --new are required")
-        if args.rounds < 1:
-            p.error("--rounds must be at least 1")
-        for tree in (args.old, args.new):
-            if not (tree / "ase_granular" / "__init__.py").is_file():
-                p.error(f"{tree} has no ase_granular package")
+    if args.rounds < 1:
+        p.error("--rounds must be at least 1")
+    for tree in (args.old, args.new):
+        if not (tree / "ase_granular" / "__init__.py").is_file():
+            p.error(f"{tree} has no ase_granular package")
+    if args.json is None:
+        args.json = here / "results" / ("compare_answers.json" if args.same_answers
+                                        else "compare.json")
     return args
 
 
 def main(argv=None):
     args = parse_args(argv)
-    if args.worker:
-        return worker_main(args)
     trees = {"old": args.old.resolve(), "new": args.new.resolve()}
     info = machine_info(args, trees)
     with tempfile.TemporaryDirectory(prefix="compare-") as scratch:
         try:
             warm_up(trees, args, scratch)
         except WorkerError as exc:
-            log(f"ERROR while warming up, nothing timed: {exc}")
+            log(f"ERROR while warming up, nothing run: {exc}")
             return 2
-        values, errors = run_rounds(trees, args, scratch)
+        if args.same_answers:
+            results, errors = run_same_answers(trees, args, scratch)
+        else:
+            values, errors = run_rounds(trees, args, scratch)
+            results = {stat: summarise(values[stat]) for stat in STATS}
+    info["load_average_end"] = os.getloadavg()
     for label, tree in trees.items():
         if source_hash(tree) != info["trees"][label]["source_hash"]:
             errors.append(f"the {label} tree's sources changed during the run")
-    tables = {stat: summarise(values[stat]) for stat in STATS}
-    write_json(args.json, info, tables, errors)
-    print(markdown(info, tables))
+    write_json(args.json, info, results, errors)
+    if args.same_answers:
+        lines = header(info)
+        if results is not None:
+            lines += ["", f"Newton and Sweep from: old {results['api']['old']}, new "
+                      f"{results['api']['new']}", ""] + answers_table(results["checks"])
+        print("\n".join(lines))
+    else:
+        print(markdown(info, results))
     for e in errors:
         log(f"ERROR: {e}")
     log(f"wrote {args.json}")
