@@ -6,7 +6,8 @@ so every configuration the calculator saw is a snapshot, in order):
 - ``relax``: ``random_packing(n, 0.90)`` minimised to fmax = 1e-8;
 - ``shear``: from there, ``strain_steps`` steps of simple shear 1e-3
   (``set_cell(..., scale_atoms=True)``), each followed by ``fire_steps`` FIRE
-  steps at fixed cell (the "few FIRE steps" quasistatic protocol).
+  steps at fixed cell (the "few FIRE steps" quasistatic protocol); the
+  shear is ``ase_granular.shear.apply_shear``.
 
 Strategies, each with its own state, are replayed along the snapshots in
 order, interleaved snapshot by snapshot; each call (E + F + S) is timed
@@ -17,10 +18,12 @@ alone, the state load before it is not:
 3. ``naive_tol0.1`` / ``naive_tol0.2``: :class:`naive.NaiveVerlet`, list cutoff
    sigma + 0.1 mean diameters, reuse while the largest displacement is under
    0.1 / 0.2 mean diameters, minimum-image pair vectors;
-4. ``kernel64`` / ``float32``: :class:`Direct`, strategy 2's list with the
-   E+F+S kernel called directly (no ASE property calls), in float64 (the
-   package's) or with the pair arithmetic in float32
-   (:func:`single.energy_forces_stress32`).
+4. ``kernel64``: :class:`Direct`, strategy 2's list with the package's E+F+S
+   kernel called directly (no ASE property calls).
+
+(The float32 row of docs/performance.md's table, a rejected experiment, was
+measured with a float32 copy of the kernel that has left the benchmarks;
+its stamp names the commit that had it.)
 
 Errors are measured two ways: against tests/reference.py ``brute_force`` at
 ``refs`` evenly spaced snapshots per phase (independent of the package), and
@@ -33,11 +36,12 @@ import time
 import numpy as np
 
 from ase_granular import kernels
+from ase_granular.analysis import mean_diameter, pressure
 from ase_granular.optimize import FIRE
+from ase_granular.shear import apply_shear
 
-from naive import NaiveVerlet
-from single import energy_forces_stress32
-from systems import brute_force, mean_diameter, packing, pressure, shear_step, with_calculator
+from .naive import NaiveVerlet
+from .systems import brute_force, packing, with_calculator
 
 MARGIN = 0.1            # naive list cutoff: sigma + MARGIN mean diameters
 TOLERANCES = (0.1, 0.2)  # naive reuse tolerances, mean diameters
@@ -64,8 +68,9 @@ def record(n, strain_steps, fire_steps, relax_fmax=1e-8, max_relax_steps=50_000)
     run(relax_fmax, max_relax_steps)
     shear_start = len(snaps)
     force_scale = pressure(atoms) * mean_diameter(atoms)
-    for _ in range(strain_steps):
-        shear_step(atoms, 1e-3)
+    reference = atoms.cell.array.copy()
+    for step in range(1, strain_steps + 1):
+        apply_shear(atoms, step * 1e-3, reference)
         run(1e-30, fire_steps)
     return snaps, shear_start, force_scale
 
@@ -97,41 +102,20 @@ class Ours:
 
 
 class Direct(Ours):
-    """Strategy 2's list, then a kernel called directly: float64 or float32 pair arithmetic."""
+    """Strategy 2's list, then the package's E+F+S kernel called directly."""
 
-    def __init__(self, key, atoms0, single):
+    def __init__(self, key, atoms0):
         super().__init__(key, atoms0)
-        self.single = single
-        self._radii = (None, None)     # ((the list, its build count), float32 radii)
         self.volume = abs(np.linalg.det(self.atoms.cell.array))
 
     def load(self, positions, cell):
         super().load(positions, cell)
         self.volume = abs(np.linalg.det(self.atoms.cell.array))   # untimed, as the load
 
-    def _view(self):
-        """The calculator's pair view, with float32 positions, images and radii for ``single``.
-
-        The radii are converted once per list build, the positions and image
-        vectors at every call (a float32 design would keep them so).
-        """
-        calc = self.atoms.calc
-        view = calc.pair_view(self.atoms)
-        if self.single:
-            nl = calc.neighbour_list
-            if self._radii[0] != (nl, nl.builds):
-                self._radii = ((nl, nl.builds), view.radius_n.astype(np.float32))
-            view = view._replace(offset_sc=view.offset_sc.astype(np.float32),
-                                 x_nc=view.x_nc.astype(np.float32), radius_n=self._radii[1])
-        return view
-
     def compute(self):
-        kernel = energy_forces_stress32 if self.single else kernels.energy_forces_stress
-        e, f, s = kernel(self._view(), self.volume)
+        e, f, s = kernels.energy_forces_stress(self.atoms.calc.pair_view(self.atoms),
+                                               self.volume)
         return f, s, e
-
-    def contacts(self):
-        return int(kernels.contact_mask(self._view()).sum())
 
 
 class Naive:
@@ -162,7 +146,7 @@ class Naive:
 def strategies(atoms0):
     return [Ours("rebuild", atoms0, skin=0.0), Ours("cached", atoms0)] + [
         Naive(f"naive_tol{t}", atoms0, t) for t in TOLERANCES] + [
-        Direct("kernel64", atoms0, single=False), Direct("float32", atoms0, single=True)]
+        Direct("kernel64", atoms0)]
 
 
 # ------------------------------------------------------------ errors

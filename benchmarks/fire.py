@@ -25,10 +25,12 @@ import time
 import numpy as np
 from ase.optimize import FIRE as AseFIRE
 
+from ase_granular import relax
+from ase_granular.analysis import mean_diameter
 from ase_granular.optimize import FIRE
 
-from systems import jiggled, mean_diameter, packing, relax, with_calculator
-from timing import interleaved_blocks, interleaved_runs
+from .systems import jiggled, packing, with_calculator
+from .timing import interleaved_blocks, interleaved_runs
 
 OPTIMISERS = (("ours", FIRE), ("ase", AseFIRE))
 TILE_FROM = 4096
@@ -44,7 +46,7 @@ def relaxed_packing(n):
     """A minimum: relaxed directly (n <= 4096) or the relaxed 4096 packing repeated."""
     if n <= TILE_FROM:
         atoms = with_calculator(packing(n))
-        relax(atoms, fmax=1e-8)
+        relax(atoms, 1e-8, optimizer_kwargs={}, steps=200_000)   # FIRE's default steps
         atoms.calc = None
         return atoms
     k = int(round(np.sqrt(n / TILE_FROM)))

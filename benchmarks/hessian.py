@@ -12,8 +12,8 @@ import time
 from ase_granular import elastic_constants
 from ase_granular.optimize import FIRE
 
-from systems import packing, with_calculator
-from timing import interleaved_blocks
+from .systems import packing, with_calculator
+from .timing import interleaved_blocks
 
 
 def measure(n, rounds):

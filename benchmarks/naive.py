@@ -21,7 +21,7 @@ are silently lost.  The numpy maths is the baseline's
 import numpy as np
 from matscipy.neighbours import neighbour_list
 
-from baseline import numpy_pair_terms
+from .baseline import numpy_pair_terms
 
 
 class NaiveVerlet:

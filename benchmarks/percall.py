@@ -33,10 +33,10 @@ from ase_granular.cell import planar_cell
 from ase_granular.neighbours import NeighbourList
 from ase_granular import kernels
 
-from baseline import NumpyCached, TrivialCalculator
-from systems import (ALPHA, K, Alternate, default_skin, packing, positions_frames,
+from .baseline import NumpyCached, TrivialCalculator
+from .systems import (ALPHA, K, Alternate, default_skin, packing, positions_frames,
                      with_calculator)
-from timing import Case, interleaved, interleaved_blocks
+from .timing import Case, interleaved, interleaved_blocks
 
 ASE_CALLS = {"E": ("get_potential_energy",), "EF": ("get_forces",),
              "EFS": ("get_forces", "get_stress")}

@@ -51,7 +51,7 @@ def time_vs_error(results, path):
     acc = results["accuracy"]
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), sharey=True)
     markers = {"rebuild": "o", "cached": "s", "naive_tol0.1": "^", "naive_tol0.2": "v",
-               "kernel64": "D", "float32": "X"}
+               "kernel64": "D"}
     for ax, phase in zip(axes, ("relax", "shear")):
         for key, s in acc[phase]["strategies"].items():
             err = s["vs_rebuild"]["force"] if s["vs_rebuild"] else s["vs_brute_force"]["force"]

@@ -1,8 +1,9 @@
 """Measurements that need a fresh process: Numba first-use time and peak memory.
 
-Run by run.py as subprocesses (each prints one JSON object on its last line):
+Run by the suite (``suite.py``) as subprocesses, ``python -m benchmarks.probes ...`` with
+this tree first on the path (each prints one JSON object on its last line):
 
-``python probes.py compile``
+``compile``
     Time to import the package, then the first and the second call of each
     compiled path on 64 discs (E, E+F, E+F+S, per-disc E+S, a FIRE run), a
     position change before each call.  First minus second call is the
@@ -10,9 +11,9 @@ Run by run.py as subprocesses (each prints one JSON object on its last line):
     cache when it is warm).  Run twice with the same fresh NUMBA_CACHE_DIR:
     cold, then warm.
 
-``python probes.py memory N ours|matscipy``
+``memory N ours|matscipy``
     Peak extra resident memory of a first E+F+S at N discs: import, warm the
-    kernels on 64 discs (run.py first runs ``python probes.py warm`` so that
+    kernels on 64 discs (the suite first runs ``warm`` so that
     they load from a warm cache: an in-process compilation would leave
     hundreds of MB of freed heap resident, which a later allocation can reuse
     unseen; ``warm_up_s`` and ``suspect`` report it), create the Atoms, reset
@@ -72,7 +73,10 @@ def compile_probe():
     the elastic constants (of a relaxed packing), Newton (from a perturbed minimum)."""
     import numpy as np
     from ase_granular import GranularCalculator, elastic_constants, random_packing
-    from ase_granular.newton import Newton
+    try:                            # its room after the redesign, and before
+        from ase_granular.optimize import Newton
+    except ImportError:
+        from ase_granular.newton import Newton
     from ase_granular.optimize import FIRE, fire_parameters
     import_s = time.perf_counter() - T_START
     atoms = random_packing(64, 0.9, tilt=0.1, seed=1)
@@ -151,8 +155,11 @@ def memory_probe(n, what):
 
 # ------------------------------------------------------------ parent side
 def _run(args, env=None):
-    """Run this file with ``args`` in a fresh interpreter; return its JSON result."""
-    proc = subprocess.run([sys.executable, os.path.abspath(__file__), *args], env=env,
+    """Run this module with ``args`` in a fresh interpreter; return its JSON result."""
+    env = dict(os.environ if env is None else env)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.probes", *args], env=env,
                           capture_output=True, text=True, check=True)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 

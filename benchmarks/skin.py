@@ -3,8 +3,8 @@
 (a) relaxation: ``random_packing(n, 0.90)`` minimised with
     ase_granular.optimize.FIRE to fmax = 1e-8;
 (b) quasistatic shear: from the relaxed packing of (a) (relaxed once, shared
-    by all skins), ``strain_steps`` steps of simple shear ``strain`` (tilt
-    ``+= strain * H`` through ``atoms.set_cell(..., scale_atoms=True)``),
+    by all skins), ``strain_steps`` steps of simple shear ``strain``
+    (``ase_granular.shear.apply_shear``: the tilt grows by ``strain * H``),
     each followed by a relaxation at fixed cell to the package's usual
     tolerance, fmax = 1e-4 * p * mean diameter (p the 2D pressure of the
     relaxed start), as ase_granular's AQS workflow does.
@@ -18,10 +18,13 @@ of it spent in ``NeighbourList.rebuild`` (instrumented on the instance:
 """
 import time
 
+from ase_granular import relax
+from ase_granular.analysis import mean_diameter, pressure
 from ase_granular.optimize import FIRE
+from ase_granular.shear import apply_shear
 
-from systems import mean_diameter, packing, pressure, relax, shear_step, with_calculator
-from timing import interleaved_runs
+from .systems import packing, with_calculator
+from .timing import interleaved_runs
 
 
 class SkinRun:
@@ -86,9 +89,10 @@ def quasistatic_shear(relaxed, fractions, strain_steps, strain=1e-3, ftol=1e-4):
     """Workload (b): each strain step applied to every skin, each then relaxed in turn."""
     fmax = ftol * pressure(relaxed) * mean_diameter(relaxed)
     runs = [SkinRun(relaxed, f) for f in fractions]
-    for _ in range(strain_steps):
+    reference = relaxed.cell.array.copy()
+    for step in range(1, strain_steps + 1):
         for r in runs:
-            shear_step(r.atoms, strain)
+            apply_shear(r.atoms, step * strain, reference)
         relax_all(runs, fmax, chunk=100_000, max_steps=100_000)
     return [r.summary() for r in runs], fmax
 
@@ -98,7 +102,7 @@ def measure(n, fractions, strain_steps):
     atoms0 = packing(n, tilt=0.0)
     relaxation_rows = relaxation(atoms0, fractions)
     relaxed = with_calculator(atoms0)
-    relax(relaxed, fmax=1e-8)
+    relax(relaxed, 1e-8, optimizer_kwargs={}, steps=200_000)   # FIRE's default steps
     shear_rows, fmax = quasistatic_shear(relaxed, fractions, strain_steps)
     return {"n": n, "relaxation": relaxation_rows, "shear": shear_rows,
             "shear_fmax": fmax, "strain_steps": strain_steps, "strain": 1e-3,

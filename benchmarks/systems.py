@@ -1,25 +1,47 @@
-"""The benchmark system and small helpers shared by every section.
+"""The benchmark systems and the small helpers every study shares.
 
-The system is the one the peers were measured on (/work/shared/peers): 2D
-bidisperse discs (radii 0.5 and 0.7, half each), packing fraction 0.90,
-cell tilt 0.1, k = 1, alpha = 2, uniformly random centres.
+Two kinds of system:
+
+- the one the peers were measured on (``../shared/peers``): 2D bidisperse
+  discs (radii 0.5 and 0.7, half each), packing fraction 0.90, cell tilt
+  0.1, k = 1, alpha = 2, uniformly random centres (:func:`packing`);
+- the peer workflows' jammed packing (:func:`jammed`):
+  ``random_packing(n, 0.84, seed)``, ``jam(atoms, pressure)`` with the
+  package FIRE, then FIRE to max|F_i| < 1e-12 (:data:`FMAX`) and the
+  positions wrapped into the cell; every Newton and AQS study starts there.
+
+The physics (mean diameter, pressure, relaxation, shear) is the package's:
+``ase_granular.analysis``, ``ase_granular.relax``, ``ase_granular.shear``.
+The relaxations of the per-call, FIRE, skin and accuracy sections are
+``relax(atoms, fmax, optimizer_kwargs={})``: the package FIRE with its
+default time steps, as those sections were measured.
 """
-import sys
+import functools
+import importlib.util
 from pathlib import Path
 
 import numpy as np
 
-from ase_granular import GranularCalculator, random_packing
-from ase_granular.optimize import FIRE
+from ase_granular import GranularCalculator, jam, random_packing
+from ase_granular.analysis import mean_diameter
+from ase_granular.optimize import FIRE, fire_parameters
+from ase_granular.shear import wrap_positions
+
+try:                                # Newton's room after the solver redesign, and before it
+    from ase_granular.optimize import Newton
+except ImportError:
+    from ase_granular.newton import Newton
 
 PHI = 0.90
 TILT = 0.1
 SEED = 12345
 K, ALPHA = 1.0, 2.0
 DEFAULT_SKIN_FRACTION = 0.2     # the package default: skin = 0.2 * mean diameter
+FMAX = 1e-12                    # the Newton and AQS studies' tolerance: max|F_i| < 1e-12
 TESTS = Path(__file__).resolve().parent.parent / "tests"
 
 
+# ------------------------------------------------------------------ the peers' system
 def packing(n, seed=SEED, tilt=TILT):
     """``random_packing(n, 0.90, tilt=0.1)`` without a calculator."""
     return random_packing(n, PHI, tilt=tilt, seed=seed)
@@ -30,10 +52,6 @@ def with_calculator(atoms, **kwargs):
     out = atoms.copy()
     out.calc = GranularCalculator(k=K, alpha=ALPHA, **kwargs)
     return out
-
-
-def mean_diameter(atoms):
-    return 2.0 * float(atoms.arrays["radius"].mean())
 
 
 def default_skin(atoms):
@@ -71,32 +89,13 @@ def positions_frames(atoms, count=2, scale_fraction=1e-4):
     return [jiggled(atoms.positions, scale, seed=s) for s in range(count)]
 
 
-def pressure(atoms):
-    """2D pressure (energy per area) from ASE's stress: ``-(s_xx + s_yy) / 2 * Lz``."""
-    s = atoms.get_stress()
-    return -0.5 * (s[0] + s[1]) * abs(atoms.cell.array[2, 2])
-
-
-def relax(atoms, fmax, steps=200_000):
-    """Minimise at fixed cell with ase_granular.optimize.FIRE; return the step count."""
-    opt = FIRE(atoms, logfile=None)
-    opt.run(fmax=fmax, steps=steps)
-    return opt.nsteps
-
-
-def shear_step(atoms, strain):
-    """Simple shear by ``strain``: tilt += strain * height, positions follow affinely."""
-    cell = atoms.cell.array.copy()
-    cell[1, 0] += strain * cell[1, 1]
-    atoms.set_cell(cell, scale_atoms=True)
-
-
+@functools.lru_cache(maxsize=1)
 def brute_force():
     """tests/reference.py ``brute_force`` (O(N^2) numpy, independent of the package)."""
-    if str(TESTS) not in sys.path:
-        sys.path.insert(0, str(TESTS))
-    from reference import brute_force as bf
-    return bf
+    spec = importlib.util.spec_from_file_location("reference", TESTS / "reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.brute_force
 
 
 def warm_up():
@@ -107,4 +106,36 @@ def warm_up():
                 atoms.get_potential_energies, atoms.get_stresses):
         atoms.positions[0, 0] += 1e-9
         ask()
-    relax(atoms, fmax=1e-3, steps=50)
+    FIRE(atoms, logfile=None).run(fmax=1e-3, steps=50)
+
+
+# ------------------------------------------------------------------ jammed packings
+def largest_force(atoms):
+    f = atoms.get_forces()
+    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max()))
+
+
+def copy_of(atoms):
+    """A copy of ``atoms`` with a fresh calculator of the same k and alpha."""
+    out = atoms.copy()
+    out.calc = GranularCalculator(k=atoms.calc.parameters["k"],
+                                  alpha=atoms.calc.parameters["alpha"])
+    return out
+
+
+def jammed(n, seed=7, pressure=1e-3, alpha=2.0):
+    """The peer workflows' jammed packing (see the module docstring)."""
+    atoms = random_packing(n, 0.84, seed=seed)
+    atoms.calc = GranularCalculator(alpha=alpha)
+    jam(atoms, pressure)
+    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=FMAX, steps=10**7)
+    wrap_positions(atoms)
+    return atoms
+
+
+def prerelaxed_random(n, seed=20251101):
+    """The peer workflows' random start (phi = 0.88) relaxed by FIRE to max|F| < 1e-4."""
+    atoms = random_packing(n, 0.88, seed=seed)
+    atoms.calc = GranularCalculator()
+    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=1e-4, steps=10**7)
+    return atoms

@@ -1,10 +1,10 @@
-"""Benchmark suite of ase_granular (issue #3): one entry point, one table.
+"""The suite: per-call, FIRE, memory, skin, accuracy, Hessian and workflow times, one table.
 
-    python benchmarks/run.py --smoke      # every code path once, N <= 256 (well under a minute)
-    python benchmarks/run.py --quick      # about a minute: N <= 16384, shorter studies
-    python benchmarks/run.py              # full: N up to 1,048,576
-    python benchmarks/run.py --max-n 262144 --only percall,fire
-    python benchmarks/run.py --report benchmarks/results/results.json   # re-print, re-plot
+    python -m benchmarks suite --smoke    # every code path once, N <= 256 (well under a minute)
+    python -m benchmarks suite --quick    # about a minute: N <= 16384, shorter studies
+    python -m benchmarks suite            # full: N up to 1,048,576
+    python -m benchmarks suite --max-n 262144 --only percall,fire
+    python -m benchmarks suite --report benchmarks/results/suite.json   # re-print, re-plot
 
 Sections (``--only`` takes a comma list of these names):
 
@@ -22,79 +22,37 @@ Sections (``--only`` takes a comma list of these names):
 - ``hessian``: Hessian assembly and the moduli solve against one forces +
   stress call, on a relaxed packing of 16384 discs (4096 quick) (hessian.py);
 - ``workflows``: time to a result with Newton against the package FIRE: AQS
-  steps and chains, jam, the force floor, fixed pressure (newton.py; the
-  peers' whole workflows are in ../shared/peers/workflows/).
+  steps and chains, jam, the force floor, fixed pressure (the ``newton``
+  study, newton.py; the peers' whole workflows are in ../shared/peers/workflows/).
 
 All timings are medians of interleaved repetitions inside one process
 (timing.py); every compiled path is run once before any timing.  BLAS is
 pinned to one thread (``--blas-threads``): on this shared 2-core machine
 multithreaded OpenBLAS makes some numpy calls (``np.vdot`` in ASE's FIRE)
 wait milliseconds for its worker thread, which would dominate ASE's figures.
-Results go to ``<out>/results.json`` (rewritten after every section, so an
-interrupted run keeps what it measured) and PNG plots in ``<out>``.
+Results go to ``benchmarks/results/suite.json`` (``--json``; rewritten after
+every section, so an interrupted run keeps what it measured) and PNG plots
+beside it.
 
 A section that raises is reported (traceback on stderr, its name under
 ``errors`` in the JSON and in the report) and the run goes on with the next
 one; the exit status is then 1.  ``--smoke`` runs every section's code path
 once at tiny sizes (N <= 256, two rounds, short studies, the compile and
 memory probes once each on the existing Numba cache), writes to
-``benchmarks/results/smoke`` unless ``--out`` is given, and is a check that
+``benchmarks/results/smoke/`` unless ``--json`` is given, and is a check that
 everything runs, not a measurement: its figures mean nothing and nothing in
 it asserts on a time.
 """
-import argparse
+import json
 import os
 import sys
+import time
+import traceback
+from pathlib import Path
 
-BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="about a minute: N <= 16384")
-    mode.add_argument("--smoke", action="store_true",
-                      help="every code path once at N <= 256, no meaningful figures; "
-                           "exit status 1 if anything raises")
-    p.add_argument("--out", default=None, help="output directory (default "
-                   "benchmarks/results, benchmarks/results/smoke with --smoke)")
-    p.add_argument("--max-n", type=int, default=None, help="largest N (default 16384 quick, "
-                   "1048576 full; not with --smoke)")
-    p.add_argument("--only", default=None, help="comma list of sections to run")
-    p.add_argument("--blas-threads", default="1", help="BLAS threads (default 1)")
-    p.add_argument("--report", default=None,
-                   help="print the report of a results.json, redraw its plots, and exit")
-    args = p.parse_args(argv)
-    if args.smoke and args.max_n is not None:
-        p.error("--max-n does not apply to --smoke (N <= 256)")
-    if args.out is None:
-        args.out = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                *(["smoke"] if args.smoke else []))
-    return args
-
-
-ARGS = parse_args()
-for _name in BLAS_VARIABLES:          # before numpy is imported anywhere
-    os.environ[_name] = ARGS.blas_threads
-
-import json  # noqa: E402
-import platform  # noqa: E402
-import subprocess  # noqa: E402
-import time  # noqa: E402
-import traceback  # noqa: E402
-from importlib import metadata  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import accuracy  # noqa: E402
-import fire  # noqa: E402
-import hessian  # noqa: E402
-import newton as newton_bench  # noqa: E402
-import percall  # noqa: E402
-import plots  # noqa: E402
-import probes  # noqa: E402
-import report  # noqa: E402
-import skin  # noqa: E402
-import systems  # noqa: E402
+from . import accuracy, fire, hessian, percall, plots, probes, report, skin, systems
+from . import newton as newton_bench
+from .study import Study, stamp
 
 SECTIONS = ("compile", "percall", "fire", "memory", "skin", "accuracy", "hessian",
             "workflows")
@@ -169,24 +127,15 @@ def log(message):
     print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
 
 
-def meta(settings):
-    def version(name):
-        return metadata.version(name)
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], capture_output=True, text=True,
-                                  cwd=Path(__file__).parent).stdout.strip()
-        except OSError:
-            return None
-    commit = git("rev-parse", "HEAD")
-    package_changes = git("status", "--porcelain", "--untracked-files=no", "--", "../ase_granular")
-    return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg(),
-            "versions": {p: version(p) for p in ("ase-granular", "numpy", "numba", "ase",
-                                                 "matscipy", "scipy")},
-            "git_commit": commit, "package_uncommitted_changes": package_changes,
-            "blas_threads": ARGS.blas_threads,
-            "settings": settings.as_dict(), "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+def meta(settings, options):
+    """The stamp of the harness, with the suite's settings and the fields its report reads."""
+    out = stamp(options)
+    out.update(load_average_start=os.getloadavg(), cpu_count=os.cpu_count(),
+               git_commit=out["commit"],
+               package_uncommitted_changes="uncommitted" in out["commit"],
+               blas_threads=options.blas_threads, settings=settings.as_dict(),
+               started=time.strftime("%Y-%m-%d %H:%M:%S"))
+    return out
 
 
 # ------------------------------------------------------------ sections
@@ -246,7 +195,7 @@ def run_hessian(settings, results):
 
 
 def run_workflows(settings, results):
-    """Time to a result, Newton against FIRE (benchmarks/newton.py, which also runs alone:
+    """Time to a result, Newton against FIRE (the ``newton`` study, which also runs alone:
     its tables are printed as they are made)."""
     results["workflows"] = newton_bench.measure(settings.mode, emit=log)
 
@@ -256,58 +205,75 @@ RUNNERS = {"compile": run_compile, "percall": run_percall, "fire": run_fire,
            "hessian": run_hessian, "workflows": run_workflows}
 
 
-# ------------------------------------------------------------ main
-def save(results, out_dir):
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "results.json"
+# ------------------------------------------------------------ the study
+def save(results, path):
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(results, indent=1))
     return path
 
 
-def main():
-    if ARGS.report:
-        path = Path(ARGS.report)
-        results = json.loads(path.read_text())
-        print(report.full_report(results))
-        for png in plots.write_all(results, path.parent):
-            print(f"wrote {png}")
-        return 0
-    settings = Settings(ARGS.quick, ARGS.max_n, smoke=ARGS.smoke)
-    chosen = SECTIONS if ARGS.only is None else tuple(ARGS.only.split(","))
-    unknown = set(chosen) - set(SECTIONS)
-    if unknown:
-        sys.exit(f"unknown sections: {sorted(unknown)} (known: {', '.join(SECTIONS)})")
-    out_dir = Path(ARGS.out)
-    results = {"meta": meta(settings), "sizes": settings.sizes}
-    errors = {}
-    t_start = time.perf_counter()
-    for name in chosen:
-        log(f"section {name}")
-        t0 = time.perf_counter()
-        try:
-            if name != "compile":
-                systems.warm_up()       # compiled paths loaded before anything is timed
-            RUNNERS[name](settings, results)
-        except Exception as error:      # noqa: BLE001 -- reported, and the exit status
-            traceback.print_exc()
-            errors[name] = f"{type(error).__name__}: {error}"
-            results["errors"] = errors
-            log(f"section {name} FAILED: {errors[name]}")
-        results.setdefault("section_seconds", {})[name] = time.perf_counter() - t0
-        results.setdefault("section_load_average", {})[name] = os.getloadavg()
-        save(results, out_dir)
-    results["targets"] = report.targets(results)
-    results["meta"]["total_seconds"] = time.perf_counter() - t_start
-    results["meta"]["load_average_end"] = os.getloadavg()
-    path = save(results, out_dir)
-    pngs = plots.write_all(results, out_dir)
-    print(report.full_report(results))
-    print(f"\nwrote {path}" + "".join(f"\nwrote {p}" for p in pngs))
-    if errors:
-        log(f"{len(errors)} section(s) failed: {', '.join(errors)}")
-        return 1
-    return 0
+class Suite(Study):
+    """The sections above, in one process, into one table (see the module docstring)."""
+
+    has_quick = True
+
+    @classmethod
+    def arguments(cls, p):
+        p.add_argument("--max-n", type=int, default=None, help="largest N (default 16384 "
+                       "quick, 1048576 full; not with --smoke)")
+        p.add_argument("--only", default=None,
+                       help=f"comma list of sections to run ({', '.join(SECTIONS)})")
+        p.add_argument("--blas-threads", default="1", help="BLAS threads (default 1)")
+        p.add_argument("--report", type=Path, default=None,
+                       help="print the report of a suite.json, redraw its plots, and exit")
+
+    @classmethod
+    def smoke(cls, options):
+        if options.max_n is not None:
+            raise SystemExit("--max-n does not apply to --smoke (N <= 256)")
+
+    def setup(self):
+        o = self.options
+        self.save = o.report is None         # a re-printed report writes nothing new
+        self.settings = Settings(o.mode == "quick", o.max_n, smoke=o.mode == "smoke")
+        self.chosen = SECTIONS if o.only is None else tuple(o.only.split(","))
+        unknown = set(self.chosen) - set(SECTIONS)
+        if unknown:
+            raise SystemExit(f"unknown sections: {sorted(unknown)} (known: "
+                             f"{', '.join(SECTIONS)})")
+
+    def run(self):
+        if self.options.report is not None:
+            results = json.loads(self.options.report.read_text())
+            return results.get("results", results)     # a harness file, or an older one
+        settings, path = self.settings, self.options.json
+        results = {"meta": meta(settings, self.options), "sizes": settings.sizes}
+        errors = {}
+        t_start = time.perf_counter()
+        for name in self.chosen:
+            log(f"section {name}")
+            t0 = time.perf_counter()
+            try:
+                if name != "compile":
+                    systems.warm_up()       # compiled paths loaded before anything is timed
+                RUNNERS[name](settings, results)
+            except Exception as error:      # noqa: BLE001 -- reported, and the exit status
+                traceback.print_exc()
+                errors[name] = f"{type(error).__name__}: {error}"
+                results["errors"] = errors
+                log(f"section {name} FAILED: {errors[name]}")
+            results.setdefault("section_seconds", {})[name] = time.perf_counter() - t0
+            results.setdefault("section_load_average", {})[name] = os.getloadavg()
+            save(results, path)
+        results["targets"] = report.targets(results)
+        results["meta"]["total_seconds"] = time.perf_counter() - t_start
+        results["meta"]["load_average_end"] = os.getloadavg()
+        return results
+
+    def report(self, results):
+        folder = (self.options.report or self.options.json).parent
+        pngs = plots.write_all(results, folder)
+        return report.full_report(results) + "".join(f"\nwrote {p}" for p in pngs)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+STUDY = Suite
