@@ -1,17 +1,17 @@
 """Where Newton overtakes FIRE in quasistatic shear: the crossover over pressure, N and alpha.
 
-    python benchmarks/crossover.py                       # the full grid (about an hour)
-    python benchmarks/crossover.py --n 256 --alpha 2 --pressure 1e-3 1e-5 --steps 10
-    python benchmarks/crossover.py --json /tmp/crossover.json
-    python benchmarks/crossover.py --ftol 1e-4     # quasistatic_shear's default tolerance
-    python benchmarks/crossover.py --smoke         # every path once, N = 64 (CI)
+    python -m benchmarks crossover                 # the full grid (about an hour)
+    python -m benchmarks crossover --n 256 --alpha 2 --pressure 1e-3 1e-5 --steps 10
+    python -m benchmarks crossover --json crossover.json
+    python -m benchmarks crossover --ftol 1e-4     # quasistatic_shear's default tolerance
+    python -m benchmarks crossover --smoke         # every path once, N = 64 (CI)
 
 For each (N, alpha, p): ``random_packing(N, 0.84, seed)``, ``jam(atoms, p)``
 with the package FIRE, FIRE to max|F_i| < 1e-12; then ``--steps`` AQS steps
 of ``0.1 delta`` (``delta``: the median overlap over the mean diameter of the
 jammed packing, the scale of strain between contact changes) with Newton and
 its linear-response predictor and with the package FIRE, each its own chain
-(``benchmarks/newton.py``'s ``chain``), every relaxation to max|F_i| < 1e-12,
+(the ``newton`` study's ``chain``), every relaxation to max|F_i| < 1e-12,
 or with ``--ftol`` to ``ftol p dbar`` (``quasistatic_shear``'s default
 ``fmax``, ``ftol = 1e-4``; ``shear.default_fmax``).  Reported
 per case: ``delta``, the wall time of each chain, FIRE's time over Newton's
@@ -24,26 +24,17 @@ not at a loose ``ftol``).  ``--rounds``
 repeats each chain pair; the ratio's range over the rounds is printed.
 Nothing asserts on a time.
 """
-import argparse
-import json
-import os
-import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ase_granular.analysis import contact_network
+from ase_granular.shear import default_fmax
 
-from compare import git_commit  # noqa: E402
-from newton import FMAX, chain, jammed, warm_up  # noqa: E402
-
-from ase_granular.analysis import contact_network  # noqa: E402
-from ase_granular.shear import default_fmax  # noqa: E402
+from .newton import chain, warm_up
+from .study import Study
+from .systems import FMAX, jammed
 
 
 def median_overlap(atoms):
@@ -96,39 +87,43 @@ HEADER = ("| N | alpha | p | delta | strain step | fmax | Newton s | FIRE s | FI
           "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--n", type=int, nargs="+", default=[256, 1024, 4096])
-    parser.add_argument("--alpha", type=float, nargs="+", default=[2.0, 2.5])
-    parser.add_argument("--pressure", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5])
-    parser.add_argument("--steps", type=int, default=20, help="AQS steps per chain")
-    parser.add_argument("--rounds", type=int, default=2, help="chain pairs per case")
-    parser.add_argument("--seed", type=int, default=3)
-    parser.add_argument("--ftol", type=float, default=None,
-                        help="relax to ftol p dbar instead of max|F_i| < 1e-12")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
-    parser.add_argument("--smoke", action="store_true",
-                        help="N = 64, both alphas, p = 1e-3, 2 steps, 1 round, both tolerances")
-    args = parser.parse_args(argv)
-    if args.smoke:
-        args.n, args.pressure, args.steps, args.rounds = [64], [1e-3], 2, 1
-    warm_up()
-    print(HEADER, flush=True)
-    results = []
-    for n in args.n:
-        for alpha in args.alpha:
-            for pressure in args.pressure:
-                for ftol in ([None, 1e-4] if args.smoke else [args.ftol]):
-                    r = case(n, alpha, pressure, args.seed, args.steps, args.rounds, ftol)
-                    results.append(r)
-                    print(row(r), flush=True)
-    if args.json is not None:
-        meta = {"commit": git_commit(ROOT), "machine": platform.platform(),
-                "python": platform.python_version(), "cpu_count": os.cpu_count(),
-                "load_average_end": os.getloadavg(), "settings": vars(args) | {"json": None}}
-        args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1))
+class Crossover(Study):
+    """The grid of the module docstring; one row per (N, alpha, p, tolerance)."""
+
+    @classmethod
+    def arguments(cls, parser):
+        parser.add_argument("--n", type=int, nargs="+", default=[256, 1024, 4096])
+        parser.add_argument("--alpha", type=float, nargs="+", default=[2.0, 2.5])
+        parser.add_argument("--pressure", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5])
+        parser.add_argument("--steps", type=int, default=20, help="AQS steps per chain")
+        parser.add_argument("--rounds", type=int, default=2, help="chain pairs per case")
+        parser.add_argument("--seed", type=int, default=3)
+        parser.add_argument("--ftol", type=float, default=None,
+                            help="relax to ftol p dbar instead of max|F_i| < 1e-12")
+
+    @classmethod
+    def smoke(cls, options):
+        """N = 64, both alphas, p = 1e-3, 2 steps, 1 round, both tolerances."""
+        options.n, options.pressure, options.steps, options.rounds = [64], [1e-3], 2, 1
+
+    def setup(self):
+        warm_up()
+
+    def run(self):
+        o = self.options
+        results = []
+        for n in o.n:
+            for alpha in o.alpha:
+                for pressure in o.pressure:
+                    for ftol in ([None, 1e-4] if o.smoke else [o.ftol]):
+                        r = case(n, alpha, pressure, o.seed, o.steps, o.rounds, ftol)
+                        results.append(r)
+                        self.log(row(r))
+        return {"settings": {k: v for k, v in vars(o).items() if k != "json"},
+                "cases": results}
+
+    def report(self, results):
+        return "\n".join([HEADER] + [row(r) for r in results["cases"]])
 
 
-if __name__ == "__main__":
-    main()
+STUDY = Crossover

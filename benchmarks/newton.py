@@ -1,9 +1,9 @@
-"""Newton on the exact Hessian (ase_granular.newton) against the compiled FIRE, one run.
+"""Newton on the exact Hessian against the compiled FIRE, one run.
 
-    python benchmarks/newton.py                  # all cases, 5 repeats
-    python benchmarks/newton.py --quick          # N = 1024 only, 3 repeats, 20 AQS steps
-    python benchmarks/newton.py --smoke          # every path once at N = 128 (CI)
-    python benchmarks/newton.py --json /tmp/newton.json --repeats 7 --aqs-steps 50
+    python -m benchmarks newton                  # all cases, 5 repeats
+    python -m benchmarks newton --quick          # N = 1024 only, 3 repeats, 20 AQS steps
+    python -m benchmarks newton --smoke          # every path once at N = 128 (CI)
+    python -m benchmarks newton --json newton.json --repeats 7 --aqs-steps 50
 
 Cases (issue 14), every relaxation to max|F_i| < 1e-12 as ``atoms.get_forces()``
 measures it, both optimisers from copies of the same state, interleaved
@@ -52,55 +52,21 @@ factorisations, triangular solves, FIRE steps inside Newton, the final
 max|F| and the energy against FIRE's minimum.  Numba compilation is done
 before any timing.  Nothing asserts on a time.
 """
-import argparse
-import json
-import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from ase_granular import GranularCalculator, jam, random_packing
+from ase_granular.analysis import contact_network, packing_fraction, shear_stress
+from ase_granular.contact import stiffness_array
+from ase_granular.optimize import FIRE, fire_parameters
+from ase_granular.shear import apply_shear
 
-from ase_granular import GranularCalculator, jam, random_packing  # noqa: E402
-from ase_granular.analysis import contact_network, packing_fraction, shear_stress  # noqa: E402,E501
-from ase_granular.contact import stiffness_array  # noqa: E402
-from ase_granular.newton import Newton  # noqa: E402
-from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
-from ase_granular.shear import apply_shear, wrap_positions  # noqa: E402
+from .study import Study
+from .systems import FMAX, Newton, copy_of, jammed, largest_force, prerelaxed_random
 
-FMAX = 1e-12
 STRAIN_STEP = 1e-4
-
-
-def largest_force(atoms):
-    f = atoms.get_forces()
-    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max()))
-
-
-def copy_of(atoms):
-    out = atoms.copy()
-    out.calc = GranularCalculator(k=atoms.calc.parameters["k"],
-                                  alpha=atoms.calc.parameters["alpha"])
-    return out
-
-
-def jammed(n, seed=7, pressure=1e-3, alpha=2.0):
-    atoms = random_packing(n, 0.84, seed=seed)
-    atoms.calc = GranularCalculator(alpha=alpha)
-    jam(atoms, pressure)
-    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=FMAX, steps=10**7)
-    wrap_positions(atoms)
-    return atoms
-
-
-def prerelaxed_random(n, seed=20251101):
-    atoms = random_packing(n, 0.88, seed=seed)
-    atoms.calc = GranularCalculator()
-    assert FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=1e-4, steps=10**7)
-    return atoms
 
 
 # ------------------------------------------------------------------ one relaxation
@@ -385,8 +351,7 @@ def measure(mode="full", repeats=None, steps=None, jam_seeds=None, emit=print):
     repeats = repeats or (1 if smoke else 3 if quick else 5)
     steps = steps or (2 if smoke else 20 if quick else 50)
     jam_seeds = list(range(jam_seeds or (1 if smoke else 3 if quick else 10)))
-    out = {"machine": {"platform": platform.platform(), "python": platform.python_version()},
-           "mode": mode, "repeats": repeats, "n": n}
+    out = {"mode": mode, "repeats": repeats, "n": n}
     t_start = time.perf_counter()
     warm_up()
     emit(f"# Newton vs FIRE (max|F_i| < {FMAX:g}), {repeats} interleaved repeats, N = {n}\n")
@@ -428,23 +393,31 @@ def measure(mode="full", repeats=None, steps=None, jam_seeds=None, emit=print):
     return out
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="N = 1024 only, 3 repeats, 20 steps")
-    mode.add_argument("--smoke", action="store_true", help="every path once at N = 128")
-    p.add_argument("--repeats", type=int, default=None)
-    p.add_argument("--aqs-steps", type=int, default=None)
-    p.add_argument("--jam-seeds", type=int, default=None,
-                   help="seeds of the jam comparison (default 3 quick, 10 full)")
-    p.add_argument("--json", default=None, help="write the raw results here")
-    args = p.parse_args(argv)
-    out = measure("smoke" if args.smoke else "quick" if args.quick else "full",
-                  args.repeats, args.aqs_steps, args.jam_seeds,
-                  emit=lambda text: print(text + "\n", flush=True))
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+class NewtonStudy(Study):
+    """The cases above (see the module docstring)."""
+
+    has_quick = True
+
+    @classmethod
+    def arguments(cls, p):
+        p.add_argument("--repeats", type=int, default=None)
+        p.add_argument("--aqs-steps", type=int, default=None)
+        p.add_argument("--jam-seeds", type=int, default=None,
+                       help="seeds of the jam comparison (default 3 quick, 10 full)")
+
+    def run(self):
+        o = self.options
+        tables = []
+
+        def emit(text):
+            tables.append(text)
+            self.log(text)
+        out = measure(o.mode, o.repeats, o.aqs_steps, o.jam_seeds, emit=emit)
+        out["tables"] = tables
+        return out
+
+    def report(self, results):
+        return "\n\n".join(results["tables"])
 
 
-if __name__ == "__main__":
-    main()
+STUDY = NewtonStudy

@@ -1,9 +1,9 @@
 """ContactPrecon (ase_granular.precon) in ASE's PreconLBFGS / PreconFIRE, against the package FIRE.
 
-    python benchmarks/precon.py                  # N = 1024 and 16384, 3 interleaved repeats
-    python benchmarks/precon.py --quick          # N = 1024 only
-    python benchmarks/precon.py --smoke          # N = 64, one repeat: that it runs (seconds)
-    python benchmarks/precon.py --json /tmp/precon.json --repeats 5 --budget 300
+    python -m benchmarks precon                  # N = 1024 and 16384, 3 interleaved repeats
+    python -m benchmarks precon --quick          # N = 1024 only
+    python -m benchmarks precon --smoke          # N = 64, one repeat: that it runs (seconds)
+    python -m benchmarks precon --json precon.json --repeats 5 --budget 300
 
 The case (issue 14, part 4): minimisation from random,
 ``random_packing(N, 0.88, seed=20251101)`` with ``GranularCalculator()``
@@ -45,8 +45,9 @@ E/N differs between methods (not an error).  Numba compilation is done
 before any timing; nothing asserts on a time.
 
 ``--smoke`` runs every method once at N = 64 with small step caps: a check
-that the code path runs (it is meant to be wired into ``benchmarks/run.py``),
-its figures mean nothing.
+that the code path runs (``python -m benchmarks --smoke`` runs it), its
+figures mean nothing.  BLAS is pinned to one thread (as the suite), before
+numpy is imported.
 
 Run time on the shared 2-core machine of the issue: ``--quick`` about 15
 minutes (three quarters of it ``lbfgs+exp``, whose ``spsolve`` factorises its
@@ -55,34 +56,24 @@ and runs to ``--max-steps``: leave them out with ``--methods``); N = 16384
 about 45 minutes for fire and the three other ContactPrecon methods, plus up
 to ``--budget`` per run of the two slow ones.
 """
-import argparse
 import contextlib
 import io
-import json
 import logging
-import os
-import platform
 import statistics
-import sys
 import time
 import warnings
-from pathlib import Path
 
-for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_name, "1")       # as benchmarks/run.py: before numpy is imported
+import numpy as np
+from ase.optimize.precon import PreconFIRE, PreconLBFGS
 
-import numpy as np  # noqa: E402
+from ase_granular import GranularCalculator, random_packing
+from ase_granular.analysis import contact_network
+from ase_granular.optimize import FIRE, fire_parameters
+from ase_granular.precon import ContactPrecon
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from .study import Study
+from .systems import FMAX, largest_force
 
-from ase.optimize.precon import PreconFIRE, PreconLBFGS  # noqa: E402
-
-from ase_granular import GranularCalculator, random_packing  # noqa: E402
-from ase_granular.analysis import contact_network  # noqa: E402
-from ase_granular.optimize import FIRE, fire_parameters  # noqa: E402
-from ase_granular.precon import ContactPrecon  # noqa: E402
-
-FMAX = 1e-12
 SEED = 20251101
 PHI = 0.88
 EPS = float(np.finfo(float).eps)
@@ -101,11 +92,6 @@ class CountingCalculator(GranularCalculator):
 
 class OutOfTime(Exception):
     pass
-
-
-def largest_force(atoms):
-    f = atoms.get_forces()
-    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max()))
 
 
 def start_state(n):
@@ -286,51 +272,56 @@ def warm_up():
     run_ase(METHODS["lbfgs+contact"], atoms, 20, np.inf)
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="N = 1024 only")
-    mode.add_argument("--smoke", action="store_true",
-                      help="N = 64, one repeat, small step caps: that it runs")
-    p.add_argument("--sizes", default=None, help="comma list of N (default 1024,16384)")
-    p.add_argument("--methods", default=None,
-                   help=f"comma list of methods (default all: {','.join(METHODS)})")
-    p.add_argument("--repeats", type=int, default=None, help="default 3 (smoke 1)")
-    p.add_argument("--max-steps", type=int, default=None,
-                   help="most steps of an ASE optimiser run (default 20000, smoke 100)")
-    p.add_argument("--budget", type=float, default=None,
-                   help="most seconds of an ASE optimiser run (default 600, smoke 10)")
-    p.add_argument("--json", default=None, help="write the raw results here")
-    args = p.parse_args(argv)
-    if args.smoke:
-        sizes = [64]
-    elif args.sizes:
-        sizes = [int(s) for s in args.sizes.split(",")]
-    else:
-        sizes = [1024] if args.quick else [1024, 16384]
-    methods = args.methods.split(",") if args.methods else list(METHODS)
-    unknown = set(methods) - set(METHODS)
-    if unknown:
-        p.error(f"unknown methods {sorted(unknown)}; choose from {list(METHODS)}")
-    repeats = args.repeats or (1 if args.smoke else 3)
-    max_steps = args.max_steps or (100 if args.smoke else 20000)
-    budget = args.budget or (10.0 if args.smoke else 600.0)
-    out = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
-                       "cpus": os.cpu_count()},
-           "repeats": repeats, "fmax": FMAX, "phi": PHI, "seed": SEED,
-           "max_steps": max_steps, "budget_s": budget, "precon": repr(ContactPrecon()),
-           "cases": {}}
-    t_start = time.perf_counter()
-    warm_up()
-    for n in sizes:
-        results = run_case(n, methods, repeats, max_steps, budget)
-        out["cases"][str(n)] = results
-        print(table(n, results, repeats))
-        print()
-        if args.json:      # after every size: an interrupted run keeps what it measured
-            Path(args.json).write_text(json.dumps(out, indent=1))
-    print(f"(ContactPrecon defaults: {out['precon']}; total {time.perf_counter() - t_start:.0f} s)")
+class Precon(Study):
+    """The methods of the module docstring, interleaved, at each size."""
+
+    has_quick = True
+
+    @classmethod
+    def arguments(cls, p):
+        p.add_argument("--sizes", default=None, help="comma list of N (default 1024,16384)")
+        p.add_argument("--methods", default=None,
+                       help=f"comma list of methods (default all: {','.join(METHODS)})")
+        p.add_argument("--repeats", type=int, default=None, help="default 3 (smoke 1)")
+        p.add_argument("--max-steps", type=int, default=None,
+                       help="most steps of an ASE optimiser run (default 20000, smoke 100)")
+        p.add_argument("--budget", type=float, default=None,
+                       help="most seconds of an ASE optimiser run (default 600, smoke 10)")
+
+    def setup(self):
+        o = self.options
+        if o.smoke:
+            self.sizes = [64]
+        elif o.sizes:
+            self.sizes = [int(s) for s in o.sizes.split(",")]
+        else:
+            self.sizes = [1024] if o.mode == "quick" else [1024, 16384]
+        self.methods = o.methods.split(",") if o.methods else list(METHODS)
+        unknown = set(self.methods) - set(METHODS)
+        if unknown:
+            raise SystemExit(f"unknown methods {sorted(unknown)}; choose from {list(METHODS)}")
+        self.repeats = o.repeats or (1 if o.smoke else 3)
+        self.max_steps = o.max_steps or (100 if o.smoke else 20000)
+        self.budget = o.budget or (10.0 if o.smoke else 600.0)
+        warm_up()
+
+    def run(self):
+        out = {"repeats": self.repeats, "fmax": FMAX, "phi": PHI, "seed": SEED,
+               "max_steps": self.max_steps, "budget_s": self.budget,
+               "precon": repr(ContactPrecon()), "cases": {}}
+        t_start = time.perf_counter()
+        for n in self.sizes:
+            results = run_case(n, self.methods, self.repeats, self.max_steps, self.budget)
+            out["cases"][str(n)] = results
+            self.log(table(n, results, self.repeats))
+        out["total_s"] = time.perf_counter() - t_start
+        return out
+
+    def report(self, results):
+        return "\n\n".join([table(int(n), r, results["repeats"])
+                             for n, r in results["cases"].items()] +
+                            [f"(ContactPrecon defaults: {results['precon']}; total "
+                             f"{results['total_s']:.0f} s)"])
 
 
-if __name__ == "__main__":
-    main()
+STUDY = Precon

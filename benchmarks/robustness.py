@@ -1,9 +1,9 @@
-"""Robustness of Newton (ase_granular.newton) on random scenes: AQS runs and jam runs.
+"""Robustness of Newton on random scenes: AQS runs and jam runs.
 
-    python benchmarks/robustness.py                      # 100 AQS runs, 100 jam runs
-    python benchmarks/robustness.py --aqs 20 --jam 20    # fewer
-    python benchmarks/robustness.py --smoke              # 2 + 2, tiny, for CI
-    python benchmarks/robustness.py --json /tmp/robust.json
+    python -m benchmarks robustness                      # 100 AQS runs, 100 jam runs
+    python -m benchmarks robustness --aqs 20 --jam 20    # fewer
+    python -m benchmarks robustness --smoke              # 2 + 2, tiny, for CI
+    python -m benchmarks robustness --json robust.json
 
 Issue 14's robustness target: random AQS runs (N = 32 to 256, 200 steps,
 pressure log-uniform in 1e-5..1e-1, alpha 2 and 2.5, strain steps of
@@ -16,20 +16,16 @@ runs that raised (with the error), NaN seen, Newton's fallbacks to FIRE and
 its failures by reason, evaluations and wall time.  Nothing asserts on a
 time; a run that does not converge is reported, not hidden.
 """
-import argparse
-import json
 import math
-import sys
 import time
 import traceback
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing
 
-from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing  # noqa: E402
-from ase_granular.newton import Newton  # noqa: E402
+from .study import Study
+from .systems import Newton
 
 
 class Counting(Newton):
@@ -122,33 +118,37 @@ def summary(kind, runs):
     return "\n".join(lines)
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--aqs", type=int, default=100, help="AQS runs")
-    parser.add_argument("--jam", type=int, default=100, help="jam runs")
-    parser.add_argument("--steps", type=int, default=200, help="strain steps per AQS run")
-    parser.add_argument("--first-seed", type=int, default=1000)
-    parser.add_argument("--only-seed", type=int, default=None, help="one scene of each kind")
-    parser.add_argument("--smoke", action="store_true", help="2 + 2 runs, 5 steps")
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args(argv)
-    if args.smoke:
-        args.aqs, args.jam, args.steps = 2, 2, 5
-    seeds = ([args.only_seed] * 2 if args.only_seed is not None else
-             list(range(args.first_seed, args.first_seed + max(args.aqs, args.jam))))
-    out = {"aqs": [], "jam": []}
-    for kind, count in (("jam", args.jam), ("aqs", args.aqs)):
-        for seed in seeds[:count if args.only_seed is None else 1]:
-            run = attempt(kind, seed, args.steps)
-            out[kind].append(run)
-            print(f"{kind} seed {seed}: {'ok' if run['ok'] else run['error']}", flush=True,
-                  file=sys.stderr)
-    for kind in ("jam", "aqs"):
-        print(summary(kind, out[kind]))
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=1))
+class Robustness(Study):
+    """The scenes of the module docstring; every run reported, none hidden."""
+
+    @classmethod
+    def arguments(cls, parser):
+        parser.add_argument("--aqs", type=int, default=100, help="AQS runs")
+        parser.add_argument("--jam", type=int, default=100, help="jam runs")
+        parser.add_argument("--steps", type=int, default=200, help="strain steps per AQS run")
+        parser.add_argument("--first-seed", type=int, default=1000)
+        parser.add_argument("--only-seed", type=int, default=None,
+                            help="one scene of each kind")
+
+    @classmethod
+    def smoke(cls, options):
+        """2 + 2 runs, 5 steps."""
+        options.aqs, options.jam, options.steps = 2, 2, 5
+
+    def run(self):
+        o = self.options
+        seeds = ([o.only_seed] * 2 if o.only_seed is not None else
+                 list(range(o.first_seed, o.first_seed + max(o.aqs, o.jam))))
+        out = {"aqs": [], "jam": []}
+        for kind, count in (("jam", o.jam), ("aqs", o.aqs)):
+            for seed in seeds[:count if o.only_seed is None else 1]:
+                run = attempt(kind, seed, o.steps)
+                out[kind].append(run)
+                self.log(f"{kind} seed {seed}: {'ok' if run['ok'] else run['error']}")
+        return out
+
+    def report(self, results):
+        return "\n".join(summary(kind, results[kind]) for kind in ("jam", "aqs"))
 
 
-if __name__ == "__main__":
-    main()
+STUDY = Robustness
