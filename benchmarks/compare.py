@@ -1,7 +1,12 @@
 """Before/after speed and answers of two ase-granular source trees, interleaved, in one sitting.
 
-    python benchmarks/compare.py --old <old tree> --new <new tree> --rounds 5 [--quick]
-    python benchmarks/compare.py --old <old tree> --new <new tree> --same-answers [--quick]
+    python -m benchmarks.compare --old <old tree> --new <new tree> --rounds 5 [--quick]
+    python -m benchmarks.compare --old <old tree> --new <new tree> --same-answers [--quick]
+
+A tool of its own, not a study of ``python -m benchmarks``: a study measures
+the tree it is imported from, in its own process; this measures two trees,
+each in processes of its own, and its measuring side (``compare_worker.py``)
+imports nothing from the benchmarks, which the old tree may not have.
 
 Prints two markdown tables (case | old | new | new/old; see the statistics
 below) with the machine, the date, the load, the exact command and the git
@@ -45,7 +50,7 @@ them); the JSON names the paths each tree used.
 
 Systems: ``random_packing(n, 0.9, tilt=0.1, seed=1)`` relaxed with FIRE
 (N = 1024 to fmax 1e-6, N = 16384 to fmax 1e-3), and the packings of
-``benchmarks/newton.py``'s ``jammed`` (N = 1024: seed 7 at p = 1e-3, seed 3
+``benchmarks.systems.jammed`` (N = 1024: seed 7 at p = 1e-3, seed 3
 at p = 1e-5).  They are made once per sitting by the *old* tree and saved
 (positions, cell, radii), so both trees time exactly the same
 configurations, whatever the new tree's FIRE or ``jam`` does.
@@ -102,6 +107,8 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+
+from .study import git_commit
 
 WORKER = Path(__file__).resolve().parent / "compare_worker.py"
 WORKER_TIMEOUT_S = 3600
@@ -187,17 +194,6 @@ def measure(tree, case, args, scratch):
     return run_worker(tree, case, args, scratch)
 
 
-def git_commit(tree):
-    """Short commit of ``tree``, marked when tracked files have uncommitted changes."""
-    def git(*a):
-        return subprocess.run(["git", "-C", str(tree), *a], capture_output=True,
-                              text=True).stdout.strip()
-    commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
-        commit += " + uncommitted changes"
-    return commit
-
-
 def source_hash(tree):
     """Hash of the tree's package and shear example sources (to notice edits mid-run)."""
     h = hashlib.sha256()
@@ -214,7 +210,7 @@ def machine_info(args, trees):
     import ase
     import numba
     return {
-        "command": "python " + shlex.join(sys.argv),
+        "command": "python -m benchmarks.compare " + shlex.join(sys.argv[1:]),
         "date": datetime.now().astimezone().isoformat(timespec="seconds"),
         "host": platform.node(), "nproc": len(os.sched_getaffinity(0)),   # uname -n, nproc
         "python": platform.python_version(), "numpy": np.__version__,
@@ -450,7 +446,8 @@ def write_json(path, info, table, errors):
 
 def parse_args(argv=None):
     here = Path(__file__).resolve().parent
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.compare",
+                                description=__doc__.splitlines()[0])
     p.add_argument("--old", type=Path, required=True, help="the tree before the change")
     p.add_argument("--new", type=Path, required=True, help="the tree after the change")
     p.add_argument("--rounds", type=int, default=5)

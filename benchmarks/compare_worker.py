@@ -2,7 +2,7 @@
 
     PYTHONPATH=<tree> python benchmarks/compare_worker.py <case> --tree <tree> --data <dir>
 
-``compare.py`` runs this file as a subprocess for every measurement, with
+``python -m benchmarks.compare`` runs this file as a subprocess for every measurement, with
 ``PYTHONPATH=<tree>`` so that ``ase_granular`` comes from that tree (checked:
 the worker fails if it does not).  It is a script on purpose and imports
 nothing from the benchmarks: the benchmarks of the tree under test may not
@@ -21,12 +21,12 @@ Cases (the numbering of ``compare.py``'s table):
 - ``elastic`` (6): ``ase_granular.elastic_constants(atoms)`` on the N = 1024
   packing jammed at p = 1e-3, ms per call;
 - ``newton`` (7): one AQS step of 1e-6 of the N = 1024 packing jammed at
-  p = 1e-5 (``benchmarks/newton.py``'s case 4), Newton from the affine
+  p = 1e-5 (the ``newton`` study's case 4), Newton from the affine
   state to max|F_i| < 1e-12, s per relaxation (a fresh copy and calculator
   each time, the list build included);
 - ``aqs_fire``, ``aqs_newton`` (8): ``quasistatic_shear(atoms, 20 * 1e-4,
   1e-4, fmax=1e-12, optimizer=None or Newton)`` from the N = 1024 packing at
-  p = 1e-3 (``benchmarks/newton.py``'s chain), s for the 20 steps;
+  p = 1e-3 (the ``newton`` study's chain), s for the 20 steps;
 - ``sweep`` (9): ``run_sweep(Sweep("shear", {"seed": 0..15}, {"n": 64}),
   <fresh folder>, client="serial")``, s for the 16 tasks;
 - ``answers``: the figures of ``compare.py --same-answers``: the AQS curves
@@ -51,8 +51,8 @@ RELAX_FMAX = {SMALL_N: 1e-6, LARGE_N: 1e-3}
 MOVE = 1e-4                 # size of the untimed moves, in mean diameters
 FIRE_STEPS = 300
 TIMED_SECONDS, QUICK_SECONDS = 2.0, 1.0   # least timed time per figure and round
-FMAX = 1e-12                              # benchmarks/newton.py's tolerance
-# the jammed systems: name -> (N, seed, pressure), benchmarks/newton.py's recipe
+FMAX = 1e-12                              # the Newton and AQS studies' tolerance
+# the jammed systems: name -> (N, seed, pressure), benchmarks.systems.jammed's recipe
 JAMMED = {"jammed_p1e-3": (SMALL_N, 7, 1e-3), "jammed_p1e-5": (SMALL_N, 3, 1e-5),
           "jammed_small": (64, 1, 1e-3)}
 NEWTON_STRAIN = 1e-6        # 0.1 p at p = 1e-5
@@ -121,8 +121,9 @@ def relaxed_packing(n, fmax):
 
 
 def jammed_packing(n, seed, pressure):
-    """``benchmarks/newton.py``'s ``jammed``: ``random_packing(n, 0.84, seed)``, ``jam``
-    to ``pressure``, FIRE to max|F_i| < 1e-12, wrapped into the cell."""
+    """``benchmarks.systems.jammed``, which this script may not import (it runs under the
+    tree being measured): ``random_packing(n, 0.84, seed)``, ``jam`` to ``pressure``,
+    FIRE to max|F_i| < 1e-12, wrapped into the cell."""
     from ase_granular import GranularCalculator, jam, random_packing
     from ase_granular.optimize import FIRE
     from ase_granular.shear import wrap_positions
