@@ -4,8 +4,8 @@ Layer: analysis, on top of the calculator's pairs.  Every function here reads
 the contacts from the attached calculator's neighbour list through its public
 :meth:`~ase_granular.GranularCalculator.pair_view`, with the same contact
 test as the energy (:mod:`ase_granular.contact`), so the contacts, the
-rattlers and the moduli of a packing all come from one source.  Nothing here
-imports the calculator.
+rattlers and the moduli of a packing all come from one source
+(:func:`ase_granular.calculator.granular_calculator` checks the calculator).
 
 Conventions
 -----------
@@ -22,28 +22,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .backbone import DIMENSION, find_rattlers
+from .backbone import rattlers as pair_rattlers
+from .calculator import GranularCalculator, granular_calculator
 from .cell import planar_cell, thickness
 from .contact import force_array
 from .kernels import contact_mask
 
-DIMENSION = 2
-# a disc needs d + 1 contacts to be held in place in d dimensions
-MIN_CONTACTS = DIMENSION + 1
 
 
 # ------------------------------------------------------------------- basics
-def granular_calculator(atoms):
-    """The attached calculator, if it offers the pairs (a GranularCalculator); else ValueError."""
-    calc = atoms.calc
-    if calc is None or not hasattr(calc, "pair_view"):
-        raise ValueError("attach a GranularCalculator first: atoms.calc = GranularCalculator()")
-    return calc
-
-
 def disc_radii(atoms):
     """Radii of the discs: the calculator's ``radii`` if set, else ``atoms.arrays['radius']``."""
     calc = atoms.calc
-    given = getattr(calc, "parameters", {}).get("radii") if hasattr(calc, "pair_view") else None
+    given = calc.parameters.get("radii") if isinstance(calc, GranularCalculator) else None
     if given is not None:
         return np.asarray(given, dtype=float)
     if "radius" not in atoms.arrays:
@@ -174,29 +166,8 @@ def contacts(atoms):
 
 
 # ------------------------------------------------------------------ rattlers
-def find_rattlers(i, j, n_discs, min_contacts=MIN_CONTACTS):
-    """Discs not held by the network: iteratively fewer than ``min_contacts`` contacts.
-
-    ``i, j`` list the contacts (any order, repeats are separate contacts).
-    A disc with fewer than ``min_contacts`` (3 in 2D) contacts is a rattler;
-    removing it can leave its neighbours short of contacts, so the removal is
-    repeated until every remaining disc has enough.  Returns a boolean mask.
-    """
-    i = np.asarray(i, dtype=np.int64)
-    j = np.asarray(j, dtype=np.int64)
-    rattler = np.zeros(n_discs, dtype=bool)
-    while True:
-        alive = ~rattler[i] & ~rattler[j]
-        count = (np.bincount(i[alive], minlength=n_discs)
-                 + np.bincount(j[alive], minlength=n_discs))
-        new = ~rattler & (count < min_contacts)
-        if not new.any():
-            return rattler
-        rattler |= new
-
-
 def rattlers(network):
-    """Rattler mask of a :class:`ContactNetwork` (see :func:`find_rattlers`).
+    """Rattler mask of a :class:`ContactNetwork` (:func:`ase_granular.backbone.find_rattlers`).
 
     Contacts of a disc with its own image (tiny cells only) move with the disc
     and cannot hold it, so they do not count.
@@ -206,8 +177,9 @@ def rattlers(network):
 
 
 def rattler_mask(atoms):
-    """Rattlers of ``atoms`` (boolean mask): :func:`rattlers` of its :func:`contact_network`."""
-    return rattlers(contact_network(atoms))
+    """Rattlers of ``atoms`` (boolean mask), by the one rule
+    (:func:`ase_granular.backbone.find_rattlers`) on its calculator's contacts."""
+    return pair_rattlers(granular_calculator(atoms).pair_view(atoms))
 
 
 def coordination(network, rattler=None):

@@ -60,9 +60,9 @@ their contacts, from the affine terms too: in equilibrium those contacts carry
 no force, and a rattler would add zero modes to ``H``.  On the remaining
 backbone ``H`` has the two rigid translations as null space, and ``Xi`` is
 orthogonal to them (each contact adds ``+X`` and ``-X``).  ``H u = Xi`` is
-solved exactly by pinning one disc (deleting its two rows and columns, which
-leaves ``H`` positive definite for a stable packing) and factorising the rest
-with a sparse LU (SuperLU, symmetric minimum-degree ordering, diagonal
+solved exactly by pinning one disc (:func:`ase_granular.linalg.solve_translation_free`,
+which leaves ``H`` positive definite for a stable packing) and factorising it
+once (:func:`ase_granular.linalg.factorise`, minimum-degree ordering, diagonal
 pivots).  Then ``Xi^T u = Xi^T H^+ Xi`` whatever translation ``u`` carries.
 A direct factorisation is used because near jamming ``H`` is very
 ill-conditioned (``omega_min -> 0``), where conjugate gradients would need many
@@ -105,33 +105,24 @@ the default; ``check=False`` computes the numbers anyway):
   count reads the diagonal of the factor that the solve needs anyway.
 """
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
 
-from .analysis import contacts, granular_calculator, rattler_mask  # noqa: F401 (re-export)
-from .analysis import contact_network, rattlers as network_rattlers
+from .analysis import contact_network
+from .calculator import granular_calculator
+from .analysis import rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .jit import jit
 from .kernels import pair_vector
-from .modes import lowest_eigenpairs, negative_pivots, symmetric_lu
+from .linalg import UnstablePacking, best_connected, solve_translation_free
 
 
 #: Voigt order of the strain and stress components: (a, b) of xx, yy, xy
 VOIGT = ((0, 0), (1, 1), (0, 1))
-#: residual ||H u - Xi|| / ||Xi|| above which the backbone is declared unstable
-RESIDUAL_TOLERANCE = 1e-6
 #: largest residual force on a backbone disc, in units of the backbone's median contact
 #: force, for which :func:`elastic_constants` computes moduli (see the module docstring)
 FORCE_BALANCE_TOLERANCE = 1e-3
-#: most rows for which the lowest eigenvalue of an unstable backbone is found densely
-_DENSE_EIGENVALUE_LIMIT = 4000
-
-
-class UnstablePacking(RuntimeError):
-    """The backbone Hessian has zero modes beyond the two translations, or negative eigenvalues."""
-
-
 class NotRelaxed(ValueError):
     """The packing is not in mechanical equilibrium: its moduli would mean nothing."""
 
@@ -392,75 +383,6 @@ class ElasticConstants:
         return out
 
 
-# ------------------------------------------------------------------ the solve
-def solve_translation_free(H, rhs, pin=0, *, check_stable=True):
-    """Solve ``H u = rhs`` for a Hessian whose null space is the two translations.
-
-    ``rhs`` (``2n x m``) must be orthogonal to the translations.  Disc
-    ``pin`` is held fixed (its two rows and columns deleted); the rest is
-    factorised once by SuperLU (:func:`ase_granular.modes.symmetric_lu`).
-    Returns ``u`` with ``u[pin] = 0``.  Raises :class:`UnstablePacking` if the
-    residual ``|H u - rhs| / |rhs|`` exceeds ``RESIDUAL_TOLERANCE`` (zero
-    modes besides the translations) and, with ``check_stable``, if the
-    factor has a negative pivot: ``H`` has that many negative eigenvalues
-    (a saddle, see the module docstring).
-    """
-    size = H.shape[0]
-    rhs = np.asarray(rhs, dtype=float).reshape(size, -1)
-    free = np.ones(size, dtype=bool)
-    free[2 * pin:2 * pin + 2] = False
-    Hr = H[free][:, free].tocsc()
-    u = np.zeros_like(rhs)
-    if Hr.shape[0]:
-        try:
-            lu = symmetric_lu(Hr)
-        except RuntimeError as err:   # "Factor is exactly singular"
-            raise UnstablePacking(f"the backbone Hessian is singular: {err}") from None
-        if check_stable:
-            _check_positive_definite(H, lu)
-        u[free] = lu.solve(rhs[free])
-    norm = np.linalg.norm(rhs)
-    residual = np.linalg.norm(H @ u - rhs)
-    if not np.all(np.isfinite(u)) or residual > RESIDUAL_TOLERANCE * max(norm, 1e-300):
-        raise UnstablePacking(f"H u = Xi has no accurate solution (relative residual "
-                              f"{residual / max(norm, 1e-300):.2e}): the backbone has zero modes "
-                              "beyond the translations (not relaxed, or not jammed)")
-    return u
-
-
-def _check_positive_definite(H, lu):
-    """UnstablePacking unless ``H`` is positive definite but for the translations.
-
-    ``lu`` factorises ``H`` with one disc pinned; its negative pivots count the
-    negative eigenvalues of ``H`` (module docstring).  The lowest eigenvalue,
-    of ``H`` itself, is computed for the message only.
-    """
-    negative = negative_pivots(lu)
-    if negative == 0:
-        return
-    scale = float(np.abs(H.diagonal()).max())
-    if H.shape[0] <= _DENSE_EIGENVALUE_LIMIT:
-        values = scipy.linalg.eigh(H.toarray(), eigvals_only=True)
-    else:
-        values = lowest_eigenpairs(H, 3)[0]
-    lowest = float(values.min())
-    if negative is None:      # SuperLU left the diagonal: judge by the eigenvalues
-        negative = int(np.count_nonzero(values < -1e-10 * scale))
-        if negative == 0:
-            return
-    if lowest < -1e-10 * scale:
-        raise UnstablePacking(
-            f"the backbone Hessian has {negative} negative eigenvalue(s), the lowest "
-            f"{lowest:.3e} ({lowest / scale:.2e} of its largest diagonal entry): the packing "
-            "is a saddle of the energy, not a minimum, and its moduli mean nothing. Relax it "
-            "to a minimum (perturb it slightly, then e.g. FIRE(atoms).run(fmax=...)), or pass "
-            "check=False to compute the numbers anyway")
-    raise UnstablePacking(
-        f"the backbone Hessian is singular to rounding (lowest eigenvalue {lowest:.3e}, "
-        f"{lowest / scale:.2e} of its largest diagonal entry): zero modes beyond the "
-        "translations (not relaxed, not jammed, or rattlers kept)")
-
-
 def affine_part(atoms, discs=None):
     """The affine terms of the contacts between ``discs`` (default: all).
 
@@ -477,6 +399,79 @@ def affine_part(atoms, discs=None):
     born, tau, xi = affine_terms(pairs, index, len(kept))
     sigma = np.array([[tau[0], tau[2]], [tau[2], tau[1]]]) / area
     return _born_voigt(born) / area, sigma, xi
+
+
+class LinearResponse(NamedTuple):
+    """The first-order response of a minimum to strains (:func:`nonaffine_response`).
+
+    ``born`` (3 x 3 Voigt) and ``sigma`` (2 x 2) per area, ``xi`` the affine
+    forces (``n_kept x 2 x 3``), ``keep`` the discs kept, ``area``; ``u``
+    (``n_kept x 2 x m``) the non-affine displacements ``-H^-1 Xi e`` of the
+    ``m`` strains asked for (zero where the solve failed).
+    """
+
+    born: np.ndarray
+    sigma: np.ndarray
+    xi: np.ndarray
+    u: np.ndarray
+    keep: np.ndarray
+    area: float
+
+    def relaxation(self):
+        """``Xi^T H^-1 Xi / A`` (3 x 3, symmetrised): of the responses to the three unit
+        strains (``strains = np.eye(3)``), the relaxation of the elastic constants."""
+        X = self.xi.reshape(-1, 3)
+        if self.u.shape[2] != 3:
+            raise ValueError("the relaxation needs the responses to the three unit strains: "
+                             "nonaffine_response(atoms, np.eye(3), ...)")
+        R = -X.T @ self.u.reshape(len(X), 3) / self.area
+        return 0.5 * (R + R.T)
+
+
+def nonaffine_response(atoms, strains, keep=None, solve=None, *, check=True):
+    """The non-affine response ``u = -H^-1 Xi e`` of the discs ``keep`` to each strain ``e``.
+
+    The one linear response of the package: the elastic constants, Newton's
+    shear predictor and its cell step all take it from here.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        At a minimum (the formulas assume it), with a GranularCalculator.
+    strains : array (3,) or (3, m)
+        Strains ``e`` in Voigt form ``(xx, yy, 2 xy)``, one a column.
+    keep : bool mask, optional
+        The backbone (default: every disc).
+    solve : callable, optional
+        ``rhs (2 n_kept x m) -> H^-1 rhs`` (None: no solution, the column
+        left zero), for a caller with a factor of its own; default the
+        pinned solve of the kept discs' Hessian
+        (:func:`ase_granular.linalg.solve_translation_free`, with its
+        stability check if ``check``).
+
+    Returns
+    -------
+    LinearResponse
+    """
+    n = len(atoms)
+    keep = np.ones(n, dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
+    strains = np.asarray(strains, dtype=float)
+    columns = strains.reshape(3, -1)
+    born, sigma, xi = affine_part(atoms, keep)
+    area = abs(np.linalg.det(granular_calculator(atoms).pair_view(atoms).cell))
+    n_kept = len(xi)
+    rhs = -(xi.reshape(2 * n_kept, 3) @ columns)
+    u = np.zeros_like(rhs)
+    if n_kept > 1 and rhs.any():
+        if solve is None:
+            H = hessian_matrix(granular_calculator(atoms), atoms, ndim=2, discs=keep)
+            u = solve_translation_free(H, rhs, best_connected(H), check_stable=check)
+        else:
+            solved = solve(rhs)
+            if solved is not None:
+                u = solved
+    return LinearResponse(born=born, sigma=sigma, xi=xi, u=u.reshape(n_kept, 2, columns.shape[1]),
+                          keep=keep, area=float(area))
 
 
 def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True,
@@ -515,7 +510,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True
         The backbone has zero modes beyond the translations, or (``check``)
         negative eigenvalues: a saddle.
     """
-    calc = granular_calculator(atoms)
+    granular_calculator(atoms)              # a TypeError naming the fix, if not ours
     n = len(atoms)
     network = contact_network(atoms)
     rattlers = network_rattlers(network) if remove_rattlers else np.zeros(n, dtype=bool)
@@ -533,17 +528,7 @@ def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True
                 f"force_tolerance={force_tolerance:g}), and the moduli assume equilibrium. "
                 f"Relax the packing first, e.g. FIRE(atoms).run(fmax={fmax:.1e}) with "
                 "ase_granular.optimize.FIRE, or pass check=False to compute them anyway")
-    born, sigma, xi = affine_part(atoms, keep)
-    n_kept = len(xi)
-    area = abs(np.linalg.det(calc.pair_view(atoms).cell))
-    relaxation = np.zeros((3, 3))
-    if n_kept > 1:
-        H = hessian_matrix(calc, atoms, ndim=2, discs=keep)
-        X = xi.reshape(2 * n_kept, 3)
-        # pin the best-connected disc: the reduced matrix is then best conditioned
-        pin = int(np.argmax(np.diff(H.indptr)[0::2]))
-        u = solve_translation_free(H, X, pin=pin, check_stable=check)
-        relaxation = X.T @ u / area
-        relaxation = 0.5 * (relaxation + relaxation.T)
-    return ElasticConstants(born=born, relaxation=relaxation, sigma=sigma, area=float(area),
-                            n_backbone=n_kept, rattlers=rattlers)
+    response = nonaffine_response(atoms, np.eye(3), keep, check=check)
+    return ElasticConstants(born=response.born, relaxation=response.relaxation(),
+                            sigma=response.sigma, area=response.area,
+                            n_backbone=len(response.xi), rattlers=rattlers)

@@ -38,7 +38,7 @@ import numpy as np
 from ase_granular import kernels
 from ase_granular.analysis import mean_diameter, pressure
 from ase_granular.optimize import FIRE
-from ase_granular.shear import apply_shear
+from ase_granular.cell import apply_shear
 
 from .naive import NaiveVerlet
 from .systems import brute_force, packing, with_calculator

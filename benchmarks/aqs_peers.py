@@ -43,9 +43,10 @@ from pathlib import Path
 import numpy as np
 
 from ase_granular import GranularCalculator, quasistatic_shear
+from ase_granular.optimize import Newton
 
 from .study import Study
-from .systems import FMAX, Newton, jammed
+from .systems import FMAX, jammed
 
 PEERS = Path(__file__).resolve().parent.parent.parent / "shared" / "peers" / "workflows"
 STRAIN_STEP = 1e-4

@@ -103,6 +103,16 @@ def sweep_module():
         return importlib.import_module("ase_granular.ensemble")
 
 
+def shear_function(name):
+    """``apply_shear`` or ``wrap_positions``: in ``ase_granular.cell`` since the solver
+    redesign, in ``ase_granular.shear`` before it."""
+    import ase_granular.cell
+    if hasattr(ase_granular.cell, name):
+        return getattr(ase_granular.cell, name)
+    import ase_granular.shear
+    return getattr(ase_granular.shear, name)
+
+
 def api_paths():
     """Where the moving names came from in this tree (shown in the results)."""
     return {"Newton": f"{newton_class().__module__}.Newton",
@@ -126,7 +136,7 @@ def jammed_packing(n, seed, pressure):
     FIRE to max|F_i| < 1e-12, wrapped into the cell."""
     from ase_granular import GranularCalculator, jam, random_packing
     from ase_granular.optimize import FIRE
-    from ase_granular.shear import wrap_positions
+    wrap_positions = shear_function("wrap_positions")
     atoms = random_packing(n, 0.84, seed=seed)
     atoms.calc = GranularCalculator()
     jam(atoms, pressure)
@@ -342,7 +352,7 @@ def worker_elastic(args):
 def worker_newton(args):
     """Case 7: Newton after one AQS step of 1e-6 at p = 1e-5 (N = 1024), s per relaxation."""
     from ase_granular import GranularCalculator
-    from ase_granular.shear import apply_shear
+    apply_shear = shear_function("apply_shear")
     Newton = newton_class()
     base = load(args.data, "jammed_p1e-5")
     apply_shear(base, NEWTON_STRAIN, base.cell.array.copy())

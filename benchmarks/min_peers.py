@@ -20,7 +20,7 @@ fixed cell to ``max|F_i| < 1e-12``:
 Rounds rotate the order (ours FIRE, ours Newton, LAMMPS).  Printed: a table
 per size (wall seconds, median and range over rounds; evaluations; ratios
 to LAMMPS' FIRE measured in this run) and each method's final energy per
-disc.  ``PreconLBFGS`` with :class:`ase_granular.precon.ContactPrecon` is
+disc.  ``PreconLBFGS`` with :class:`ase_granular.optimize.ContactPrecon` is
 the ``precon`` study's.  Nothing asserts on a time.
 """
 import json
@@ -32,11 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.optimize import FIRE, fire_parameters
+from ase_granular.optimize import FIRE, Newton, fire_parameters
 
 from .aqs_peers import peer_lammps
 from .study import Study
-from .systems import FMAX, Newton
+from .systems import FMAX
 
 SEED, PHI = 20251101, 0.88
 

@@ -59,12 +59,12 @@ import numpy as np
 
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, packing_fraction, shear_stress
+from ase_granular.cell import apply_shear
 from ase_granular.contact import stiffness_array
-from ase_granular.optimize import FIRE, fire_parameters
-from ase_granular.shear import apply_shear
+from ase_granular.optimize import FIRE, Newton, fire_parameters
 
 from .study import Study
-from .systems import FMAX, Newton, copy_of, jammed, largest_force, prerelaxed_random
+from .systems import FMAX, copy_of, jammed, largest_force, prerelaxed_random
 
 STRAIN_STEP = 1e-4
 

@@ -1,4 +1,4 @@
-"""ContactPrecon (ase_granular.precon) in ASE's PreconLBFGS / PreconFIRE, against the package FIRE.
+"""ContactPrecon (ase_granular.optimize.precon) in ASE's PreconLBFGS / PreconFIRE, against the package FIRE.
 
     python -m benchmarks precon                  # N = 1024 and 16384, 3 interleaved repeats
     python -m benchmarks precon --quick          # N = 1024 only
@@ -68,8 +68,7 @@ from ase.optimize.precon import PreconFIRE, PreconLBFGS
 
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.analysis import contact_network
-from ase_granular.optimize import FIRE, fire_parameters
-from ase_granular.precon import ContactPrecon
+from ase_granular.optimize import FIRE, ContactPrecon, fire_parameters
 
 from .study import Study
 from .systems import FMAX, largest_force
@@ -186,7 +185,7 @@ class _Records(logging.Handler):
 def why_stopped(atoms):
     """``F . P^-1 F / 2`` (the decrease a preconditioned step could make) against the energy's
     resolution ``eps max|x| (sum_c f_c**2)**(1/2)`` (worst case ``eps max|x| sum_c f_c``;
-    the module docstring of ase_granular.precon, "Near the force floor")."""
+    the module docstring of ase_granular.optimize.precon, "Near the force floor")."""
     precon = ContactPrecon()
     precon.make_precon(atoms)
     f = atoms.get_forces().reshape(-1)

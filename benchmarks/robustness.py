@@ -23,9 +23,9 @@ import traceback
 import numpy as np
 
 from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing
+from ase_granular.optimize import Newton
 
 from .study import Study
-from .systems import Newton
 
 
 class Counting(Newton):

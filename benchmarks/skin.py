@@ -21,7 +21,7 @@ import time
 from ase_granular import relax
 from ase_granular.analysis import mean_diameter, pressure
 from ase_granular.optimize import FIRE
-from ase_granular.shear import apply_shear
+from ase_granular.cell import apply_shear
 
 from .systems import packing, with_calculator
 from .timing import interleaved_runs

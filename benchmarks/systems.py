@@ -11,7 +11,7 @@ Two kinds of system:
   positions wrapped into the cell; every Newton and AQS study starts there.
 
 The physics (mean diameter, pressure, relaxation, shear) is the package's:
-``ase_granular.analysis``, ``ase_granular.relax``, ``ase_granular.shear``.
+``ase_granular.analysis``, ``ase_granular.relax``, ``ase_granular.cell`` (the shear).
 The relaxations of the per-call, FIRE, skin and accuracy sections are
 ``relax(atoms, fmax, optimizer_kwargs={})``: the package FIRE with its
 default time steps, as those sections were measured.
@@ -24,13 +24,8 @@ import numpy as np
 
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import mean_diameter
+from ase_granular.cell import wrap_positions
 from ase_granular.optimize import FIRE, fire_parameters
-from ase_granular.shear import wrap_positions
-
-try:                                # Newton's room after the solver redesign, and before it
-    from ase_granular.optimize import Newton
-except ImportError:
-    from ase_granular.newton import Newton
 
 PHI = 0.90
 TILT = 0.1

@@ -1,7 +1,7 @@
 r"""A preconditioner for ASE's own optimisers, from the contact network.
 
 Layer: minimisers, beside :mod:`ase_granular.optimize` and
-:mod:`ase_granular.newton`, on the calculator's public seam
+:mod:`ase_granular.optimize.newton`, on the calculator's public seam
 (:func:`ase_granular.analysis.contact_network`, i.e.
 :meth:`~ase_granular.GranularCalculator.pair_view`) and the contact law
 (:mod:`ase_granular.contact`).
@@ -11,7 +11,7 @@ Layer: minimisers, beside :mod:`ase_granular.optimize` and
 J. Chem. Phys. 144, 164109, 2016)::
 
     from ase.optimize.precon import PreconLBFGS
-    from ase_granular.precon import ContactPrecon
+    from ase_granular.optimize import ContactPrecon
 
     atoms.calc = GranularCalculator()
     PreconLBFGS(atoms, precon=ContactPrecon(), logfile=None).run(fmax=1e-8)
@@ -69,8 +69,8 @@ the right size.
 
 The factorisation and when it is rebuilt
 ----------------------------------------
-``P_xy`` is factorised by SuperLU with a symmetric minimum-degree ordering
-and diagonal pivots (:func:`ase_granular.modes.symmetric_lu`; the
+``P_xy`` is factorised with a minimum-degree ordering and diagonal pivots
+(:func:`ase_granular.linalg.factorise`; the
 isotropic block factorises the N x N scalar Laplacian once for x and y), the
 z rows are divided out.  The optimisers call
 :meth:`ContactPrecon.make_precon` at every step; it reads the contacting
@@ -116,7 +116,7 @@ preconditioner (``benchmarks/precon.py`` reports where and the two
 figures).  ``PreconLBFGS(use_armijo=False)`` (ASE's More-Thuente line
 search, which also uses the slope ``-F . p``) and
 ``PreconFIRE(use_armijo=False)`` (no energies at all) reached
-``max|F| < 1e-12`` there; :class:`ase_granular.newton.Newton` sums pairwise
+``max|F| < 1e-12`` there; :class:`ase_granular.optimize.newton.Newton` sums pairwise
 energy changes instead of differencing totals and goes to the force floor.
 """
 import numpy as np
@@ -126,13 +126,18 @@ from ase.constraints import FixAtoms
 from ase.filters import Filter
 from ase.optimize.precon import Precon
 
-from .analysis import contact_network, disc_radii
-from .calculator import GranularCalculator
-from .contact import stiffness_array
-from .kernels import contact_mask
-from .modes import symmetric_lu
+from ..analysis import contact_network, disc_radii
+from ..calculator import granular_calculator
+from ..contact import stiffness_array
+from ..kernels import contact_mask
+from ..linalg import factorise
 
 BLOCKS = ("normal", "isotropic")
+
+
+def _factorise(A, block):
+    """The factor of ``P_xy``: rows in 2 x 2 disc blocks (``"normal"``) or one a disc."""
+    return factorise(A, block=2 if block == "normal" else 1)
 
 
 def _check_atoms(atoms):
@@ -144,11 +149,7 @@ def _check_atoms(atoms):
                         "ase_granular.optimize.FIRE(atoms, pressure=p)")
     if not isinstance(atoms, Atoms):
         raise TypeError(f"ContactPrecon needs an ase.Atoms, got {type(atoms).__name__}")
-    if not isinstance(atoms.calc, GranularCalculator):
-        got = "no calculator" if atoms.calc is None else type(atoms.calc).__name__
-        raise TypeError("ContactPrecon needs atoms.calc to be a GranularCalculator "
-                        f"(got {got}): atoms.calc = GranularCalculator()")
-    return atoms.calc
+    return granular_calculator(atoms, "ContactPrecon")
 
 
 def fixed_discs(atoms):
@@ -339,7 +340,7 @@ class ContactPrecon(Precon):
         self.stiffness_cap = float(stiffness_cap)
         self.n_builds = self.n_calls = self.n_solves = 0
         self.s = None
-        self._lu = self._A = self._P = None
+        self._factor = self._A = self._P = None
         self._key = self._pairs = None
         self._n = 0
         self._age = 0
@@ -360,7 +361,7 @@ class ContactPrecon(Precon):
         k, alpha = float(calc.parameters["k"]), float(calc.parameters["alpha"])
         key = (n, k, alpha, fixed.tobytes())
         pairs = contact_keys(calc.pair_view(atoms))
-        if (self._lu is not None and not reinitialize and key == self._key
+        if (self._factor is not None and not reinitialize and key == self._key
                 and (self.max_age is None or self._age < self.max_age)):
             if np.array_equal(pairs, self._pairs):
                 return
@@ -386,12 +387,12 @@ class ContactPrecon(Precon):
         A = (L + scipy.sparse.diags(diagonal, format="csr")).tocsr()
         A = (0.5 * (A + A.T)).tocsr()     # exactly symmetric (sums of duplicates in any order)
         A.sort_indices()
-        self._lu = symmetric_lu(A)
+        self._factor = _factorise(A, self.block)
         self._A, self.s, self._P, self._n = A, s, None, n
         self.n_builds += 1
 
     def _require(self):
-        if self._lu is None:
+        if self._factor is None:
             raise RuntimeError("ContactPrecon: call make_precon(atoms) first")
 
     def _vector(self, x):
@@ -408,9 +409,9 @@ class ContactPrecon(Precon):
         y = np.empty_like(x)
         xy = np.ascontiguousarray(x[:, :2])
         if self.block == "normal":
-            y[:, :2] = self._lu.solve(xy.reshape(-1)).reshape(-1, 2)
+            y[:, :2] = self._factor.solve(xy.reshape(-1)).reshape(-1, 2)
         else:
-            y[:, :2] = self._lu.solve(xy)
+            y[:, :2] = self._factor.solve(xy)
         y[:, 2] = x[:, 2] / self.s
         self.n_solves += 1
         return y.reshape(-1)
@@ -448,15 +449,15 @@ class ContactPrecon(Precon):
         return self.P.toarray()
 
     def __getstate__(self):
-        # SuperLU factors do not pickle: the matrix does, and is factorised again on loading
+        # the matrix is pickled, and factorised again on loading
         state = self.__dict__.copy()
-        state["_lu"] = state["_P"] = None
+        state["_factor"] = state["_P"] = None
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         if self._A is not None:
-            self._lu = symmetric_lu(self._A)
+            self._factor = _factorise(self._A, self.block)
 
     def copy(self):
         """A new, unbuilt ContactPrecon with the same parameters (``copy.deepcopy`` keeps the

@@ -25,22 +25,22 @@ leave the loop only when converged, out of steps, or past the list's reuse
 bound (:func:`~ase_granular.neighbours.still_complete`), for the calculator
 to rebuild the list.  FIRE needs no energy, so none is summed.
 """
-import inspect
 from typing import NamedTuple
 
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
-from .analysis import contact_network, mean_diameter, model_parameters
-from .calculator import GranularCalculator
-from .cell import cartesian, inverse_2x2, to_cartesian
-from .contact import stiffness_array
-from .interrupts import safe_interrupts
-from .io import RadiiTrajectory
-from .jit import inline, jit
-from .kernels import accumulate_forces_virial, add_forces
-from .neighbours import moved, still_complete, strain_since_build
+from ..analysis import contact_network, mean_diameter, model_parameters
+from ..calculator import granular_calculator
+from ..cell import cartesian, inverse_2x2, to_cartesian
+from ..contact import stiffness_array
+from ..interrupts import safe_interrupts
+from ..io import RadiiTrajectory
+from ..jit import inline, jit
+from ..kernels import accumulate_forces_virial, add_forces
+from ..neighbours import moved, still_complete, strain_since_build
+from .protocol import GranularOptimizer
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 GO_ON = -1                  # fire_step: take the step
@@ -317,7 +317,7 @@ def _matmul_2x2(A, B):
     return out
 
 
-class FIRE(RadiiTrajectory, Optimizer):
+class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
     """FIRE (Bitzek et al., PRL 97, 170201, 2006) for GranularCalculator, compiled.
 
     Drop-in for ``ase.optimize.FIRE`` on an Atoms whose calculator is a
@@ -363,6 +363,8 @@ class FIRE(RadiiTrajectory, Optimizer):
     converges where the defaults restart over and over.
     """
 
+    fire_like = True        # the optimiser protocol: relax may choose its time steps
+
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, dt=0.1,
                  maxstep=None, dtmax=1.0, Nmin=5, finc=1.1, fdec=0.5, astart=0.1,
                  fa=0.99, a=0.1, pressure=None, cell_mask=(True, True, True),
@@ -370,9 +372,7 @@ class FIRE(RadiiTrajectory, Optimizer):
         if not isinstance(atoms, Atoms):
             raise TypeError("ase_granular.optimize.FIRE works on an Atoms object directly "
                             "(for filters use ase.optimize.FIRE)")
-        if not isinstance(atoms.calc, GranularCalculator):
-            raise TypeError("ase_granular.optimize.FIRE needs atoms.calc to be a "
-                            "GranularCalculator")
+        granular_calculator(atoms, "ase_granular.optimize.FIRE")
         if atoms.constraints:
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "
                              f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
@@ -475,9 +475,7 @@ class FIRE(RadiiTrajectory, Optimizer):
         if atoms.constraints:      # checked at every run and step: they may come later
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "
                              f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
-        if not isinstance(calc, GranularCalculator):
-            raise TypeError("ase_granular.optimize.FIRE needs atoms.calc to be a "
-                            "GranularCalculator")
+        granular_calculator(atoms, "ase_granular.optimize.FIRE")
         free = self.pressure is not None
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):
@@ -572,51 +570,3 @@ def fire_parameters(atoms):
         delta = network.overlap.max() if alpha > 2.0 else np.median(network.overlap)
     dtmax = 0.5 / float(np.sqrt(stiffness_array(delta, k, alpha)))
     return {"dt": 0.2 * dtmax, "dtmax": dtmax, "maxstep": mean_diameter(atoms)}
-
-
-#: optimiser steps between checks of the FIRE time step in :func:`relax`
-ADAPT_EVERY = 5000
-
-
-def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000):
-    """Minimise the energy at fixed cell until every force is below ``fmax``.
-
-    Parameters
-    ----------
-    atoms : ase.Atoms
-        With a GranularCalculator attached; changed in place.
-    fmax : float
-        Force tolerance (energy / length).
-    optimizer : ase.optimize.Optimizer subclass, optional
-        Run silently; default :class:`FIRE`.  For FIRE-like optimisers (those
-        taking ``dtmax``) without ``optimizer_kwargs`` the time steps come from
-        :func:`fire_parameters` and are renewed every ``ADAPT_EVERY`` steps if
-        the contacts have softened (Hertzian discs relaxing towards jamming),
-        by restarting the optimiser.
-    optimizer_kwargs : dict, optional
-    steps : int
-        Most optimiser steps.
-
-    Returns
-    -------
-    int
-        The number of optimiser steps.  Raises RuntimeError if not converged
-        after ``steps``.
-    """
-    optimizer = FIRE if optimizer is None else optimizer
-    adaptive = optimizer_kwargs is None and "dtmax" in inspect.signature(optimizer).parameters
-    kwargs = fire_parameters(atoms) if adaptive else dict(optimizer_kwargs or {})
-    opt = optimizer(atoms, logfile=None, **kwargs)
-    done = 0   # steps of earlier, restarted optimisers
-    while True:
-        chunk = min(ADAPT_EVERY, steps - done - opt.nsteps) if adaptive else steps
-        if opt.run(fmax=fmax, steps=chunk):
-            return done + int(opt.nsteps)
-        if done + opt.nsteps >= steps:
-            raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
-                               f"in {steps} steps")
-        renewed = fire_parameters(atoms)
-        if not 0.7 < renewed["dtmax"] / kwargs["dtmax"] < 1.4:
-            done += int(opt.nsteps)
-            kwargs = renewed
-            opt = optimizer(atoms, logfile=None, **kwargs)

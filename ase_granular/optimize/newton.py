@@ -192,310 +192,31 @@ soft discs, quasistatic shear): H. Wang and L. Zhang, Electronic Research
 Archive 28, 405 (2020), arXiv:1911.08305.
 """
 import math
+from typing import NamedTuple
 
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
-from .analysis import contact_network, mean_diameter
-from .cell import thickness
-from .calculator import GranularCalculator
-from .elasticity import affine_part
-from .contact import energy as contact_energy
-from .contact import energy_difference, force_magnitude, in_contact
-from .interrupts import safe_interrupts
-from .jit import inline, jit
-from .kernels import pair_geometry, pair_vector
-from .io import RadiiTrajectory
-from .ldl import LDLFactor, ldl_solve_into
-from .optimize import FIRE, fire_parameters
-from .shear import apply_shear
+from ..analysis import contact_network, mean_diameter
+from ..backbone import (backbone_matrix, choose_pin, energy_change, flagged_energy, rattlers,
+                        relax_rattlers, typical_stiffness)
+from ..cell import apply_shear, thickness
+from ..calculator import granular_calculator
+from ..elasticity import nonaffine_response
+from ..interrupts import safe_interrupts
+from ..io import RadiiTrajectory
+from ..linalg import STATUS, cg, factorise, pin_value
+from .fire import FIRE, fire_parameters
+from .protocol import Counters, GranularOptimizer
 
 _EPS = float(np.finfo(float).eps)
 
 #: what a ``step()`` did, in :attr:`Newton.last_method` and the log
 NEWTON_STEP, FIRE_STEPS, RATTLER_STEP, CELL_STEP = "newton", "fire", "rattlers", "cell"
-#: fewest contacts that hold a disc in 2D (rattlers have fewer, iteratively)
-_MIN_CONTACTS = 3
-
-
-# ------------------------------------------------------------------ kernels
-@jit
-def backbone_rattlers(indptr, indices, n):
-    """Rattler mask from the block pattern of a 2D Hessian (CSR, ``2n`` rows, user order).
-
-    A disc's contacts are the off-diagonal blocks of its rows; discs with
-    fewer than 3 are removed, iteratively (their neighbours lose a contact),
-    as :func:`ase_granular.analysis.find_rattlers` does on the contact list.
-    """
-    count = np.empty(n, np.int64)
-    rattler = np.zeros(n, np.bool_)
-    stack = np.empty(n, np.int64)
-    top = 0
-    for q in range(n):
-        count[q] = (indptr[2 * q + 1] - indptr[2 * q]) // 2 - 1
-        if count[q] < _MIN_CONTACTS:
-            rattler[q] = True
-            stack[top] = q
-            top += 1
-    while top:
-        top -= 1
-        q = stack[top]
-        for w in range(indptr[2 * q], indptr[2 * q + 1], 2):
-            c = indices[w] >> 1
-            if c == q or rattler[c]:
-                continue
-            count[c] -= 1
-            if count[c] < _MIN_CONTACTS:
-                rattler[c] = True
-                stack[top] = c
-                top += 1
-    return rattler
-
-
-@jit
-def backbone_matrix(indptr, indices, data, rattler, floor, pin, pin_value):
-    """The Newton matrix ``A`` from the Hessian's CSR arrays, in place (module docstring).
-
-    Blocks of contacts with a rattler on either side are zeroed (diagonal
-    blocks adjusted: what is left is the Hessian of the backbone's own
-    contacts), each rattler's diagonal gets ``floor``, and disc ``pin``
-    (-1: none) gets ``pin_value``.  Rows ``2q, 2q + 1`` hold the blocks of
-    disc ``q`` in the same columns, as
-    :func:`ase_granular.hessian.hessian_csr` writes them.
-    """
-    n = rattler.shape[0]
-    for q in range(n):
-        r0 = indptr[2 * q]
-        r1 = indptr[2 * q + 1]
-        diag = -1
-        axx = axy = ayy = 0.0
-        for w in range(0, r1 - r0, 2):
-            c = indices[r0 + w] >> 1
-            if c == q:
-                diag = w
-                continue
-            if not (rattler[q] or rattler[c]):
-                continue
-            axx += data[r0 + w]          # the block is -K: adding it removes +K
-            axy += data[r0 + w + 1]
-            ayy += data[r1 + w + 1]
-            data[r0 + w] = 0.0
-            data[r0 + w + 1] = 0.0
-            data[r1 + w] = 0.0
-            data[r1 + w + 1] = 0.0
-        if diag < 0:
-            continue
-        d0 = r0 + diag
-        d1 = r1 + diag
-        if rattler[q]:
-            data[d0] = floor
-            data[d0 + 1] = 0.0
-            data[d1] = 0.0
-            data[d1 + 1] = floor
-            continue
-        data[d0] += axx
-        data[d0 + 1] += axy
-        data[d1] += axy
-        data[d1 + 1] += ayy
-        if q == pin:
-            data[d0] += pin_value
-            data[d1 + 1] += pin_value
-
-
-@jit
-def backbone_forces(pairs, keep_n):
-    """Forces (N x 2, internal order) of the contacts between discs with ``keep_n``."""
-    n = pairs.x_nc.shape[0]
-    f = np.zeros((n, 2))
-    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
-        if i == j or not (keep_n[i] and keep_n[j]):
-            continue
-        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
-        if not (in_contact(delta) and d > 0.0):
-            continue
-        c = force_magnitude(delta, k, alpha) / d
-        f[j, 0] += c * dx
-        f[j, 1] += c * dy
-        f[i, 0] -= c * dx
-        f[i, 1] -= c * dy
-    return f
-
-
-@jit
-def energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha):
-    """``E(x + t u) - E(x)`` over the contacts between ``keep_n`` discs, summed pair by pair.
-
-    ``D`` the pair vectors at ``x`` (:meth:`~ase_granular.neighbours.PairView.branch_vectors`), ``i_p, j_p`` the
-    entries' discs and ``radius_n`` their radii, ``u_n`` the step (internal
-    order).  Accurate to the rounding of the change, not of the energy (see
-    the module docstring); compensated (Neumaier) summation.
-    """
-    total = 0.0
-    comp = 0.0
-    for p in range(D.shape[0]):
-        i = i_p[p]
-        j = j_p[p]
-        if i == j or not (keep_n[i] and keep_n[j]):
-            continue
-        ex = t * (u_n[j, 0] - u_n[i, 0])
-        ey = t * (u_n[j, 1] - u_n[i, 1])
-        dx = D[p, 0]
-        dy = D[p, 1]
-        sigma = radius_n[i] + radius_n[j]
-        d0 = math.sqrt(dx * dx + dy * dy)
-        nx = dx + ex
-        ny = dy + ey
-        d1 = math.sqrt(nx * nx + ny * ny)
-        delta0 = sigma - d0
-        delta1 = sigma - d1
-        if not (in_contact(delta0) or in_contact(delta1)):
-            continue
-        # delta1 - delta0 = d0 - d1 = -(2 D.e + e.e) / (d0 + d1), without cancellation
-        change = -(2.0 * (dx * ex + dy * ey) + ex * ex + ey * ey) / (d0 + d1)
-        term = energy_difference(delta0, delta1, change, k, alpha)
-        s = total + term
-        if abs(total) >= abs(term):
-            comp += (total - s) + term
-        else:
-            comp += (term - s) + total
-        total = s
-    return total + comp
-
-
-@jit
-def flagged_energy(pairs, flag_n):
-    """Energy of the contacts with a flagged disc (``flag_n``, internal order) on either side."""
-    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    total = 0.0
-    for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
-        if i == j or not (flag_n[i] or flag_n[j]):
-            continue
-        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
-        total += contact_energy(delta, k, alpha)
-    return total
-
-
-@inline
-def _rattler_terms(pairs, x, adjacency, start, r, px, py):
-    """Energy of disc ``r`` at ``(px, py)`` against its neighbours at ``x``, its force,
-    and the Gauss-Newton matrix ``sum (f / delta) n n^T`` of its overlaps."""
-    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    energy = fx = fy = gxx = gxy = gyy = 0.0
-    for w in range(start[r], start[r + 1]):
-        p = adjacency[w]
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        o = pairs.image_p[p]
-        if i == r:       # vector from the neighbour's (j's) image to r
-            vx = px - x[j, 0] - pairs.offset_sc[o, 0]
-            vy = py - x[j, 1] - pairs.offset_sc[o, 1]
-        else:
-            vx = px - x[i, 0] + pairs.offset_sc[o, 0]
-            vy = py - x[i, 1] + pairs.offset_sc[o, 1]
-        d, delta = pair_geometry(vx, vy, radii[i] + radii[j])
-        if not (in_contact(delta) and d > 0.0):
-            continue
-        f = force_magnitude(delta, k, alpha)
-        energy += contact_energy(delta, k, alpha)
-        nx = vx / d
-        ny = vy / d
-        fx += f * nx
-        fy += f * ny
-        s = f / delta
-        gxx += s * nx * nx
-        gxy += s * nx * ny
-        gyy += s * ny * ny
-    return energy, fx, fy, gxx, gxy, gyy
-
-
-@jit
-def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
-    """Move each rattler off its overlaps, its neighbours held (module docstring).
-
-    Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
-    order, mask ``rattler_n``) while one of them has a force above ``ftol``;
-    each rattler's whole move stays within ``cap`` (a quarter of the list's
-    skin: two rattlers then approach by at most half of it, and the pairs
-    given still hold all their contacts).  Returns the displacements (N x 2, internal order; zero for the rest) and
-    the largest rattler force left.
-    """
-    n = pairs.x_nc.shape[0]
-    m = pairs.i_p.shape[0]
-    start = np.zeros(n + 1, np.int64)
-    for p in range(m):
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        if i != j and (rattler_n[i] or rattler_n[j]):
-            if rattler_n[i]:
-                start[i + 1] += 1
-            if rattler_n[j]:
-                start[j + 1] += 1
-    for q in range(n):
-        start[q + 1] += start[q]
-    fill = start[:-1].copy()
-    adjacency = np.empty(start[n], np.int64)
-    for p in range(m):
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        if i != j and (rattler_n[i] or rattler_n[j]):
-            if rattler_n[i]:
-                adjacency[fill[i]] = p
-                fill[i] += 1
-            if rattler_n[j]:
-                adjacency[fill[j]] = p
-                fill[j] += 1
-    x = pairs.x_nc.copy()
-    u = np.zeros((n, 2))
-    worst = 0.0
-    for sweep in range(sweeps):
-        worst = 0.0
-        for r in range(n):
-            if not rattler_n[r]:
-                continue
-            e0, fx, fy, gxx, gxy, gyy = _rattler_terms(pairs, x, adjacency, start, r,
-                                                       x[r, 0], x[r, 1])
-            force = math.sqrt(fx * fx + fy * fy)
-            worst = max(worst, force)
-            if force <= ftol:
-                continue
-            mu = shift * (gxx + gyy)
-            axx = gxx + mu
-            ayy = gyy + mu
-            det = axx * ayy - gxy * gxy
-            if not det > 0.0:
-                continue
-            sx = (1.0 + overshoot) * (ayy * fx - gxy * fy) / det
-            sy = (1.0 + overshoot) * (axx * fy - gxy * fx) / det
-            length = math.sqrt(sx * sx + sy * sy)
-            room = cap - math.sqrt(u[r, 0] * u[r, 0] + u[r, 1] * u[r, 1])
-            if not room > 0.0:
-                continue
-            if length > room:          # every rattler stays within cap of its start,
-                sx *= room / length    # where the pairs given hold all its contacts
-                sy *= room / length
-            for _ in range(30):        # halve until the rattler's own energy decreases
-                e1 = _rattler_terms(pairs, x, adjacency, start, r, x[r, 0] + sx,
-                                    x[r, 1] + sy)[0]
-                if e1 < e0:
-                    x[r, 0] += sx
-                    x[r, 1] += sy
-                    u[r, 0] += sx
-                    u[r, 1] += sy
-                    break
-                sx *= 0.5
-                sy *= 0.5
-        if worst <= ftol:
-            break
-    return u, worst
-
-
 # ------------------------------------------------------------------ linear algebra
 class _Factor:
-    """A factorised, positive definite Newton matrix (:class:`~ase_granular.ldl.LDLFactor`),
+    """A factorised, positive definite Newton matrix (:class:`~ase_granular.linalg.Factor`),
     its pin, its relative shift (0: the exact matrix), and whether it is current (of this
     iterate's matrix)."""
 
@@ -510,100 +231,6 @@ class _Factor:
 
     def solve(self, b):
         return self.ldl.solve(b)
-
-
-def preconditioned_cg(A, b, solve, tol, maxiter, row_tol=0.0):
-    """Truncated conjugate gradients on ``A x = b``, preconditioned by ``solve``.
-
-    Nocedal and Wright, Algorithm 5.3 (preconditioned CG) with the
-    truncation of their Algorithm 7.1 (line search Newton-CG): from ``x = 0``
-    until ``||b - A x|| <= tol`` or every disc's residual ``|r_i| <= row_tol``
-    (rows ``x_i, y_i``: the residual is the next step's force, to first order);
-    if a direction of non-positive curvature
-    ``d^T A d <= 0`` is met, the iterate so far is returned (at the first
-    iteration the preconditioned force ``M^-1 b``, a descent direction for a
-    positive definite preconditioner).  Returns ``(x, iterations, status)``,
-    status ``"converged"``, ``"maxiter"`` or ``"curvature"``.
-    """
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = solve(r)
-    d = z.copy()
-    rz = float(r @ z)
-    for it in range(1, maxiter + 1):
-        Ad = A @ d
-        dAd = float(d @ Ad)
-        if not dAd > 0.0:
-            return (x if it > 1 else z), it, "curvature"
-        step = rz / dAd
-        x += step * d
-        r -= step * Ad
-        if float(np.sqrt(r @ r)) <= tol or row_tol > 0.0 and _largest(r.reshape(-1, 2)) <= row_tol:
-            return x, it, "converged"
-        if it == maxiter:
-            break
-        z = solve(r)
-        rz_new = float(r @ z)
-        d *= rz_new / rz
-        d += z
-        rz = rz_new
-    return x, maxiter, "maxiter"
-
-
-@jit
-def compiled_cg(indptr, indices, data, factors, b, tol, maxiter, row_tol):
-    """:func:`preconditioned_cg` in one compiled loop: ``A`` in CSR arrays, the
-    preconditioner an ``L D L^T`` factor (:func:`ase_granular.ldl.ldl_solve_into`).  Returns ``(x, iterations,
-    status)`` with status 0 converged, 1 out of iterations, 2 non-positive curvature."""
-    n = b.shape[0]
-    x = np.zeros(n)
-    r = b.copy()
-    z = np.empty(n)
-    y = np.empty(n)
-    d = np.empty(n)
-    Ad = np.empty(n)
-    ldl_solve_into(factors, r, y, z)
-    rz = 0.0
-    for i in range(n):
-        d[i] = z[i]
-        rz += r[i] * z[i]
-    for it in range(1, maxiter + 1):
-        dAd = 0.0
-        for row in range(n):
-            acc = 0.0
-            for w in range(indptr[row], indptr[row + 1]):
-                acc += data[w] * d[indices[w]]
-            Ad[row] = acc
-            dAd += d[row] * acc
-        if not dAd > 0.0:
-            if it == 1:
-                return z, it, 2
-            return x, it, 2
-        step = rz / dAd
-        rr = 0.0
-        worst = 0.0
-        for i in range(n):
-            x[i] += step * d[i]
-            r[i] -= step * Ad[i]
-            rr += r[i] * r[i]
-        for q in range(n // 2):
-            worst = max(worst, r[2 * q] * r[2 * q] + r[2 * q + 1] * r[2 * q + 1])
-        if math.sqrt(rr) <= tol or (row_tol > 0.0 and math.sqrt(worst) <= row_tol):
-            return x, it, 0
-        if it == maxiter:
-            break
-        ldl_solve_into(factors, r, y, z)
-        rz_new = 0.0
-        for i in range(n):
-            rz_new += r[i] * z[i]
-        beta = rz_new / rz
-        for i in range(n):
-            d[i] = z[i] + beta * d[i]
-        rz = rz_new
-    return x, maxiter, 1
-
-
-_STATUS = ("converged", "maxiter", "curvature")
 
 
 def _cubic_minimiser(a, fa, ga, b, fb, gb):
@@ -624,8 +251,95 @@ def _cubic_minimiser(a, fa, ga, b, fb, gb):
     return min(max(t, lo + margin), hi - margin)
 
 
+# ------------------------------------------------------------------ options and state
+class NewtonOptions(NamedTuple):
+    """Newton's options, checked (:meth:`checked`); their meaning is in :class:`Newton`."""
+
+    maxstep: float
+    newton_from: float | None
+    fire_steps: int
+    max_fire_steps: int
+    cg_maxiter: int
+    c1: float
+    c2: float
+    max_evaluations: int
+    rattler_shift: float
+    rattler_overshoot: float
+    min_shift: float
+    max_shift: float
+    max_shifted_steps: int
+    pressure: float | None
+    cell_mask: tuple
+    cell_factor: float
+    max_strain_step: float
+
+    @classmethod
+    def checked(cls, atoms, *, maxstep=None, newton_from=1e-3, fire_steps=200,
+                max_fire_steps=25_600, cg_maxiter=10, c1=1e-4, c2=0.5, max_evaluations=12,
+                rattler_shift=1e-6, rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0,
+                max_shifted_steps=0, pressure=None, cell_mask=(True, True, True),
+                cell_factor=None, max_strain_step=0.02):
+        """The options for ``atoms``, each checked (ValueError naming it), defaults filled in."""
+        if maxstep is not None and not (np.isfinite(maxstep) and maxstep > 0):
+            raise ValueError(f"maxstep must be positive and finite, got {maxstep!r}")
+        for name, value in (("fire_steps", fire_steps), ("max_fire_steps", max_fire_steps),
+                            ("cg_maxiter", cg_maxiter), ("max_evaluations", max_evaluations)):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not 0.0 < c1 < c2 < 1.0:
+            raise ValueError(f"need 0 < c1 < c2 < 1, got c1={c1!r}, c2={c2!r}")
+        if newton_from is not None and not newton_from >= 0.0:
+            raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
+        if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
+            raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
+        if not 0.0 < min_shift <= max_shift < np.inf:
+            raise ValueError(f"need 0 < min_shift <= max_shift < inf, got {min_shift!r}, "
+                             f"{max_shift!r}")
+        if isinstance(max_shifted_steps, bool) or int(max_shifted_steps) != max_shifted_steps \
+                or max_shifted_steps < 0:
+            raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
+                             f"{max_shifted_steps!r}")
+        if pressure is not None and not np.isfinite(pressure):
+            raise ValueError(f"pressure must be finite (energy per area), got {pressure!r}")
+        cell_mask = tuple(bool(m) for m in cell_mask)
+        if len(cell_mask) != 3:
+            raise ValueError(f"cell_mask is (xx, yy, xy): three flags, got {cell_mask!r}")
+        if cell_factor is not None and not (np.isfinite(cell_factor) and cell_factor > 0):
+            raise ValueError(f"cell_factor must be positive and finite, got {cell_factor!r}")
+        if not (np.isfinite(max_strain_step) and max_strain_step > 0):
+            raise ValueError(f"max_strain_step must be positive, got {max_strain_step!r}")
+        return cls(
+            maxstep=float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep),
+            newton_from=None if newton_from is None else float(newton_from),
+            fire_steps=int(fire_steps), max_fire_steps=int(max_fire_steps),
+            cg_maxiter=int(cg_maxiter), c1=float(c1), c2=float(c2),
+            max_evaluations=int(max_evaluations), rattler_shift=float(rattler_shift),
+            rattler_overshoot=float(rattler_overshoot), min_shift=float(min_shift),
+            max_shift=float(max_shift), max_shifted_steps=int(max_shifted_steps),
+            pressure=None if pressure is None else float(pressure), cell_mask=cell_mask,
+            cell_factor=float(len(atoms) if cell_factor is None else cell_factor),
+            max_strain_step=float(max_strain_step))
+
+
+class Fallback(NamedTuple):
+    """Newton's FIRE fallback between steps (``docs/theory.md``, the fallback to FIRE).
+
+    ``warming``: the run is to start with FIRE (while a force is far above
+    the start threshold); ``goal``: FIRE's goal, the largest force (None:
+    Newton's turn); ``chunk``: the FIRE steps of the next FIRE run;
+    ``factor``: the next goal's fraction of the force where Newton failed;
+    ``fire``: the FIRE that goes on towards the goal (None: a fresh one).
+    """
+
+    warming: bool
+    goal: float | None
+    chunk: int
+    factor: float
+    fire: object
+
+
 # ------------------------------------------------------------------ the optimiser
-class Newton(RadiiTrajectory, Optimizer):
+class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
     """Newton's method on the exact Hessian for GranularCalculator, at fixed cell or pressure.
 
     An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,
@@ -693,11 +407,14 @@ class Newton(RadiiTrajectory, Optimizer):
 
     Attributes
     ----------
+    options : NewtonOptions
+        The parameters above, checked; each is also a read-only attribute
+        (``opt.maxstep``, ``opt.c1``, ...).
     n_force_calls : int
         Evaluations of energy and forces through the calculator (FIRE's
         counted as its steps + 1 a run, as the peer workflows count them).
     n_hessian_calls, n_factorisations, n_solves, n_cg_iterations : int
-        Hessian assemblies, sparse LU factorisations, triangular solves with
+        Hessian assemblies, sparse factorisations, triangular solves with
         a factor (one per CG iteration), CG iterations.
     n_newton_steps, n_rattler_steps, n_fallbacks, n_fallback_steps : int
         Accepted Newton steps, rattler relaxations, FIRE runs (the first of
@@ -711,6 +428,8 @@ class Newton(RadiiTrajectory, Optimizer):
         rattlers had to move), ``"fire"`` or ``"cell"``.
     """
 
+    predicts = True         # the optimiser protocol: shear_predictor, kept over a shear run
+
     def __init__(self, atoms, restart=None, logfile="-", trajectory=None, *, maxstep=None,
                  newton_from=1e-3, fire_steps=200, max_fire_steps=25_600, cg_maxiter=10,
                  c1=1e-4, c2=0.5, max_evaluations=12, rattler_shift=1e-6,
@@ -718,57 +437,19 @@ class Newton(RadiiTrajectory, Optimizer):
                  pressure=None, cell_mask=(True, True, True), cell_factor=None,
                  max_strain_step=0.02, **kwargs):
         if not isinstance(atoms, Atoms):
-            raise TypeError("ase_granular.newton.Newton works on an Atoms object directly")
+            raise TypeError("ase_granular.optimize.Newton works on an Atoms object directly")
         _check_atoms(atoms)
         if restart is not None:
             raise ValueError("Newton keeps no restart file: pass restart=None")
-        if maxstep is not None and not (np.isfinite(maxstep) and maxstep > 0):
-            raise ValueError(f"maxstep must be positive and finite, got {maxstep!r}")
-        for name, value in (("fire_steps", fire_steps), ("max_fire_steps", max_fire_steps),
-                            ("cg_maxiter", cg_maxiter), ("max_evaluations", max_evaluations)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not 0.0 < c1 < c2 < 1.0:
-            raise ValueError(f"need 0 < c1 < c2 < 1, got c1={c1!r}, c2={c2!r}")
-        if newton_from is not None and not newton_from >= 0.0:
-            raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
-        if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
-            raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
-        if not 0.0 < min_shift <= max_shift < np.inf:
-            raise ValueError(f"need 0 < min_shift <= max_shift < inf, got {min_shift!r}, "
-                             f"{max_shift!r}")
-        if isinstance(max_shifted_steps, bool) or int(max_shifted_steps) != max_shifted_steps \
-                or max_shifted_steps < 0:
-            raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
-                             f"{max_shifted_steps!r}")
-        if pressure is not None and not np.isfinite(pressure):
-            raise ValueError(f"pressure must be finite (energy per area), got {pressure!r}")
-        cell_mask = tuple(bool(m) for m in cell_mask)
-        if len(cell_mask) != 3:
-            raise ValueError(f"cell_mask is (xx, yy, xy): three flags, got {cell_mask!r}")
-        if cell_factor is not None and not (np.isfinite(cell_factor) and cell_factor > 0):
-            raise ValueError(f"cell_factor must be positive and finite, got {cell_factor!r}")
-        if not (np.isfinite(max_strain_step) and max_strain_step > 0):
-            raise ValueError(f"max_strain_step must be positive, got {max_strain_step!r}")
-        self.pressure = None if pressure is None else float(pressure)
-        self.cell_mask = cell_mask
-        self.cell_factor = float(len(atoms) if cell_factor is None else cell_factor)
-        self.max_strain_step = float(max_strain_step)
+        self.options = NewtonOptions.checked(
+            atoms, maxstep=maxstep, newton_from=newton_from, fire_steps=fire_steps,
+            max_fire_steps=max_fire_steps, cg_maxiter=cg_maxiter, c1=c1, c2=c2,
+            max_evaluations=max_evaluations, rattler_shift=rattler_shift,
+            rattler_overshoot=rattler_overshoot, min_shift=min_shift, max_shift=max_shift,
+            max_shifted_steps=max_shifted_steps, pressure=pressure, cell_mask=cell_mask,
+            cell_factor=cell_factor, max_strain_step=max_strain_step)
         self.n_cell_steps = 0
         self._compression = 0.0
-        self.maxstep = float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep)
-        self.newton_from = None if newton_from is None else float(newton_from)
-        self.fire_steps = int(fire_steps)
-        self.max_fire_steps = int(max_fire_steps)
-        self.cg_maxiter = int(cg_maxiter)
-        self.c1 = float(c1)
-        self.c2 = float(c2)
-        self.max_evaluations = int(max_evaluations)
-        self.rattler_shift = float(rattler_shift)
-        self.rattler_overshoot = float(rattler_overshoot)
-        self.min_shift = float(min_shift)
-        self.max_shift = float(max_shift)
-        self.max_shifted_steps = int(max_shifted_steps)
         self.n_force_calls = 0
         self.n_hessian_calls = 0
         self.n_factorisations = 0
@@ -790,14 +471,18 @@ class Newton(RadiiTrajectory, Optimizer):
         self._start_run()
 
     def _start_run(self):
-        self._chunk = self.fire_steps
-        self._warming = self.newton_from is not None and not getattr(self, "_predicted", False)
+        warming = self.newton_from is not None and not getattr(self, "_predicted", False)
         self._predicted = False
-        self._set_goal(None)
-        self._fire_factor = 0.1
+        self._fallback = Fallback(warming=warming, goal=None, chunk=self.fire_steps,
+                                  factor=0.1, fire=None)
         self._shifted_steps = 0
         self._previous_norm = None
         self._eta = 0.1
+
+    def counters(self):
+        """The optimiser protocol's :class:`~ase_granular.optimize.protocol.Counters`."""
+        return Counters(steps=int(self.nsteps), force_evaluations=self.n_force_calls,
+                        solves=self.n_solves, fallbacks=self.n_fallbacks)
 
     def todict(self):
         out = super().todict()
@@ -835,20 +520,20 @@ class Newton(RadiiTrajectory, Optimizer):
             self._set_goal(None)
             self._cell_step()
             return
-        if self._warming:
-            self._warming = False
+        if self._fallback.warming:
+            self._fallback = self._fallback._replace(warming=False)
             threshold = self._threshold()
             _, forces = self._evaluate()
             if threshold is not None and _largest(forces) > threshold:
                 self._set_goal(max(threshold, fmax))
-        if self._goal is not None:
+        if self._fallback.goal is not None:
             _, forces = self._evaluate()
-            if _largest(forces) > self._goal:
+            if _largest(forces) > self._fallback.goal:
                 self.last_method = FIRE_STEPS
                 self._fire()
                 return
             self._set_goal(None)
-            self._chunk = self.fire_steps
+            self._fallback = self._fallback._replace(chunk=self.fire_steps)
         outcome = self._newton_step()
         if outcome is not None:
             self.last_method = outcome
@@ -856,8 +541,9 @@ class Newton(RadiiTrajectory, Optimizer):
         # Newton failed here: FIRE until the forces are a tenth of these (and below the
         # start threshold), in runs of a growing number of steps, then Newton again
         _, forces = self._evaluate()
-        goal = self._fire_factor * _largest(forces)
-        self._fire_factor *= 0.1               # failed again in this run: FIRE goes further
+        goal = self._fallback.factor * _largest(forces)
+        # failed again in this run: FIRE goes further
+        self._fallback = self._fallback._replace(factor=0.1 * self._fallback.factor)
         threshold = self._threshold()
         if threshold is not None:
             goal = min(goal, threshold)
@@ -903,7 +589,7 @@ class Newton(RadiiTrajectory, Optimizer):
         _, forces = self._evaluate()
         H = calc.get_hessian(atoms)
         self.n_hessian_calls += 1
-        rattler = backbone_rattlers(H.indptr, H.indices, n)
+        rattler = rattlers(atoms.calc.pair_view(atoms))
         moved_rattlers = False
         if rattler.any():
             moved_rattlers = self._relax_rattlers(rattler, forces, fmax)
@@ -926,15 +612,13 @@ class Newton(RadiiTrajectory, Optimizer):
         if pin < 0:
             return self._fail("no backbone")
         diagonal = H.diagonal()
-        scale = float(diagonal.max(initial=0.0)) or 1.0
-        pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
-        backbone_matrix(H.indptr, H.indices, H.data, rattler, _typical(diagonal, rattler),
-                        pin, pin_value)
+        backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
+                        pin, pin_value(diagonal, pin))
         tol = self._forcing(norm) * norm
         for attempt in range(2):
             refresh = (self._factor is None or self._factor.pin != pin or attempt == 1 or
                        self._factor.shift > 0.0)
-            if refresh and not self._factorise(H, pin, _typical(diagonal, rattler)):
+            if refresh and not self._factorise(H, pin, typical_stiffness(diagonal, rattler)):
                 return self._fail("indefinite")
             stale = not self._factor.current
             if self._factor.shift > 0.0:           # the shifted matrix's own solution
@@ -1000,14 +684,9 @@ class Newton(RadiiTrajectory, Optimizer):
         return True
 
     def _pin(self, H, rattler):
-        """The pinned disc: the factor's, while it is in the backbone; else the best connected."""
-        if self._factor is not None and self._factor.pin >= 0 and \
-                not rattler[self._factor.pin]:
-            return self._factor.pin
-        if rattler.all():
-            return -1
-        blocks = np.where(rattler, -1, np.diff(H.indptr)[0::2])
-        return int(np.argmax(blocks))
+        """The pinned disc: the factor's, while it is in the backbone (:func:`~ase_granular.backbone.choose_pin`)."""
+        previous = self._factor.pin if self._factor is not None else -1
+        return choose_pin(H, rattler, previous)
 
     def _factorise(self, A, pin, typical):
         """Factorise ``A``, or ``A + s m I`` if ``A`` is not positive definite.
@@ -1053,12 +732,12 @@ class Newton(RadiiTrajectory, Optimizer):
         return False
 
     def _ldl(self, A):
-        """:class:`~ase_granular.ldl.LDLFactor` of ``A`` in the kept order (counted)."""
+        """:func:`~ase_granular.linalg.factorise` ``A`` in the kept order (counted)."""
         self.n_factorisations += 1
         order = self._ordering
         if order is not None and len(order) != A.shape[0]:
             order = None
-        ldl = LDLFactor(A, order)
+        ldl = factorise(A, order)
         if order is None:
             self._ordering = ldl.q
             self._fill = ldl.nnz
@@ -1069,14 +748,9 @@ class Newton(RadiiTrajectory, Optimizer):
     def _cg(self, A, b, tol, maxiter, row_tol=0.0):
         """Truncated CG on ``A x = b`` preconditioned with the factor (compiled when the
         factor's arrays are at hand); counts the iterations and the solves."""
-        factor = self._factor
-        if factor.arrays is not None:
-            x, iterations, code = compiled_cg(A.indptr, A.indices, A.data, factor.arrays, b,
-                                              float(tol), int(maxiter), float(row_tol))
-            status = _STATUS[code]
-        else:
-            x, iterations, status = preconditioned_cg(A, b, factor.solve, tol, maxiter,
-                                                      row_tol)
+        x, code, iterations = cg(A, b, rtol=0.0, atol=float(tol), maxiter=int(maxiter),
+                                 M=self._factor.ldl, row_atol=float(row_tol))
+        status = STATUS[code]
         self.n_cg_iterations += int(iterations)
         self.n_solves += int(iterations)
         return x, int(iterations), status
@@ -1231,15 +905,13 @@ class Newton(RadiiTrajectory, Optimizer):
         n = len(atoms)
         H = atoms.calc.get_hessian(atoms)
         self.n_hessian_calls += 1
-        rattler = backbone_rattlers(H.indptr, H.indices, n)
+        rattler = rattlers(atoms.calc.pair_view(atoms))
         pin = self._pin(H, rattler)
         if pin < 0:
             return np.zeros((n, 2))
         diagonal = H.diagonal()
-        scale = float(diagonal.max(initial=0.0)) or 1.0
-        pin_value = 0.5 * float(diagonal[2 * pin] + diagonal[2 * pin + 1]) or scale
-        backbone_matrix(H.indptr, H.indices, H.data, rattler, _typical(diagonal, rattler),
-                        pin, pin_value)
+        backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
+                        pin, pin_value(diagonal, pin))
         b = np.array(rhs, dtype=float).reshape(n, 2)
         b[rattler] = 0.0
         b = b.ravel()
@@ -1248,7 +920,7 @@ class Newton(RadiiTrajectory, Optimizer):
             if self._factor is None or self._factor.pin != pin or attempt == 1 or \
                     self._factor.shift > 0.0:
                 self._shift = 0.0
-                if not self._factorise(H, pin, _typical(diagonal, rattler)):
+                if not self._factorise(H, pin, typical_stiffness(diagonal, rattler)):
                     return None
                 if self._factor.shift > 0.0:   # indefinite: the shifted (damped) response
                     self.n_solves += 1
@@ -1260,11 +932,33 @@ class Newton(RadiiTrajectory, Optimizer):
                 return None
         return None
 
+    def _response_solve(self, keep, rtol):
+        """:meth:`backbone_solve` as :func:`~ase_granular.elasticity.nonaffine_response`
+        asks for it: rows of the discs ``keep``, one column a strain (a column without
+        a solution left zero; ``solved`` says whether every column had one)."""
+        n = len(self.atoms)
+
+        def solve(rhs):
+            out = np.zeros_like(rhs)
+            solve.solved = True
+            for c in range(rhs.shape[1]):
+                full = np.zeros((n, 2))
+                full[keep] = rhs[:, c].reshape(-1, 2)
+                u = self.backbone_solve(full, rtol=rtol)
+                if u is None:
+                    solve.solved = False
+                else:
+                    out[:, c] = u[keep].ravel()
+            return out
+
+        solve.solved = False
+        return solve
+
     def shear_predictor(self, strain, reference_cell, *, refresh=False):
         """Apply a simple-shear strain increment with the linear-response prediction.
 
         From the current state (a minimum), sets the cell to ``reference_cell``
-        sheared by ``strain`` (:func:`ase_granular.shear.apply_shear`: the discs
+        sheared by ``strain`` (:func:`ase_granular.cell.apply_shear`: the discs
         follow affinely) and adds the non-affine response of the backbone to
         the increment, ``u = -A^-1 Xi d(gamma)`` with ``Xi`` the affine forces
         of the shear (:func:`ase_granular.elasticity.affine_part`, column
@@ -1282,17 +976,16 @@ class Newton(RadiiTrajectory, Optimizer):
         cell = atoms.cell.array
         reference = np.asarray(reference_cell, dtype=float)
         increment = strain - (cell[1, 0] - reference[1, 0]) / reference[1, 1]
-        H = atoms.calc.get_hessian(atoms)
-        rattler = backbone_rattlers(H.indptr, H.indices, len(atoms))
-        keep = ~rattler
+        keep = ~rattlers(atoms.calc.pair_view(atoms))
         u = None
         if keep.any() and increment != 0.0:
-            _, _, xi = affine_part(atoms, keep)
-            rhs = np.zeros((len(atoms), 2))
-            rhs[keep] = -xi[:, :, 2] * increment
             if refresh and self._factor is not None:
                 self._factor = None
-            u = self.backbone_solve(rhs, rtol=1e-3)
+            solve = self._response_solve(keep, rtol=1e-3)
+            response = nonaffine_response(atoms, [0.0, 0.0, increment], keep, solve)
+            if solve.solved:
+                u = np.zeros((len(atoms), 2))
+                u[keep] = response.u[:, :, 0]
         apply_shear(atoms, strain, reference)
         if self._factor is not None:
             self._factor.current = False
@@ -1355,18 +1048,13 @@ class Newton(RadiiTrajectory, Optimizer):
         n = len(atoms)
         self.n_cell_steps += 1
         self._previous_norm = None
-        H = atoms.calc.get_hessian(atoms)
-        keep = ~backbone_rattlers(H.indptr, H.indices, n)
-        born, _, xi = affine_part(atoms, keep)
+        keep = ~rattlers(atoms.calc.pair_view(atoms))
         area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        columns = np.zeros((3, n, 2))              # Xi, one strain a column
-        columns[:, keep] = np.moveaxis(xi, 2, 0)
-        responses = np.zeros((3, n, 2))            # A_B^-1 Xi
-        for c in range(3):
-            u = self.backbone_solve(columns[c], rtol=1e-8) if keep.any() else None
-            if u is not None:
-                responses[c] = u
-        relaxed = born - np.einsum("cqa,dqa->cd", columns, responses) / area
+        response = nonaffine_response(atoms, np.eye(3), keep,
+                                      self._response_solve(keep, rtol=1e-8))
+        relaxed = response.born - response.relaxation()
+        responses = np.zeros((3, n, 2))            # -A_B^-1 Xi, one unit strain a row
+        responses[:, keep] = np.moveaxis(response.u, 2, 0)
         g, _ = self._cell_residual()
         free = np.flatnonzero(self.cell_mask)
         strain = np.zeros(3)
@@ -1398,7 +1086,7 @@ class Newton(RadiiTrajectory, Optimizer):
             limit = 0.5 * max(abs(self.pressure), abs(now))
             if limit > 0.0 and change > limit:
                 strain *= limit / change
-        response = -np.einsum("c,cqa->qa", strain, responses)
+        response = np.einsum("c,cqa->qa", strain, responses)
         cell = atoms.cell.array.copy()
         deformation = np.array([[1.0 + strain[0], 0.0], [strain[2], 1.0 + strain[1]]])
         cell[:2, :2] = cell[:2, :2] @ deformation
@@ -1420,64 +1108,46 @@ class Newton(RadiiTrajectory, Optimizer):
     def _set_goal(self, goal):
         """FIRE's goal (largest force; None: Newton's turn), and a fresh FIRE for it: the
         one FIRE of :meth:`_fire` goes on from run to run only towards the same goal."""
-        self._goal = goal
-        self._fire_run = None
+        self._fallback = self._fallback._replace(goal=goal, fire=None)
 
     def _fire(self):
-        """One FIRE run from the current state towards the goal, of ``_chunk`` steps at most
+        """One FIRE run from the current state towards the goal, of ``chunk`` steps at most
         (doubled for the next run, up to ``max_fire_steps``)."""
         atoms = self.atoms
         self.n_fallbacks += 1
         self._previous_norm = None
-        if self._fire_run is None:       # a new goal: a fresh FIRE; else it goes on
-            self._fire_run = FIRE(atoms, logfile=None, **fire_parameters(atoms))
-        opt = self._fire_run
+        fallback = self._fallback
+        opt = fallback.fire
+        if opt is None:                  # a new goal: a fresh FIRE; else it goes on
+            opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+            self._fallback = fallback = fallback._replace(fire=opt)
         start = opt.nsteps
-        opt.run(fmax=self._goal, steps=self._chunk)
+        opt.run(fmax=fallback.goal, steps=fallback.chunk)
         self.n_fallback_steps += int(opt.nsteps - start)
         self.n_force_calls += int(opt.nsteps - start) + 1
         if self._factor is not None:
             self._factor.current = False       # kept: it still preconditions
-        self._chunk = min(2 * self._chunk, self.max_fire_steps)
+        self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps))
+
+
+def _option(name):
+    return property(lambda self: getattr(self.options, name),
+                    doc=f"The option ``{name}`` (read-only: :attr:`Newton.options`).")
+
+
+for _name in NewtonOptions._fields:      # opt.maxstep, opt.c1, ...: as ASE's optimisers have them
+    setattr(Newton, _name, _option(_name))
+del _name
 
 
 # ------------------------------------------------------------------ helpers
-def _typical(diagonal, rattler):
-    """A typical backbone stiffness: the median diagonal entry of the backbone's rows.
-
-    The rattlers' decoupled rows get it: their value does not change the
-    solution (their right-hand side is zero), and a disc that joins or
-    leaves the rattlers then leaves the stale preconditioner's eigenvalues
-    near 1 instead of adding an outlier.
-    """
-    rows = diagonal.reshape(-1, 2)[~rattler]
-    return float(np.median(rows)) if rows.size and np.median(rows) > 0 else 1.0
-
-
 def _largest(forces):
     """``max_i |F_i|`` of an N x 2 array."""
     return float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max(initial=0.0)))
 
 
-def _user_order(values_n, order_n):
-    """Rows in the list's internal order -> the user's order."""
-    out = np.empty_like(values_n)
-    out[order_n] = values_n
-    return out
-
-
-def _reorder(mask_n, old_order, new_order):
-    """A per-disc mask in one internal order -> another (the same array if unchanged)."""
-    if new_order is old_order or np.array_equal(new_order, old_order):
-        return mask_n
-    user = np.empty_like(mask_n)
-    user[old_order] = mask_n
-    return user[new_order]
-
-
 def _check_atoms(atoms):
-    if not isinstance(atoms.calc, GranularCalculator):
-        raise TypeError("ase_granular.newton.Newton needs atoms.calc to be a GranularCalculator")
+    granular_calculator(atoms, "ase_granular.optimize.Newton")
     if atoms.constraints:      # checked at every run and step: they may come later
-        raise ValueError("ase_granular.newton.Newton does not support constraints "
+        raise ValueError("ase_granular.optimize.newton.Newton does not support constraints "
                          f"({atoms.constraints}): remove them, or use an ase.optimize optimiser")
