@@ -258,4 +258,4 @@ def main(argv=None):
 
 
 #: studies that pin BLAS by default (their ``--blas-threads``), read before numpy is imported
-BLAS_PINNED = {"suite": "1", "precon": "1"}
+BLAS_PINNED = {"suite": "1", "precon": "1", "linalg": "1"}
