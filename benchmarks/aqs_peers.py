@@ -5,7 +5,7 @@
     python -m benchmarks aqs_peers --steps 10 --rounds 1                       # no LAMMPS
     python -m benchmarks aqs_peers --smoke         # N = 64, 2 steps, 1 round, no LAMMPS
 
-Issue 14's AQS target, measured side by side: workflow 2 of the peer
+The AQS target, measured side by side: workflow 2 of the peer
 comparison (``../shared/peers/workflows/``): the jammed packing of
 ``wf_ours.py configs`` (``random_packing(1024, 0.84, seed=7)``,
 ``jam(atoms, 1e-3)``, the package FIRE to ``max|F_i| < 1e-12``, positions

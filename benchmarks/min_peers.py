@@ -4,7 +4,7 @@
     python -m benchmarks min_peers --rounds 1 --sizes 1024      # quicker, no LAMMPS
     python -m benchmarks min_peers --smoke        # N = 64, one round, no LAMMPS
 
-Issue 14's "minimisation from random" report: workflow 1 of the peer
+The "minimisation from random" report: workflow 1 of the peer
 comparison (``../shared/peers/workflows/``), ``random_packing(N, 0.88,
 seed=20251101)`` (the peers' configuration, the same numbers) relaxed at
 fixed cell to ``max|F_i| < 1e-12``:

@@ -1,5 +1,9 @@
 """The original note's rule, written the naive way with matscipy + numpy.
 
+A rejected design kept in the benchmarks as a baseline: the rows "the note's
+rule" of the table "Speed versus error" in ``docs/performance.md`` (the
+suite's ``accuracy`` section) measure it against the package's list.
+
 This is strategy (3) of the speed-versus-error study, the approach a first
 implementation would take:
 

@@ -5,7 +5,7 @@
     python -m benchmarks newton --smoke          # every path once at N = 128 (CI)
     python -m benchmarks newton --json newton.json --repeats 7 --aqs-steps 50
 
-Cases (issue 14), every relaxation to max|F_i| < 1e-12 as ``atoms.get_forces()``
+Cases, every relaxation to max|F_i| < 1e-12 as ``atoms.get_forces()``
 measures it, both optimisers from copies of the same state, interleaved
 (Newton, FIRE, Newton, FIRE, ...) so that the shared machine's load falls on
 both alike:

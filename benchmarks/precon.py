@@ -5,7 +5,7 @@
     python -m benchmarks precon --smoke          # N = 64, one repeat: that it runs (seconds)
     python -m benchmarks precon --json precon.json --repeats 5 --budget 300
 
-The case (issue 14, part 4): minimisation from random,
+The case: minimisation from random,
 ``random_packing(N, 0.88, seed=20251101)`` with ``GranularCalculator()``
 (harmonic), to max|F_i| < 1e-12 as ``atoms.get_forces()`` measures it, by
 
@@ -49,7 +49,7 @@ that the code path runs (``python -m benchmarks --smoke`` runs it), its
 figures mean nothing.  BLAS is pinned to one thread (as the suite), before
 numpy is imported.
 
-Run time on the shared 2-core machine of the issue: ``--quick`` about 15
+Run time on the shared 2-core machine it was written on: ``--quick`` about 15
 minutes (three quarters of it ``lbfgs+exp``, whose ``spsolve`` factorises its
 3N x 3N matrix at every step, and ``fire+contact``, which stalls near 1e-8
 and runs to ``--max-steps``: leave them out with ``--methods``); N = 16384

@@ -5,7 +5,7 @@
     python -m benchmarks robustness --smoke              # 2 + 2, tiny, for CI
     python -m benchmarks robustness --json robust.json
 
-Issue 14's robustness target: random AQS runs (N = 32 to 256, 200 steps,
+The robustness target: random AQS runs (N = 32 to 256, 200 steps,
 pressure log-uniform in 1e-5..1e-1, alpha 2 and 2.5, strain steps of
 ``1e-3 p**0.5``: the linear range of these packings shrinks with p) with
 ``quasistatic_shear(optimizer=Newton)`` (the predictor each step), and
