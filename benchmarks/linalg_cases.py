@@ -332,31 +332,19 @@ def package_cg(A, b, factor, maxiter=50, x0=None):
     return (dx if x0 is None else x0 + dx), iterations, status
 
 
-def case_factorise(method):
+def case_factorise(method, kept_order=False):
+    """``factorise`` of A0 fresh, or of A1 in A0's order (``kept_order``), then ``cg``."""
     def run(system):
-        A, b = system.A0, system.b0
+        A, b = (system.A1, system.b1) if kept_order else (system.A0, system.b0)
         t0 = time.perf_counter()
-        factor = factorise(A, method=method)
+        factor = factorise(A, system.factor0.q if kept_order else None, method=method)
         t1 = time.perf_counter()
         x, iterations, _ = package_cg(A, b, factor)
         t2 = time.perf_counter()
+        note = (f"on A1 in A0's order: fill x{factor.nnz / system.factor0_nnz:.3f} of A0's"
+                if kept_order else f"strict L; {factor.negative} negative pivots")
         return result(t1 - t0, t2 - t1, iterations, residual(A, b, x), factor.nnz,
-                      factor_mb(factor), f"strict L; {factor.negative} negative pivots; "
-                      f"method {factor.method}")
-    return run
-
-
-def case_factorise_reordered(method):
-    def run(system):
-        A, b = system.A1, system.b1
-        t0 = time.perf_counter()
-        factor = factorise(A, system.factor0.q, method=method)
-        t1 = time.perf_counter()
-        x, iterations, _ = package_cg(A, b, factor)
-        t2 = time.perf_counter()
-        return result(t1 - t0, t2 - t1, iterations, residual(A, b, x), factor.nnz,
-                      factor_mb(factor), f"on A1 in A0's order: fill "
-                      f"x{factor.nnz / system.factor0_nnz:.3f} of A0's; method {factor.method}")
+                      factor_mb(factor), f"{note}; method {factor.method}")
     return run
 
 
@@ -498,7 +486,7 @@ def _all_cases():
         label = "" if method == "auto" else f" method={method}"
         out += [(f"linalg.factorise{label}", "direct", case_factorise(method)),
                 (f"factorise{label} in A0's order (A1)", "direct",
-                 case_factorise_reordered(method))]
+                 case_factorise(method, kept_order=True))]
     out += [("stale factor -> cg (A1)", "reuse", case_stale_factor(False)),
             ("stale factor -> cg warm (A1)", "reuse", case_stale_factor(True))]
     if cholmod is not None:
