@@ -15,9 +15,8 @@ For each N a mechanically stable packing (``random_packing(N, 0.87, seed=N)``,
 ``.npz`` in ``--cache``, default ``benchmarks/results/linalg-cache``) gives
 the backbone Newton matrix ``A0`` as ``Newton`` assembles it, through the
 package's public rooms: ``calc.get_hessian``, the rattlers of
-``ase_granular.backbone.rattlers``, the pin of ``backbone.choose_pin`` with
-``ase_granular.linalg.pin_value``, ``backbone.backbone_matrix`` in place with
-``backbone.typical_stiffness``; and ``b0``, the affine shear forces ``Xi``
+``ase_granular.backbone.rattlers`` and ``backbone.backbone_system`` (the
+rattlers decoupled, the best-connected disc pinned, in place); and ``b0``, the affine shear forces ``Xi``
 (``elasticity.affine_part``, column ``2 eta_xy``; zero on the rattlers): the
 right-hand side of the AQS linear-response predictor.  The next AQS step's
 ``A1, b1`` are the same at the next minimum: ``cell.apply_shear(atoms, 1e-4,

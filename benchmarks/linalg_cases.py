@@ -13,10 +13,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ase_granular import GranularCalculator, random_packing
-from ase_granular.backbone import backbone_matrix, choose_pin, rattlers, typical_stiffness
+from ase_granular.backbone import backbone_system, rattlers
 from ase_granular.cell import apply_shear
 from ase_granular.elasticity import affine_part
-from ase_granular.linalg import cg, factorise, pin_value
+from ase_granular.linalg import cg, factorise
 from ase_granular.optimize import FIRE, fire_parameters
 
 try:
@@ -179,16 +179,13 @@ def next_step(atoms, cache, seed=None):
 
 
 def newton_system(atoms, pin=-1):
-    """``(A, b, rattler, pin)``: the backbone Newton matrix as ``Newton`` assembles it (CSR,
-    in place on the Hessian's arrays; ``pin`` kept while in the backbone) and ``b`` the
-    affine shear forces Xi (zero on the rattlers)."""
+    """``(A, b, rattler, pin)``: the backbone Newton matrix as ``Newton`` assembles it
+    (``backbone.backbone_system``, in place on the Hessian's CSR arrays; ``pin`` kept while
+    in the backbone) and ``b`` the affine shear forces Xi (zero on the rattlers)."""
     n = len(atoms)
     rattler = rattlers(atoms.calc.pair_view(atoms))
     H = atoms.calc.get_hessian(atoms)
-    diagonal = H.diagonal()
-    pin = choose_pin(H, rattler, pin)
-    backbone_matrix(H.indptr, H.indices, H.data, rattler, typical_stiffness(diagonal, rattler),
-                    pin, pin_value(diagonal, pin))
+    pin, _ = backbone_system(H, rattler, pin)
     keep = ~rattler
     _, _, xi = affine_part(atoms, keep)
     b = np.zeros((n, 2))
