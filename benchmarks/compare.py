@@ -396,7 +396,8 @@ def same_answers(old, new):
         end = through_first_drop(a)
         drop = "no stress drop" if end == len(a) else f"the first drop at step {end - 1}"
         for upto, what, counts in ((end, f"steps 0-{end - 1}, through {drop}", True),
-                                   (len(a), f"all {len(a)} steps (information)", False)):
+                                   (len(a), f"all {len(a)} records, steps 0-{len(a) - 1} "
+                                    "(information)", False)):
             result = compare_values(curve(a, upto), curve(b, upto), AQS_TOLERANCE)
             if len(a) != len(b):            # a run cut short fails, even before the drop
                 result.update({"pass": False, "failing": result["failing"] + 1})
