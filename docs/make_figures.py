@@ -20,7 +20,7 @@ wall time, command).
   ``docs/``: its numbers mean nothing.
 - The pictures of ``docs/performance.md`` (``time_vs_n.png``,
   ``time_vs_error.png``) and its tables come from the benchmarks
-  (``benchmarks/run.py``, several minutes, timings that need an idle
+  (``python -m benchmarks suite``, several minutes, timings that need an idle
   machine): ``--benchmarks`` reruns them and stamps the two pictures; their
   tables are printed by the benchmark for ``docs/performance.md`` to be
   updated by hand (``--list`` names each table's command).
@@ -55,23 +55,23 @@ END = "<!-- make_figures.py {name}: to here -->"
 #: benchmarks, not by this script (see --benchmarks and --list)
 BENCHMARK_TABLES = [
     ("README 'Documentation': forces + stress of 1024 discs per call, FIRE step ratio",
-     "python benchmarks/run.py --only percall,fire"),
-    ("performance.md 'Per-call times' and time_vs_n.png", "python benchmarks/run.py"),
+     "python -m benchmarks suite --only percall,fire"),
+    ("performance.md 'Per-call times' and time_vs_n.png", "python -m benchmarks suite"),
     ("performance.md 'The redesign, before and after'",
-     "python benchmarks/compare.py --old <checkout> --new <checkout> --rounds 5"),
+     "python -m benchmarks.compare --old <checkout> --new <checkout> --rounds 5"),
     ("performance.md 'Run-to-run variation and the FIRE ratio'",
-     "python benchmarks/run.py --only percall,fire (several runs)"),
-    ("performance.md 'Scaling to a million discs'", "python benchmarks/run.py --only percall"),
+     "python -m benchmarks suite --only percall,fire (several runs)"),
+    ("performance.md 'Scaling to a million discs'", "python -m benchmarks suite --only percall"),
     ("performance.md 'Memory and compilation'",
-     "python benchmarks/run.py --only memory / --only compile"),
+     "python -m benchmarks suite --only memory / --only compile"),
     ("performance.md 'Speed versus error' and time_vs_error.png",
-     "python benchmarks/run.py --only accuracy"),
-    ("performance.md 'Skin study'", "python benchmarks/run.py --only skin"),
+     "python -m benchmarks suite --only accuracy"),
+    ("performance.md 'Skin study'", "python -m benchmarks suite --only skin"),
     ("performance.md 'Hessian and moduli'",
-     "python benchmarks/run.py --only hessian (or python examples/vdos.py --timing 16384)"),
+     "python -m benchmarks suite --only hessian (or python examples/vdos.py --timing 16384)"),
     ("performance.md 'Precision'", "python -m pytest tests/test_precision.py"),
     ("performance.md 'Newton on the exact Hessian'",
-     "python benchmarks/newton.py --repeats 7 --aqs-steps 50"),
+     "python -m benchmarks newton --repeats 7 --aqs-steps 50"),
 ]
 
 
@@ -148,15 +148,21 @@ class Context:
     loads: list = field(default_factory=list)    # load averages seen during the current job
 
 
-def run(context, script, arguments, out, *, env=None, log_name=None):
+def run(context, script, arguments, out, *, env=None, log_name=None, out_args=None):
     """Run ``python script *arguments --out out`` from the repository root; the wall time.
+
+    ``script`` may be ``-m module ...``; ``out_args`` replaces ``--out out``
+    for a command that names its output otherwise.
 
     Output goes to a log file in the work folder; a failure raises
     RuntimeError with the log's last lines.
     """
     if out.exists():
         shutil.rmtree(out)           # a sweep store would resume: start empty
-    command = [sys.executable, script, *arguments, "--out", str(out)]
+    if out_args is not None:
+        out.mkdir(parents=True)      # the command writes into it
+    command = [sys.executable, *script.split(), *arguments,
+               *(["--out", str(out)] if out_args is None else out_args)]
     log = context.work / f"{log_name or out.name}.log"
     context.loads.append(load_average())
     start = time.perf_counter()
@@ -284,13 +290,13 @@ def job_phi_j(context):
 
 
 def job_benchmarks(context):
-    """time_vs_n.png and time_vs_error.png from benchmarks/run.py (tables printed, not written)."""
+    """time_vs_n.png and time_vs_error.png from the benchmark suite (tables printed, not written)."""
     arguments = ["--smoke"] if context.quick else []
     out = context.work / "benchmarks"
-    run(context, "benchmarks/run.py", arguments, out)
+    run(context, "-m benchmarks suite", arguments, out, out_args=["--json", str(out / "suite.json")])
     return ({"time_vs_n.png": out / "time_vs_n.png",
              "time_vs_error.png": out / "time_vs_error.png"}, {},
-            [shown("benchmarks/run.py", arguments)])
+            [shown("-m benchmarks suite", arguments)])
 
 
 JOBS = {"shear": job_shear, "jamming": job_jamming, "vdos": job_vdos, "phi_j": job_phi_j,
@@ -349,7 +355,7 @@ def main(argv=None):
     parser.add_argument("--only", nargs="+", choices=list(JOBS), default=None,
                         help="run these jobs only (default: all but benchmarks)")
     parser.add_argument("--benchmarks", action="store_true",
-                        help="also rerun benchmarks/run.py for the performance pictures")
+                        help="also rerun the benchmark suite for the performance pictures")
     parser.add_argument("--list", action="store_true", help="list the jobs and exit")
     args = parser.parse_args(argv)
     if args.list:
