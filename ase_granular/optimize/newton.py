@@ -191,8 +191,6 @@ CG, quasi-Newton and preconditioned minimisers for these scenes (jammed
 soft discs, quasistatic shear): H. Wang and L. Zhang, Electronic Research
 Archive 28, 405 (2020), arXiv:1911.08305.
 """
-import math
-
 import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
@@ -207,6 +205,7 @@ from ..interrupts import safe_interrupts
 from ..io import RadiiTrajectory
 from ..linalg import STATUS, cg, factorise, pin_value
 from .fire import FIRE, fire_parameters
+from .linesearch import strong_wolfe
 
 _EPS = float(np.finfo(float).eps)
 
@@ -229,24 +228,6 @@ class _Factor:
 
     def solve(self, b):
         return self.ldl.solve(b)
-
-
-def _cubic_minimiser(a, fa, ga, b, fb, gb):
-    """The minimiser of the cubic through ``(a, fa, ga)`` and ``(b, fb, gb)`` (values and
-    slopes), kept a tenth of the interval from either end (Nocedal-Wright eq. 3.59)."""
-    lo, hi = min(a, b), max(a, b)
-    margin = 0.1 * (hi - lo)
-    t = 0.5 * (a + b)
-    d1 = ga + gb - 3.0 * (fa - fb) / (a - b)
-    disc = d1 * d1 - ga * gb
-    if disc >= 0.0:
-        d2 = math.copysign(math.sqrt(disc), b - a)
-        denominator = gb - ga + 2.0 * d2
-        if denominator != 0.0:
-            t = b - (b - a) * (gb + d2 - d1) / denominator
-    if not np.isfinite(t):
-        t = 0.5 * (a + b)
-    return min(max(t, lo + margin), hi - margin)
 
 
 # ------------------------------------------------------------------ the optimiser
@@ -705,14 +686,17 @@ class Newton(RadiiTrajectory, Optimizer):
         return p, status
 
     def _line_search(self, p, keep_n):
-        """A line search for the strong Wolfe conditions along ``p``; True if it moved the atoms.
+        """Move the atoms along ``p`` by a strong Wolfe step; True if they moved.
 
-        Nocedal and Wright, Algorithms 3.5 and 3.6, on the energy with the
-        rattlers relaxed: at each trial point the backbone moves by ``t p``,
-        the rattlers are moved off its way (:func:`relax_rattlers`), and the
-        change of the energy is the backbone's, summed pair by pair (module
-        docstring), plus that of the rattlers' contacts (small: summed
-        directly).  Its slope is ``-F . p``, the rattlers being at rest.
+        ``p`` is capped so that no disc moves more than ``maxstep``, and ``t``
+        (at most the ``t`` where the largest move is ``maxstep``) is found by
+        :func:`~ase_granular.optimize.linesearch.strong_wolfe` on the energy
+        with the rattlers relaxed: at ``x + t p`` the rattlers are moved off
+        the backbone's way (:func:`relax_rattlers`); the energy change is
+        summed pair by pair over the backbone's contacts, plus the change of
+        the rattlers' contacts (the plain difference of energies if the
+        neighbour list was rebuilt); the slope is ``-F . p``.  If it moved,
+        the atoms are at the step found, otherwise back at the start.
         """
         atoms = self.atoms
         calc = atoms.calc
@@ -744,19 +728,13 @@ class Newton(RadiiTrajectory, Optimizer):
         k, alpha = pairs.k, pairs.alpha
         reach = float(np.abs(start).max(initial=0.0)) + float(radius_n.max(initial=0.0))
         noise = 10.0 * _EPS * reach * float(np.abs(full).sum())
-        c1, c2 = self.c1, self.c2
         t_max = max(1.0, self.maxstep / longest) if longest > 0.0 else 1.0
-        left = [self.max_evaluations]
-        best = [None]                                 # (change, t) of the best Armijo point
         fmax = self.fmax or 0.0
         cap = min(0.25 * nl.reuse_bound.skin, self.maxstep)
-        last = [None]
 
         def probe(t):
             """``(E(t) - E(0), g(t), ||F(t)||)`` at ``x + t p``, rattlers relaxed (the atoms
             are moved there)."""
-            left[0] -= 1
-            last[0] = t
             positions[:, :2] = start + t * step
             change_r = 0.0
             if any_rattler:
@@ -775,59 +753,16 @@ class Newton(RadiiTrajectory, Optimizer):
             else:                  # a long step: the plain difference is far above its rounding
                 change = new_energy - energy
             f = new_forces.ravel()
-            if change <= -c1 * t * slope and (best[0] is None or change < best[0][0]):
-                best[0] = (change, t)
             return change, -float(f @ flat), float(np.sqrt(f @ f))
 
-        def zoom(lo, e_lo, g_lo, hi, e_hi, g_hi):
-            while left[0] > 0:
-                t = _cubic_minimiser(lo, e_lo, g_lo, hi, e_hi, g_hi)
-                change, g, _ = probe(t)
-                if not np.isfinite(change):
-                    return None
-                if change > -c1 * t * slope or change >= e_lo:
-                    hi, e_hi, g_hi = t, change, g
-                else:
-                    if abs(g) <= c2 * slope:
-                        return t
-                    if g * (hi - lo) >= 0.0:
-                        hi, e_hi, g_hi = lo, e_lo, g_lo
-                    lo, e_lo, g_lo = t, change, g
-            return None
-
-        t_prev, e_prev, g_prev = 0.0, 0.0, -slope
-        t = 1.0
-        found = None
-        while left[0] > 0:
-            change, g, force_norm = probe(t)
-            if not np.isfinite(change):
-                break
-            if t * slope <= noise:                   # below the rounding of the change
-                if force_norm < float(np.sqrt(full @ full)):
-                    found = t
-                break
-            if change > -c1 * t * slope or (t_prev > 0.0 and change >= e_prev):
-                found = zoom(t_prev, e_prev, g_prev, t, change, g)
-                break
-            if abs(g) <= c2 * slope:
-                found = t
-                break
-            if g >= 0.0:
-                found = zoom(t, change, g, t_prev, e_prev, g_prev)
-                break
-            if t >= t_max:
-                found = t
-                break
-            t_prev, e_prev, g_prev = t, change, g
-            t = min(2.0 * t, t_max)
-        if found is None and best[0] is not None:
-            found = best[0][1]                       # sufficient decrease, curvature not met
-        if found is None:
+        search = strong_wolfe(probe, slope, c1=self.c1, c2=self.c2, t_max=t_max,
+                              max_evaluations=self.max_evaluations, noise=noise,
+                              initial_norm=float(np.sqrt(full @ full)))
+        if search.t is None:
             positions[:, :2] = start
             return False
-        if last[0] != found:
-            left[0] += 1
-            probe(found)
+        if search.last != search.t:                  # the atoms are at the last step probed
+            probe(search.t)
         return True
 
     # ------------------------------------------------------------ linear response
