@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ase_granular.optimize.linesearch import (ACCEPTED, ARMIJO, BUDGET, LONGEST, NOISE,
-                                              NOT_FINITE, STALLED, WOLFE, cubic_minimiser,
-                                              strong_wolfe)
+from ase_granular.optimize.linesearch import (ACCEPTED, ARMIJO, BUDGET, COLLAPSED, LONGEST,
+                                              NOISE, NOT_FINITE, STALLED, WOLFE,
+                                              cubic_minimiser, strong_wolfe)
 
 C1, C2 = 1e-4, 0.5
 
@@ -147,6 +147,32 @@ def test_a_change_not_finite_stops_the_search():
     line = Line(lambda t: -t if t < 1.5 else math.nan, lambda t: -1.0)
     assert search(line, t_max=4.0) == (1.0, 2.0, 2, ARMIJO)
     assert line.ts == [1.0, 2.0]
+
+
+def test_a_bracket_shrunk_to_a_point_ends_the_zoom():
+    """t_max one rounding step above 1 brackets (1, t_max); its safeguarded cubic
+    minimiser rounds onto 1, and the bracket's ends are then the same step: the zoom
+    stops (it divided by zero), with the point of sufficient decrease."""
+    line = Line(lambda t: -min(t, 1.0), lambda t: -1.0 if t <= 1.0 else 0.0)
+    result = search(line, t_max=math.nextafter(1.0, 2.0))
+    assert line.ts == [1.0, math.nextafter(1.0, 2.0), 1.0]
+    assert result == (1.0, 1.0, 3, ARMIJO)
+
+
+def test_a_bracket_shrunk_below_the_smallest_float_ends_the_search():
+    """No probe ever meets sufficient decrease: the bracket (0, t) shrinks tenfold per
+    probe, through the subnormals down to t = 0, and the search ends there, stepless."""
+    ts = []
+
+    def probe(t):
+        ts.append(t)
+        return 1.0, 1.0, 1.0
+
+    result = strong_wolfe(probe, 1.0, c1=C1, c2=C2, t_max=1.0, max_evaluations=10_000,
+                          noise=0.0, initial_norm=1.0)
+    assert result == (None, 0.0, len(ts), COLLAPSED)
+    assert 300 < len(ts) < 10_000 and ts[-1] == 0.0 and ts[-2] == 5e-324
+    assert all(b < a for a, b in zip(ts, ts[1:]))
 
 
 @pytest.mark.parametrize("norm, expected", [

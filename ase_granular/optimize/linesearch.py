@@ -20,7 +20,8 @@ floating point:
   within the rounding of the change) the energy cannot tell, and the step
   is accepted if it lowers the force norm instead;
 - if the search ends without a step (its budget of probes spent, a value
-  not finite, or the noise floor without a lower force norm), the probed
+  not finite, the noise floor without a lower force norm, or a bracket
+  shrunk to a point), the probed
   step with the lowest energy among those that meet sufficient decrease is
   taken: sufficient decrease without the curvature condition.
 """
@@ -43,6 +44,8 @@ BUDGET = "budget"
 NOT_FINITE = "not finite"
 #: without a step: below the noise floor, the force norm not lower
 STALLED = "stalled"
+#: without a step: the zoom's bracket shrank to a point (within rounding)
+COLLAPSED = "collapsed"
 #: the statuses that come with a step
 ACCEPTED = (WOLFE, LONGEST, NOISE, ARMIJO)
 
@@ -55,7 +58,7 @@ class LineSearch(NamedTuple):
     caller that keeps its state at the probed point probes ``t`` again),
     ``evaluations`` the probes made, ``status`` why the search stopped (one
     of :data:`ACCEPTED` with a step, else :data:`BUDGET`,
-    :data:`NOT_FINITE` or :data:`STALLED`).
+    :data:`NOT_FINITE`, :data:`STALLED` or :data:`COLLAPSED`).
     """
 
     t: float | None
@@ -127,7 +130,8 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
         ``probe(t) -> (change, g, force_norm)``: ``phi(t) - phi(0)``, the
         slope ``phi'(t)`` and the norm of the force at the step ``t`` (only
         compared with ``initial_norm``, below the noise floor).  Called at
-        most ``max_evaluations`` times, with ``0 < t <= t_max``.
+        most ``max_evaluations`` times, with ``0 < t <= t_max`` (``t = 0``
+        only once a bracket has shrunk below the smallest float).
     slope : float
         ``-phi'(0)``, positive.
     c1, c2 : float
@@ -154,8 +158,10 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
         lower force norm), :data:`ARMIJO` (the search ended without a step,
         and ``t`` is the probed step with the lowest change among those with
         sufficient decrease); without a step, :data:`BUDGET` (the probes
-        spent), :data:`NOT_FINITE` (a change not finite) or :data:`STALLED`
-        (below the noise floor, the force norm not lower).
+        spent), :data:`NOT_FINITE` (a change not finite), :data:`STALLED`
+        (below the noise floor, the force norm not lower) or :data:`COLLAPSED`
+        (the bracket's ends the same step: no interval left to zoom on, and
+        the cubic through them would divide by zero).
     """
     if not slope > 0.0:
         raise ValueError(f"strong_wolfe needs a descent direction, slope > 0; got {slope}")
@@ -202,6 +208,9 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
     if bracket is not None:
         lo, hi = bracket
         while evaluations < max_evaluations:
+            if lo.t == hi.t:                     # rounding left no interval (t_max = 1 + ulp)
+                status = COLLAPSED
+                break
             t = cubic_minimiser(lo.t, lo.change, lo.g, hi.t, hi.change, hi.g)
             change, g, _ = probe(t)
             evaluations += 1
