@@ -85,6 +85,25 @@ def test_a_positive_slope_past_the_minimiser_zooms_back():
     assert result.status == WOLFE and result.t == pytest.approx(1.8, rel=1e-12)
 
 
+def test_the_zoom_keeps_the_lower_end():
+    """Bracketed by t = 2 (lower, slope positive) and t = 1: a flat point inside with a
+    change between theirs is not taken (the zoom's low end is t = 2); the next one,
+    lower and flat, is."""
+    ts = []
+    t3 = cubic_minimiser(2.0, -3.0, 1.0, 1.0, -1.0, -1.0)
+    table = {1.0: (-1.0, -1.0), 2.0: (-3.0, 1.0), t3: (-2.0, 0.0)}
+
+    def probe(t):
+        ts.append(t)
+        change, g = table.get(t, (-3.5, 0.0))
+        return change, g, 1.0
+
+    result = strong_wolfe(probe, 1.0, c1=C1, c2=C2, t_max=4.0, max_evaluations=12,
+                          noise=0.0, initial_norm=1.0)
+    assert ts[:3] == [1.0, 2.0, t3] and len(ts) == 4 and t3 < ts[3] < 2.0
+    assert result == (ts[3], ts[3], 4, WOLFE)
+
+
 def test_doubles_towards_a_far_minimiser():
     """Minimiser at 7: t = 1, 2, 4 meet sufficient decrease with a steep slope, t = 8
     meets the curvature condition."""
@@ -204,6 +223,67 @@ def test_refuses_an_ascent_direction_and_a_short_t_max(slope, t_max):
     with pytest.raises(ValueError):
         strong_wolfe(lambda t: (0.0, 0.0, 0.0), slope, c1=C1, c2=C2, t_max=t_max,
                      max_evaluations=12, noise=0.0, initial_norm=1.0)
+
+
+@st.composite
+def lines(draw):
+    """Piecewise smooth lines: ``s (-t + a t^2 + b t^4)`` plus a contact closing at
+    ``t_c`` (``k/2 (t - t_c)^2`` beyond it), with the search's parameters."""
+    s = draw(st.floats(1e-3, 1e3))
+    a = draw(st.floats(-2.0, 2.0))
+    b = draw(st.floats(0.0, 2.0))
+    k = draw(st.floats(0.0, 100.0))
+    tc = draw(st.floats(0.0, 20.0))
+
+    def phi(t):
+        return s * (-t + a * t * t + b * t ** 4) + 0.5 * k * max(0.0, t - tc) ** 2
+
+    def dphi(t):
+        return s * (-1.0 + 2.0 * a * t + 4.0 * b * t ** 3) + k * max(0.0, t - tc)
+
+    c1 = draw(st.floats(1e-5, 0.4))
+    c2 = draw(st.floats(c1 + 0.05, 0.99))
+    options = dict(c1=c1, c2=c2, t_max=draw(st.floats(1.0, 64.0)),
+                   max_evaluations=draw(st.integers(0, 20)),
+                   noise=draw(st.sampled_from([0.0, 0.0, 0.5, 2.0])) * s, initial_norm=s)
+    return Line(phi, dphi), options
+
+
+@settings(max_examples=400, deadline=None)
+@given(lines())
+def test_every_accepted_step_meets_its_conditions(drawn):
+    """Whatever the line: t = 1 first, every probe in (0, t_max] within the budget; a
+    step other than a noise step meets sufficient decrease with the lowest change of all
+    probes that do, a Wolfe step the curvature condition too; a noise step is below the
+    floor with a lower force norm; and no step only if no probe had sufficient decrease."""
+    line, options = drawn
+    c1, c2, t_max = options["c1"], options["c2"], options["t_max"]
+    slope = line.slope
+    result = search(line, **options)
+    ts = line.ts
+    assert result.evaluations == len(ts) <= options["max_evaluations"]
+    assert result.last == (ts[-1] if ts else None)
+    assert not ts or ts[0] == 1.0
+    assert all(0.0 < t <= t_max for t in ts)
+    assert (result.t is not None) == (result.status in ACCEPTED)
+    armijo = [t for t in ts if line.armijo(t, c1)]
+    if result.t is None:
+        assert not armijo
+        if result.status == BUDGET:
+            assert len(ts) == options["max_evaluations"]
+        return
+    t = result.t
+    assert t in ts
+    change, g = line.change(t), line.dphi(t)
+    if result.status == NOISE:
+        assert t * slope <= options["noise"] and line.norm(t) < options["initial_norm"]
+        return
+    # the zoom's invariant: its low end is the lowest change with sufficient decrease
+    assert change <= -c1 * t * slope and change == min(line.change(u) for u in armijo)
+    if result.status == WOLFE:
+        assert abs(g) <= c2 * slope
+    elif result.status == LONGEST:
+        assert t == t_max
 
 
 # ------------------------------------------------------------------ the cubic minimiser
