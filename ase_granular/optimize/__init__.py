@@ -4,6 +4,8 @@
   pressure with the cell free) and its parameters;
 - :mod:`~ase_granular.optimize.newton`: Newton's method on the exact Hessian,
   globalised by a line search, with a FIRE fallback;
+- :mod:`~ase_granular.optimize.linesearch`: that line search (strong Wolfe),
+  a pure function of the caller's probe of the line;
 - :mod:`~ase_granular.optimize.precon`: a contact-network preconditioner for
   ASE's preconditioned optimisers;
 - :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them.
