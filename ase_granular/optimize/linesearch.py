@@ -9,9 +9,9 @@ energy change summed pair by pair) and calls it here.
 The algorithm is that of J. Nocedal and S. J. Wright, *Numerical
 Optimization*, 2nd ed., Springer 2006, Algorithms 3.5 (bracketing) and 3.6
 (zoom), with cubic interpolation safeguarded as in their eq. 3.59
-(:func:`cubic_minimiser`), as scipy's ``scalar_search_wolfe2`` has it, and
-three departures for an energy that is piecewise smooth and summed in
-floating point:
+(:func:`cubic_minimiser`); a function of the line's callables and scalars,
+as scipy's ``scalar_search_wolfe2`` is; and three departures for an energy
+that is piecewise smooth and summed in floating point:
 
 - the trial steps are ``t = 1, 2, 4, ...`` up to ``t_max`` (a Newton step
   first; doubling, not extrapolation, while the energy keeps falling), and
@@ -21,9 +21,9 @@ floating point:
   is accepted if it lowers the force norm instead;
 - if the search ends without a step (its budget of probes spent, a value
   not finite, the noise floor without a lower force norm, or a bracket
-  shrunk to a point), the probed
-  step with the lowest energy among those that meet sufficient decrease is
-  taken: sufficient decrease without the curvature condition.
+  shrunk to a point), the probed step with the lowest change among those
+  that meet sufficient decrease is taken: sufficient decrease without the
+  curvature condition.
 """
 import math
 from typing import NamedTuple
@@ -171,7 +171,7 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
     last = None
     best = None                      # the probed point of lowest change with sufficient decrease
     found, status = None, BUDGET
-    bracket = None                   # (lo, hi): lo meets sufficient decrease, below hi
+    bracket = None                   # (lo, hi): lo the lower change (t = 0 or sufficient decrease)
     previous = _Point(0.0, 0.0, -slope)
     t = 1.0
     # Algorithm 3.5: t = 1, 2, 4, ... up to t_max, until a step is found or a bracket
