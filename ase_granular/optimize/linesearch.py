@@ -97,13 +97,23 @@ def cubic_minimiser(a, fa, ga, b, fb, gb):
     return min(max(t, lo + margin), hi - margin)
 
 
-def _lower(best, point, c1, slope):
-    """``point`` if it meets sufficient decrease with a lower change than ``best`` (a
-    :class:`_Point` or None), else ``best``."""
-    t, change = point.t, point.change
+class _Trail(NamedTuple):
+    """The search so far: the probes made, the last step probed, and the probed point of
+    lowest change with sufficient decrease (None: none yet)."""
+
+    evaluations: int
+    last: float | None
+    best: _Point | None
+
+
+def _probe(probe, t, trail, c1, slope):
+    """Probe ``t``: ``(point, force norm, trail with it)``."""
+    change, g, force_norm = probe(t)
+    point = _Point(t, change, g)
+    best = trail.best
     if change <= -c1 * t * slope and (best is None or change < best.change):
-        return point
-    return best
+        best = point
+    return point, force_norm, _Trail(trail.evaluations + 1, t, best)
 
 
 def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial_norm):
@@ -167,20 +177,15 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
         raise ValueError(f"strong_wolfe needs a descent direction, slope > 0; got {slope}")
     if not t_max >= 1.0:
         raise ValueError(f"strong_wolfe needs t_max >= 1 (t = 1 is tried first); got {t_max}")
-    evaluations = 0
-    last = None
-    best = None                      # the probed point of lowest change with sufficient decrease
+    trail = _Trail(0, None, None)
     found, status = None, BUDGET
     bracket = None                   # (lo, hi): lo the lower change (t = 0 or sufficient decrease)
     previous = _Point(0.0, 0.0, -slope)
     t = 1.0
     # Algorithm 3.5: t = 1, 2, 4, ... up to t_max, until a step is found or a bracket
-    while evaluations < max_evaluations:
-        change, g, force_norm = probe(t)
-        evaluations += 1
-        last = t
-        point = _Point(t, change, g)
-        best = _lower(best, point, c1, slope)
+    while trail.evaluations < max_evaluations:
+        point, force_norm, trail = _probe(probe, t, trail, c1, slope)
+        change, g = point.change, point.g
         if not np.isfinite(change):
             status = NOT_FINITE
             break
@@ -207,16 +212,13 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
     # Algorithm 3.6: zoom on the bracket (lo the lower end in change, hi on the far side)
     if bracket is not None:
         lo, hi = bracket
-        while evaluations < max_evaluations:
+        while trail.evaluations < max_evaluations:
             if lo.t == hi.t:                     # rounding left no interval (t_max = 1 + ulp)
                 status = COLLAPSED
                 break
             t = cubic_minimiser(lo.t, lo.change, lo.g, hi.t, hi.change, hi.g)
-            change, g, _ = probe(t)
-            evaluations += 1
-            last = t
-            point = _Point(t, change, g)
-            best = _lower(best, point, c1, slope)
+            point, _, trail = _probe(probe, t, trail, c1, slope)
+            change, g = point.change, point.g
             if not np.isfinite(change):
                 status = NOT_FINITE
                 break
@@ -229,6 +231,6 @@ def strong_wolfe(probe, slope, *, c1, c2, t_max, max_evaluations, noise, initial
                 if g * (hi.t - lo.t) >= 0.0:
                     hi = lo
                 lo = point
-    if found is None and best is not None:
-        found, status = best.t, ARMIJO           # sufficient decrease, curvature not met
-    return LineSearch(found, last, evaluations, status)
+    if found is None and trail.best is not None:
+        found, status = trail.best.t, ARMIJO     # sufficient decrease, curvature not met
+    return LineSearch(found, trail.last, trail.evaluations, status)
