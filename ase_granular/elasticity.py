@@ -39,7 +39,8 @@ from .analysis import rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .jit import jit
 from .kernels import pair_vector
-from .linalg import UnstablePacking, best_connected, solve_translation_free
+from .linalg import UnstablePacking  # noqa: F401 (raised by elastic_constants: caught from here)
+from .linalg import best_connected, solve_translation_free
 
 
 #: Voigt order of the strain and stress components: (a, b) of xx, yy, xy
