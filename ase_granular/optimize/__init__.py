@@ -6,6 +6,8 @@
   globalised by a line search, with a FIRE fallback;
 - :mod:`~ase_granular.optimize.linesearch`: that line search (strong Wolfe),
   a pure function of the caller's probe of the line;
+- :mod:`~ase_granular.optimize.cellstep`: its cell step at fixed pressure, on
+  the relaxed enthalpy (pure functions);
 - :mod:`~ase_granular.optimize.precon`: a contact-network preconditioner for
   ASE's preconditioned optimisers;
 - :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them;

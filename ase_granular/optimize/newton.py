@@ -33,6 +33,7 @@ from ..cell import apply_shear, thickness
 from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
 from ..io import RadiiTrajectory
+from .cellstep import cell_force, cell_strain
 from .fire import FIRE, fire_parameters
 from .linesearch import strong_wolfe
 from .protocol import Counters, GranularOptimizer
@@ -158,7 +159,8 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         of the mean diameter.
     newton_from : float or None
         FIRE first while a force exceeds this times the median contact force
-        (``docs/theory.md``, "The FIRE fallback, and the start"); None: Newton from the start.
+        (``docs/theory.md``, "The FIRE fallback, and the start"); None:
+        Newton from the start.
     fire_steps, max_fire_steps : int
         Most FIRE steps of the first FIRE run towards a goal (at the start,
         or after a failed Newton step), doubled for each further run until
@@ -175,9 +177,9 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         Where the backbone Hessian is indefinite, the step solves
         ``(A + s m I) p = F_B`` with the smallest relative shift ``s`` (from a
         tenth of the most negative pivot, at least ``min_shift``, up tenfold)
-        that is positive definite, at most
-        ``max_shift`` (Levenberg and Marquardt; ``docs/theory.md``, "Levenberg-Marquardt shifts"), for at most
-        ``max_shifted_steps`` steps in a row before FIRE takes over
+        that is positive definite, at most ``max_shift`` (Levenberg and
+        Marquardt; ``docs/theory.md``, "Levenberg-Marquardt shifts"), for at
+        most ``max_shifted_steps`` steps in a row before FIRE takes over
         (0, the default: FIRE at once; a shifted step costs a factorisation,
         and in none of the measured workflows did shifts pay for themselves:
         ``docs/performance.md``).
@@ -656,46 +658,18 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
 
     # ------------------------------------------------------------ fixed pressure
     def _cell_residual(self):
-        """The generalised force on the cell, as the package FIRE's, and its largest row.
-
-        With the 2D stress ``s`` (energy per area, ASE sign) and the area
-        ``A``, ``g = -A (s + p I) / cell_factor`` on the free strains
-        ``(xx, yy, xy)`` (rows ``(g_xx, 0)`` and ``(g_xy, g_yy)``: the
-        derivative of ``-(E + p A)`` with the deformation of
-        :meth:`_cell_step`).  Returns ``(g as [xx, yy, xy], max row norm)``.
-        """
+        """The generalised force on the cell and its largest row
+        (:func:`~ase_granular.optimize.cellstep.cell_force`)."""
         atoms = self.atoms
         sigma = atoms.get_stress(voigt=True) * thickness(atoms.cell.array)   # per area
         area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        g = -area * np.array([sigma[0] + self.pressure, sigma[1] + self.pressure, sigma[5]])
-        g = np.where(self.cell_mask, g, 0.0) / self.cell_factor
-        return g, float(max(abs(g[0]), np.hypot(g[2], g[1])))
+        return cell_force(sigma[[0, 1, 5]], area, self.pressure, self.cell_mask,
+                          self.cell_factor)
 
     def _cell_step(self):
-        r"""One Newton step of the cell on the relaxed enthalpy ``E + p A``.
-
-        At a fixed-cell minimum the enthalpy is a function of the strain
-        alone.  The cell moves by the deformation ``M = [[1 + e_xx, 0],
-        [e_xy, 1 + e_yy]]`` (rows convention: ``cell <- cell M``, the discs
-        affinely with it; ``a1`` stays along x), whose first derivatives are
-        ``A (s + p I)`` (Voigt ``xx, yy, xy``) and whose second derivatives
-        are, to first order in the stress, ``A C`` with the relaxed elastic
-        constants
-
-        .. math:: C = C_\text{Born} - \frac1A\,\Xi^T A_B^{-1}\,\Xi
-
-        (:func:`ase_granular.elasticity.affine_part`, backbone only; the
-        solves use the kept factor).  So ``e = -C_ff^-1 (s + p I)_f`` on the
-        free strains, capped at ``max_strain_step`` and so that the predicted
-        change of the stress, ``C e``, is at most ``p / 2`` in each component
-        (near jamming the pressure is far from linear in the strain: it
-        vanishes at ``phi_J``, and a full step could unjam the packing), and
-        the discs follow
-        with the non-affine response ``u = -A_B^-1 Xi e`` (the predictor of
-        :meth:`shear_predictor`).  The neglected stress terms of the second
-        derivative, ``O(p)``, make the outer iteration converge linearly at
-        the rate ``O(p / C)`` rather than quadratically.
-        """
+        """One Newton step of the cell on the relaxed enthalpy ``E + p A``
+        (:mod:`~ase_granular.optimize.cellstep`), the discs following with the
+        backbone's non-affine response (the solves use the kept factor)."""
         atoms = self.atoms
         n = len(atoms)
         self.n_cell_steps += 1
@@ -704,46 +678,18 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
         response = nonaffine_response(atoms, np.eye(3), keep,
                                       self._response_solve(keep, rtol=1e-8))
-        relaxed = response.born - response.relaxation()
         responses = np.zeros((3, n, 2))            # -A_B^-1 Xi, one unit strain a row
         responses[:, keep] = np.moveaxis(response.u, 2, 0)
         g, _ = self._cell_residual()
-        free = np.flatnonzero(self.cell_mask)
-        strain = np.zeros(3)
-        stiffness = relaxed[np.ix_(free, free)]
-        stable = bool(np.all(np.linalg.eigvalsh(0.5 * (stiffness + stiffness.T)) > 0.0))
-        if stable:
-            # s + p I = -g cell_factor / A on the free strains; e = -C^-1 (s + p I)
-            strain[free] = np.linalg.solve(stiffness, g[free] * self.cell_factor / area)
-            self._compression = 0.0
-        else:
-            # no stiffness to go by (unjammed, or unstable): compress (or dilate) evenly
-            # by a growing strain, as jam does below phi_J
-            self._compression = min(2.0 * self._compression or 1e-4, self.max_strain_step)
-            stress = -g * self.cell_factor / area          # s + p I
-            direction = -1.0 if stress[0] + stress[1] > 0.0 else 1.0   # s + p > 0: compress
-            strain[:2] = np.where(self.cell_mask[:2], direction * self._compression, 0.0)
-        largest = float(np.abs(strain).max(initial=0.0))
-        if not np.isfinite(largest):
-            raise RuntimeError("Newton: the cell step is not finite: use "
-                               "ase_granular.optimize.FIRE with pressure=")
-        if largest > self.max_strain_step:
-            strain *= self.max_strain_step / largest
-        # near jamming p(strain) is far from linear (it vanishes at phi_J): a step may
-        # change the stress by at most half the larger of the target and the present
-        # pressure, so that it cannot unjam the packing
-        if stable:
-            change = float(np.abs(stiffness @ strain[free]).max(initial=0.0))
-            now = -0.5 * (g[0] + g[1]) * self.cell_factor / area - self.pressure
-            limit = 0.5 * max(abs(self.pressure), abs(now))
-            if limit > 0.0 and change > limit:
-                strain *= limit / change
-        response = np.einsum("c,cqa->qa", strain, responses)
+        strain, self._compression = cell_strain(
+            response.born - response.relaxation(), g, area, self.pressure, self.cell_mask,
+            self.cell_factor, self.max_strain_step, self._compression)
         cell = atoms.cell.array.copy()
         deformation = np.array([[1.0 + strain[0], 0.0], [strain[2], 1.0 + strain[1]]])
         cell[:2, :2] = cell[:2, :2] @ deformation
         positions = atoms.arrays["positions"]
-        positions[:, :2] = positions[:, :2] @ deformation + response
+        positions[:, :2] = positions[:, :2] @ deformation + \
+            np.einsum("c,cqa->qa", strain, responses)
         atoms.set_cell(cell, scale_atoms=False)
         self.solver.stale()
         self._predicted = True
