@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import read_packing, write_packing
+from .io import json_safe, read_packing, write_packing
 from .progress import ProgressBar
 
 RESULTS = "results.jsonl"
@@ -281,7 +281,7 @@ def _run(function, task, packings):
     record = {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"}}
     try:
         figures, atoms = function(task)
-        done = {"status": "ok", "figures": _json_safe(figures)}
+        done = {"status": "ok", "figures": json_safe(figures, strict=True)}
         if packings is None:
             done["atoms"] = atoms.copy()
         else:
@@ -304,7 +304,8 @@ def _jammed(task):
                            seed=int(task["seed"]))
     atoms.calc = GranularCalculator(alpha=float(task["alpha"]))
     summary = jam(atoms, float(task["pressure"]))
-    return _plain(summary), atoms
+    numbers = {k: v for k, v in summary.items() if isinstance(v, (int, float, np.generic))}
+    return json_safe(numbers), atoms      # the summary's numbers, as Python numbers
 
 
 def _jam_task(task):
@@ -336,26 +337,6 @@ def _moduli_task(task):
 
 
 _WORKFLOW_FUNCTIONS = {"jam": _jam_task, "shear": _shear_task, "moduli": _moduli_task}
-
-
-def _plain(summary):
-    """Keep the JSON-able scalars of a summary dict."""
-    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in summary.items()
-            if isinstance(v, (int, float, np.generic))}
-
-
-def _json_safe(value):
-    """``value`` with numpy scalars made Python ones and non-finite floats made None
-    (the store writes strict JSON: a figure that is NaN or infinite is recorded as null)."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 _TEMP_NAME = re.compile(r".+\.tmp(?P<pid>\d+)(?:@(?P<host>.+))?")

@@ -30,8 +30,10 @@ import contextlib
 import csv
 import io
 import json
+import math
 import re
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 
 import ase.io
@@ -586,7 +588,7 @@ class RecordWriter:
 
     def write(self, record):
         if self.format == "jsonl":
-            self._file.write(json.dumps(_plain(record)) + "\n")
+            self._file.write(json.dumps(json_safe(record)) + "\n")
         else:
             if self._csv is None:
                 self._csv = csv.DictWriter(self._file, fieldnames=list(record))
@@ -623,10 +625,26 @@ def _record_format(path):
     raise ValueError(f"record files must end in .csv or .jsonl, got {path.name!r}")
 
 
-def _plain(record):
-    """numpy scalars -> Python numbers, for json."""
-    return {key: value.item() if isinstance(value, np.generic) else value
-            for key, value in record.items()}
+def json_safe(value, *, strict=False):
+    """``value`` ready for :func:`json.dumps`: numpy scalars made Python ones, in mappings,
+    lists and tuples too (a mapping becomes a dict, a tuple a list, as JSON writes them).
+
+    ``strict``: a non-finite float (NaN, infinite) becomes None, for strict JSON
+    (``json.dumps(..., allow_nan=False)``: the sweep stores record such a figure
+    as null); otherwise it stays, and ``json.dumps`` writes ``NaN`` or
+    ``Infinity``.  Anything else (strings, bools, arrays) is returned as it is.
+    The one sanitiser of the package's JSON: :class:`RecordWriter`'s lines and
+    the sweep stores' records.
+    """
+    if isinstance(value, Mapping):
+        return {key: json_safe(item, strict=strict) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(item, strict=strict) for item in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if strict and isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _number(text):
