@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .interrupts import sigint_deferred, sigint_ignored
 from .io import json_safe, read_packing, write_packing
 from .progress import ProgressBar
 
@@ -1325,7 +1326,7 @@ def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_fa
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        with _sigint_ignored(interrupted):
+        with sigint_ignored(interrupted):
             bar.close()
             results.close()
     recorded = results.records(full=True)
@@ -1357,44 +1358,6 @@ class SweepInterrupted(KeyboardInterrupt):
         self.recorded, self.total, self.path = recorded, total, path
         super().__init__(f"{recorded} of {total} tasks recorded in {path}; run the sweep "
                          f"again on this store to resume")
-
-
-@contextlib.contextmanager
-def _sigint_ignored(ignore=True):
-    """Ignore SIGINT (Ctrl-C) inside the block, when ``ignore`` and in the main thread.
-
-    Two uses: processes started inside the block inherit the ignoring (Dask's
-    workers: Ctrl-C reaches the whole process group, and this process winds
-    them up itself), and the winding up after an interrupt is not itself cut
-    short by a second Ctrl-C.
-    """
-    if not ignore or threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is None:   # a handler not set from Python
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """A SIGINT (Ctrl-C) inside the block raises KeyboardInterrupt when the block ends
-    (in the main thread; elsewhere Python raises none)."""
-    if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is None:
-        yield
-        return
-    received = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if received:
-        raise KeyboardInterrupt
 
 
 def _check_timeout(timeout):
@@ -1454,7 +1417,7 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
         if own:
             workers = workers or os.cpu_count()
             bar.status(f"starting {workers} Dask worker{'s' * (workers != 1)}")
-            with _sigint_deferred():    # distributed's start, cut short, cannot be closed
+            with sigint_deferred():    # distributed's start, cut short, cannot be closed
                 cluster, pids = _local_cluster(workers)
                 bar.status(f"connecting {workers} Dask worker{'s' * (workers != 1)}")
                 client = Client(cluster)
@@ -1479,7 +1442,7 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
         finished = True
     except KeyboardInterrupt:
         if cluster is not None:
-            with _sigint_ignored():
+            with sigint_ignored():
                 _stop_cluster(client, cluster, pids)
             cluster = None
         raise
@@ -1507,7 +1470,7 @@ def _local_cluster(workers):
                            dashboard_address=None,
                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     try:
-        with _sigint_ignored():
+        with sigint_ignored():
             before = _worker_processes()
             cluster.scale(workers)
             if before is None:

@@ -17,8 +17,14 @@ Newton's ``run``, ``jam``, ``quasistatic_shear``, and every command of the
 CLI and the examples).  It acts only in the main thread, and only over
 Python's own SIGINT handler: a handler of the caller's (IPython's, Dask's)
 is kept as it is, and nested uses are free.
+
+The package's other SIGINT policy is here too, for the sweeps' winding up
+(:mod:`ase_granular.ensemble`): :func:`sigint_ignored` (Ctrl-C ignored inside
+a block, and by the processes started in it) and :func:`sigint_deferred`
+(Ctrl-C raised when a block that must not be cut short ends).
 """
 import _thread
+import contextlib
 import functools
 import signal
 import threading
@@ -106,3 +112,42 @@ def _on_sigint(signum, frame):
         return
     _STATE.deferred = 0
     raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigint_ignored(ignore=True):
+    """Ignore SIGINT (Ctrl-C) inside the block, when ``ignore`` and in the main thread.
+
+    Two uses: processes started inside the block inherit the ignoring (Dask's
+    workers: Ctrl-C reaches the whole process group, and the sweep winds
+    them up itself), and the winding up after an interrupt is not itself cut
+    short by a second Ctrl-C.  A SIGINT handler not set from Python is kept.
+    """
+    if not ignore or threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is None:   # a handler not set from Python
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def sigint_deferred():
+    """A SIGINT (Ctrl-C) inside the block raises KeyboardInterrupt when the block ends
+    (in the main thread; elsewhere Python raises none).  For a block that must
+    not be cut short: distributed's start of a cluster, cut short, cannot be closed."""
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is None:
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        raise KeyboardInterrupt

@@ -71,3 +71,27 @@ def test_a_deferred_interrupt_does_not_outlive_its_block_into_the_next():
             raise KeyboardInterrupt
     with interrupts.safe_interrupts():
         _no_second_interrupt(0.2)
+
+
+def test_sigint_ignored_ignores_ctrl_c_inside_and_puts_the_handler_back():
+    with interrupts.sigint_ignored():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.raise_signal(signal.SIGINT)      # ignored: nothing raised, inside or after
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with interrupts.sigint_ignored(False):     # asked not to: Python's handler stays
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    _no_second_interrupt(0.1)
+
+
+def test_sigint_deferred_raises_ctrl_c_once_when_its_block_ends():
+    with interrupts.sigint_deferred():
+        pass                                    # no Ctrl-C: nothing raised
+    steps = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts.sigint_deferred():
+            for _ in range(2):
+                signal.raise_signal(signal.SIGINT)
+                steps.append("went on")         # the block is not cut short
+    assert steps == ["went on", "went on"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    _no_second_interrupt(0.1)
