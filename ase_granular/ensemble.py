@@ -856,6 +856,12 @@ class _Claims:
     Taking over and releasing happen under an exclusive ``flock`` of
     ``<folder>/.lock``, so two runs never both take over one stale claim, and a
     run never removes a claim that is no longer its own.
+
+    :meth:`close` removes every claim file of this run, even one whose
+    :meth:`acquire` or :meth:`release` an interrupt (Ctrl-C) cut short: a
+    name is noted before its file is made (a file made but not yet written
+    is unreadable, and removed as stale), and forgotten only once its file
+    is gone.
     """
 
     def __init__(self, folder, stale_after=CLAIM_STALE_AFTER):
@@ -863,6 +869,7 @@ class _Claims:
         self.stale_after = float(stale_after)
         self.token = uuid.uuid4().hex
         self._held = set()
+        self._claiming = None   # the name being acquired: its file may exist, not yet held
         self._stop = threading.Event()
         self._heartbeat = None
 
@@ -878,36 +885,45 @@ class _Claims:
 
     def acquire(self, name):
         """Claim ``name``; False if a live other run holds it."""
-        path = self.folder / name
-        with self._locked():
-            if not self._create(path):
-                owner = self._owner(path)
-                if owner is None or owner.get("token") != self.token:
-                    if not self._is_stale(path, owner):
-                        return False
-                    path.unlink(missing_ok=True)
-                    if not self._create(path):
-                        return False
+        self._claiming = name          # before its file is made: close() releases it
+        if not self._take(self.folder / name):
+            self._claiming = None
+            return False
         self._held.add(name)
+        self._claiming = None
         if self._heartbeat is None:
             self._heartbeat = threading.Thread(target=self._beat, daemon=True,
                                                name="ase-granular claims heartbeat")
             self._heartbeat.start()
         return True
 
-    def release(self, name):
-        """Give up the claim on ``name`` (if it is still this run's)."""
-        self._held.discard(name)
-        path = self.folder / name
+    def _take(self, path):
+        """Make the claim file ``path``, or take it over if it is stale; whether it is this
+        run's now."""
         with self._locked():
+            if self._create(path):
+                return True
             owner = self._owner(path)
             if owner is not None and owner.get("token") == self.token:
-                path.unlink(missing_ok=True)
+                return True
+            if not self._is_stale(path, owner):
+                return False
+            path.unlink(missing_ok=True)
+            return self._create(path)
+
+    def release(self, name):
+        """Give up the claim on ``name`` (if it is still this run's)."""
+        self._remove(name)
+        self._held.discard(name)       # once its file is gone: close() finishes a release cut short
 
     def close(self):
-        """Release every claim still held, and stop the heartbeat."""
+        """Release every claim still held, and one whose acquire was cut short, and stop the
+        heartbeat."""
         for name in list(self._held):
             self.release(name)
+        if self._claiming is not None:   # its file may be this run's, or made and still empty
+            self._remove(self._claiming, unreadable=True)
+            self._claiming = None
         self._stop.set()
         if self._heartbeat is not None:
             self._heartbeat.join()
@@ -928,6 +944,17 @@ class _Claims:
             raise
         os.close(fd)
         return True
+
+    def _remove(self, name, unreadable=False):
+        """Remove the claim file of ``name`` if it is this run's, or, with ``unreadable``, if it
+        cannot be read: under the lock, whose holder alone makes claim files, that is one whose
+        making was cut short, stale for every run (see :meth:`_is_stale`)."""
+        path = self.folder / name
+        with self._locked():
+            owner = self._owner(path)
+            if (owner is None and unreadable) or (owner is not None
+                                                  and owner.get("token") == self.token):
+                path.unlink(missing_ok=True)
 
     @staticmethod
     def _owner(path):

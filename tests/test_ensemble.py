@@ -438,6 +438,62 @@ def test_a_held_claim_is_kept_fresh_by_its_heartbeat(tmp_path):
     assert not (tmp_path / "t").exists()
 
 
+def test_a_claim_whose_release_a_ctrl_c_cut_short_is_removed_by_close(tmp_path):
+    """A Ctrl-C while a task's claim is released (just after its record is written, when
+    a user sees the record and presses Ctrl-C): before, the claim was forgotten before its
+    file was removed, and an interrupted sweep left it in claims/."""
+    from ase_granular.ensemble import _Claims
+    claims = _Claims(tmp_path)
+    assert claims.acquire("t")
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    claims._owner = interrupted                    # the release is cut short before the unlink
+    with pytest.raises(KeyboardInterrupt):
+        claims.release("t")
+    del claims._owner
+    assert (tmp_path / "t").exists()
+    claims.close()
+    assert [p.name for p in tmp_path.iterdir()] == [".lock"]
+
+
+def test_a_claim_whose_acquire_a_ctrl_c_cut_short_is_removed_by_close(tmp_path):
+    """A Ctrl-C just after a claim's file is made (written, or still empty), before acquire
+    returns; close() removes it, and leaves the claim of another run."""
+    from ase_granular.ensemble import _Claims
+    claims = _Claims(tmp_path)
+    create = claims._create
+
+    def made_then_interrupted(path):
+        create(path)
+        raise KeyboardInterrupt
+
+    def made_empty_then_interrupted(path):
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL))
+        raise KeyboardInterrupt
+
+    for interrupted, written in ((made_then_interrupted, True),
+                                 (made_empty_then_interrupted, False)):
+        claims._create = interrupted
+        with pytest.raises(KeyboardInterrupt):
+            claims.acquire("t")
+        del claims._create
+        text = (tmp_path / "t").read_text()
+        assert json.loads(text)["token"] == claims.token if written else text == ""
+        claims.close()
+        assert [p.name for p in tmp_path.iterdir()] == [".lock"]
+    other = _Claims(tmp_path)
+    assert other.acquire("u")
+    claims._create = made_then_interrupted
+    with pytest.raises(KeyboardInterrupt):
+        claims.acquire("u")                        # "u" is not made: the other run has it
+    del claims._create
+    claims.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".lock", "u"]
+    other.close()
+
+
 # ---------------------------------------------------------------- a quiet shutdown
 SHUTDOWN = """
 import logging, sys
