@@ -892,8 +892,10 @@ class _Claims:
         self._held.add(name)
         self._claiming = None
         if self._heartbeat is None:
-            self._heartbeat = threading.Thread(target=self._beat, daemon=True,
-                                               name="ase-granular claims heartbeat")
+            # a stop of its own: a heartbeat whose start() a Ctrl-C cut short ends at close()
+            self._stop = threading.Event()
+            self._heartbeat = threading.Thread(target=self._beat, args=(self._stop,),
+                                               daemon=True, name="ase-granular claims heartbeat")
             self._heartbeat.start()
         return True
 
@@ -925,10 +927,10 @@ class _Claims:
             self._remove(self._claiming, unreadable=True)
             self._claiming = None
         self._stop.set()
-        if self._heartbeat is not None:
-            self._heartbeat.join()
-            self._heartbeat = None
-        self._stop.clear()
+        heartbeat, self._heartbeat = self._heartbeat, None
+        if heartbeat is not None:
+            with contextlib.suppress(RuntimeError):   # not started: a Ctrl-C cut start() short
+                heartbeat.join()
 
     def _create(self, path):
         try:
@@ -974,8 +976,8 @@ class _Claims:
         pid = owner.get("pid")
         return owner.get("host") == _HOST and isinstance(pid, int) and not _pid_alive(pid)
 
-    def _beat(self):
-        while not self._stop.wait(self.stale_after / 4):
+    def _beat(self, stop):
+        while not stop.wait(self.stale_after / 4):
             for name in list(self._held):
                 try:
                     os.utime(self.folder / name)

@@ -494,6 +494,29 @@ def test_a_claim_whose_acquire_a_ctrl_c_cut_short_is_removed_by_close(tmp_path):
     other.close()
 
 
+def test_a_ctrl_c_while_the_heartbeat_starts_leaves_close_clean(tmp_path, monkeypatch):
+    """A Ctrl-C in the first acquire, as its heartbeat thread starts: close() raised
+    RuntimeError (a thread joined before it started), a traceback after the interrupt."""
+    import threading
+
+    from ase_granular.ensemble import _Claims
+    claims = _Claims(tmp_path, stale_after=0.4)
+
+    def interrupted(thread):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(threading.Thread, "start", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        claims.acquire("t")
+    monkeypatch.undo()
+    claims.close()
+    assert [p.name for p in tmp_path.iterdir()] == [".lock"]
+    assert claims.acquire("t") and claims._heartbeat.is_alive()    # and it starts again
+    heartbeat = claims._heartbeat
+    claims.close()
+    assert not heartbeat.is_alive() and [p.name for p in tmp_path.iterdir()] == [".lock"]
+
+
 # ---------------------------------------------------------------- a quiet shutdown
 SHUTDOWN = """
 import logging, sys
