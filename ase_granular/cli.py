@@ -72,8 +72,8 @@ def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
 
     The line of an interrupt says what the interrupt carries: ``raise
     KeyboardInterrupt("12 steps recorded in out/records.csv")`` from the body;
-    for an :class:`ase_granular.ensemble.SweepInterrupted` (from
-    :func:`~ase_granular.ensemble.run_sweep`): how many tasks are recorded,
+    for an :class:`~ase_granular.sweep.running.SweepInterrupted` (from
+    :func:`~ase_granular.sweep.running.run_sweep`): how many tasks are recorded,
     where, and that the same command resumes.
 
     Parameters
@@ -93,7 +93,7 @@ def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
         with safe_interrupts():
             return main(*args) or 0
     except KeyboardInterrupt as interrupt:
-        from .ensemble import SweepInterrupted
+        from .sweep import SweepInterrupted
         if isinstance(interrupt, SweepInterrupted):
             detail = (f": {interrupt.recorded} of {interrupt.total} tasks recorded in "
                       f"{interrupt.path}; run the same command again to resume")
@@ -134,7 +134,7 @@ def _version():
 
 
 def _parser():
-    from .ensemble import describe_workflows
+    from .sweep import describe_workflows
     parser = ArgumentParser(
         prog="ase-granular",
         description="ase-granular: an ASE calculator for 2D soft discs, with their jamming,\n"
@@ -194,11 +194,11 @@ def main(argv=None):
 
 
 def _sweep(args, prog):
-    from . import ensemble
+    from . import sweep
     try:
-        description = ensemble.Sweep.from_file(args.file)
-        store = ensemble.open_store(args.store or Path(args.file).with_suffix(""),
-                                    args.backend, claims=args.claims)
+        description = sweep.Sweep.from_file(args.file)
+        store = sweep.open_store(args.store or Path(args.file).with_suffix(""), args.backend,
+                                 claims=args.claims)
         client = "serial" if args.serial else None
         if not args.serial:
             try:
@@ -217,9 +217,9 @@ def _sweep(args, prog):
     except USER_ERRORS as error:
         return user_error(prog, error)
     try:
-        records = ensemble.run_sweep(description, store, client=client, workers=args.workers,
-                                     retry_failed=args.retry_failed, progress=not args.quiet,
-                                     timeout=args.timeout)
+        records = sweep.run_sweep(description, store, client=client, workers=args.workers,
+                                  retry_failed=args.retry_failed, progress=not args.quiet,
+                                  timeout=args.timeout)
     finally:
         if client not in (None, "serial"):
             client.close()

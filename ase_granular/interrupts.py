@@ -19,7 +19,7 @@ Python's own SIGINT handler: a handler of the caller's (IPython's, Dask's)
 is kept as it is, and nested uses are free.
 
 The package's other SIGINT policy is here too, for the sweeps' winding up
-(:mod:`ase_granular.ensemble`): :func:`sigint_ignored` (Ctrl-C ignored inside
+(:mod:`ase_granular.sweep`): :func:`sigint_ignored` (Ctrl-C ignored inside
 a block, and by the processes started in it) and :func:`sigint_deferred`
 (Ctrl-C raised when a block that must not be cut short ends).
 """

@@ -40,7 +40,7 @@ napoleon_google_docstring = False
 napoleon_numpy_docstring = True
 
 autodoc_member_order = "bysource"
-# the ensemble module needs Dask only inside its functions; mocked so that the
+# the sweep package needs Dask only inside its functions; mocked so that the
 # docs never need the distributed extra
 autodoc_mock_imports = ["dask", "distributed"]
 

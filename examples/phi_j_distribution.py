@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
-from ase_granular.ensemble import Sweep, run_sweep
+from ase_granular.sweep import Sweep, run_sweep
 
 #: the largest standard error of Omega for which the exponent is worth printing
 #: without a warning: 2 standard errors then separate 0.55 from 0.45 and 0.65

@@ -26,8 +26,8 @@ from pathlib import Path
 import pytest
 
 from ase_granular import cli, progress
-from ase_granular.ensemble import (PARAMETERS, WORKFLOWS, Sweep, SweepInterrupted, open_store,
-                                   read_results, run_sweep)
+from ase_granular.sweep import (PARAMETERS, WORKFLOWS, Sweep, SweepInterrupted, open_store,
+                                read_results, run_sweep)
 from ase_granular.jit import NOTICE
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
@@ -159,8 +159,8 @@ def _packing():
 
 
 def test_run_sweep_winds_up_and_raises_sweep_interrupted(tmp_path, monkeypatch):
-    from ase_granular import ensemble
-    monkeypatch.setitem(ensemble._WORKFLOW_FUNCTIONS, "jam", stop_at_seed_2)
+    from ase_granular.sweep import tasks
+    monkeypatch.setitem(tasks._WORKFLOW_FUNCTIONS, "jam", stop_at_seed_2)
     sweep = Sweep("jam", {"seed": [0, 1, 2, 3]}, {"n": 4})
     with pytest.raises(SweepInterrupted) as caught:
         run_sweep(sweep, tmp_path, client="serial", progress=False)
@@ -261,9 +261,9 @@ def test_disabled_progress_writes_nothing():
 # ---------------------------------------------------------------- TOML on Python 3.10
 def test_toml_is_read_by_tomli_where_there_is_no_tomllib(tmp_path, monkeypatch):
     tomli = pytest.importorskip("tomli")
-    from ase_granular import ensemble
+    from ase_granular.sweep import spec
     monkeypatch.setitem(sys.modules, "tomllib", None)     # as on Python 3.10
-    assert ensemble._toml() is tomli
+    assert spec._toml() is tomli
     spec = tmp_path / "s.toml"
     spec.write_text('workflow = "jam"\n[grid]\nseed = [1, 2]\n[fixed]\nn = 8\n')
     assert Sweep.from_file(spec) == Sweep("jam", {"seed": [1, 2]}, {"n": 8})

@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 from ase.db import connect
 
-from ase_granular.ensemble import (DbStore, JsonlStore, Sweep, db_key_value_pairs, open_store,
-                                   packing_from_row, read_results, run_sweep)
+from ase_granular.sweep import (DbStore, JsonlStore, Sweep, db_key_value_pairs, open_store,
+                                packing_from_row, read_results, run_sweep)
 
 
 # ---------------------------------------------------------------- the stores, and their faults
@@ -373,7 +373,7 @@ def test_key_value_pairs_keep_to_the_rules_of_ase_db(tmp_path):
 # ---------------------------------------------------------------- writers killed, writers side by side
 WRITER = """
 import pathlib, sys, time
-from ase_granular.ensemble import open_store
+from ase_granular.sweep import open_store
 store, tag, count, start, writers = sys.argv[1:]
 store = open_store(store)
 pathlib.Path(start, tag).touch()

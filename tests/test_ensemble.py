@@ -18,7 +18,7 @@ pytest.importorskip("dask.distributed")
 
 from test_db_store import STORES  # noqa: E402
 
-from ase_granular.ensemble import Sweep, open_store, read_results, run_sweep, task_id  # noqa: E402
+from ase_granular.sweep import Sweep, open_store, read_results, run_sweep, task_id  # noqa: E402
 
 SWEEP = Sweep("jam", {"seed": [0, 1, 2], "pressure": [1e-2, 1e-3]}, {"n": 16})
 
@@ -188,13 +188,13 @@ def test_duplicated_records_come_back_once_and_ok_wins(tmp_path, backend):
 
 
 def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch, backend):
-    from ase_granular import ensemble
+    from ase_granular.sweep import tasks
 
     def jam_with_nan(task):
-        figures, atoms = ensemble._jam_task(task)
+        figures, atoms = tasks._jam_task(task)
         return dict(figures, odd=float("nan"), big=float("inf")), atoms
 
-    monkeypatch.setitem(ensemble._WORKFLOW_FUNCTIONS, "jam", jam_with_nan)
+    monkeypatch.setitem(tasks._WORKFLOW_FUNCTIONS, "jam", jam_with_nan)
     store = backend.store(tmp_path)
     records = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), store, client="serial",
                         progress=False)
@@ -207,7 +207,7 @@ def test_nan_figures_are_recorded_as_null_in_strict_json(tmp_path, monkeypatch, 
 # ---------------------------------------------------------------- claims: one run per task
 RACE = """
 import pathlib, sys, time
-from ase_granular.ensemble import Sweep, run_sweep, warm_up
+from ase_granular.sweep import Sweep, run_sweep, warm_up
 warm_up()
 store, me, other = sys.argv[1:]   # store: a folder or a database
 pathlib.Path(me).touch()
@@ -274,7 +274,7 @@ def hang_on_seed_1(task):
     """A jam task that hangs for seed 1 (module level: task processes import it by name)."""
     if task["seed"] == 1:
         time.sleep(600)
-    from ase_granular.ensemble import _jam_task
+    from ase_granular.sweep.tasks import _jam_task
     return _jam_task(task)
 
 
@@ -283,8 +283,8 @@ HANGS = Sweep("jam", {"seed": [0, 1, 2]}, {"n": 8})
 
 @pytest.fixture
 def hanging(monkeypatch):
-    from ase_granular import ensemble
-    monkeypatch.setitem(ensemble._WORKFLOW_FUNCTIONS, "jam", hang_on_seed_1)
+    from ase_granular.sweep import tasks
+    monkeypatch.setitem(tasks._WORKFLOW_FUNCTIONS, "jam", hang_on_seed_1)
 
 
 def check_one_timeout(records, timeout):
@@ -321,9 +321,9 @@ def test_timeout_is_validated_and_passed_on_by_the_cli(tmp_path, monkeypatch):
     for bad in (0, -1.0, float("nan"), float("inf"), True, "1"):
         with pytest.raises(ValueError, match="timeout must be a positive number"):
             run_sweep(HANGS, tmp_path, client="serial", progress=False, timeout=bad)
-    from ase_granular import cli, ensemble
+    from ase_granular import cli, sweep
     seen = {}
-    monkeypatch.setattr(ensemble, "run_sweep", lambda *a, **k: seen.update(k) or [])
+    monkeypatch.setattr(sweep, "run_sweep", lambda *a, **k: seen.update(k) or [])
     spec = tmp_path / "s.json"
     spec.write_text(json.dumps({"workflow": "jam", "grid": {"seed": [1]}}))
     assert cli.main(["sweep", str(spec), "--serial", "--timeout", "2.5", "--quiet"]) == 0
@@ -354,13 +354,13 @@ def test_stale_temporary_files_are_removed_when_a_sweep_starts(tmp_path):
 
 
 def test_a_failed_packing_write_leaves_no_temporary_file(tmp_path, monkeypatch):
-    from ase_granular import ensemble
+    from ase_granular.sweep import tasks
 
     def write_half(path, atoms):
         Path(path).write_text("3\n")
         raise OSError("disk full")
 
-    monkeypatch.setattr(ensemble, "write_packing", write_half)
+    monkeypatch.setattr(tasks, "write_packing", write_half)
     (record,) = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), tmp_path, client="serial",
                           progress=False)
     assert record["status"] == "error" and "disk full" in record["error"]
@@ -418,7 +418,7 @@ def test_a_dask_run_leaves_tasks_claimed_by_a_live_run(tmp_path, backend):
 
 
 def test_a_held_claim_is_kept_fresh_by_its_heartbeat(tmp_path):
-    from ase_granular.ensemble import _Claims
+    from ase_granular.sweep.claims import _Claims
     mine, theirs = _Claims(tmp_path, stale_after=0.4), _Claims(tmp_path, stale_after=0.4)
     try:
         assert mine.acquire("t") and not theirs.acquire("t")
@@ -442,7 +442,7 @@ def test_a_claim_whose_release_a_ctrl_c_cut_short_is_removed_by_close(tmp_path):
     """A Ctrl-C while a task's claim is released (just after its record is written, when
     a user sees the record and presses Ctrl-C): before, the claim was forgotten before its
     file was removed, and an interrupted sweep left it in claims/."""
-    from ase_granular.ensemble import _Claims
+    from ase_granular.sweep.claims import _Claims
     claims = _Claims(tmp_path)
     assert claims.acquire("t")
 
@@ -461,7 +461,7 @@ def test_a_claim_whose_release_a_ctrl_c_cut_short_is_removed_by_close(tmp_path):
 def test_a_claim_whose_acquire_a_ctrl_c_cut_short_is_removed_by_close(tmp_path):
     """A Ctrl-C just after a claim's file is made (written, or still empty), before acquire
     returns; close() removes it, and leaves the claim of another run."""
-    from ase_granular.ensemble import _Claims
+    from ase_granular.sweep.claims import _Claims
     claims = _Claims(tmp_path)
     create = claims._create
 
@@ -499,7 +499,7 @@ def test_a_ctrl_c_while_the_heartbeat_starts_leaves_close_clean(tmp_path, monkey
     RuntimeError (a thread joined before it started), a traceback after the interrupt."""
     import threading
 
-    from ase_granular.ensemble import _Claims
+    from ase_granular.sweep.claims import _Claims
     claims = _Claims(tmp_path, stale_after=0.4)
 
     def interrupted(thread):
@@ -522,8 +522,7 @@ SHUTDOWN = """
 import logging, sys
 import dask.distributed
 from dask.distributed import WorkerPlugin
-from ase_granular import ensemble
-from ase_granular.ensemble import Sweep, run_sweep
+from ase_granular.sweep import Sweep, run_sweep, running
 
 class NoisyTeardown(WorkerPlugin):
     # stands for distributed's own shutdown noise (a heartbeat in flight while the
@@ -543,9 +542,9 @@ def plain_close(client, cluster, finished):
 if __name__ == "__main__":
     dask.distributed.Client = NoisyClient
     if sys.argv[2] == "plain":
-        ensemble._close_cluster = plain_close
+        running._close_cluster = plain_close
     def levels():
-        return {logger.name: logger.level for logger in ensemble._distributed_loggers()}
+        return {logger.name: logger.level for logger in running._distributed_loggers()}
     before = levels()
     records = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8}), sys.argv[1], workers=1,
                         progress=False)
@@ -558,7 +557,7 @@ if __name__ == "__main__":
 def test_a_finished_sweep_prints_nothing_from_distributed_shutdown(tmp_path, closing):
     """What distributed's workers log while the sweep's own LocalCluster closes, after every
     task is recorded, does not reach the user, and this process's logging is as it was
-    (ensemble._close_cluster); with a plain close the noise is printed."""
+    (running._close_cluster); with a plain close the noise is printed."""
     pytest.importorskip("dask.distributed")
     script = tmp_path / "shutdown.py"
     script.write_text(SHUTDOWN)

@@ -29,7 +29,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_db_store import STORES
 
-from ase_granular.ensemble import open_store, read_results
+from ase_granular.sweep import open_store, read_results
 
 IDS = ["a", "b", "0123456789abcdef"]
 STATUSES = ["ok", "ok", "error", "timeout"]

@@ -1,0 +1,207 @@
+"""What a sweep is: its parameters, its workflows, and :class:`Sweep` (a workflow and a grid
+of parameters, read from a TOML or JSON file), whose tasks are named by :func:`task_id`."""
+import hashlib
+import itertools
+import json
+import math
+import numbers
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A parameter of sweep tasks: its default and what it means."""
+
+    default: typing.Union[int, float]
+    meaning: str
+
+
+#: The parameters of sweep tasks.  Every task carries them all (a task's id is
+#: the hash of all of them, so ids do not depend on which a workflow reads).
+PARAMETERS = {
+    "n": Parameter(64, "discs"),
+    "alpha": Parameter(2.0, "contact exponent (2 harmonic, 2.5 Hertz)"),
+    "pressure": Parameter(1e-3, "target 2D pressure"),
+    "seed": Parameter(0, "random seed of the initial packing"),
+    "phi0": Parameter(0.85, "packing fraction of the initial random packing"),
+    "ratio": Parameter(1.4, "radius ratio of the bidisperse discs"),
+    "max_strain": Parameter(0.1, "final simple-shear strain"),
+    "strain_step": Parameter(1e-2, "strain increment"),
+}
+DEFAULTS = {name: parameter.default for name, parameter in PARAMETERS.items()}
+INTEGER_PARAMETERS = ("n", "seed")   # the others are real numbers
+_JAM_PARAMETERS = ("n", "alpha", "pressure", "seed", "phi0", "ratio")
+
+
+@dataclass(frozen=True)
+class Workflow:
+    """A kind of sweep task: what it computes and the parameters it reads
+    (its code: ``tasks._WORKFLOW_FUNCTIONS[name]``, a function of the task dict)."""
+
+    summary: str
+    parameters: tuple
+
+
+#: The workflows a sweep can run, by name (a sweep file's ``workflow``).
+WORKFLOWS = {
+    "jam": Workflow("a random packing jammed to the target pressure (jamming.jam)",
+                    _JAM_PARAMETERS),
+    "shear": Workflow("jam, then quasistatic shear to max_strain in steps of strain_step "
+                      "(shear.quasistatic_shear)",
+                      _JAM_PARAMETERS + ("max_strain", "strain_step")),
+    "moduli": Workflow("jam, then the elastic constants (elasticity.elastic_constants)",
+                       _JAM_PARAMETERS),
+}
+SWEEP_FILE_KEYS = ("workflow", "grid", "fixed")
+
+
+def describe_workflows():
+    """The workflows and their parameters with defaults, as text (for ``sweep --help``)."""
+    lines = []
+    for name, workflow in WORKFLOWS.items():
+        lines.append(f"{name}: {workflow.summary}")
+        for parameter in workflow.parameters:
+            lines.append(f"    {parameter} = {PARAMETERS[parameter].default!r}  "
+                         f"({PARAMETERS[parameter].meaning})")
+    return "\n".join(lines)
+
+
+@dataclass
+class Sweep:
+    """A workflow and the grid of its parameters.
+
+    ``workflow`` is one of :data:`WORKFLOWS`; ``grid`` maps parameter names
+    to lists of values (their Cartesian product is the set of tasks);
+    ``fixed`` holds parameters common to all tasks.  Parameters and defaults:
+    :data:`PARAMETERS` (``n`` discs, ``alpha``, ``pressure`` the target 2D
+    pressure, ``seed``, ``phi0`` the initial packing fraction, ``ratio``; for
+    ``shear`` also ``max_strain`` and ``strain_step``); a parameter that the
+    workflow does not read is refused.  ``n`` and ``seed`` must be integers,
+    the others finite numbers (a bool is neither); a parameter is in ``grid``
+    or in ``fixed``, not both; a ValueError names the parameter and the fix.
+    """
+
+    workflow: str
+    grid: dict
+    fixed: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.workflow, str) or self.workflow not in WORKFLOWS:
+            raise ValueError(f"workflow must be one of {tuple(WORKFLOWS)}, got {self.workflow!r}")
+        for what, value in (("grid", self.grid), ("fixed", self.fixed)):
+            if not isinstance(value, dict):
+                raise ValueError(f"{what} must be a table (dict) of parameters, got "
+                                 f"{type(value).__name__}")
+        for name, values in self.grid.items():
+            if not isinstance(values, (list, tuple)) or not values:
+                raise ValueError(f"grid[{name!r}] must be a non-empty list of values, got "
+                                 f"{values!r}")
+        allowed = WORKFLOWS[self.workflow].parameters
+        unknown = [name for name in [*self.grid, *self.fixed] if name not in allowed]
+        if unknown:
+            raise ValueError(f"unknown parameters: {sorted(unknown)}: workflow "
+                             f"{self.workflow!r} takes {', '.join(allowed)}")
+        both = sorted(set(self.grid) & set(self.fixed))
+        if both:
+            raise ValueError(f"parameter {both[0]!r} is in both grid and fixed: keep it in one "
+                             f"(grid to sweep over a list of values, fixed for one value)")
+        self.grid = {name: [_check_parameter(name, v, f"grid[{name!r}]") for v in values]
+                     for name, values in self.grid.items()}
+        self.fixed = {name: _check_parameter(name, v, f"fixed[{name!r}]")
+                      for name, v in self.fixed.items()}
+        for name, values in self.grid.items():
+            repeated = [v for i, v in enumerate(values) if v in values[:i]]
+            if repeated:
+                raise ValueError(f"grid[{name!r}] repeats {repeated[0]!r}: each value once")
+
+    @classmethod
+    def from_file(cls, path):
+        """Read a sweep from TOML (``workflow = "jam"``, ``[grid]``, ``[fixed]``) or JSON
+        (the same keys).
+
+        Raises FileNotFoundError for a missing file and a ValueError that
+        starts with the file's name for anything else wrong in it: not TOML
+        or JSON, a key other than :data:`SWEEP_FILE_KEYS`, no ``workflow``, or
+        a bad workflow or parameter (as :class:`Sweep`).  TOML is read with
+        ``tomllib`` (Python 3.11+) or ``tomli`` (a dependency on 3.10).
+        """
+        path = Path(path)
+        if path.suffix not in (".toml", ".json"):
+            raise ValueError(f"{path}: a sweep file must end in .toml or .json")
+        try:
+            if path.suffix == ".toml":
+                with open(path, "rb") as f:
+                    data = _toml().load(f)
+            else:
+                data = json.loads(path.read_bytes())
+            if not isinstance(data, dict):
+                raise ValueError(f"a sweep file holds a table with the keys "
+                                 f"{', '.join(SWEEP_FILE_KEYS)}, got {type(data).__name__}")
+            unknown = sorted(set(data) - set(SWEEP_FILE_KEYS))
+            if unknown:
+                raise ValueError(f"unknown key {unknown[0]!r}: a sweep file has the keys "
+                                 f"{', '.join(SWEEP_FILE_KEYS)}")
+            if "workflow" not in data:
+                raise ValueError(f"no workflow: add workflow = one of {tuple(WORKFLOWS)}")
+            return cls(data["workflow"], data.get("grid", {}), data.get("fixed", {}))
+        except ValueError as error:   # TOML's, JSON's and UTF-8's errors are ValueErrors
+            raise ValueError(f"{path}: {error}") from error
+
+    def tasks(self):
+        """The tasks, in grid order: dicts of all parameters plus ``id``."""
+        names = list(self.grid)
+        out = []
+        for values in itertools.product(*(self.grid[n] for n in names)):
+            params = dict(DEFAULTS, **self.fixed, **dict(zip(names, values)))
+            params["workflow"] = self.workflow
+            out.append(dict(params, id=task_id(params)))
+        return out
+
+
+def _toml():
+    """The TOML reader: tomllib (Python 3.11+) or tomli (3.10)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:   # Python 3.10
+        import tomli as tomllib
+    return tomllib
+
+
+def _check_parameter(name, value, where):
+    """``value`` as a Python int or float, or a ValueError naming ``where`` and the fix.
+
+    ``n`` and ``seed`` must be integers, the others finite real numbers; a bool
+    is neither (``n = True`` must not run as n = 1).  Python ints and floats
+    are kept as given (so task ids do not change); numpy scalars become Python ones.
+    """
+    integer = name in INTEGER_PARAMETERS
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real)
+            or (integer and not isinstance(value, numbers.Integral))):
+        if integer:
+            fix = "an integer"
+            if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) \
+                    and math.isfinite(value):
+                near = sorted({math.floor(value), math.ceil(value)})
+                fix += f", e.g. {name} = {' or '.join(map(str, near))}"
+        else:
+            fix = "a finite real number"
+        if isinstance(value, (bool, np.bool_)):
+            fix += " (a bool is not a number here)"
+        raise ValueError(f"{where} = {value!r} ({type(value).__name__}): {name} must be {fix}")
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{where} = {value!r}: {name} must be a finite number, not NaN or "
+                         f"infinite")
+    return value
+
+
+def task_id(params):
+    """A stable name for a task: a hash of its parameters (order-independent)."""
+    text = json.dumps(params, sort_keys=True, default=float)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
