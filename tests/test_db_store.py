@@ -420,3 +420,35 @@ def test_writers_in_several_processes_never_damage_one_another(tmp_path, backend
         assert [r["params"]["i"] for r in raw if r["id"].startswith(tag)] == list(range(40))
     # (whether the two writers' records interleave is up to the scheduler: on a loaded
     # machine one may finish before the other starts, so it is not asserted)
+
+
+# ---------------------------------------------------------------- stores written by earlier code
+#: A folder and a database written by ase-granular 0.1's ``ase_granular.ensemble`` (the sweep
+#: code before it became the ``sweep`` package), from this folder, with
+#: ``run_sweep(OLD_SWEEP, "jam")`` and ``run_sweep(OLD_SWEEP, "jam.db")`` (``client="serial"``;
+#: the database VACUUMed and gzipped to keep it small), and in ``records.json`` what that
+#: code's ``read_results`` gave for each.
+OLD_STORES = Path(__file__).parent / "data" / "sweep-store-0.1"
+OLD_SWEEP = Sweep("jam", {"seed": [0, 1], "pressure": [1e-2, 1e-3]}, {"n": 16})
+
+
+def test_stores_written_by_the_ensemble_module_read_back_unchanged(tmp_path, monkeypatch):
+    import gzip
+    import shutil
+    shutil.copytree(OLD_STORES / "jam", tmp_path / "jam")
+    with gzip.open(OLD_STORES / "jam.db.gz") as f:
+        (tmp_path / "jam.db").write_bytes(f.read())
+    expected = json.loads((OLD_STORES / "records.json").read_text())
+    monkeypatch.chdir(tmp_path)        # the folder's records name their packings from here
+    assert [len(expected[name]) for name in ("jam", "jam.db")] == [4, 4]
+    for name in ("jam", "jam.db"):
+        assert read_results(name) == expected[name]
+    folder, db = open_store("jam"), open_store("jam.db")
+    for record in expected["jam"]:     # the same packings in both, bit for bit
+        a, b = folder.packing(record["id"]), db.packing(record["id"])
+        assert np.array_equal(a.positions, b.positions) and np.array_equal(a.cell, b.cell)
+        assert np.array_equal(a.arrays["radius"], b.arrays["radius"]) and len(a) == 16
+    before = (tmp_path / "jam" / "results.jsonl").read_bytes(), len(connect("jam.db"))
+    for name in ("jam", "jam.db"):     # the same tasks (ids): a rerun computes none of them
+        assert run_sweep(OLD_SWEEP, name, client="serial", progress=False) == expected[name]
+    assert ((tmp_path / "jam" / "results.jsonl").read_bytes(), len(connect("jam.db"))) == before
