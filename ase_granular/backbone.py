@@ -375,12 +375,9 @@ class BackboneSolver:
         self.n_solves = 0
         self.n_cg_iterations = 0
 
-    def pin(self, H, rattler):
-        """The disc to pin: the factor's, while it is in the backbone (:func:`choose_pin`)."""
-        return choose_pin(H, rattler, self.factor.pin if self.factor is not None else -1)
-
     def system(self, H, rattler):
-        """:func:`backbone_system` of ``H``, pinning :meth:`pin`'s disc."""
+        """:func:`backbone_system` of ``H``; the factor's pin is kept while it is in the
+        backbone (:func:`choose_pin`)."""
         return backbone_system(H, rattler, self.factor.pin if self.factor is not None else -1)
 
     def stale(self):
@@ -462,3 +459,35 @@ class BackboneSolver:
         self.n_cg_iterations += int(iterations)
         self.n_solves += int(iterations)
         return x, int(iterations), STATUS[code]
+
+    def solve_rhs(self, H, rattler, rhs, rtol, maxiter):
+        """Solve ``A u = rhs`` with the backbone Newton matrix made of ``H`` (in place).
+
+        ``rhs`` (N x 2, the user's order; rattler rows ignored) should be
+        orthogonal to the translations.  The factor preconditions CG (it is
+        refreshed if CG stalls, or made if there is none; a shifted factor of
+        an indefinite matrix gives its own, damped, solution).  Returns ``u``
+        (N x 2, zero on the rattlers), or None if the backbone Hessian is not
+        positive definite.
+        """
+        n = len(rattler)
+        pin, typical = self.system(H, rattler)
+        if pin < 0:
+            return np.zeros((n, 2))
+        b = np.array(rhs, dtype=float).reshape(n, 2)
+        b[rattler] = 0.0
+        b = b.ravel()
+        tol = rtol * float(np.sqrt(b @ b))
+        for attempt in range(2):
+            if attempt == 1 or self.needs_factor(pin):
+                self.shift = 0.0
+                if not self.factorise(H, pin, typical):
+                    return None
+                if self.factor.shift > 0.0:    # indefinite: the shifted (damped) response
+                    return self.solve(b).reshape(n, 2)
+            u, _, status = self.cg(H, b, tol, maxiter)
+            if status == "converged":
+                return u.reshape(n, 2)
+            if status == "curvature" and self.factor.current:
+                return None
+        return None

@@ -561,31 +561,10 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         positive definite.
         """
         atoms = self.atoms
-        n = len(atoms)
         H = atoms.calc.get_hessian(atoms)
         self.n_hessian_calls += 1
-        rattler = rattlers(atoms.calc.pair_view(atoms))
-        solver = self.solver
-        pin, typical = solver.system(H, rattler)
-        if pin < 0:
-            return np.zeros((n, 2))
-        b = np.array(rhs, dtype=float).reshape(n, 2)
-        b[rattler] = 0.0
-        b = b.ravel()
-        tol = rtol * float(np.sqrt(b @ b))
-        for attempt in range(2):
-            if attempt == 1 or solver.needs_factor(pin):
-                solver.shift = 0.0
-                if not solver.factorise(H, pin, typical):
-                    return None
-                if solver.factor.shift > 0.0:  # indefinite: the shifted (damped) response
-                    return solver.solve(b).reshape(n, 2)
-            u, _, status = solver.cg(H, b, tol, 4 * self.cg_maxiter)
-            if status == "converged":
-                return u.reshape(n, 2)
-            if status == "curvature" and solver.factor.current:
-                return None
-        return None
+        return self.solver.solve_rhs(H, rattlers(atoms.calc.pair_view(atoms)), rhs, rtol,
+                                     4 * self.cg_maxiter)
 
     def _response_solve(self, keep, rtol):
         """:meth:`backbone_solve` as :func:`~ase_granular.elasticity.nonaffine_response`
