@@ -95,12 +95,17 @@ def sweep_module():
     """The module of ``Sweep`` and ``run_sweep``: ``ase_granular.sweep`` after the redesign,
     ``ase_granular.ensemble`` before (a failure inside an existing module is not hidden)."""
     import importlib
-    try:
-        return importlib.import_module("ase_granular.sweep")
-    except ModuleNotFoundError as error:
-        if error.name != "ase_granular.sweep":
-            raise
-        return importlib.import_module("ase_granular.ensemble")
+    from pathlib import Path
+
+    import ase_granular
+    # by the tree's own files: an editable install's finder may supply a module of
+    # another tree (``ase_granular.sweep`` from the installed checkout) to an old tree
+    here = Path(ase_granular.__file__).parent
+    name = "sweep" if (here / "sweep" / "__init__.py").exists() else "ensemble"
+    module = importlib.import_module(f"ase_granular.{name}")
+    if Path(module.__file__).resolve().parents[1 if name == "sweep" else 0] != here.resolve():
+        raise RuntimeError(f"ase_granular.{name} came from {module.__file__}, not from {here}")
+    return module
 
 
 def shear_function(name):
