@@ -28,7 +28,7 @@ import numpy as np
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .jit import inline, jit
-from .kernels import contact_mask, pair_geometry, pair_vector
+from .kernels import pair_geometry, pair_vector
 from .linalg import STATUS, best_connected, cg, factorise, pin_value
 
 DIMENSION = 2
@@ -45,28 +45,67 @@ def find_rattlers(i, j, n_discs, min_contacts=MIN_CONTACTS):
     a disc with its own image must be left out by the caller).  A disc with
     fewer than ``min_contacts`` (3 in 2D) contacts is a rattler; removing it
     can leave its neighbours short of contacts, so the removal is repeated
-    until every remaining disc has enough.  Returns a boolean mask.
+    until every remaining disc has enough (the ``min_contacts``-core of the
+    contact graph, which is unique).  Returns a boolean mask.
     """
-    i = np.asarray(i, dtype=np.int64)
-    j = np.asarray(j, dtype=np.int64)
-    rattler = np.zeros(n_discs, dtype=bool)
+    return _prune(np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64),
+                  int(n_discs), int(min_contacts))
+
+
+@jit
+def _prune(i, j, n, min_contacts):
+    """:func:`find_rattlers`, compiled."""
+    return _peel(i, j, i.shape[0], n, min_contacts)
+
+
+@inline
+def _peel(i, j, m, n, min_contacts):
+    """The rule on the first ``m`` contacts ``i, j``: count each disc's contacts with
+    discs not yet removed, remove those with too few, until none is removed."""
+    rattler = np.zeros(n, np.bool_)
+    count = np.empty(n, np.int64)
     while True:
-        alive = ~rattler[i] & ~rattler[j]
-        count = (np.bincount(i[alive], minlength=n_discs)
-                 + np.bincount(j[alive], minlength=n_discs))
-        new = ~rattler & (count < min_contacts)
-        if not new.any():
+        count[:] = 0
+        for c in range(m):
+            if not (rattler[i[c]] or rattler[j[c]]):
+                count[i[c]] += 1
+                count[j[c]] += 1
+        removed = False
+        for q in range(n):
+            if not rattler[q] and count[q] < min_contacts:
+                rattler[q] = True
+                removed = True
+        if not removed:
             return rattler
-        rattler |= new
+
+
+@jit
+def _pair_rattlers(pairs, min_contacts):
+    """The rule on the list's contacts (a disc's contact with its own image left out);
+    the mask in the user's order."""
+    m = pairs.i_p.shape[0]
+    n = pairs.order_n.shape[0]
+    i_c = np.empty(m, np.int64)
+    j_c = np.empty(m, np.int64)
+    k = 0
+    for p in range(m):
+        i, j, dx, dy = pair_vector(pairs, p)
+        if i == j:
+            continue
+        if in_contact(pair_geometry(dx, dy, pairs.radius_n[i] + pairs.radius_n[j])[1]):
+            i_c[k] = i
+            j_c[k] = j
+            k += 1
+    rattler_n = _peel(i_c, j_c, k, n, min_contacts)
+    out = np.empty(n, np.bool_)
+    for q in range(n):
+        out[pairs.order_n[q]] = rattler_n[q]
+    return out
 
 
 def rattlers(pairs):
     """The rattler mask (the user's order) of the contacts of a pair view (:func:`find_rattlers`)."""
-    touching = contact_mask(pairs)
-    i_p, j_p = pairs.i_p[touching], pairs.j_p[touching]
-    other = i_p != j_p                   # a disc's contact with its own image does not hold it
-    order = pairs.order_n
-    return find_rattlers(order[i_p[other]], order[j_p[other]], len(order))
+    return _pair_rattlers(pairs, MIN_CONTACTS)
 
 
 # ------------------------------------------------------------------ the pin and the matrix
