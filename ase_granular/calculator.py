@@ -276,7 +276,14 @@ class GranularCalculator(Calculator):
             except Exception:
                 self.reset()
                 raise
-        return self._state.view
+        return self._current_view()
+
+    def _current_view(self):
+        """The state's pair view; after a copy (which copies no view) the list's, anew."""
+        st = self._state
+        if st.view is None:
+            st.set_view(self._nlist.view)
+        return st.view
 
     # -------------------------------------------------------------- the work
     def _compute(self, atoms, wanted, changes):
@@ -290,7 +297,7 @@ class GranularCalculator(Calculator):
         st = self._state
         if st is None or changes:
             st = self._update_state(atoms, st, changes)
-        view = st.view     # spread out: see the performance notes of the kernels
+        view = self._current_view()     # spread out: see the kernels' performance notes
         res = {}
         if wanted & _PER_DISC:
             energies, res["forces"], virials = kernels.per_disc_spread(*view)
@@ -417,6 +424,17 @@ class _State:
         self.slope = slope
         self.model = model            # (k, alpha, skin)
         self.view = self._list_view = None
+
+    def __getstate__(self):
+        # the views of the list's arrays are not copied (see the list's _Geometry): the
+        # copy asks its own list for them
+        state = {name: getattr(self, name) for name in self.__slots__}
+        state["view"] = state["_list_view"] = None
+        return state
+
+    def __setstate__(self, state):
+        for name, value in state.items():
+            setattr(self, name, value)
 
     def set_view(self, view):
         """The list's view with this model's ``k`` and ``alpha`` (made once per list view)."""

@@ -151,6 +151,19 @@ class _Geometry:
         spacing = area / max(math.hypot(B[0, 0], B[0, 1]), math.hypot(B[1, 0], B[1, 1]))
         self.h2 = (0.45 * spacing) ** 2
 
+    # A copy (pickle, copy.deepcopy, cloudpickle, a spawned process) copies each array
+    # on its own: a read-only *view* of ``x`` would become an independent array, frozen,
+    # while the copied list goes on updating its own ``x``.  So the view, derived data,
+    # is never copied: the copy makes its own on first use.
+    def __getstate__(self):
+        state = {name: getattr(self, name) for name in self.__slots__}
+        state["view"] = None
+        return state
+
+    def __setstate__(self, state):
+        for name, value in state.items():
+            setattr(self, name, value)
+
 
 def _read_only(a):
     v = a.view()
