@@ -114,9 +114,11 @@ class Sweep:
         self.fixed = {name: _check_parameter(name, v, f"fixed[{name!r}]")
                       for name, v in self.fixed.items()}
         for name, values in self.grid.items():
-            repeated = [v for i, v in enumerate(values) if v in values[:i]]
-            if repeated:
-                raise ValueError(f"grid[{name!r}] repeats {repeated[0]!r}: each value once")
+            seen = set()               # numbers: equal values hash alike (2 and 2.0)
+            for value in values:
+                if value in seen:
+                    raise ValueError(f"grid[{name!r}] repeats {value!r}: each value once")
+                seen.add(value)
 
     @classmethod
     def from_file(cls, path):

@@ -295,15 +295,27 @@ def _receive(fd, deadline):
     return pickle.loads(_read_exactly(fd, size, deadline))
 
 
+#: the longest wait of one ``poll`` (milliseconds, a C int): a longer timeout waits in turns
+_LONGEST_POLL_MS = 2**31 - 1
+
+
+def _wait_readable(poller, deadline):
+    """Until ``fd`` is readable (True) or ``deadline`` has passed (False), however far off."""
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        if poller.poll(min(math.ceil(left * 1000), _LONGEST_POLL_MS)):
+            return True
+
+
 def _read_exactly(fd, size, deadline):
     poller = select.poll()
     poller.register(fd, select.POLLIN)
     chunks = []
     while size:
-        if deadline is not None:
-            left = deadline - time.monotonic()
-            if left <= 0 or not poller.poll(math.ceil(left * 1000)):
-                raise TimeoutError
+        if deadline is not None and not _wait_readable(poller, deadline):
+            raise TimeoutError
         chunk = os.read(fd, min(size, 1 << 20))
         if not chunk:
             raise EOFError
