@@ -443,3 +443,23 @@ def test_bad_input_raises_a_clear_error():
                    {"stiffness_cap": 0.5}):
         with pytest.raises(ValueError):
             ContactPrecon(**kwargs)
+
+
+# ------------------------------------------------------------------ coincident discs
+@pytest.mark.parametrize("block", BLOCKS)
+@pytest.mark.parametrize("seed", [2, 5, 11])
+def test_coincident_discs_give_a_positive_definite_preconditioner_and_a_minimum(block, seed):
+    """Two discs at one point have no contact direction (the calculator gives them zero
+    mutual force): the matrix stays finite and positive definite, and the run converges."""
+    atoms = random_packing(30, 0.9, seed=seed)
+    atoms.calc = GranularCalculator()
+    atoms.positions[1] = atoms.positions[0]
+    precon = ContactPrecon(block=block)
+    precon.make_precon(atoms)
+    P = precon.asarray()
+    assert np.all(np.isfinite(P))
+    assert np.linalg.eigvalsh(0.5 * (P + P.T)).min() > 0.0
+    opt = PreconLBFGS(atoms, precon=ContactPrecon(block=block), logfile=None)
+    with contextlib.redirect_stdout(io.StringIO()):      # ASE's line search may print
+        assert opt.run(fmax=1e-6, steps=3000)
+    assert np.abs(atoms.get_forces()).max() < 1e-6

@@ -104,7 +104,9 @@ def contact_laplacian(n, i, j, branch, weights, block="normal", fixed=None):
     """The 2N x 2N Laplacian ``L`` of the module docstring (CSR, rows ``x0, y0, x1, ...``).
 
     ``i, j`` the discs of each contact, ``branch`` (M x 2) its branch vector,
-    ``weights`` its ``w_c``.  Contacts with ``i == j`` add nothing.  With a
+    ``weights`` its ``w_c``.  Contacts with ``i == j`` add nothing; a contact
+    of two coincident discs (no direction) adds ``w_c I / 2``, its block
+    averaged over the directions.  With a
     ``fixed`` mask, the rows and columns of fixed discs are left empty and a
     contact of a free disc with a fixed one adds only to the free disc's
     diagonal block.
@@ -119,10 +121,11 @@ def contact_laplacian(n, i, j, branch, weights, block="normal", fixed=None):
     i, j, branch, weights = i[other], j[other], branch[other], weights[other]
     if block == "normal":
         d2 = np.einsum("pc,pc->p", branch, branch)
-        scale = weights / d2
-        kxx = scale * branch[:, 0] ** 2
+        coincident = d2 == 0.0        # no direction: the block averaged over them, w I / 2
+        scale = np.divide(weights, d2, out=np.zeros_like(weights), where=~coincident)
+        kxx = np.where(coincident, 0.5 * weights, scale * branch[:, 0] ** 2)
         kxy = scale * branch[:, 0] * branch[:, 1]
-        kyy = scale * branch[:, 1] ** 2
+        kyy = np.where(coincident, 0.5 * weights, scale * branch[:, 1] ** 2)
     else:
         kxx, kxy, kyy = weights, np.zeros_like(weights), weights
     free_i = np.ones(len(i), dtype=bool) if fixed is None else ~fixed[i]
