@@ -1,4 +1,6 @@
 """Initial configurations: random bidisperse packings."""
+import numbers
+
 import numpy as np
 from ase import Atoms
 
@@ -21,7 +23,7 @@ def random_packing(n: int, phi: float, *, ratio: float = 1.4, radius: float = 0.
         The cell is ``[[L, 0, 0], [tilt L, L, 0], [0, 0, lz]]``.
     lz : float
         Thickness of the cell (ASE divides the stress by ``area * lz``).
-    seed : int or numpy Generator seed, optional
+    seed : int >= 0, numpy Generator or seed, optional
 
     Returns
     -------
@@ -36,6 +38,9 @@ def random_packing(n: int, phi: float, *, ratio: float = 1.4, radius: float = 0.
             raise ValueError(f"{name} must be positive and finite, got {value!r}")
     if not np.isfinite(tilt):
         raise ValueError(f"tilt must be finite, got {tilt!r}")
+    if isinstance(seed, (bool, np.bool_)) or (isinstance(seed, numbers.Integral) and seed < 0):
+        raise ValueError(f"seed must be a non-negative integer (or None, or a numpy "
+                         f"Generator), got {seed!r}")
     n_small = (n + 1) // 2
     radii = np.full(n, float(radius))
     radii[n_small:] *= ratio

@@ -210,9 +210,19 @@ def first_contact_change(atoms, strain_step, max_strain, *, tolerance=1e-6, fmax
             "made": hi_pairs - initial, "broken": initial - hi_pairs}
 
 
+#: most strain increments of one run (each a relaxation): more is a mistaken step
+MAX_STRAIN_STEPS = 10**7
+
+
 def _strain_grid(max_strain, strain_step):
     """0, step, 2 step, ... up to max_strain (included; exact multiples, no drift)."""
-    n = int(np.ceil(max_strain / strain_step - 1e-9))
+    steps = max_strain / strain_step
+    if not steps <= MAX_STRAIN_STEPS:
+        raise ValueError(f"max_strain / strain_step = {steps:.3g} increments, more than "
+                         f"{MAX_STRAIN_STEPS:g} (each a relaxation): got strain_step="
+                         f"{strain_step!r}, max_strain={max_strain!r}; choose a larger "
+                         "strain_step")
+    n = int(np.ceil(steps - 1e-9))
     return np.minimum(np.arange(n + 1) * strain_step, max_strain)
 
 

@@ -65,3 +65,14 @@ def test_the_repeat_check_treats_an_int_and_a_float_of_one_value_as_one():
     with pytest.raises(ValueError, match="repeats 2"):
         Sweep("jam", {"alpha": [2, 2.0]})
     assert sweep.Sweep("jam", {"alpha": [2, 2.5]}).grid["alpha"] == [2, 2.5]
+
+
+@pytest.mark.parametrize("name,value", [("seed", -5), ("strain_step", 1e-300)])
+def test_an_unrunnable_parameter_is_recorded_with_an_error_naming_it(tmp_path, name, value):
+    """Every workflow checks its own input: the task's record names the parameter."""
+    fixed = {"n": 8, "max_strain": 0.01, "strain_step": 1e-3}
+    fixed[name] = value
+    records = run_sweep(Sweep("shear", {"alpha": [2.0]}, fixed), tmp_path, client="serial",
+                        progress=False)
+    assert records[0]["status"] == "error"
+    assert name in records[0]["error"], records[0]["error"]
