@@ -5,9 +5,9 @@
     python -m benchmarks aqs_peers --steps 10 --rounds 1                       # no LAMMPS
     python -m benchmarks aqs_peers --smoke         # N = 64, 2 steps, 1 round, no LAMMPS
 
-The AQS target, measured side by side: workflow 2 of the peer
-comparison (``../shared/peers/workflows/``): the jammed packing of
-``wf_ours.py configs`` (``random_packing(1024, 0.84, seed=7)``,
+The AQS target, measured side by side: the whole AQS workflow of the
+LAMMPS peer comparison, on its input: the jammed packing
+(``random_packing(1024, 0.84, seed=7)``,
 ``jam(atoms, 1e-3)``, the package FIRE to ``max|F_i| < 1e-12``, positions
 wrapped), sheared in ``--steps`` steps of 1e-4, every relaxation to
 ``max|F_i| < 1e-12``.
@@ -19,8 +19,8 @@ machine's load falls on every method alike):
   (the package FIRE, the default);
 - ``ours Newton``: the same with ``optimizer=Newton`` (one Newton kept, the
   linear-response predictor each step);
-- ``LAMMPS``: ``wf_lammps.py aqs`` in its own venv (``--lammps-python``,
-  see ``../shared/peers/workflows/run.sh`` for the venv), which runs
+- ``LAMMPS``: the LAMMPS peer script ``wf_lammps.py aqs`` (not in this
+  repository) in a venv with ``lammps[mpi]`` (``--lammps-python``), which runs
   LAMMPS' FIRE and then its CG on the same configuration file; its own wall
   times are read from its JSON.  Without ``--lammps-python`` LAMMPS is left
   out (a note says so).

@@ -1,7 +1,7 @@
 """What a user could write instead: plain numpy + matscipy, and ASE's default machinery.
 
-- :class:`NumpyCached` is the peers' ``numpy_cached`` baseline
-  (``../shared/peers/run_matscipy.py``, ``CachedPairs``) re-implemented here so
+- :class:`NumpyCached` is the matscipy peer's ``numpy_cached`` baseline
+  (its ``CachedPairs``) re-implemented here so
   that it runs side by side with the package in the same process: pairs
   ``i < j`` within ``r_i + r_j + skin`` and their image shift vectors, built
   once with ``matscipy.neighbours.neighbour_list('ijS')``; each call recomputes

@@ -4,8 +4,8 @@
     python -m benchmarks min_peers --rounds 1 --sizes 1024      # quicker, no LAMMPS
     python -m benchmarks min_peers --smoke        # N = 64, one round, no LAMMPS
 
-The "minimisation from random" report: workflow 1 of the peer
-comparison (``../shared/peers/workflows/``), ``random_packing(N, 0.88,
+The "minimisation from random" report: the minimisation workflow of the
+LAMMPS peer comparison, ``random_packing(N, 0.88,
 seed=20251101)`` (the peers' configuration, the same numbers) relaxed at
 fixed cell to ``max|F_i| < 1e-12``:
 
@@ -13,8 +13,8 @@ fixed cell to ``max|F_i| < 1e-12``:
 - ``ours Newton``: ``Newton`` with its defaults,
   which is FIRE finished by Newton (FIRE while a force exceeds 1e-3 of the
   median contact force, then Newton);
-- ``LAMMPS fire``, ``LAMMPS cg``: ``wf_lammps.py min`` in its own venv
-  (``--lammps-python``; the venv as in ``../shared/peers/workflows/run.sh``),
+- ``LAMMPS fire``, ``LAMMPS cg``: the LAMMPS peer script ``wf_lammps.py min``
+  (not in this repository) in a venv with ``lammps[mpi]`` (``--lammps-python``),
   its own wall times from its JSON (at N = 1024 the median of its 3 repeats).
 
 Rounds rotate the order (ours FIRE, ours Newton, LAMMPS).  Printed: a table

@@ -37,7 +37,7 @@ both alike:
 7. ``floor``: the smallest max|F| each optimiser reaches (``fmax = 0``,
    Newton 30 iterations, FIRE 30,000 steps) from the jammed N = 1024
    packings at p = 1e-3, 1e-5 and 1e-7, against the precision floor of
-   ``DESIGN-NOTES.md``: an overlap carries ``eps L`` of rounding, so a
+   ``docs/theory.md`` ("The precision floor"): an overlap carries ``eps L`` of rounding, so a
    contact force ``phi'(delta)`` about ``eps L phi''``, and a disc's sum of
    about four of them twice that.
 8. ``pressure``: Newton at fixed 2D pressure against the package FIRE at

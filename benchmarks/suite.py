@@ -23,7 +23,8 @@ Sections (``--only`` takes a comma list of these names):
   stress call, on a relaxed packing of 16384 discs (4096 quick) (hessian.py);
 - ``workflows``: time to a result with Newton against the package FIRE: AQS
   steps and chains, jam, the force floor, fixed pressure (the ``newton``
-  study, newton.py; the peers' whole workflows are in ../shared/peers/workflows/).
+  study, newton.py; the whole AQS and minimisation runs beside LAMMPS: the
+  ``aqs_peers`` and ``min_peers`` studies).
 
 All timings are medians of interleaved repetitions inside one process
 (timing.py); every compiled path is run once before any timing.  BLAS is

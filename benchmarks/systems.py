@@ -2,7 +2,7 @@
 
 Two kinds of system:
 
-- the one the peers were measured on (``../shared/peers``): 2D bidisperse
+- the one the peers (matscipy, JAX-MD, LAMMPS) were measured on: 2D bidisperse
   discs (radii 0.5 and 0.7, half each), packing fraction 0.90, cell tilt
   0.1, k = 1, alpha = 2, uniformly random centres (:func:`packing`);
 - the peer workflows' jammed packing (:func:`jammed`):
