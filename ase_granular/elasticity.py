@@ -333,7 +333,8 @@ class LinearResponse(NamedTuple):
     ``born`` (3 x 3 Voigt) and ``sigma`` (2 x 2) per area, ``xi`` the affine
     forces (``n_kept x 2 x 3``), ``keep`` the discs kept, ``area``; ``u``
     (``n_kept x 2 x m``) the non-affine displacements ``-H^-1 Xi e`` of the
-    ``m`` strains asked for (zero where the solve failed).
+    ``m`` strains asked for (zero where the solve failed); ``solved`` whether
+    every one was solved.
     """
 
     born: np.ndarray
@@ -342,6 +343,7 @@ class LinearResponse(NamedTuple):
     u: np.ndarray
     keep: np.ndarray
     area: float
+    solved: bool
 
     def relaxation(self):
         """``Xi^T H^-1 Xi / A`` (3 x 3, symmetrised): of the responses to the three unit
@@ -369,8 +371,9 @@ def nonaffine_response(atoms, strains, keep=None, solve=None, *, check=True):
     keep : bool mask, optional
         The backbone (default: every disc).
     solve : callable, optional
-        ``rhs (2 n_kept x m) -> H^-1 rhs`` (None: no solution, the column
-        left zero), for a caller with a factor of its own; default the
+        ``rhs (2 n_kept x m) -> (H^-1 rhs, solved)``, the columns without a
+        solution left zero and ``solved`` False if there is one, for a
+        caller with a factor of its own; default the
         pinned solve of the kept discs' Hessian
         (:func:`ase_granular.linalg.solve_translation_free`, with its
         stability check if ``check``).
@@ -387,17 +390,16 @@ def nonaffine_response(atoms, strains, keep=None, solve=None, *, check=True):
     area = abs(np.linalg.det(granular_calculator(atoms).pair_view(atoms).cell))
     n_kept = len(xi)
     rhs = -(xi.reshape(2 * n_kept, 3) @ columns)
-    u = np.zeros_like(rhs)
+    u, solved = np.zeros_like(rhs), False
     if n_kept > 1 and rhs.any():
         if solve is None:
             H = hessian_matrix(granular_calculator(atoms), atoms, ndim=2, discs=keep)
             u = solve_translation_free(H, rhs, best_connected(H), check_stable=check)
+            solved = True
         else:
-            solved = solve(rhs)
-            if solved is not None:
-                u = solved
+            u, solved = solve(rhs)
     return LinearResponse(born=born, sigma=sigma, xi=xi, u=u.reshape(n_kept, 2, columns.shape[1]),
-                          keep=keep, area=float(area))
+                          keep=keep, area=float(area), solved=bool(solved))
 
 
 def elastic_constants(atoms, *, remove_rattlers: bool = True, check: bool = True,

@@ -448,17 +448,23 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         magnitude = np.einsum("ij,ij->i", forces, forces)
         if not magnitude[rattler].max(initial=0.0) >= (0.1 * fmax) ** 2:
             return False
+        if not np.any(self._rattlers_apart(rattler, fmax)):
+            return None if magnitude[rattler].max() >= fmax * fmax else False
+        self.n_rattler_steps += 1
+        return True
+
+    def _rattlers_apart(self, rattler, fmax):
+        """Move the rattlers (mask, user order) off their overlaps, neighbours held
+        (:func:`~ase_granular.backbone.relax_rattlers`); the displacements (internal order)."""
         atoms = self.atoms
         calc = atoms.calc
         pairs = calc.pair_view(atoms)
-        cap = 0.25 * calc.neighbour_list.reuse_bound.skin
-        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], min(cap, self.maxstep),
-                              self.rattler_shift, self.rattler_overshoot, 20, 0.1 * fmax)
-        if not np.any(u):
-            return None if magnitude[rattler].max() >= fmax * fmax else False
-        atoms.arrays["positions"][pairs.order_n, :2] += u
-        self.n_rattler_steps += 1
-        return True
+        cap = min(0.25 * calc.neighbour_list.reuse_bound.skin, self.maxstep)
+        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], cap, self.rattler_shift,
+                              self.rattler_overshoot, 20, 0.1 * fmax)
+        if np.any(u):
+            atoms.arrays["positions"][pairs.order_n, :2] += u
+        return u
 
     def _direction(self, A, b, tol, row_tol):
         """``(p, status)``: the Newton direction by CG preconditioned with the factor.
@@ -515,7 +521,6 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         noise = 10.0 * _EPS * reach * float(np.abs(full).sum())
         t_max = max(1.0, self.maxstep / longest) if longest > 0.0 else 1.0
         fmax = self.fmax or 0.0
-        cap = min(0.25 * nl.reuse_bound.skin, self.maxstep)
 
         def probe(t):
             """``(E(t) - E(0), g(t), ||F(t)||)`` at ``x + t p``, rattlers relaxed (the atoms
@@ -523,15 +528,9 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
             positions[:, :2] = start + t * step
             change_r = 0.0
             if any_rattler:
+                self._rattlers_apart(rattler_u, fmax)
                 trial = calc.pair_view(atoms)
-                flag = rattler_u[trial.order_n]
-                u, _ = relax_rattlers(trial, flag, cap, self.rattler_shift,
-                                      self.rattler_overshoot, 20, 0.1 * fmax)
-                if np.any(u):
-                    positions[trial.order_n, :2] += u
-                    trial = calc.pair_view(atoms)
-                    flag = rattler_u[trial.order_n]
-                change_r = flagged_energy(trial, flag) - rattler_energy
+                change_r = flagged_energy(trial, rattler_u[trial.order_n]) - rattler_energy
             new_energy, new_forces = self._evaluate()
             if calc.neighbour_list is nl and nl.builds == builds:
                 change = energy_change(D, i_p, j_p, radius_n, keep_n, u_n, t, k, alpha) + change_r
@@ -568,24 +567,23 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
 
     def _response_solve(self, keep, rtol):
         """:meth:`backbone_solve` as :func:`~ase_granular.elasticity.nonaffine_response`
-        asks for it: rows of the discs ``keep``, one column a strain (a column without
-        a solution left zero; ``solved`` says whether every column had one)."""
+        asks for it: rows of the discs ``keep``, one column a strain; returns the
+        solutions (a column without one left zero) and whether every column had one."""
         n = len(self.atoms)
 
         def solve(rhs):
             out = np.zeros_like(rhs)
-            solve.solved = True
+            solved = True
             for c in range(rhs.shape[1]):
                 full = np.zeros((n, 2))
                 full[keep] = rhs[:, c].reshape(-1, 2)
                 u = self.backbone_solve(full, rtol=rtol)
                 if u is None:
-                    solve.solved = False
+                    solved = False
                 else:
                     out[:, c] = u[keep].ravel()
-            return out
+            return out, solved
 
-        solve.solved = False
         return solve
 
     def shear_predictor(self, strain, reference_cell, *, refresh=False):
@@ -615,9 +613,9 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         if keep.any() and increment != 0.0:
             if refresh:
                 self.solver.factor = None
-            solve = self._response_solve(keep, rtol=1e-3)
-            response = nonaffine_response(atoms, [0.0, 0.0, increment], keep, solve)
-            if solve.solved:
+            response = nonaffine_response(atoms, [0.0, 0.0, increment], keep,
+                                          self._response_solve(keep, rtol=1e-3))
+            if response.solved:
                 u = np.zeros((len(atoms), 2))
                 u[keep] = response.u[:, :, 0]
         apply_shear(atoms, strain, reference)
