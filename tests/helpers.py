@@ -1,9 +1,16 @@
 """Helpers the tests share: every property through ASE, and the comparison with a reference."""
+import os
+
 import numpy as np
 
 from reference import brute_force
 
 PROPERTIES = ("energy", "energies", "forces", "stress", "stresses")
+
+#: The fuzzers' case counts are multiplied by this (environment variable
+#: ``ASE_GRANULAR_FUZZ_SCALE``, default 1): the suite runs a few hundred cases,
+#: and ``ASE_GRANULAR_FUZZ_SCALE=20 python -m pytest tests/...`` thousands, by hand.
+FUZZ_SCALE = max(1, int(os.environ.get("ASE_GRANULAR_FUZZ_SCALE", "1")))
 
 
 def all_properties(atoms):

@@ -68,14 +68,16 @@ so that the suite stays green and the mark must go when the fix lands.
 """
 import copy
 import math
+import pickle
 import subprocess
 import sys
 import textwrap
 from fractions import Fraction
 
 import numpy as np
+import pytest
 from ase import Atoms
-from helpers import PROPERTIES, all_properties
+from helpers import FUZZ_SCALE, PROPERTIES, all_properties
 from hypothesis import HealthCheck, Phase, example, given, note, settings
 from hypothesis import strategies as st
 from reference import brute_force
@@ -364,10 +366,17 @@ ASKS = st.tuples(st.permutations(PROPERTIES), st.integers(1, len(PROPERTIES))).m
 SEED = st.integers(0, 2 ** 32 - 1)
 
 
-def operations(image_exp=3, rebase=row_tilts(3), max_shear=0.1):
+COPY_ROUTES = ("pickle", "deepcopy", "calculator deepcopy", "calculator copy",
+               "calculator pickle", "cloudpickle")
+
+
+def operations(image_exp=3, rebase=row_tilts(3), max_shear=0.1, copies=False):
     """One thing a user does to an Atoms, as a tuple (printable, replayable), the
-    properties then asked last."""
+    properties then asked last; with ``copies``, also copying the Atoms or its
+    calculator by one of :data:`COPY_ROUTES` and going on with the copy."""
+    more = [st.tuples(st.just("copy"), st.sampled_from(COPY_ROUTES), ASKS)] if copies else []
     return st.one_of(
+        *more,
         st.tuples(st.just("move"), st.floats(-12.0, 0.5), SEED, ASKS),
         st.tuples(st.just("jump"), SEED, ASKS),
         st.tuples(st.just("images"), st.integers(0, image_exp), SEED, ASKS),
@@ -388,9 +397,27 @@ def operations(image_exp=3, rebase=row_tilts(3), max_shear=0.1):
     )
 
 
+def copied(atoms, route):
+    """A copy of ``atoms`` with its calculator (cached list and results) by ``route``."""
+    if route == "pickle":
+        return pickle.loads(pickle.dumps(atoms))
+    if route == "deepcopy":
+        return copy.deepcopy(atoms)
+    if route == "cloudpickle":
+        cloudpickle = pytest.importorskip("cloudpickle")
+        return cloudpickle.loads(cloudpickle.dumps(atoms))
+    out = atoms.copy()
+    out.calc = {"calculator deepcopy": copy.deepcopy, "calculator copy": copy.copy,
+                "calculator pickle": lambda c: pickle.loads(pickle.dumps(c))}[route](atoms.calc)
+    return out
+
+
 def apply(atoms, op):
-    """Apply operation ``op`` to ``atoms`` in place (as a user would)."""
+    """Apply operation ``op`` to ``atoms`` (as a user would): in place, or for
+    ``copy`` the copy to go on with.  Returns the Atoms to go on with."""
     name, *args, _asked = op
+    if name == "copy":
+        return copied(atoms, args[0])
     n = len(atoms)
     cell = atoms.cell.array.copy()
     H = cell[:2, :2]
@@ -445,6 +472,7 @@ def apply(atoms, op):
         atoms.extend(extra)
     elif name == "delete" and n > 1:
         del atoms[int(np.random.default_rng(args[0]).integers(n))]
+    return atoms
 
 
 def run_sequence(system, ops):
@@ -452,7 +480,7 @@ def run_sequence(system, ops):
     check(atoms, system["k"], system["alpha"], what="initial: ")
     for step, op in enumerate(ops):
         note(f"step {step}: {op} ({atoms.calc.neighbour_list.builds} list builds so far)")
-        apply(atoms, op)
+        atoms = apply(atoms, op)
         p = atoms.calc.parameters
         check(atoms, p["k"], p["alpha"], asked=op[-1], what=f"after step {step} {op[0]}: ")
 
@@ -500,6 +528,20 @@ _ROTATED_TILTED = {
                     max_size=15))
 def test_cached_calculator_through_random_operations(system, ops):
     """Everything at once: any side 1e-12 to 1e12, far images, skewed rebasings."""
+    run_sequence(system, ops)
+
+
+@settings(BASE, max_examples=FUZZ_SCALE * 60)
+@given(system=systems(side=(-3.0, 3.0), image_exp=1, rebase=SKEWED),
+       ops=st.lists(operations(image_exp=1, rebase=SKEWED, max_shear=1.0, copies=True),
+                    min_size=4, max_size=12).filter(lambda ops: any(op[0] == "copy" for op in ops)))
+def test_copies_through_random_operations(system, ops):
+    """Copies of a cached calculator (every route: pickle, deep and shallow
+    copies, cloudpickle) inside random operation sequences: the sequence goes
+    on with the copy, whose list and results were cached, and every property
+    after every later step is the reference's (a copy that kept a frozen view
+    of its list's geometry would return its original's results after a move
+    within the skin)."""
     run_sequence(system, ops)
 
 
