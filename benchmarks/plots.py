@@ -1,5 +1,6 @@
 """PNG plots from the results dictionary: time vs N, time vs error, the skin study."""
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -9,7 +10,7 @@ SCALING = [  # (section, key, label, style)
     ("percall", "ase_EFS", "ours via ASE: get_forces()+get_stress()", "o-"),
     ("percall", "kernel_EFS", "ours, kernel energy_forces_stress", "o--"),
     ("percall", "numpy_EFS", "numpy+matscipy cached E+F+S", "s-"),
-    ("percall", "trivial_EFS", "trivial ASE Calculator (no physics)", "x:"),
+    ("percall", "trivial_EFS", "ASE's own overhead: a calculator that returns zeros", "x:"),
     ("percall", "build", "NeighbourList.rebuild", "^-"),
     ("percall", "matscipy_user", "matscipy neighbour_list('ijS')", "v--"),
     ("fire", "ours", "FIRE step, ase_granular.optimize", "D-"),
@@ -52,19 +53,32 @@ def time_vs_error(results, path):
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), sharey=True)
     markers = {"rebuild": "o", "cached": "s", "naive_tol0.1": "^", "naive_tol0.2": "v",
                "kernel64": "D"}
+    names = {"rebuild": "a fresh list at every call (skin 0)",
+             "cached": "the package: cached list, exact reuse bound",
+             "naive_tol0.1": "Verlet list, rebuilt after 0.1 d of motion",
+             "naive_tol0.2": "Verlet list, rebuilt after 0.2 d of motion",
+             "kernel64": "the package's kernel called directly (no ASE)"}
     for ax, phase in zip(axes, ("relax", "shear")):
         for key, s in acc[phase]["strategies"].items():
             err = s["vs_rebuild"]["force"] if s["vs_rebuild"] else s["vs_brute_force"]["force"]
             missing = s["vs_rebuild"]["snapshots_missing"] if s["vs_rebuild"] else 0
             ax.loglog(s["median_call_s"] * 1e6, max(err, FLOOR), markers.get(key, "o"),
-                      markersize=10, label=f"{key}: {s['builds']} builds, "
+                      markersize=10, label=f"{names.get(key, key)}: {s['builds']} builds, "
                                            f"{missing} snapshots missing contacts")
         ax.axhspan(FLOOR / 3, 1e-13, color="green", alpha=0.08, label="round-off")
-        ax.set(xlabel="median time per E+F+S call (us)", title=f"{phase}: "
-               f"{acc[phase]['snapshots']} snapshots, N={acc['setup']['n']}")
+        what = {"relax": "FIRE relaxation from random", "shear": "quasistatic shear"}[phase]
+        ax.set(xlabel="median time per energy + forces + stress call (µs)",
+               title=f"{what}: {acc[phase]['snapshots']} configurations, "
+                     f"N = {acc['setup']['n']}")
+        low, high = ax.get_xlim()
+        ax.set_xticks([t for t in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000)
+                       if low <= t <= high])
+        ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_yticks([10.0 ** e for e in range(-18, 1, 3)])
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, loc="center right")
-    axes[0].set_ylabel("largest |F - F_exact| over the trajectory")
+        ax.legend(fontsize=7.5, loc="center right")
+    axes[0].set_ylabel("largest force error over the trajectory (k d)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

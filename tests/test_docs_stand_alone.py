@@ -1,0 +1,70 @@
+"""The documentation stands alone: everything it points to is in the repository.
+
+Over the README, ``docs/`` (Markdown, reST and the figures script), the
+package's docstrings (the API reference is built from them), the examples,
+the benchmarks and ``pyproject.toml``:
+
+- every relative Markdown link names a file of the repository;
+- no path leads outside it (a parent of the checkout, a scratch folder of
+  one machine, notes that are not in the repository);
+- no internal tracker number ("issue 14", "issue #3"): a reader has no tracker;
+- no stamp says "uncommitted": a stamp names the commit that reproduces what
+  it stamps.
+"""
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TEXT_FILES = sorted(
+    [ROOT / "README.md", ROOT / "pyproject.toml"]
+    + [p for p in (ROOT / "docs").glob("*") if p.suffix in (".md", ".rst", ".py")]
+    + list((ROOT / "ase_granular").rglob("*.py"))
+    + list((ROOT / "examples").rglob("*.py")) + list((ROOT / "examples").rglob("*.md"))
+    + [p for p in (ROOT / "benchmarks").rglob("*.py") if "results" not in p.parts])
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+OUTSIDE = re.compile(r"\.\./shared|\.\./\.library|/work/|/tmp/|DESIGN-NOTES|ANCHORS\.md"
+                     r"|the original note")
+TRACKER = re.compile(r"\bissues?\s*#?\d+|\bitem \d+ at\b", re.I)
+
+
+def _lines(path):
+    return path.read_text(encoding="utf-8").splitlines()
+
+
+def _relative(path):
+    return path.relative_to(ROOT).as_posix()
+
+
+def test_the_files_are_found():
+    names = {_relative(p) for p in TEXT_FILES}
+    assert {"README.md", "docs/theory.md", "docs/performance.md", "docs/workflows.md",
+            "ase_granular/calculator.py"} <= names
+
+
+@pytest.mark.parametrize("path", [p for p in TEXT_FILES if p.suffix == ".md"], ids=_relative)
+def test_relative_links_name_files_of_the_repository(path):
+    missing = []
+    for number, line in enumerate(_lines(path), 1):
+        for target in LINK.findall(line):
+            if re.match(r"[a-z]+:", target) or target.startswith("#"):
+                continue                      # a web address, or an anchor of this page
+            name = target.split("#")[0]
+            if name and not (path.parent / name).exists():
+                missing.append(f"{_relative(path)}:{number}: {target}")
+    assert not missing, "links to files that are not in the repository:\n" + "\n".join(missing)
+
+
+@pytest.mark.parametrize("path", TEXT_FILES, ids=_relative)
+def test_no_path_outside_the_repository_no_tracker_numbers_no_uncommitted_stamps(path):
+    found = []
+    for number, line in enumerate(_lines(path), 1):
+        for what, pattern in (("a path outside the repository", OUTSIDE),
+                              ("an internal tracker number", TRACKER)):
+            if pattern.search(line):
+                found.append(f"{_relative(path)}:{number}: {what}: {line.strip()}")
+        if path.suffix in (".md", ".rst") and "uncommitted change" in line:
+            found.append(f"{_relative(path)}:{number}: a stamp with uncommitted changes: "
+                         f"{line.strip()}")
+    assert not found, "\n".join(found)
