@@ -454,3 +454,55 @@ def test_general_cells_against_ase_and_the_planar_cell(cell, n, phi, seed, alpha
     fd = calculate_numerical_stress(atoms, eps=1e-6)
     np.testing.assert_allclose(fd, want, rtol=0,
                                atol=_fd_tolerance(atoms, 1e-6, rel=1e-7, stress=want))
+
+
+# ------------------------------------------------------------------ FrechetCellFilter's logm warning
+def _logm_warnings(atoms, steps):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        BFGS(FrechetCellFilter(atoms), logfile=None).run(fmax=1e-12, steps=steps)
+    return sum("logm result may be inaccurate" in str(w.message) for w in caught)
+
+
+def test_frechet_filters_logm_warning_is_ases_and_silenced_by_one_line():
+    """FrechetCellFilter takes scipy's ``logm`` of ``N F`` (N the number of
+    atoms, F the deformation gradient: ASE's ``get_positions_frechet``), and
+    scipy warns when its estimate ``|expm(logm(A)) - A| / |A|`` exceeds 1000 eps.
+    Near N = 64 (``log N`` about 4) that estimate is expm's own rounding:
+
+    - EMT copper with 64 atoms warns just as the discs do, so the cause is not
+      what the calculator returns;
+    - the logarithm itself is accurate (to 1e-15 of one from the eigenvalues)
+      while the warning fires;
+    - the documented filter silences it and nothing else."""
+    from ase.build import bulk
+    from ase.calculators.emt import EMT
+    copper = bulk("Cu", cubic=True).repeat((2, 2, 4))
+    copper.rattle(0.05, seed=1)
+    copper.set_cell(copper.cell * 1.02, scale_atoms=True)
+    copper.calc = EMT()
+    assert _logm_warnings(copper, 10) >= 5
+    discs = random_packing(64, 0.9, seed=2)
+    discs.calc = GranularCalculator()
+    assert _logm_warnings(discs, 10) >= 5
+
+    from scipy.linalg import logm
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        F = np.eye(3)
+        F[:2, :2] += 1e-4 * rng.normal(size=(2, 2))
+        F = (F + F.T) / 2                     # symmetric: an exact log from eigh
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            got = logm(64 * F)
+        assert any("logm result may be inaccurate" in str(w.message) for w in caught)
+        w, V = np.linalg.eigh(64 * F)
+        assert abs(got - (V * np.log(w)) @ V.T).max() < 1e-14
+
+    discs = random_packing(64, 0.9, seed=2)
+    discs.calc = GranularCalculator()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warnings.filterwarnings("ignore", "logm result may be inaccurate", RuntimeWarning)
+        BFGS(FrechetCellFilter(discs), logfile=None).run(fmax=1e-12, steps=10)
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
