@@ -71,7 +71,14 @@ def planar_cell(cell, pbc):
         raise ValueError("the cell must be periodic in x and y: use pbc=(True, True, False)")
     (a1x, a1y, a1z), (a2x, a2y, a2z), (a3x, a3y, a3z) = cell.tolist()
     signed_area = dot2(a1x, a2y, -a1y, a2x)
-    if not abs(signed_area) > SINGULAR_FRACTION * math.hypot(a1x, a1y) * math.hypot(a2x, a2y):
+    if not math.isfinite(signed_area * a3z):
+        raise ValueError(
+            f"the cell {cell.tolist()} is too large for doubles: its area or volume overflows "
+            f"(the products of its entries pass {np.finfo(float).max:.3g}); express it in a "
+            "larger unit of length")
+    # in ratios: the product of the two lengths may overflow where the area does not
+    len1 = math.hypot(a1x, a1y)
+    if not (len1 > 0.0 and abs(signed_area) / len1 > SINGULAR_FRACTION * math.hypot(a2x, a2y)):
         raise ValueError(
             f"the cell is singular: the xy projections of its first two vectors, "
             f"{[a1x, a1y]} and {[a2x, a2y]} (the discs' lattice; z is ignored), are "
@@ -82,8 +89,8 @@ def planar_cell(cell, pbc):
     # |Lz| times the area
     volume = abs(a3z * signed_area + a3x * (a1y * a2z - a1z * a2y)
                  + a3y * (a1z * a2x - a1x * a2z))
-    lengths = math.hypot(a1x, a1y, a1z) * math.hypot(a2x, a2y, a2z) * math.hypot(a3x, a3y, a3z)
-    if not volume > SINGULAR_FRACTION * lengths:
+    lengths = math.hypot(a1x, a1y, a1z) * math.hypot(a2x, a2y, a2z)
+    if not volume / lengths > SINGULAR_FRACTION * math.hypot(a3x, a3y, a3z):
         raise ValueError(
             f"the cell has no volume: |det(cell)| = {volume:.6g}, its third vector "
             f"{[a3x, a3y, a3z]} lies in the plane of the first two (or is zero); the third "
@@ -154,43 +161,85 @@ def dot2(a, b, c, d):
     return s + (ep + eq + es)
 
 
-@jit
+#: the largest integer the lattice reduction multiplies by (or holds in its
+#: change of basis): every integer up to 2**53 is a double, none much beyond
+MAX_MULTIPLIER = 2.0 ** 53
+
+
 def reduce_lattice(H):
     """Lagrange-Gauss reduction of a 2D lattice basis.
 
-    Returns ``(M, Hr)`` with ``M`` an integer unimodular matrix and
+    Returns ``(M, Hr)`` with ``M`` an integer unimodular matrix (int64) and
     ``Hr = M @ H`` a basis of the same lattice with the shortest possible
     vectors (``|b1 . b2| <= |b1|^2 / 2``) and the orientation (sign of the
     determinant) of ``H``.  For a sheared cell ``[[L, 0], [e L, H]]`` with
     ``H >= L`` this is the Lees-Edwards / LAMMPS box flip ``e -> e - round(e)``.
+    ``Hr`` is formed once from the integers with compensated products, so it
+    is within about an ulp of the exact ``M @ H`` however skewed ``H`` is.
+    Any length scale works (the arithmetic runs on ``H`` scaled by a power
+    of two).
+
+    Raises ValueError, naming the basis, when the reduction would multiply
+    by an integer beyond ``MAX_MULTIPLIER`` (2**53): such a basis does not
+    determine its lattice (one ulp of the longer vector moves the lattice
+    by more than the shorter one) and no double holds every integer there.
     """
-    # scalars only (2x2): array slicing and broadcasting would cost seconds of compilation
-    h00, h01, h10, h11 = float(H[0, 0]), float(H[0, 1]), float(H[1, 0]), float(H[1, 1])
-    m00, m01, m10, m11 = 1, 0, 0, 1           # M, integers; b = M @ H
-    b00, b01, b10, b11 = h00, h01, h10, h11
+    H = np.asarray(H, dtype=float)
+    M, Hr, ok = _reduce(H)
+    if not ok:
+        raise ValueError(
+            f"the cell basis {H.tolist()} is too skewed to reduce: its shortest basis "
+            f"takes more than {MAX_MULTIPLIER:.3g} (2**53) times one vector from the other, "
+            "beyond what doubles resolve (one ulp of the longer vector moves the lattice by "
+            "more than the shorter one is long); give the cell in a less skewed basis of its "
+            "lattice (e.g. the tilt box-flipped into [-L/2, L/2]: "
+            "ase_granular.cell.box_flipped_cell)")
+    return M, Hr
+
+
+@jit
+def _reduce(H):
+    """:func:`reduce_lattice`'s arithmetic: ``(M, Hr, ok)``, ``ok`` False past the limit."""
+    # scalars only (2x2): array slicing and broadcasting would cost seconds of compilation.
+    # A power of two (exact) brings the largest entry to about 1: squares and products
+    # neither overflow nor underflow at any length scale a finite cell can have
+    big = max(abs(H[0, 0]), abs(H[0, 1]), abs(H[1, 0]), abs(H[1, 1]))
+    scale = math.ldexp(1.0, -math.frexp(big)[1])
+    h00, h01, h10, h11 = H[0, 0] * scale, H[0, 1] * scale, H[1, 0] * scale, H[1, 1] * scale
+    m00, m01, m10, m11 = 1.0, 0.0, 0.0, 1.0   # M, integers held exactly as doubles
+    b00, b01, b10, b11 = h00, h01, h10, h11    # b = M @ H (scaled)
+    ok = False
     for _ in range(200):  # converges in O(log(|e|)) steps; bounded for safety
-        if b10 ** 2 + b11 ** 2 < b00 ** 2 + b01 ** 2:
+        if math.hypot(b10, b11) < math.hypot(b00, b01):
             b00, b01, b10, b11 = b10, b11, b00, b01
             m00, m01, m10, m11 = m10, m11, m00, m01
-        m = np.rint((b00 * b10 + b01 * b11) / (b00 ** 2 + b01 ** 2))
+        n0 = math.hypot(b00, b01)
+        m = np.rint(((b00 / n0) * b10 + (b01 / n0) * b11) / n0)
         if m == 0.0:
+            ok = True
             break
-        m10 -= np.int64(m) * m00
-        m11 -= np.int64(m) * m01
+        # every product and difference of integers below 2**53 is exact: check first
+        if not abs(m) * max(abs(m00), abs(m01)) < MAX_MULTIPLIER:
+            break
+        m10 -= m * m00
+        m11 -= m * m01
+        if not max(abs(m10), abs(m11)) <= MAX_MULTIPLIER:
+            break
         # the new vector from the integers, not a running sum
-        b10 = dot2(float(m10), h00, float(m11), h10)
-        b11 = dot2(float(m10), h01, float(m11), h11)
-    det_b = dot2(b00, b11, -b01, b10)
-    det_h = dot2(h00, h11, -h01, h10)
-    if det_b * det_h < 0:  # keep the handedness of the user's cell
-        m10, m11 = -m10, -m11
+        b10 = dot2(m10, h00, m11, h10)
+        b11 = dot2(m10, h01, m11, h11)
+    if dot2(b00, b11, -b01, b10) * dot2(h00, h11, -h01, h10) < 0:
+        m10, m11 = -m10, -m11   # keep the handedness of the user's cell
     M = np.empty((2, 2), dtype=np.int64)
     M[0, 0], M[0, 1], M[1, 0], M[1, 1] = m00, m01, m10, m11
+    # once, from the integers, compensated: no digits lost to the cancellation of a
+    # skewed basis (and unscaled exactly: the reduced vectors are no longer than H's)
     Hr = np.empty((2, 2))
-    for r in range(2):      # once, from the integers, compensated: no digits lost
-        for c in range(2):  # to the cancellation of a skewed basis
-            Hr[r, c] = dot2(float(M[r, 0]), H[0, c], float(M[r, 1]), H[1, c])
-    return M, Hr
+    Hr[0, 0] = dot2(m00, h00, m01, h10) / scale
+    Hr[0, 1] = dot2(m00, h01, m01, h11) / scale
+    Hr[1, 0] = dot2(m10, h00, m11, h10) / scale
+    Hr[1, 1] = dot2(m10, h01, m11, h11) / scale
+    return M, Hr, ok
 
 
 @jit

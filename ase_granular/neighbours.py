@@ -274,8 +274,12 @@ class NeighbourList:
         """
         n = len(positions)
         self._geometry = self._pi = self._s_build_user = self._wraps = None   # free them first
-        _, Hr = reduce_lattice(np.asarray(H, dtype=float))
-        _check_list_size(self.user_radii, self.skin, Hr)
+        H = np.asarray(H, dtype=float)
+        # the user's basis first (no reduction yet: it bounds the counts from below),
+        # then the reduced one
+        check_cell_against_discs(self.user_radii, self.skin, self.reach, H, reduced=False)
+        _, Hr = reduce_lattice(H)
+        check_cell_against_discs(self.user_radii, self.skin, self.reach, Hr, reduced=True)
         Hr_inv = inverse_2x2(Hr)
         s, x = np.empty((n, 2)), np.empty((n, 2))
         m, w = np.zeros((n, 2)), np.zeros((n, 2))
@@ -290,8 +294,15 @@ class NeighbourList:
         cell[2, 2] = 1.0
         xyz /= unit
         cutoff /= unit
+        # matscipy bins by its largest cutoff: in a dilute or long cell that is far more
+        # bins than discs (memory A / cutoff^2); padded cutoffs bound them by about 4 N,
+        # and the pairs beyond the true cutoffs are dropped again
+        pad = max(0.0, math.sqrt(abs(np.linalg.det(cell[:2, :2])) / (4.0 * n)) - cutoff.max())
         i, j, S = neighbour_list("ijS", positions=xyz, cell=cell, pbc=[True, True, False],
-                                 cutoff=cutoff)
+                                 cutoff=cutoff + pad)
+        if pad > 0.0:
+            keep = _within_cutoffs(i, j, S, xyz, cell, cutoff)
+            i, j, S = i[keep], j[keep], S[keep]
         del xyz, cutoff
         self._pi, self._pj, self._image, self.lattice_shifts = _half_list(i, j, S)
         del i, j, S    # before the arrays below: they set the peak memory
@@ -467,6 +478,20 @@ def half_list_mask(i, j, S):
 
 
 @jit
+def _within_cutoffs(i, j, S, xyz, cell, cutoff):
+    """Which of matscipy's entries ``(i, j, S)`` are closer than ``cutoff[i] + cutoff[j]``
+    (with a margin of 1e-12 for rounding: a superset of the list is harmless)."""
+    keep = np.empty(i.shape[0], dtype=np.bool_)
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
+        dx = xyz[b, 0] - xyz[a, 0] + S[p, 0] * cell[0, 0] + S[p, 1] * cell[1, 0]
+        dy = xyz[b, 1] - xyz[a, 1] + S[p, 0] * cell[0, 1] + S[p, 1] * cell[1, 1]
+        c = cutoff[a] + cutoff[b]
+        keep[p] = dx * dx + dy * dy < c * c * (1.0 + 1e-12)
+    return keep
+
+
+@jit
 def _half_list(i, j, S):
     """The entries :func:`half_list_mask` keeps, as ``(pi, pj, image, lattice_shifts)``.
 
@@ -543,11 +568,13 @@ _within_reuse_bound = within_reuse_bound.py_func   # from Python: no dispatch co
 
 
 def _bins(H, n, per_bin=4.0):
-    """Bins ``(n1, n2)`` along the two lattice vectors of ``H``, about ``per_bin`` discs each."""
+    """Bins ``(n1, n2)`` along the two lattice vectors of ``H``, about ``per_bin`` discs each;
+    each count in ``[1, n]``, so the sort's memory is ``O(n)`` for any cell shape."""
     area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
-    side = np.sqrt(per_bin * area / n)
-    len1 = np.hypot(H[0, 0], H[0, 1])
-    return max(1, int(len1 / side)), max(1, int(area / len1 / side))
+    side = math.sqrt(per_bin * area / n)
+    len1 = math.hypot(H[0, 0], H[0, 1])
+    return (int(min(max(len1 / side, 1.0), n)),
+            int(min(max(area / len1 / side, 1.0), n)))
 
 
 @jit
@@ -603,6 +630,11 @@ def _in_order(s, x, order, x_out):
 #: the most list entries per disc (images included) a build may hold, on average
 MAX_ENTRIES_PER_DISC = 2000
 
+#: the longest vector of the reduced cell, in units of ``2 r_max + skin``: beyond,
+#: doubles resolve a position in the cell to worse than ~1e-8 of it (and matscipy's
+#: C-int bins and squared lengths leave their range further on)
+MAX_CELL_SPAN = 1e8
+
 
 def estimated_entries(radii, skin, H):
     """Expected entries of matscipy's full list for discs spread over cell ``H``.
@@ -610,23 +642,51 @@ def estimated_entries(radii, skin, H):
     A disc sees every disc (and image, its own included) whose centre is
     within ``r_i + r_j + skin``, so on average
     ``N pi <(r_i + r_j + skin)**2> / A`` entries per disc, with
-    ``<(r_i + r_j + s)**2> = (2 <r> + s)**2 + 2 var(r)``.
+    ``<(r_i + r_j + s)**2> = (2 <r> + s)**2 + 2 var(r)``.  In a cell thinner
+    than that distance the images along the shortest lattice vector ``b``
+    count instead, ``2 (2 <r> + s) / |b|`` of a disc's own: the larger of
+    the two is returned.  ``|b|`` is taken as the shorter row of ``H``, which
+    is no shorter than the lattice's shortest vector: for any basis the
+    estimate is a lower bound of the one for the reduced basis.
     """
     area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
     mean, var = float(np.mean(radii)), float(np.var(radii))
     per_disc = len(radii) * np.pi * ((2.0 * mean + skin) ** 2 + 2.0 * var) / area
+    shortest = min(math.hypot(H[0, 0], H[0, 1]), math.hypot(H[1, 0], H[1, 1]))
+    per_disc = max(per_disc, 2.0 * (2.0 * mean + skin) / shortest)
     return per_disc * len(radii), per_disc
 
 
-def _check_list_size(radii, skin, H):
-    """Refuse a build whose list would hold absurdly many images (memory and time)."""
+def check_cell_against_discs(radii, skin, reach, H, reduced):
+    """Refuse a cell the list cannot serve: absurdly many images, or too long for doubles.
+
+    ValueError naming the numbers and the fix when a build would hold more
+    than ``MAX_ENTRIES_PER_DISC`` entries per disc (:func:`estimated_entries`)
+    or the reduced cell's longer vector exceeds ``MAX_CELL_SPAN`` times
+    ``reach = 2 r_max + skin``.  ``reduced``: whether ``H`` is the reduced
+    basis; for another the checks use lower bounds valid in any basis (the
+    area over the shorter row for the length), so they can run first.
+    """
     total, per_disc = estimated_entries(radii, skin, H)
     if not per_disc <= MAX_ENTRIES_PER_DISC:
         raise ValueError(
             f"the neighbour list would hold about {per_disc:.3g} entries per disc "
             f"({total:.3g} in all; the limit is {MAX_ENTRIES_PER_DISC} per disc): the discs "
             f"(mean radius {float(np.mean(radii)):.3g}) or the skin ({skin:.3g}) are large "
-            "against the cell; use a smaller skin, or a larger cell with more discs")
+            f"against the cell {np.asarray(H).tolist()}; use a smaller skin, or a larger cell "
+            "with more discs")
+    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    lengths = (math.hypot(H[0, 0], H[0, 1]), math.hypot(H[1, 0], H[1, 1]))
+    span = max(lengths) if reduced else area / min(lengths)
+    if not span <= MAX_CELL_SPAN * reach:
+        raise ValueError(
+            f"the cell {np.asarray(H).tolist()} is too long for its discs: a vector of its "
+            f"shortest basis is {'' if reduced else 'at least '}{span:.3g} long, {span / reach:.3g} times the "
+            f"longest contact distance 2 r_max + skin = {reach:.3g}; at most "
+            f"{MAX_CELL_SPAN:.0e} times is accepted (doubles would resolve a position there "
+            f"to worse than {MAX_CELL_SPAN * np.finfo(float).eps:.0e} of it); for a "
+            "direction with no periodic images, a length of the discs' extent plus "
+            "2 r_max + skin gives the same answers")
 
 
 def _check_finite(umax2):

@@ -15,8 +15,13 @@ double, for the tests of round-off.
 import numpy as np
 
 
-def brute_force(positions, cell, radii, k=1.0, alpha=2.0):
-    """Return dict with energy, energies, forces (N x 3), stress (Voigt), stresses, contacts."""
+def brute_force(positions, cell, radii, k=1.0, alpha=2.0, wrap=True):
+    """Return dict with energy, energies, forces (N x 3), stress (Voigt), stresses, contacts.
+
+    ``wrap=False`` takes the positions as they are (the enumeration of images
+    does not need them in the cell): exact for discs near the origin of a
+    cell whose wrap would round them by the ulp of a long lattice vector.
+    """
     positions = np.asarray(positions, dtype=float)
     cell = np.asarray(cell, dtype=float)
     radii = np.asarray(radii, dtype=float)
@@ -26,9 +31,12 @@ def brute_force(positions, cell, radii, k=1.0, alpha=2.0):
     area = abs(np.linalg.det(H))
     volume = abs(np.linalg.det(cell))
     # wrap into the user's cell (a lattice translation of each disc)
-    s = positions[:, :2] @ np.linalg.inv(H)
-    s -= np.floor(s)
-    x = s @ H
+    if wrap:
+        s = positions[:, :2] @ np.linalg.inv(H)
+        s -= np.floor(s)
+        x = s @ H
+    else:
+        x = positions[:, :2].copy()
     sig_max = 2 * radii.max()
     len1 = np.linalg.norm(a1)
     row_gap = area / len1                     # distance between lines n2 = const
@@ -112,6 +120,34 @@ def matscipy_contacts(positions, cell, radii):
     keep = (i < j) | ((i == j) & ((S[:, 0] > 0) | ((S[:, 0] == 0) & (S[:, 1] > 0))))
     touching = keep & (d < radii[i] + radii[j])
     return i[touching], j[touching], D[touching, :2]
+
+
+def exactly_reduced(H):
+    """A Lagrange-Gauss reduced basis of the lattice of ``H`` (2x2 doubles), exactly.
+
+    Rational arithmetic on the doubles as given (Python integers for the
+    multipliers: no size limit), so the lattice is the one the doubles
+    define, however skewed.  Returns a 2x2 nested list of Fractions; see
+    :func:`as_array`.
+    """
+    from fractions import Fraction
+    b = [[Fraction(float(x)) for x in row] for row in np.asarray(H, dtype=float)[:2, :2]]
+    for _ in range(10000):
+        n0 = b[0][0] ** 2 + b[0][1] ** 2
+        if b[1][0] ** 2 + b[1][1] ** 2 < n0:
+            b = [b[1], b[0]]
+            n0 = b[0][0] ** 2 + b[0][1] ** 2
+        m = round((b[0][0] * b[1][0] + b[0][1] * b[1][1]) / n0)
+        if m == 0:
+            return b
+        b[1] = [b[1][0] - m * b[0][0], b[1][1] - m * b[0][1]]
+    raise RuntimeError("no reduction in 10000 steps")
+
+
+def as_array(fractions, dtype=float):
+    """A nested list of Fractions as an array, each entry correctly rounded to ``dtype``."""
+    return np.array([[dtype(x.numerator) / dtype(x.denominator) if dtype is not float
+                      else float(x) for x in row] for row in fractions], dtype=dtype)
 
 
 def ldl_matrix(arrays):

@@ -1,13 +1,14 @@
 """Hard cases, each as a general property: units of length, exact contact, constraints,
 copies, far excursions, odd dtypes and shapes, workflow edges, image counts, skewed bases."""
 import copy
+import re
 
 import numpy as np
 import pytest
 from ase import Atoms
 from ase.constraints import FixAtoms, FixedLine
 from helpers import all_properties, assert_matches, reference_of
-from reference import LD, long_double_forces_virial
+from reference import LD, as_array, brute_force, exactly_reduced, long_double_forces_virial
 
 from ase_granular import GranularCalculator, jam, quasistatic_shear, random_packing
 from ase_granular.analysis import contact_network, rattlers
@@ -248,23 +249,6 @@ def _unimodular(rng, size, steps):
     return M
 
 
-def _exactly_reduced(H):
-    """A reduced basis of the lattice of ``H`` (2x2 doubles), formed exactly (fractions)."""
-    from fractions import Fraction
-    b, M = np.array(H, dtype=float), np.eye(2, dtype=np.int64)
-    for _ in range(500):
-        if b[1] @ b[1] < b[0] @ b[0]:
-            b, M = b[::-1].copy(), M[::-1].copy()
-        m = int(np.rint(b[0] @ b[1] / (b[0] @ b[0])))
-        if m == 0:
-            break
-        M[1] -= m * M[0]
-        b[1] = M[1] @ H
-    exact = [[sum(int(M[r, k]) * Fraction(float(H[k, c])) for k in range(2)) for c in range(2)]
-             for r in range(2)]
-    return np.array([[LD(x.numerator) / LD(x.denominator) for x in row] for row in exact])
-
-
 @pytest.mark.skipif(np.finfo(LD).eps >= np.finfo(float).eps, reason="no extended precision")
 def test_skewed_cell_bases_keep_forces_to_round_off(rng):
     """Random unimodular rebasings (entries up to ~1e3, condition up to ~1e6) of a rotated
@@ -283,10 +267,121 @@ def test_skewed_cell_bases_keep_forces_to_round_off(rng):
         atoms.positions[:, :2] = rng.random((64, 2)) @ H
         atoms.calc = GranularCalculator()
         reduced = np.eye(3, dtype=LD)
-        reduced[:2, :2] = _exactly_reduced(user)
+        reduced[:2, :2] = as_array(exactly_reduced(user), LD)
         want, _, _ = long_double_forces_virial(atoms.positions.astype(LD), reduced,
                                                atoms.arrays["radius"])
         ulp = np.spacing(np.abs(atoms.positions[:, :2]).max())
         assert abs(want).max() > 1e-2
         err = float(abs(atoms.get_forces()[:, :2] - want).max())
         assert err <= 8 * ulp, (trial, np.linalg.cond(user), err / ulp)
+
+
+# ------------------------------------------------------------------ cells of extreme shape
+# what the list refuses, by its messages: too many images, too long for doubles,
+# a basis too skewed for doubles (docs/theory.md, "Cells the list accepts")
+REFUSALS = "entries per disc|too long for its discs|too skewed to reduce"
+
+
+def _two_discs(a1, a2):
+    """Two overlapping discs near the origin of the cell with in-plane rows a1, a2."""
+    atoms = Atoms(numbers=[0, 0], positions=[[1.0, 1.0, 0.5], [1.8, 1.3, 0.5]],
+                  cell=[[a1[0], a1[1], 0], [a2[0], a2[1], 0], [0, 0, 1]],
+                  pbc=(True, True, False))
+    atoms.arrays["radius"] = np.array([0.5, 0.5])
+    return atoms
+
+
+def _answer_or_refusal(atoms):
+    """All properties against the brute force on an exactly reduced basis of the same
+    lattice, or a refusal that names its cause, caches nothing and leaves the Atoms alone.
+    Returns whether there was an answer."""
+    before = atoms.copy()
+    atoms.calc = GranularCalculator()
+    try:
+        got = all_properties(atoms)
+    except ValueError as error:
+        assert re.search(REFUSALS, str(error)), error
+        assert atoms.calc.results == {}
+        assert atoms == before and np.array_equal(atoms.positions, before.positions)
+        return False
+    cell = atoms.cell.array.copy()
+    cell[:2, :2] = as_array(exactly_reduced(cell))
+    # the discs are near the origin: unwrapped, the reference rounds nothing
+    want = brute_force(atoms.positions, cell, atoms.arrays["radius"], wrap=False)
+    assert want["energy"] > 0
+    assert_matches(got, want, rtol=1e-11)
+    assert atoms == before and np.array_equal(atoms.positions, before.positions)
+    return True
+
+
+@pytest.mark.parametrize("exponent", [-200, -100, 100, -30, -5, -3, -2, -1, 0, 1, 2, 3, 5, 7,
+                                      8, 9, 10, 15, 20, 21, 30, 50])
+@pytest.mark.parametrize("which", [0, 1])
+@pytest.mark.parametrize("along", [(1.0, 0.0), (0.0, 1.0)], ids=["x", "y"])
+def test_cells_of_any_aspect_ratio_answer_or_refuse(exponent, which, along):
+    """One lattice vector of any length from 1e-200 to 1e100 (either row, along x or
+    along y, the other (0.06, 9.57)): the exact answer, or a refusal naming its cause,
+    in well under a second; always an answer from 1e-1 to 1e7 (docs/theory.md)."""
+    long = 10.0 ** exponent * np.asarray(along)
+    rows = [(0.06, 9.57), (0.06, 9.57)]
+    rows[which] = long
+    answered = _answer_or_refusal(_two_discs(*rows))
+    assert answered or not -1 <= exponent <= 7, "refused inside the accepted window"
+
+
+@pytest.mark.parametrize("multiple", [1e10, 2.0 ** 52, 2.0 ** 53 + 2, 1e16, 1e19, 3e19])
+@pytest.mark.parametrize("angle", [0.0, 0.7])
+def test_bases_needing_huge_multipliers_answer_or_refuse(multiple, angle):
+    """a2 = multiple * a1 + a perpendicular part (a lattice of spacing 1 and 1e8): up to
+    2**53 the exact answer, beyond a refusal (the multiplier once overflowed int64 into
+    a silent zero energy)."""
+    c, s = np.cos(angle), np.sin(angle)
+    a1 = np.array([c, s])
+    a2 = multiple * a1 + 1e8 * np.array([-s, c])
+    answered = _answer_or_refusal(_two_discs(a1, a2))
+    assert answered == (multiple <= 2.0 ** 53)
+
+
+@pytest.mark.skipif(np.finfo(LD).eps >= np.finfo(float).eps, reason="no extended precision")
+def test_skewed_bases_up_to_the_singular_limit_keep_round_off(rng):
+    """Rebasings M @ H of growing condition, M = [[2, 1], [1, 1]]**k and random unimodular
+    ones, up to where the cell counts as singular (sin of the angle of a1, a2 below 1e-12,
+    docs/theory.md): energy, forces and stress agree with an extended-precision evaluation
+    of the lattice the doubles give, at every condition.  (Forming M @ H in doubles moves
+    the lattice by about cond * eps: the reference is that of the rounded basis.)"""
+    base = random_packing(64, 0.9, seed=4)
+    H = base.cell.array[:2, :2]
+    golden = np.array([[2, 1], [1, 1]], dtype=np.int64)
+    bases = [np.linalg.matrix_power(golden, k) for k in range(2, 17)]
+    bases += [_unimodular(rng, size, 8) for size in (10, 30, 100, 300)]
+    conditions = []
+    for M in bases:
+        atoms = base.copy()
+        cell = base.cell.array.copy()
+        cell[:2, :2] = M @ H
+        atoms.set_cell(cell)
+        atoms.positions[:, :2] = rng.random((64, 2)) @ H
+        atoms.calc = GranularCalculator()
+        condition = np.linalg.cond(cell[:2, :2])
+        try:
+            forces, stress = atoms.get_forces()[:, :2], atoms.get_stress()[[0, 1, 5]]
+        except ValueError as error:
+            assert "cell is singular" in str(error) and condition > 1e11, condition
+            continue
+        conditions.append(condition)
+        reduced = np.eye(3, dtype=LD)
+        reduced[:2, :2] = as_array(exactly_reduced(cell), LD)
+        want, W, scale = long_double_forces_virial(atoms.positions.astype(LD), reduced,
+                                                   atoms.arrays["radius"])
+        ulp = np.spacing(np.abs(atoms.positions[:, :2]).max())
+        assert abs(want).max() > 1e-2
+        err = float(abs(forces - want).max())
+        assert err <= 8 * ulp, (condition, err / ulp)
+        # the volume of the reduced basis: a skewed one's determinant loses digits
+        volume = abs(reduced[0, 0] * reduced[1, 1] - reduced[0, 1] * reduced[1, 0])
+        err = float(abs(stress + np.asarray(W / volume, dtype=float)).max())
+        assert err <= 16 * np.finfo(float).eps * float(scale / volume), condition
+        cell[:2, :2] = as_array(exactly_reduced(cell))
+        want_energy = brute_force(atoms.positions, cell, atoms.arrays["radius"])["energy"]
+        assert atoms.get_potential_energy() == pytest.approx(want_energy, rel=1e-12), condition
+    assert max(conditions) > 1e10 and min(conditions) < 1e3
