@@ -1,4 +1,6 @@
 """Results do not depend on labels, origin, lattice basis or which image holds a disc."""
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from helpers import all_properties, assert_matches
@@ -81,3 +83,38 @@ def test_the_users_atoms_are_not_modified():
     assert np.array_equal(atoms.arrays["radius"], before.arrays["radius"])
     assert set(atoms.arrays) == set(before.arrays)
     assert np.array_equal(atoms.pbc, before.pbc)
+
+
+def test_exact_rebasings_of_any_condition_give_the_same_answers(rng):
+    """A cell on a binary grid, so that M @ H is exact in doubles (the very same lattice),
+    rebased by unimodular M of condition 1e2 to past 1e11 (the singular limit,
+    docs/theory.md): every property as in the unrebased cell, to round-off."""
+    atoms = random_packing(64, 0.9, tilt=0.2, seed=5)
+    cell = atoms.cell.array.copy()
+    cell[:2, :2] = np.round(cell[:2, :2] * 2 ** 6) / 2 ** 6   # about 10 bits
+    atoms.set_cell(cell, scale_atoms=True)
+    base = props(atoms.copy())
+    H = cell[:2, :2]
+    conditions = []
+    for size in (2, 3, 5, 8, 12, 20, 30, 50, 80):
+        M = np.eye(2, dtype=np.int64)
+        for _ in range(2):
+            M = np.array([[1, 0], [rng.integers(size // 2, size), 1]]) @ M
+            M = np.array([[1, rng.integers(size // 2, size)], [0, 1]]) @ M
+        rebased = M @ H
+        exact = [[sum(int(M[r, k]) * Fraction(H[k, c]) for k in range(2)) for c in range(2)]
+                 for r in range(2)]
+        assert all(Fraction(rebased[r, c]) == exact[r][c] for r in range(2) for c in range(2))
+        other = atoms.copy()
+        cell3 = cell.copy()
+        cell3[:2, :2] = rebased
+        other.set_cell(cell3)                # same lattice, discs untouched
+        condition = np.linalg.cond(rebased)
+        try:
+            got = props(other)
+        except ValueError as error:
+            assert "cell is singular" in str(error) and condition > 1e11, condition
+            continue
+        conditions.append(condition)
+        assert_matches(got, base, rtol=1e-12)
+    assert min(conditions) < 1e3 and max(conditions) > 1e10
