@@ -9,7 +9,9 @@ the benchmarks and ``pyproject.toml``:
   one machine, notes that are not in the repository);
 - no internal tracker number ("issue 14", "issue #3"): a reader has no tracker;
 - no stamp says "uncommitted": a stamp names the commit that reproduces what
-  it stamps.
+  it stamps;
+- no control character (a backslash escape such as ``\\theta`` written
+  through a string that turned it into a tab).
 """
 import re
 from pathlib import Path
@@ -30,7 +32,7 @@ TRACKER = re.compile(r"\bissues?\s*#?\d+|\bitem \d+ at\b", re.I)
 
 
 def _lines(path):
-    return path.read_text(encoding="utf-8").splitlines()
+    return path.read_bytes().decode("utf-8").split("\n")     # a lone CR stays visible
 
 
 def _relative(path):
@@ -64,6 +66,9 @@ def test_no_path_outside_the_repository_no_tracker_numbers_no_uncommitted_stamps
                               ("an internal tracker number", TRACKER)):
             if pattern.search(line):
                 found.append(f"{_relative(path)}:{number}: {what}: {line.strip()}")
+        if re.search(r"[\x00-\x08\x0b-\x1f]" if path.suffix == ".py" else r"[\x00-\x1f]", line):
+            found.append(f"{_relative(path)}:{number}: a control character (an escape "
+                         f"written unescaped?): {line.strip()!r}")
         if path.suffix in (".md", ".rst") and "uncommitted change" in line:
             found.append(f"{_relative(path)}:{number}: a stamp with uncommitted changes: "
                          f"{line.strip()}")
