@@ -66,6 +66,18 @@ positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive numb
 non_negative_float = _number(float, lambda v: 0 <= v < float("inf"), "a number >= 0")
 
 
+def require_dask(alternative="--serial"):
+    """Check up front that ``dask.distributed`` imports; a user's error naming the extra if not.
+
+    ``alternative``: the option that runs without Dask, named in the message.
+    """
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError as error:
+        raise ValueError(f"a sweep on Dask needs dask.distributed ({error}): pip install "
+                         f"'ase-granular[distributed]', or run it with {alternative}") from None
+
+
 def run_command(main, *args, prog=None, user_errors=USER_ERRORS):
     """``main(*args)`` as a command's body: its exit code, with one line on stderr for
     a user's mistake (exit code 2) or an interrupt (130).
@@ -201,12 +213,7 @@ def _sweep(args, prog):
                                  claims=args.claims)
         client = "serial" if args.serial else None
         if not args.serial:
-            try:
-                import dask.distributed  # noqa: F401
-            except ImportError as error:
-                raise ValueError(f"a sweep on Dask needs dask.distributed ({error}): pip install "
-                                 f"'ase-granular[distributed]', or run it with --serial") \
-                    from None
+            require_dask()
         if args.scheduler:
             from dask.distributed import Client
             try:

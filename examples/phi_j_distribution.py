@@ -3,6 +3,7 @@
     python examples/phi_j_distribution.py                      # N = 64, 128, 256, 20 seeds
     python examples/phi_j_distribution.py --seeds 100 --workers 2
     python examples/phi_j_distribution.py --scheduler tcp://host:8786
+    python examples/phi_j_distribution.py --serial --sizes 16 32 --seeds 3   # no Dask, small
 
 Each task jams one random packing at a low pressure (phi - phi_J ~ p / k there,
 far below the spread of phi_J), so phi at that pressure estimates phi_J.  The
@@ -25,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_command
+from ase_granular.cli import (ArgumentParser, positive_float, positive_int, require_dask,
+                              run_command)
 from ase_granular.sweep import Sweep, run_sweep
 
 #: the largest standard error of Omega for which the exponent is worth printing
@@ -43,21 +45,34 @@ def main():
     parser.add_argument("--workers", type=positive_int, default=None,
                         help="local Dask worker processes (default: one per core)")
     parser.add_argument("--scheduler", default=None, help="address of a running Dask scheduler")
+    parser.add_argument("--serial", action="store_true",
+                        help="run the sweep in this process, without Dask")
+    parser.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     parser.add_argument("--out", type=Path, default=Path("out/phi_j"), help="output folder")
     args = parser.parse_args()
+    # what the analysis needs, checked before any packing is made
+    if len(set(args.sizes)) < 2 or args.seeds < 3:
+        raise ValueError(f"the width against N needs at least 2 sizes and 3 seeds; got sizes "
+                         f"{sorted(set(args.sizes))} and --seeds {args.seeds}")
+    if args.serial and args.scheduler:
+        raise ValueError("--serial runs without Dask: leave out --scheduler")
+    if not args.serial:
+        require_dask()
 
-    sweep = Sweep("jam", {"n": args.sizes, "seed": list(range(args.seeds))},
+    sweep = Sweep("jam", {"n": sorted(set(args.sizes)), "seed": list(range(args.seeds))},
                   {"pressure": args.pressure})
-    client = None
+    client = "serial" if args.serial else None
     if args.scheduler:
         from dask.distributed import Client
         try:
             client = Client(args.scheduler, timeout="10s")
         except OSError as error:   # unreachable, or no scheduler there
             raise ValueError(f"no Dask scheduler reached at {args.scheduler}: {error}") from None
-    records = run_sweep(sweep, args.out / "sweep", client=client, workers=args.workers)
+    records = run_sweep(sweep, args.out / "sweep", client=client, workers=args.workers,
+                        progress=not args.no_progress)
     phi = {n: np.array([r["figures"]["phi"] for r in records
-                        if r["status"] == "ok" and r["params"]["n"] == n]) for n in args.sizes}
+                        if r["status"] == "ok" and r["params"]["n"] == n])
+           for n in sorted(set(args.sizes))}
     report(phi, args.out)
 
 
