@@ -3,7 +3,8 @@
 - :mod:`~ase_granular.optimize.fire`: the compiled FIRE (fixed cell, or fixed
   pressure with the cell free) and its parameters;
 - :mod:`~ase_granular.optimize.newton`: Newton's method on the exact Hessian,
-  globalised by a line search, with a FIRE fallback;
+  globalised by a line search, with a FIRE fallback (its options, checked, in
+  :mod:`~ase_granular.optimize.newton_options`);
 - :mod:`~ase_granular.optimize.linesearch`: that line search (strong Wolfe),
   a pure function of the caller's probe of the line;
 - :mod:`~ase_granular.optimize.cellstep`: its cell step at fixed pressure, on
