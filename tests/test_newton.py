@@ -448,3 +448,66 @@ def test_steps_across_the_first_contact_change_as_fire_does():
     assert largest_force(a) < FLOOR
     assert backbone_pairs(a) == backbone_pairs(b) != contacts_before
     assert abs(a.get_potential_energy() / b.get_potential_energy() - 1.0) < 1e-10
+
+
+# ------------------------------------------------------------------ many starts at fixed pressure
+def pressure_of(atoms):
+    s = atoms.get_stress() * atoms.cell.array[2, 2]
+    return -0.5 * (s[0] + s[1])
+
+
+def enthalpy(atoms, p):
+    return atoms.get_potential_energy() + p * abs(np.linalg.det(atoms.cell.array[:2, :2]))
+
+
+def assert_true_minimum(atoms, fmax):
+    """Every force below fmax, and the backbone's pinned Newton matrix (the exact Hessian of
+    the backbone's contacts, one disc pinned: the two translations taken out, the rattlers'
+    rows decoupled) positive definite: a minimum, not a saddle."""
+    from ase_granular.backbone import backbone_system
+    assert largest_force(atoms) < fmax
+    H = atoms.calc.get_hessian(atoms).tocsr().copy()
+    pin, _ = backbone_system(H, rattlers(atoms.calc.pair_view(atoms)))
+    assert pin >= 0
+    eigenvalues = np.linalg.eigvalsh(H.toarray())
+    assert eigenvalues.min() > -1e-9 * eigenvalues.max(), eigenvalues[:4]
+
+
+def pressure_start(kind, seed, p):
+    atoms = random_packing(64, 0.86, seed=seed)
+    atoms.calc = GranularCalculator()
+    if kind == "jammed":              # jammed at p = 1e-2, then taken to p
+        jam(atoms, 1e-2)
+    return atoms
+
+
+@pytest.mark.parametrize("kind, seed, p", [
+    ("random", 0, 1e-4), ("random", 1, 1e-4), ("random", 2, 1e-4), ("random", 1, 1e-5),
+    ("jammed", 0, 1e-3), ("jammed", 0, 1e-4), ("jammed", 1, 1e-4), ("jammed", 2, 1e-3)])
+def test_fixed_pressure_converges_wherever_fire_does(kind, seed, p):
+    """From random starts and from packings jammed at a higher pressure, FIRE and Newton at
+    fixed pressure: where FIRE converges Newton does too (in a few hundred steps: a cycle of
+    cell steps never ends), to a true minimum at the pressure asked for; from a jammed start
+    (the basin nearby) to FIRE's enthalpy, and from a random one to an enthalpy within 2 %
+    (the minima found from one random start differ)."""
+    fmax = 1e-10
+    start = pressure_start(kind, seed, p)
+    results = {}
+    for method in ("fire", "newton"):
+        atoms = start.copy()
+        atoms.calc = GranularCalculator()
+        if method == "fire":
+            assert FIRE(atoms, logfile=None, pressure=p).run(fmax=fmax, steps=2_000_000)
+        else:
+            opt = Newton(atoms, logfile=None, pressure=p)
+            assert opt.run(fmax=fmax, steps=1000), opt.failures
+            assert opt._cell_residual()[1] < fmax
+            assert opt.counters().fallbacks == opt.n_fallbacks
+        results[method] = atoms
+    newton, fire = results["newton"], results["fire"]
+    area = abs(np.linalg.det(newton.cell.array[:2, :2]))
+    assert abs(pressure_of(newton) - p) < fmax * len(newton) / area
+    assert_true_minimum(newton, fmax)
+    tolerance = 1e-3 if kind == "jammed" else 2e-2
+    assert abs(enthalpy(newton, p) / enthalpy(fire, p) - 1.0) < tolerance
+

@@ -9,8 +9,20 @@ I)_f`` on the free strains, with ``C`` the relaxed elastic constants
 ``max_strain_step``, and so that the predicted change of the stress is at
 most half the larger of the target and the present pressure (near jamming the
 pressure is far from linear in the strain: a full step could unjam the
-packing).  Without a stable stiffness the cell is compressed or dilated
-evenly by a growing strain, as ``jam`` does below phi_J.  Derivation:
+packing).  Where ``C_ff`` has a negative eigenvalue (the relaxed enthalpy
+is a saddle in the cell) the step is Newton's on ``|C_ff|``, each
+curvature by its magnitude: a descent direction away from the saddle.
+Without any stiffness (unjammed) the cell moves down the enthalpy's
+gradient, ``e_f`` along ``-(s + p I)_f``, by a growing strain (an even
+compression or dilation for an isotropic stress, as ``jam`` does below
+phi_J).
+
+The step is globalised on the enthalpy (:func:`enthalpy_change`,
+:func:`sufficient_decrease`): the caller tries ``t e`` for ``t = 1, 1/2, ...``
+and keeps the first whose enthalpy, before the discs relax at the new cell,
+is below the start's by ``c1 t`` times the predicted decrease.  Relaxing the
+discs then only lowers it, so the relaxed enthalpy decreases from cell step
+to cell step and the outer iteration cannot cycle.  Derivation:
 ``docs/theory.md``, "Fixed pressure: the cell step".
 """
 import numpy as np
@@ -41,28 +53,69 @@ def cell_strain(relaxed, g, area, pressure, cell_mask, cell_factor, max_strain_s
     free = np.flatnonzero(cell_mask)
     strain = np.zeros(3)
     stiffness = relaxed[np.ix_(free, free)]
-    stable = bool(np.all(np.linalg.eigvalsh(0.5 * (stiffness + stiffness.T)) > 0.0))
-    if stable:
+    curvature, modes = np.linalg.eigh(0.5 * (stiffness + stiffness.T))
+    stiff = bool(curvature.size) and float(curvature.max()) > 0.0
+    if stiff:
+        if not np.all(curvature > 0.0):
+            # an unstable strain (the relaxed enthalpy is a saddle in the cell): Newton
+            # on |C| (each curvature by its magnitude, the smallest kept at a thousandth
+            # of the largest), a descent direction that leaves the saddle
+            curvature = np.maximum(np.abs(curvature), 1e-3 * float(curvature.max()))
+            stiffness = (modes * curvature) @ modes.T
         # s + p I = -g cell_factor / A on the free strains; e = -C^-1 (s + p I)
         strain[free] = np.linalg.solve(stiffness, g[free] * cell_factor / area)
         compression = 0.0
     else:
-        # no stiffness to go by (unjammed, or unstable): compress (or dilate) evenly
-        # by a growing strain, as jam does below phi_J
+        # no stiffness to go by (unjammed): down the gradient of the enthalpy, -(s + p I)
+        # on the free strains, by a growing strain (an even compression or dilation
+        # under an isotropic stress, as jam does below phi_J)
         compression = min(2.0 * compression or 1e-4, max_strain_step)
-        stress = -g * cell_factor / area          # s + p I
-        direction = -1.0 if stress[0] + stress[1] > 0.0 else 1.0   # s + p > 0: compress
-        strain[:2] = np.where(np.asarray(cell_mask[:2]), direction * compression, 0.0)
+        descent = np.where(cell_mask, g, 0.0)     # -(s + p I) A / cell_factor
+        largest = float(np.abs(descent).max(initial=0.0))
+        if largest > 0.0:
+            strain = descent * (compression / largest)
     largest = float(np.abs(strain).max(initial=0.0))
     if not np.isfinite(largest):
         raise RuntimeError("Newton: the cell step is not finite: use "
                            "ase_granular.optimize.FIRE with pressure=")
     if largest > max_strain_step:
         strain *= max_strain_step / largest
-    if stable:
+    if stiff:
         change = float(np.abs(stiffness @ strain[free]).max(initial=0.0))
         now = -0.5 * (g[0] + g[1]) * cell_factor / area - pressure
         limit = 0.5 * max(abs(pressure), abs(now))
         if limit > 0.0 and change > limit:
             strain *= limit / change
     return strain, compression
+
+
+def enthalpy_change(energy_change, pressure, area, strain):
+    """``H(t) - H(0)`` of a cell step: the energy's change plus ``p A (det M - 1)``.
+
+    ``strain`` the step's ``[e_xx, e_yy, e_xy]`` (already times ``t``),
+    ``area`` the start's.  ``det M - 1 = e_xx + e_yy + e_xx e_yy``, written
+    so, without the cancellation of two areas.
+    """
+    return float(energy_change) + pressure * area * (
+        strain[0] + strain[1] + strain[0] * strain[1])
+
+
+def enthalpy_slope(g, strain, forces, nonaffine, cell_factor):
+    """``dH/dt`` at ``t = 0`` along a cell step: ``A (s + p I) . e`` from the cell and
+    ``-F . u`` from the discs' non-affine move ``u`` (zero at a relaxed start)."""
+    return float(-cell_factor * (g @ strain) - np.ravel(forces) @ np.ravel(nonaffine))
+
+
+def sufficient_decrease(change, slope, c1, noise):
+    """Whether a trial cell step ``t e`` is kept: Armijo's condition on the enthalpy.
+
+    ``change`` :func:`enthalpy_change` of the trial, ``slope`` the predicted
+    change ``t dH/dt`` (negative), ``noise`` the rounding of an enthalpy
+    difference.  Where ``|slope|`` is below the noise no comparison is trusted
+    and the step (Newton's, near its minimum) is kept.
+    """
+    if not slope < 0.0:
+        return False
+    if -slope <= noise:
+        return bool(np.isfinite(change))
+    return bool(change <= c1 * slope)

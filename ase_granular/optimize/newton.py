@@ -29,13 +29,13 @@ from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network
 from ..backbone import BackboneSolver, energy_change, flagged_energy, rattlers, relax_rattlers
-from ..cell import apply_shear, thickness
+from ..cell import apply_shear
 from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
 from ..io import RadiiTrajectory
-from .cellstep import cell_force, cell_strain
 from .fire import FIRE, fire_parameters
 from .linesearch import strong_wolfe
+from .newton_cell import CellSteps
 from .newton_options import NewtonOptions
 from .protocol import Counters, GranularOptimizer
 
@@ -53,7 +53,10 @@ class Fallback(NamedTuple):
     the start threshold); ``goal``: FIRE's goal, the largest force (None:
     Newton's turn); ``chunk``: the FIRE steps of the next FIRE run;
     ``factor``: the next goal's fraction of the force where Newton failed;
-    ``fire``: the FIRE that goes on towards the goal (None: a fresh one).
+    ``fire``: the FIRE that goes on towards the goal (None: a fresh one);
+    ``cell``: whether that FIRE relaxes the cell too (at fixed pressure, after
+    the cell's own steps failed or stalled; its goal then bounds the cell's
+    generalised force as well).
     """
 
     warming: bool
@@ -61,10 +64,11 @@ class Fallback(NamedTuple):
     chunk: int
     factor: float
     fire: object
+    cell: bool = False
 
 
 # ------------------------------------------------------------------ the optimiser
-class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
+class Newton(CellSteps, GranularOptimizer, RadiiTrajectory, Optimizer):
     """Newton's method on the exact Hessian for GranularCalculator, at fixed cell or pressure.
 
     An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,
@@ -176,6 +180,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
             cell_factor=cell_factor, max_strain_step=max_strain_step)
         self.n_cell_steps = 0
         self._compression = 0.0
+        self._cell_watch = (None, 0)
         self.n_force_calls = 0
         self.n_hessian_calls = 0
         self.n_newton_steps = 0
@@ -198,6 +203,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         self._shifted_steps = 0
         self._previous_norm = None
         self._eta = 0.1
+        self._cell_watch = (None, 0)      # (reference cell force, cell steps since)
 
     def counters(self):
         """The optimiser protocol's :class:`~ase_granular.optimize.protocol.Counters`."""
@@ -228,10 +234,24 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         """One Newton iteration (after the rattlers' relaxation), or one bounded FIRE run."""
         _check_atoms(self.atoms)
         fmax = self.fmax or 0.0
-        if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
-            self.last_method = CELL_STEP       # the discs are relaxed: move the cell
+        if self._fallback.cell:                # FIRE with the cell free, towards its goal
+            if self._residual() > self._fallback.goal:
+                self.last_method = FIRE_STEPS
+                self._fire()
+                return
             self._set_goal(None)
-            self._cell_step()
+            self._fallback = self._fallback._replace(chunk=self.fire_steps)
+            self._cell_watch = (None, 0)
+        if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
+            self._set_goal(None)               # the discs are relaxed: move the cell
+            if self._cell_stalled():
+                self.last_method = FIRE_STEPS
+                self._fire_with_cell("cell stalled")
+            elif not self._cell_step():
+                self.last_method = FIRE_STEPS
+                self._fire_with_cell("cell line search")
+            else:
+                self.last_method = CELL_STEP
             return
         if self._fallback.warming:
             self._fallback = self._fallback._replace(warming=False)
@@ -565,45 +585,12 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         positions[:, :2] = affine
         return None
 
-    # ------------------------------------------------------------ fixed pressure
-    def _cell_residual(self):
-        """The generalised force on the cell and its largest row
-        (:func:`~ase_granular.optimize.cellstep.cell_force`)."""
-        atoms = self.atoms
-        sigma = atoms.get_stress(voigt=True) * thickness(atoms.cell.array)   # per area
-        area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        return cell_force(sigma[[0, 1, 5]], area, self.pressure, self.cell_mask,
-                          self.cell_factor)
-
-    def _cell_step(self):
-        """One Newton step of the cell on the relaxed enthalpy ``E + p A``
-        (:mod:`~ase_granular.optimize.cellstep`), the discs following with the
-        backbone's non-affine response (the solves use the kept factor)."""
-        atoms = self.atoms
-        n = len(atoms)
-        self.n_cell_steps += 1
-        self._previous_norm = None
-        keep = ~rattlers(atoms.calc.pair_view(atoms))
-        area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        response = nonaffine_response(atoms, np.eye(3), keep,
-                                      self._response_solve(keep, rtol=1e-8))
-        responses = np.zeros((3, n, 2))            # -A_B^-1 Xi, one unit strain a row
-        responses[:, keep] = np.moveaxis(response.u, 2, 0)
-        g, _ = self._cell_residual()
-        strain, self._compression = cell_strain(
-            response.born - response.relaxation(), g, area, self.pressure, self.cell_mask,
-            self.cell_factor, self.max_strain_step, self._compression)
-        cell = atoms.cell.array.copy()
-        deformation = np.array([[1.0 + strain[0], 0.0], [strain[2], 1.0 + strain[1]]])
-        cell[:2, :2] = cell[:2, :2] @ deformation
-        positions = atoms.arrays["positions"]
-        positions[:, :2] = positions[:, :2] @ deformation + \
-            np.einsum("c,cqa->qa", strain, responses)
-        atoms.set_cell(cell, scale_atoms=False)
-        self.solver.stale()
-        self._predicted = True
-
     # ------------------------------------------------------------ FIRE
+    def _residual(self):
+        """The largest force, and at fixed pressure the cell's generalised force if larger."""
+        worst = _largest(self._evaluate()[1])
+        return worst if self.pressure is None else max(worst, self._cell_residual()[1])
+
     def _threshold(self):
         """``newton_from`` times the median contact force (None without ``newton_from``)."""
         if self.newton_from is None:
@@ -611,10 +598,11 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         network = contact_network(self.atoms)
         return self.newton_from * (float(np.median(network.force)) if len(network) else 0.0)
 
-    def _set_goal(self, goal):
+    def _set_goal(self, goal, cell=False):
         """FIRE's goal (largest force; None: Newton's turn), and a fresh FIRE for it: the
-        one FIRE of :meth:`_fire` goes on from run to run only towards the same goal."""
-        self._fallback = self._fallback._replace(goal=goal, fire=None)
+        one FIRE of :meth:`_fire` goes on from run to run only towards the same goal.
+        ``cell``: FIRE at fixed pressure, the goal bounding the cell's force too."""
+        self._fallback = self._fallback._replace(goal=goal, fire=None, cell=bool(cell))
 
     def _fire(self):
         """One FIRE run from the current state towards the goal, of ``chunk`` steps at most
@@ -625,14 +613,20 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         fallback = self._fallback
         opt = fallback.fire
         if opt is None:                  # a new goal: a fresh FIRE; else it goes on
-            opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+            cell = dict(pressure=self.pressure, cell_mask=self.cell_mask,
+                        cell_factor=self.cell_factor) if fallback.cell else {}
+            opt = FIRE(atoms, logfile=None, **cell, **fire_parameters(atoms))
             self._fallback = fallback = fallback._replace(fire=opt)
         start = opt.nsteps
-        opt.run(fmax=fallback.goal, steps=fallback.chunk)
+        converged = opt.run(fmax=fallback.goal, steps=fallback.chunk)
         self.n_fallback_steps += int(opt.nsteps - start)
         self.n_force_calls += int(opt.nsteps - start) + 1
         self.solver.stale()                    # kept: it still preconditions
-        self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps))
+        # at fixed pressure FIRE tests the forces on its reference coordinates, f F^T
+        # (F the cell's deformation since it started): converged by its test but not by
+        # Newton's, the next run is a fresh FIRE, from F = I, where the two tests agree
+        self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps),
+                                           fire=None if converged else opt)
 
 
 def _option(name):
