@@ -29,7 +29,9 @@ from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .jit import inline, jit
 from .kernels import pair_geometry, pair_vector
+from .cell import planar_cell
 from .linalg import STATUS, best_connected, cg, factorise, pin_value
+from .neighbours import NeighbourList, default_skin
 
 DIMENSION = 2
 #: fewest contacts that hold a disc in place in ``d`` dimensions: ``d + 1``
@@ -293,9 +295,9 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
 
     Gauss-Seidel sweeps (at most ``sweeps``) over the rattlers (internal
     order, mask ``rattler_n``) while one of them has a force above ``ftol``;
-    each rattler's whole move stays within ``cap`` (a quarter of the list's
-    skin: two rattlers then approach by at most half of it, and the pairs
-    given still hold all their contacts).  Returns the displacements (N x 2, internal order; zero for the rest) and
+    each rattler's whole move stays within ``cap`` (a quarter of the pairs'
+    skin, :class:`RattlerPairs`: two rattlers then approach by at most half of
+    it, and the pairs given still hold all their contacts).  Returns the displacements (N x 2, internal order; zero for the rest) and
     the largest rattler force left.
     """
     n = pairs.x_nc.shape[0]
@@ -366,6 +368,38 @@ def relax_rattlers(pairs, rattler_n, cap, shift, overshoot, sweeps, ftol):
         if worst <= ftol:
             break
     return u, worst
+
+
+class RattlerPairs:
+    """The pairs a rattlers' relaxation moves on, with their cap (a quarter of their skin).
+
+    ``pairs, cap = rattler_pairs(atoms)``: the calculator's pair view if its
+    list's skin is at least the default (:func:`~ase_granular.neighbours.default_skin`),
+    else the view of a list of this object's own with the default skin (kept,
+    and reused while provably complete, as the calculator's), with the
+    calculator's ``k`` and ``alpha``.  A rattler's move in
+    :func:`relax_rattlers` is capped at a quarter of that skin, so the pairs
+    hold all the contacts its move can make, and the cap is a length of the
+    packing (a tenth of the mean radius), not of the calculator's skin, which
+    may be tiny or zero.
+    """
+
+    def __init__(self):
+        self._list = None
+
+    def __call__(self, atoms):
+        calc = atoms.calc
+        pairs = calc.pair_view(atoms)
+        radii = calc.neighbour_list.user_radii
+        skin = default_skin(radii)
+        if calc.neighbour_list.skin >= skin:
+            return pairs, 0.25 * calc.neighbour_list.skin
+        nl = self._list
+        if nl is None or not np.array_equal(nl.user_radii, radii):
+            nl = self._list = NeighbourList(radii, skin)
+        H, _ = planar_cell(atoms.cell.array, atoms.pbc)
+        view = nl.update(atoms.arrays["positions"], H, np.empty((len(atoms), 3)))
+        return view._replace(k=pairs.k, alpha=pairs.alpha), 0.25 * skin
 
 
 # ------------------------------------------------------------------ the kept factor

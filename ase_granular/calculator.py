@@ -21,7 +21,7 @@ from . import kernels
 from .cell import planar_cell, plane_slope
 from .hessian import hessian_matrix
 from .jit import inline, jit
-from .neighbours import NeighbourList, PairView
+from .neighbours import NeighbourList, PairView, default_skin
 
 # properties only the per-disc kernel computes
 _PER_DISC = frozenset(("energies", "stresses"))
@@ -375,7 +375,7 @@ class GranularCalculator(Calculator):
 
     def _skin(self, radii):
         skin = self.parameters["skin"]
-        return 0.4 * float(radii.mean()) if skin is None else float(skin)
+        return default_skin(radii) if skin is None else float(skin)
 
 
 class NotGranular(TypeError, ValueError):

@@ -171,6 +171,12 @@ def _read_only(a):
     return v
 
 
+def default_skin(radii):
+    """The default Verlet skin of a list: 0.2 times the mean disc diameter (``docs/theory.md``,
+    "The list-reuse bound")."""
+    return 0.4 * float(np.mean(radii))
+
+
 class NeighbourList:
     """Half list of disc pairs for one set of radii, reused while provably complete.
 

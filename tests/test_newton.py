@@ -511,3 +511,26 @@ def test_fixed_pressure_converges_wherever_fire_does(kind, seed, p):
     tolerance = 1e-3 if kind == "jammed" else 2e-2
     assert abs(enthalpy(newton, p) / enthalpy(fire, p) - 1.0) < tolerance
 
+
+# ------------------------------------------------------------------ rattlers and the skin
+@pytest.mark.parametrize("skin", [0.0, 1e-10, 1e-6, None], ids=["0", "1e-10", "1e-6", "default"])
+def test_kicked_rattlers_relax_for_any_skin(jammed, skin):
+    """The rattlers of a relaxed jammed packing kicked by 0.02 and 0.05: Newton reaches the
+    floor in a few steps whatever the list's skin (a rattler's move is capped by a length of
+    the packing, not by the skin), back in the jammed minimum: the same backbone contacts
+    and the same energy (the rattlers free again)."""
+    start, alpha = jammed
+    rattler = rattler_mask(start)
+    assert rattler.any()
+    rng = np.random.default_rng(7)
+    for kick in (0.02, 0.05):
+        atoms = start.copy()
+        atoms.calc = GranularCalculator(alpha=alpha, skin=skin)
+        direction = rng.normal(size=(int(rattler.sum()), 2))
+        atoms.positions[rattler, :2] += kick * direction / np.linalg.norm(
+            direction, axis=1)[:, None]
+        opt = Newton(atoms, logfile=None)
+        assert opt.run(fmax=1e-10, steps=100), (skin, kick, opt.nsteps, opt.failures)
+        assert largest_force(atoms) < 1e-10
+        assert backbone_pairs(atoms) == backbone_pairs(start)
+        assert abs(atoms.get_potential_energy() / start.get_potential_energy() - 1) < 1e-9

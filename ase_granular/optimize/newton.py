@@ -28,7 +28,8 @@ from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network
-from ..backbone import BackboneSolver, energy_change, flagged_energy, rattlers, relax_rattlers
+from ..backbone import (BackboneSolver, RattlerPairs, energy_change, flagged_energy, rattlers,
+                        relax_rattlers)
 from ..cell import apply_shear
 from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
@@ -193,6 +194,7 @@ class Newton(CellSteps, GranularOptimizer, RadiiTrajectory, Optimizer):
 
     def initialize(self):
         self.solver = BackboneSolver(self.min_shift, self.max_shift, self.max_shifted_steps)
+        self._rattler_pairs = RattlerPairs()
         self._start_run()
 
     def _start_run(self):
@@ -407,13 +409,14 @@ class Newton(CellSteps, GranularOptimizer, RadiiTrajectory, Optimizer):
 
     def _rattlers_apart(self, rattler, fmax):
         """Move the rattlers (mask, user order) off their overlaps, neighbours held
-        (:func:`~ase_granular.backbone.relax_rattlers`); the displacements (internal order)."""
+        (:func:`~ase_granular.backbone.relax_rattlers`, on the pairs of
+        :class:`~ase_granular.backbone.RattlerPairs`: each moves by at most a
+        quarter of their skin, at least the calculator's default, whatever the
+        calculator's own skin); the displacements (internal order of those pairs)."""
         atoms = self.atoms
-        calc = atoms.calc
-        pairs = calc.pair_view(atoms)
-        cap = min(0.25 * calc.neighbour_list.reuse_bound.skin, self.maxstep)
-        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], cap, self.rattler_shift,
-                              self.rattler_overshoot, 20, 0.1 * fmax)
+        pairs, cap = self._rattler_pairs(atoms)
+        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], min(cap, self.maxstep),
+                              self.rattler_shift, self.rattler_overshoot, 20, 0.1 * fmax)
         if np.any(u):
             atoms.arrays["positions"][pairs.order_n, :2] += u
         return u
