@@ -14,7 +14,9 @@ Levenberg-Marquardt shifts) by a strong Wolfe line search on pairwise energy
 changes.  The compiled :class:`~ase_granular.optimize.fire.FIRE` runs while a
 force exceeds ``newton_from`` times the median contact force, and wherever a
 Newton step fails (why: :attr:`Newton.failures`).  ``pressure=p`` also relaxes
-the cell in the plane to a minimum of ``E + p A``; :meth:`Newton.shear_predictor`
+the cell in the plane to a minimum of ``E + p A`` (cell steps backtracked on
+it, FIRE at fixed pressure where they fail or stall: :mod:`.newton_cell`);
+:meth:`Newton.shear_predictor`
 applies a simple-shear increment with the backbone's linear response.
 Convergence is ASE's (every ``|F_i|`` below ``fmax``; at fixed pressure the
 cell's generalised force too), down to the precision floor of the forces.
@@ -127,7 +129,9 @@ class Newton(CellSteps, GranularOptimizer, RadiiTrajectory, Optimizer):
 
     pressure : float, optional
         2D pressure (energy per area): relax the cell in the plane too
-        (``docs/theory.md``, "Fixed pressure: the cell step").
+        (``docs/theory.md``, "Fixed pressure: the cell step": each cell step
+        lowers the enthalpy, and FIRE at fixed pressure takes over where no
+        step does or the cell's force stops halving).
     cell_mask : (bool, bool, bool)
         Which strains ``(xx, yy, xy)`` are free at fixed pressure.
     cell_factor : float, optional
