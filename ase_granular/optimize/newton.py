@@ -14,7 +14,9 @@ Levenberg-Marquardt shifts) by a strong Wolfe line search on pairwise energy
 changes.  The compiled :class:`~ase_granular.optimize.fire.FIRE` runs while a
 force exceeds ``newton_from`` times the median contact force, and wherever a
 Newton step fails (why: :attr:`Newton.failures`).  ``pressure=p`` also relaxes
-the cell in the plane to a minimum of ``E + p A``; :meth:`Newton.shear_predictor`
+the cell in the plane to a minimum of ``E + p A`` (cell steps backtracked on
+it, FIRE at fixed pressure where they fail or stall: :mod:`.newton_cell`);
+:meth:`Newton.shear_predictor`
 applies a simple-shear increment with the backbone's linear response.
 Convergence is ASE's (every ``|F_i|`` below ``fmax``; at fixed pressure the
 cell's generalised force too), down to the precision floor of the forces.
@@ -27,15 +29,17 @@ import numpy as np
 from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
-from ..analysis import contact_network, mean_diameter
-from ..backbone import BackboneSolver, energy_change, flagged_energy, rattlers, relax_rattlers
-from ..cell import apply_shear, thickness
+from ..analysis import contact_network
+from ..backbone import (BackboneSolver, RattlerPairs, energy_change, flagged_energy, rattlers,
+                        relax_rattlers)
+from ..cell import apply_shear
 from ..calculator import granular_calculator
 from ..elasticity import nonaffine_response
 from ..io import RadiiTrajectory
-from .cellstep import cell_force, cell_strain
 from .fire import FIRE, fire_parameters
 from .linesearch import strong_wolfe
+from .newton_cell import CellSteps
+from .newton_options import NewtonOptions
 from .protocol import Counters, GranularOptimizer
 
 _EPS = float(np.finfo(float).eps)
@@ -44,76 +48,7 @@ _EPS = float(np.finfo(float).eps)
 NEWTON_STEP, FIRE_STEPS, RATTLER_STEP, CELL_STEP = "newton", "fire", "rattlers", "cell"
 
 
-# ------------------------------------------------------------------ options and state
-class NewtonOptions(NamedTuple):
-    """Newton's options, checked (:meth:`checked`); their meaning is in :class:`Newton`."""
-
-    maxstep: float
-    newton_from: float | None
-    fire_steps: int
-    max_fire_steps: int
-    cg_maxiter: int
-    c1: float
-    c2: float
-    max_evaluations: int
-    rattler_shift: float
-    rattler_overshoot: float
-    min_shift: float
-    max_shift: float
-    max_shifted_steps: int
-    pressure: float | None
-    cell_mask: tuple
-    cell_factor: float
-    max_strain_step: float
-
-    @classmethod
-    def checked(cls, atoms, *, maxstep=None, newton_from=1e-3, fire_steps=200,
-                max_fire_steps=25_600, cg_maxiter=10, c1=1e-4, c2=0.5, max_evaluations=12,
-                rattler_shift=1e-6, rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0,
-                max_shifted_steps=0, pressure=None, cell_mask=(True, True, True),
-                cell_factor=None, max_strain_step=0.02):
-        """The options for ``atoms``, each checked (ValueError naming it), defaults filled in."""
-        if maxstep is not None and not (np.isfinite(maxstep) and maxstep > 0):
-            raise ValueError(f"maxstep must be positive and finite, got {maxstep!r}")
-        for name, value in (("fire_steps", fire_steps), ("max_fire_steps", max_fire_steps),
-                            ("cg_maxiter", cg_maxiter), ("max_evaluations", max_evaluations)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not 0.0 < c1 < c2 < 1.0:
-            raise ValueError(f"need 0 < c1 < c2 < 1, got c1={c1!r}, c2={c2!r}")
-        if newton_from is not None and not newton_from >= 0.0:
-            raise ValueError(f"newton_from must be >= 0 or None, got {newton_from!r}")
-        if not (0.0 < rattler_shift < 1.0 and rattler_overshoot >= 0.0):
-            raise ValueError("need 0 < rattler_shift < 1 and rattler_overshoot >= 0")
-        if not 0.0 < min_shift <= max_shift < np.inf:
-            raise ValueError(f"need 0 < min_shift <= max_shift < inf, got {min_shift!r}, "
-                             f"{max_shift!r}")
-        if isinstance(max_shifted_steps, bool) or int(max_shifted_steps) != max_shifted_steps \
-                or max_shifted_steps < 0:
-            raise ValueError(f"max_shifted_steps must be an integer >= 0, got "
-                             f"{max_shifted_steps!r}")
-        if pressure is not None and not np.isfinite(pressure):
-            raise ValueError(f"pressure must be finite (energy per area), got {pressure!r}")
-        cell_mask = tuple(bool(m) for m in cell_mask)
-        if len(cell_mask) != 3:
-            raise ValueError(f"cell_mask is (xx, yy, xy): three flags, got {cell_mask!r}")
-        if cell_factor is not None and not (np.isfinite(cell_factor) and cell_factor > 0):
-            raise ValueError(f"cell_factor must be positive and finite, got {cell_factor!r}")
-        if not (np.isfinite(max_strain_step) and max_strain_step > 0):
-            raise ValueError(f"max_strain_step must be positive, got {max_strain_step!r}")
-        return cls(
-            maxstep=float(0.1 * mean_diameter(atoms) if maxstep is None else maxstep),
-            newton_from=None if newton_from is None else float(newton_from),
-            fire_steps=int(fire_steps), max_fire_steps=int(max_fire_steps),
-            cg_maxiter=int(cg_maxiter), c1=float(c1), c2=float(c2),
-            max_evaluations=int(max_evaluations), rattler_shift=float(rattler_shift),
-            rattler_overshoot=float(rattler_overshoot), min_shift=float(min_shift),
-            max_shift=float(max_shift), max_shifted_steps=int(max_shifted_steps),
-            pressure=None if pressure is None else float(pressure), cell_mask=cell_mask,
-            cell_factor=float(len(atoms) if cell_factor is None else cell_factor),
-            max_strain_step=float(max_strain_step))
-
-
+# ------------------------------------------------------------------ state
 class Fallback(NamedTuple):
     """Newton's FIRE fallback between steps (``docs/theory.md``, the fallback to FIRE).
 
@@ -121,7 +56,10 @@ class Fallback(NamedTuple):
     the start threshold); ``goal``: FIRE's goal, the largest force (None:
     Newton's turn); ``chunk``: the FIRE steps of the next FIRE run;
     ``factor``: the next goal's fraction of the force where Newton failed;
-    ``fire``: the FIRE that goes on towards the goal (None: a fresh one).
+    ``fire``: the FIRE that goes on towards the goal (None: a fresh one);
+    ``cell``: whether that FIRE relaxes the cell too (at fixed pressure, after
+    the cell's own steps failed or stalled; its goal then bounds the cell's
+    generalised force as well).
     """
 
     warming: bool
@@ -129,10 +67,11 @@ class Fallback(NamedTuple):
     chunk: int
     factor: float
     fire: object
+    cell: bool = False
 
 
 # ------------------------------------------------------------------ the optimiser
-class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
+class Newton(CellSteps, GranularOptimizer, RadiiTrajectory, Optimizer):
     """Newton's method on the exact Hessian for GranularCalculator, at fixed cell or pressure.
 
     An ``ase.optimize.Optimizer``: ``run(fmax, steps)``, ``irun``, ``step()``,
@@ -190,7 +129,9 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
 
     pressure : float, optional
         2D pressure (energy per area): relax the cell in the plane too
-        (``docs/theory.md``, "Fixed pressure: the cell step").
+        (``docs/theory.md``, "Fixed pressure: the cell step": each cell step
+        lowers the enthalpy, and FIRE at fixed pressure takes over where no
+        step does or the cell's force stops halving).
     cell_mask : (bool, bool, bool)
         Which strains ``(xx, yy, xy)`` are free at fixed pressure.
     cell_factor : float, optional
@@ -244,6 +185,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
             cell_factor=cell_factor, max_strain_step=max_strain_step)
         self.n_cell_steps = 0
         self._compression = 0.0
+        self._cell_watch = (None, 0)
         self.n_force_calls = 0
         self.n_hessian_calls = 0
         self.n_newton_steps = 0
@@ -256,6 +198,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
 
     def initialize(self):
         self.solver = BackboneSolver(self.min_shift, self.max_shift, self.max_shifted_steps)
+        self._rattler_pairs = RattlerPairs()
         self._start_run()
 
     def _start_run(self):
@@ -266,6 +209,7 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         self._shifted_steps = 0
         self._previous_norm = None
         self._eta = 0.1
+        self._cell_watch = (None, 0)      # (reference cell force, cell steps since)
 
     def counters(self):
         """The optimiser protocol's :class:`~ase_granular.optimize.protocol.Counters`."""
@@ -296,10 +240,24 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         """One Newton iteration (after the rattlers' relaxation), or one bounded FIRE run."""
         _check_atoms(self.atoms)
         fmax = self.fmax or 0.0
-        if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
-            self.last_method = CELL_STEP       # the discs are relaxed: move the cell
+        if self._fallback.cell:                # FIRE with the cell free, towards its goal
+            if self._residual() > self._fallback.goal:
+                self.last_method = FIRE_STEPS
+                self._fire()
+                return
             self._set_goal(None)
-            self._cell_step()
+            self._fallback = self._fallback._replace(chunk=self.fire_steps)
+            self._cell_watch = (None, 0)
+        if self.pressure is not None and _largest(self._evaluate()[1]) < fmax:
+            self._set_goal(None)               # the discs are relaxed: move the cell
+            if self._cell_stalled():
+                self.last_method = FIRE_STEPS
+                self._fire_with_cell("cell stalled")
+            elif not self._cell_step():
+                self.last_method = FIRE_STEPS
+                self._fire_with_cell("cell line search")
+            else:
+                self.last_method = CELL_STEP
             return
         if self._fallback.warming:
             self._fallback = self._fallback._replace(warming=False)
@@ -455,13 +413,14 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
 
     def _rattlers_apart(self, rattler, fmax):
         """Move the rattlers (mask, user order) off their overlaps, neighbours held
-        (:func:`~ase_granular.backbone.relax_rattlers`); the displacements (internal order)."""
+        (:func:`~ase_granular.backbone.relax_rattlers`, on the pairs of
+        :class:`~ase_granular.backbone.RattlerPairs`: each moves by at most a
+        quarter of their skin, at least the calculator's default, whatever the
+        calculator's own skin); the displacements (internal order of those pairs)."""
         atoms = self.atoms
-        calc = atoms.calc
-        pairs = calc.pair_view(atoms)
-        cap = min(0.25 * calc.neighbour_list.reuse_bound.skin, self.maxstep)
-        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], cap, self.rattler_shift,
-                              self.rattler_overshoot, 20, 0.1 * fmax)
+        pairs, cap = self._rattler_pairs(atoms)
+        u, _ = relax_rattlers(pairs, rattler[pairs.order_n], min(cap, self.maxstep),
+                              self.rattler_shift, self.rattler_overshoot, 20, 0.1 * fmax)
         if np.any(u):
             atoms.arrays["positions"][pairs.order_n, :2] += u
         return u
@@ -633,45 +592,12 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         positions[:, :2] = affine
         return None
 
-    # ------------------------------------------------------------ fixed pressure
-    def _cell_residual(self):
-        """The generalised force on the cell and its largest row
-        (:func:`~ase_granular.optimize.cellstep.cell_force`)."""
-        atoms = self.atoms
-        sigma = atoms.get_stress(voigt=True) * thickness(atoms.cell.array)   # per area
-        area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        return cell_force(sigma[[0, 1, 5]], area, self.pressure, self.cell_mask,
-                          self.cell_factor)
-
-    def _cell_step(self):
-        """One Newton step of the cell on the relaxed enthalpy ``E + p A``
-        (:mod:`~ase_granular.optimize.cellstep`), the discs following with the
-        backbone's non-affine response (the solves use the kept factor)."""
-        atoms = self.atoms
-        n = len(atoms)
-        self.n_cell_steps += 1
-        self._previous_norm = None
-        keep = ~rattlers(atoms.calc.pair_view(atoms))
-        area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
-        response = nonaffine_response(atoms, np.eye(3), keep,
-                                      self._response_solve(keep, rtol=1e-8))
-        responses = np.zeros((3, n, 2))            # -A_B^-1 Xi, one unit strain a row
-        responses[:, keep] = np.moveaxis(response.u, 2, 0)
-        g, _ = self._cell_residual()
-        strain, self._compression = cell_strain(
-            response.born - response.relaxation(), g, area, self.pressure, self.cell_mask,
-            self.cell_factor, self.max_strain_step, self._compression)
-        cell = atoms.cell.array.copy()
-        deformation = np.array([[1.0 + strain[0], 0.0], [strain[2], 1.0 + strain[1]]])
-        cell[:2, :2] = cell[:2, :2] @ deformation
-        positions = atoms.arrays["positions"]
-        positions[:, :2] = positions[:, :2] @ deformation + \
-            np.einsum("c,cqa->qa", strain, responses)
-        atoms.set_cell(cell, scale_atoms=False)
-        self.solver.stale()
-        self._predicted = True
-
     # ------------------------------------------------------------ FIRE
+    def _residual(self):
+        """The largest force, and at fixed pressure the cell's generalised force if larger."""
+        worst = _largest(self._evaluate()[1])
+        return worst if self.pressure is None else max(worst, self._cell_residual()[1])
+
     def _threshold(self):
         """``newton_from`` times the median contact force (None without ``newton_from``)."""
         if self.newton_from is None:
@@ -679,10 +605,11 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         network = contact_network(self.atoms)
         return self.newton_from * (float(np.median(network.force)) if len(network) else 0.0)
 
-    def _set_goal(self, goal):
+    def _set_goal(self, goal, cell=False):
         """FIRE's goal (largest force; None: Newton's turn), and a fresh FIRE for it: the
-        one FIRE of :meth:`_fire` goes on from run to run only towards the same goal."""
-        self._fallback = self._fallback._replace(goal=goal, fire=None)
+        one FIRE of :meth:`_fire` goes on from run to run only towards the same goal.
+        ``cell``: FIRE at fixed pressure, the goal bounding the cell's force too."""
+        self._fallback = self._fallback._replace(goal=goal, fire=None, cell=bool(cell))
 
     def _fire(self):
         """One FIRE run from the current state towards the goal, of ``chunk`` steps at most
@@ -693,14 +620,20 @@ class Newton(GranularOptimizer, RadiiTrajectory, Optimizer):
         fallback = self._fallback
         opt = fallback.fire
         if opt is None:                  # a new goal: a fresh FIRE; else it goes on
-            opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+            cell = dict(pressure=self.pressure, cell_mask=self.cell_mask,
+                        cell_factor=self.cell_factor) if fallback.cell else {}
+            opt = FIRE(atoms, logfile=None, **cell, **fire_parameters(atoms))
             self._fallback = fallback = fallback._replace(fire=opt)
         start = opt.nsteps
-        opt.run(fmax=fallback.goal, steps=fallback.chunk)
+        converged = opt.run(fmax=fallback.goal, steps=fallback.chunk)
         self.n_fallback_steps += int(opt.nsteps - start)
         self.n_force_calls += int(opt.nsteps - start) + 1
         self.solver.stale()                    # kept: it still preconditions
-        self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps))
+        # at fixed pressure FIRE tests the forces on its reference coordinates, f F^T
+        # (F the cell's deformation since it started): converged by its test but not by
+        # Newton's, the next run is a fresh FIRE, from F = I, where the two tests agree
+        self._fallback = fallback._replace(chunk=min(2 * fallback.chunk, self.max_fire_steps),
+                                           fire=None if converged else opt)
 
 
 def _option(name):
