@@ -8,6 +8,7 @@ pressure asked for), and where the two end with the same backbone contact
 network they are in the same basin and have the same energy (enthalpy).
 """
 import numpy as np
+from helpers import FUZZ_SCALE
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -37,7 +38,7 @@ def backbone(atoms):
     return stable_pairs(contact_network(atoms))
 
 
-@settings(derandomize=True, deadline=None, database=None, max_examples=25,
+@settings(derandomize=True, deadline=None, database=None, max_examples=FUZZ_SCALE * 25,
           suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(12, 48), phi=st.floats(0.86, 0.95), seed=st.integers(0, 2 ** 20),
        alpha=st.sampled_from([2.0, 2.5]))
@@ -52,7 +53,7 @@ def test_fixed_cell_newton_reaches_a_true_minimum_as_fire(n, phi, seed, alpha):
         assert abs(atoms.get_potential_energy() / fire.get_potential_energy() - 1) < 1e-8
 
 
-@settings(derandomize=True, deadline=None, database=None, max_examples=20,
+@settings(derandomize=True, deadline=None, database=None, max_examples=FUZZ_SCALE * 20,
           suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(12, 40), phi=st.floats(0.8, 0.95), seed=st.integers(0, 2 ** 20),
        log_p=st.floats(-4.0, -2.0), alpha=st.sampled_from([2.0, 2.5]))
