@@ -36,11 +36,10 @@ from .kernels import contact_mask
 
 # ------------------------------------------------------------------- basics
 def disc_radii(atoms):
-    """Radii of the discs: the calculator's ``radii`` if set, else ``atoms.arrays['radius']``."""
-    calc = atoms.calc
-    given = calc.parameters.get("radii") if isinstance(calc, GranularCalculator) else None
-    if given is not None:
-        return np.asarray(given, dtype=float)
+    """Radii of the discs: the calculator's ``radii`` if set (a number broadcast to
+    every disc), else ``atoms.arrays['radius']``."""
+    if isinstance(atoms.calc, GranularCalculator):
+        return atoms.calc.disc_radii(atoms)
     if "radius" not in atoms.arrays:
         raise ValueError("no radii: set atoms.arrays['radius']")
     return np.asarray(atoms.arrays["radius"], dtype=float)

@@ -46,9 +46,9 @@ class GranularCalculator(Calculator):
         Stiffness, positive (energy / length**alpha).
     alpha : float
         Exponent of the overlap, above 1.
-    radii : array of N positive floats, optional
-        Disc radii.  None (default) reads ``atoms.arrays['radius']`` at every
-        call.
+    radii : float, or array of N positive floats, optional
+        Disc radii; one number gives every disc that radius.  None (default)
+        reads ``atoms.arrays['radius']`` at every call.
     skin : float, optional
         Verlet skin of the neighbour list (length, >= 0).  None uses 0.2 times
         the mean disc diameter (the benchmarks' skin study); 0 rebuilds the
@@ -356,8 +356,16 @@ class GranularCalculator(Calculator):
         self._state = st
         return st
 
+    def disc_radii(self, atoms):
+        """The radii this calculator uses for ``atoms`` (a new array, checked):
+        its ``radii`` (a number broadcast to every disc), else
+        ``atoms.arrays['radius']``."""
+        return self._radii(atoms)[0].copy()
+
     def _radii(self, atoms):
         given = self.parameters["radii"]
+        if given is not None and np.ndim(given) == 0:
+            given = np.full(len(atoms), given, dtype=float)
         from_atoms = given is None
         if from_atoms:
             if "radius" not in atoms.arrays:
@@ -505,8 +513,9 @@ def _check_parameters(p):
         if isinstance(radii, (str, bytes)):
             raise TypeError("radii must be an array of numbers, not a string")
         radii = _real_array("radii", radii)
-        if radii.ndim != 1:
-            raise ValueError(f"radii must be a 1D array (one per disc), got shape {radii.shape}")
+        if radii.ndim > 1:
+            raise ValueError(f"radii must be one number or a 1D array (one per disc), got "
+                             f"shape {radii.shape}")
         _check_radii(radii)
 
 

@@ -115,7 +115,9 @@ def test_radii_of_wrong_length():
     ({"skin": -0.1}, ValueError, "skin must be >= 0"),
     ({"skin": np.inf}, ValueError, "skin must be finite"),
     ({"radii": [1.0, -1.0]}, ValueError, "radii must be positive"),
-    ({"radii": [[1.0, 1.0]]}, ValueError, "radii must be a 1D array"),
+    ({"radii": [[1.0, 1.0]]}, ValueError, "radii must be one number or a 1D array"),
+    ({"radii": 0.0}, ValueError, "radii must be positive"),
+    ({"radii": np.nan}, ValueError, "radii contain NaN"),
     ({"radii": ["a", "b"]}, TypeError, "radii must be an array of numbers"),
 ])
 def test_bad_parameters(kwargs, error, match):
@@ -125,6 +127,24 @@ def test_bad_parameters(kwargs, error, match):
     with pytest.raises(error, match=match):
         calc.set(**kwargs)
     assert calc.parameters["k"] == 1.0 and calc.parameters["alpha"] == 2.0  # left unchanged
+
+
+@pytest.mark.parametrize("radius", [0.5, 0.62, np.float32(0.7), 1])
+def test_one_radius_is_every_discs_radius(radius):
+    """``radii=r`` (a number, as ASE's calculators take scalar parameters) is
+    ``atoms.arrays['radius'] = r`` for every disc, and follows discs added later."""
+    from helpers import all_properties, assert_matches
+    from ase_granular.analysis import disc_radii, packing_fraction
+    atoms = random_packing(12, 0.9, seed=3)
+    for _ in range(2):
+        by_number, by_array = atoms.copy(), atoms.copy()
+        by_number.calc = GranularCalculator(radii=radius)
+        by_array.arrays["radius"] = np.full(len(atoms), float(radius))
+        by_array.calc = GranularCalculator()
+        assert_matches(all_properties(by_number), all_properties(by_array), rtol=1e-14)
+        np.testing.assert_array_equal(disc_radii(by_number), by_array.arrays["radius"])
+        assert packing_fraction(by_number) == packing_fraction(by_array)
+        atoms = atoms + atoms[:3]                  # more discs: the number follows
 
 
 # Out-of-plane parts (z components of a1, a2; a tilted a3) are accepted
