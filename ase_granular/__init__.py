@@ -29,8 +29,8 @@ Names and namespaces are imported on first access (PEP 562): ASE imports
 :mod:`~ase_granular.ase_plugin` whenever ``ase.io`` is imported, and that
 must not cost every ASE user numba, scipy and matscipy.
 """
-import importlib
-import importlib.util
+from importlib import import_module as _import_module
+from importlib.util import find_spec as _find_spec
 
 #: the top-level names, and the module each comes from
 _NAMES = {
@@ -53,10 +53,10 @@ __version__ = "0.1.0"
 
 def __getattr__(name):
     if name in _NAMES:
-        value = getattr(importlib.import_module(f".{_NAMES[name]}", __name__), name)
+        value = getattr(_import_module(f".{_NAMES[name]}", __name__), name)
     elif name in _NAMESPACES or (not name.startswith("_") and
-                                 importlib.util.find_spec(f".{name}", __name__) is not None):
-        value = importlib.import_module(f".{name}", __name__)    # any module of the package
+                                 _find_spec(f".{name}", __name__) is not None):
+        value = _import_module(f".{name}", __name__)    # any module of the package
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value          # once: later accesses are plain attribute lookups
@@ -64,4 +64,6 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(__all__))
+    """The public names: the top level, the namespaces and the modules already imported."""
+    return sorted(name for name in set(globals()) | set(__all__) if not name.startswith("_")
+                  or name in ("__version__", "__all__"))

@@ -323,3 +323,15 @@ def test_get_forces_does_not_go_through_calculate(monkeypatch):
     for _ in range(2):
         atoms.positions[0, 0] += 1e-3
         atoms.get_forces(), atoms.get_stress(), atoms.get_potential_energy()
+
+
+def test_the_top_level_lists_only_public_names():
+    """``dir(ase_granular)``: the top-level names, the namespaces and ``__version__``;
+    not what the module imports for itself (``importlib`` was listed)."""
+    import ase_granular
+    names = dir(ase_granular)
+    assert set(ase_granular.__all__) <= set(names)
+    assert "importlib" not in names
+    assert all(not n.startswith("_") or n in ("__all__", "__version__") for n in names), names
+    for name in names:
+        getattr(ase_granular, name)          # each one resolves
