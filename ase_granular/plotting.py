@@ -101,7 +101,8 @@ def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
     return _finish(fig, path, dpi)
 
 
-def plot_stress_strain(records, path=None, *, stress_unit=None, title=None, dpi=150):
+def plot_stress_strain(records, path=None, *, packing=None, stress_unit=None, title=None,
+                       dpi=150):
     """Shear stress, pressure and Z without rattlers against shear strain, three panels.
 
     ``records`` are the dicts of :func:`~ase_granular.shear.quasistatic_shear`
@@ -110,20 +111,29 @@ def plot_stress_strain(records, path=None, *, stress_unit=None, title=None, dpi=
 
     Parameters
     ----------
-    stress_unit : ase.Atoms or (float, str), optional
-        What the stresses are divided by on the axes.  A packing with a
-        GranularCalculator gives the model's unit ``k d**(alpha - 2)`` (``d``
-        its mean diameter): the labels then read e.g. ``tau / k``.  A pair
-        ``(value, label)`` gives any other.  None: the stresses as recorded,
-        labelled "energy / area".
+    packing : ase.Atoms, optional
+        The sheared packing, with its GranularCalculator: the stresses are then
+        drawn in its model's unit ``k d**(alpha - 2)`` (``d`` its mean
+        diameter), and the labels read e.g. ``tau / k``.
+    stress_unit : (float, str), optional
+        Any other unit, as ``(value, label)``: the stresses are divided by
+        ``value``.  With neither, the stresses as recorded, labelled "energy /
+        area".
     """
     strain = np.array([r["strain"] for r in records])
-    if stress_unit is None:
-        scale, unit = 1.0, None
-    elif isinstance(stress_unit, tuple):
+    if stress_unit is not None and not isinstance(stress_unit, tuple):
+        raise TypeError(f"stress_unit is a pair (value, label), got "
+                        f"{type(stress_unit).__name__}; for the model's units of a packing "
+                        "pass it as packing=atoms")
+    if packing is not None and stress_unit is not None:
+        raise ValueError("give packing= (the model's units) or stress_unit=(value, label), "
+                         "not both")
+    if packing is not None:
+        scale, unit = _stress_unit(packing)
+    elif stress_unit is not None:
         scale, unit = float(stress_unit[0]), stress_unit[1]
     else:
-        scale, unit = _stress_unit(stress_unit)
+        scale, unit = 1.0, None
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"stress_unit must be a positive finite scale, got {scale!r}")
 
@@ -194,7 +204,7 @@ def _model_scales(atoms):
     if not parameters or "k" not in parameters or "alpha" not in parameters:
         raise TypeError("the model's units need a packing with a GranularCalculator "
                         f"attached (k and alpha), got calc={type(calc).__name__}; attach one "
-                        "or pass stress_unit=(value, label)")
+                        "or pass stress_unit=(value, label) to plot_stress_strain")
     return float(parameters["k"]), float(parameters["alpha"]), mean_diameter(atoms)
 
 

@@ -64,7 +64,7 @@ def main():
                  title=f"N = {args.n}, strain {records[-1]['strain']:g}, "
                        f"p = {records[-1]['pressure']:.2g}")
     plot_stress_strain(read_records(args.out / "records.csv"), args.out / "stress_strain.png",
-                       stress_unit=atoms,
+                       packing=atoms,
                        title=f"AQS, N = {args.n}, p0 = {args.pressure:g}, alpha = {args.alpha:g}")
     print(f"wrote {args.out}/ in {time.perf_counter() - start:.1f} s")
 

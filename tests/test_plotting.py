@@ -49,7 +49,7 @@ def test_stress_strain_axes_carry_units(jammed):
         r"shear stress $\tau$ (energy / area)", r"pressure $p$ (energy / area)"]
     assert raw.axes[-1].get_xlabel() == r"shear strain $\gamma$ (dimensionless)"
 
-    scaled = plot_stress_strain(_records(), stress_unit=jammed)   # k d**(alpha - 2), alpha 2.5
+    scaled = plot_stress_strain(_records(), packing=jammed)   # k d**(alpha - 2), alpha 2.5
     unit = mean_diameter(jammed) ** 0.5
     assert scaled.axes[0].get_ylabel() == r"shear stress $\tau$ / $k\bar d^{0.5}$"
     np.testing.assert_allclose(scaled.axes[0].lines[0].get_ydata(),
@@ -58,7 +58,7 @@ def test_stress_strain_axes_carry_units(jammed):
 
     harmonic = random_packing(16, 0.9, seed=0)
     harmonic.calc = GranularCalculator()
-    assert plot_stress_strain(_records(), stress_unit=harmonic).axes[1].get_ylabel() == \
+    assert plot_stress_strain(_records(), packing=harmonic).axes[1].get_ylabel() == \
         r"pressure $p$ / $k$"
     custom = plot_stress_strain(_records(), stress_unit=(2.0, "MPa"))
     assert custom.axes[0].get_ylabel() == r"shear stress $\tau$ / MPa"
@@ -67,7 +67,11 @@ def test_stress_strain_axes_carry_units(jammed):
 def test_stress_unit_errors_name_the_fix():
     bare = random_packing(16, 0.9, seed=0)
     with pytest.raises(TypeError, match="GranularCalculator attached"):
+        plot_stress_strain(_records(), packing=bare)
+    with pytest.raises(TypeError, match="pass it as packing=atoms"):
         plot_stress_strain(_records(), stress_unit=bare)
+    with pytest.raises(ValueError, match="not both"):
+        plot_stress_strain(_records(), packing=bare, stress_unit=(1.0, "k"))
     with pytest.raises(ValueError, match="positive finite"):
         plot_stress_strain(_records(), stress_unit=(0.0, "nothing"))
 
