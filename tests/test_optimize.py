@@ -122,8 +122,12 @@ def test_refuses_what_it_cannot_do():
     with pytest.raises(TypeError, match="GranularCalculator"):
         FIRE(atoms)
     atoms.calc = GranularCalculator()
-    with pytest.raises(TypeError, match="Atoms object directly"):
-        FIRE(FrechetCellFilter(atoms))
+    from ase_granular.optimize import Newton
+    for optimizer, alternative in ((FIRE, "ase.optimize.FIRE"), (Newton, "ase.optimize.BFGS")):
+        # a filter: the message points to pressure= and to an ASE optimiser
+        with pytest.raises(TypeError, match=rf"not on a FrechetCellFilter: .* "
+                           rf"{optimizer.__name__}\(atoms, pressure=p\).*{alternative}"):
+            optimizer(FrechetCellFilter(atoms))
     atoms.set_constraint(FixAtoms([0]))
     with pytest.raises(ValueError, match="constraints"):
         FIRE(atoms)

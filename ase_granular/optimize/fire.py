@@ -21,7 +21,6 @@ the fixed-pressure force: ``docs/theory.md``, section "FIRE at fixed pressure".
 from typing import NamedTuple
 
 import numpy as np
-from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network, mean_diameter, model_parameters
@@ -32,7 +31,7 @@ from ..io import RadiiTrajectory
 from ..jit import inline, jit
 from ..kernels import accumulate_forces_virial, add_forces
 from ..neighbours import moved, still_complete, strain_since_build
-from .protocol import GranularOptimizer
+from .protocol import GranularOptimizer, require_plain_atoms
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 GO_ON = -1                  # fire_step: take the step
@@ -361,9 +360,7 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
                  maxstep=None, dtmax=1.0, Nmin=5, finc=1.1, fdec=0.5, astart=0.1,
                  fa=0.99, a=0.1, pressure=None, cell_mask=(True, True, True),
                  cell_factor=None, **kwargs):
-        if not isinstance(atoms, Atoms):
-            raise TypeError("ase_granular.optimize.FIRE works on an Atoms object directly "
-                            "(for filters use ase.optimize.FIRE)")
+        require_plain_atoms(atoms, "FIRE", "ase.optimize.FIRE")
         granular_calculator(atoms, "ase_granular.optimize.FIRE")
         if atoms.constraints:
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "

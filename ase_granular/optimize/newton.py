@@ -26,7 +26,6 @@ and where it beats FIRE: ``docs/performance.md``, "Newton on the exact Hessian".
 from typing import NamedTuple
 
 import numpy as np
-from ase import Atoms
 from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 
 from ..analysis import contact_network
@@ -40,7 +39,7 @@ from .fire import FIRE, fire_parameters
 from .linesearch import strong_wolfe
 from .newton_cell import CellSteps
 from .newton_options import NewtonOptions
-from .protocol import Counters, GranularOptimizer
+from .protocol import Counters, GranularOptimizer, require_plain_atoms
 
 _EPS = float(np.finfo(float).eps)
 
@@ -171,8 +170,7 @@ class Newton(CellSteps, GranularOptimizer, RadiiTrajectory, Optimizer):
                  rattler_overshoot=1.0, min_shift=1e-10, max_shift=10.0, max_shifted_steps=0,
                  pressure=None, cell_mask=(True, True, True), cell_factor=None,
                  max_strain_step=0.02, **kwargs):
-        if not isinstance(atoms, Atoms):
-            raise TypeError("ase_granular.optimize.Newton works on an Atoms object directly")
+        require_plain_atoms(atoms, "Newton", "an ASE optimiser such as ase.optimize.BFGS")
         _check_atoms(atoms)
         if restart is not None:
             raise ValueError("Newton keeps no restart file: pass restart=None")

@@ -34,6 +34,21 @@ except ImportError:                     # pragma: no cover - older ASE
     _ASE_FIRE_LIKE = (AseFIRE,)
 
 
+def require_plain_atoms(atoms, name, ase_alternative):
+    """Refuse a filter (or anything but an Atoms) given to the package optimiser ``name``.
+
+    The package's optimisers move the cell themselves (``pressure=``), so a
+    cell filter's job is theirs; the message says so and names the ASE
+    optimiser that takes filters.
+    """
+    from ase import Atoms
+    if not isinstance(atoms, Atoms):
+        raise TypeError(f"ase_granular.optimize.{name} works on an Atoms object directly, "
+                        f"not on a {type(atoms).__name__}: to relax at a 2D pressure p with "
+                        f"the cell free use {name}(atoms, pressure=p) (cell_mask= fixes "
+                        f"parts of the cell); to drive an ASE filter use {ase_alternative}")
+
+
 class Counters(NamedTuple):
     """An optimiser's work so far: steps, energy and force evaluations, solves with a
     factor (0 for first-order methods), and fallback runs (another method took over)."""
