@@ -1,23 +1,14 @@
-"""Every ```python block of README.md runs as printed, in an empty folder.
+"""Every ```python block of README.md runs as printed, alone, in an empty folder.
 
-How the blocks are run
-----------------------
-The blocks are taken from README.md in order and grouped into sequences:
-
-- a block that defines every name it uses (imports included) starts a new
-  sequence;
-- a block that uses a name it does not define (the "Hessian, modes and
-  moduli" block uses the ``atoms`` of the Workflows block) joins the
-  sequence before it.
-
-Each sequence is run as one script, its blocks joined in order exactly as
-printed, by a fresh ``python`` in a new empty temporary folder (the
-checkout first on ``PYTHONPATH``).  Nothing is shrunk or patched: the sizes
-printed in the README are the sizes that run, so they are kept small (the
-README's blocks run in about 25 s once the numba cache is warm).  A sequence
-passes when it exits with status 0 and every file it names (a string ending
-in ``.csv``, ``.jsonl``, ``.png``, ``.extxyz``, ``.xyz``, ``.jbb``, ``.traj``
-or ``.db``) exists afterwards.
+Each block is a whole script: it defines every name it uses (imports
+included), so that a reader can copy any one of them.  Each is run by a fresh
+``python`` in a new empty temporary folder (the checkout first on
+``PYTHONPATH``).  Nothing is shrunk or patched: the sizes printed in the
+README are the sizes that run, so they are kept small (the README's blocks run
+in about 30 s once the numba cache is warm).  A block passes when it exits
+with status 0 and every file it names (a string ending in ``.csv``,
+``.jsonl``, ``.png``, ``.extxyz``, ``.xyz``, ``.jbb``, ``.traj`` or ``.db``)
+exists afterwards.
 
 The writers create their parent folders (``ase_granular.io.writable_path``),
 which the Workflows block relies on: the last tests here check that for each
@@ -65,17 +56,6 @@ def free_names(source):
     return loaded - bound
 
 
-def sequences(blocks):
-    """Group ``blocks`` into sequences: a block with free names joins the one before."""
-    groups = []
-    for block in blocks:
-        if groups and free_names(block):
-            groups[-1].append(block)
-        else:
-            groups.append([block])
-    return groups
-
-
 def written_files(source):
     """The file names ``source`` spells out as string literals (those it writes)."""
     return sorted({node.value for node in ast.walk(ast.parse(source))
@@ -84,41 +64,30 @@ def written_files(source):
 
 
 BLOCKS = python_blocks(README.read_text())
-SEQUENCES = sequences(BLOCKS)
 
 
-def _label(group):
-    """``block3`` or ``blocks2+3``: the blocks' places among the README's python blocks."""
-    places = [str(BLOCKS.index(block) + 1) for block in group]
-    return ("block" if len(places) == 1 else "blocks") + "+".join(places)
+# ------------------------------------------------------------------ each block alone
+def test_readme_has_python_blocks_and_each_is_self_contained():
+    assert len(BLOCKS) >= 2, "README.md lost its ```python blocks"
+    for place, block in enumerate(BLOCKS, 1):
+        assert free_names(block) == set(), (
+            f"README python block {place} uses names it never defines (each block must run "
+            f"alone): {sorted(free_names(block))}")
 
 
-# ------------------------------------------------------------------ the grouping itself
-def test_readme_has_python_blocks_and_each_sequence_is_self_contained():
-    assert len(SEQUENCES) >= 2, "README.md lost its ```python blocks"
-    for group in SEQUENCES:
-        script = "\n".join(group)
-        assert free_names(script) == set(), (
-            f"a README sequence uses names it never defines: {sorted(free_names(script))}")
-
-
-def test_grouping_rule():
-    first = "from math import pi\nx = pi\n"
-    second = "print(x * 2)\n"                      # uses x: joins the first
-    third = "import os\nprint(os.sep, [y for y in 'ab'], len)\n"   # self-contained
-    assert free_names(first) == set() and free_names(second) == {"x"}
-    assert free_names(third) == set()
-    assert sequences([first, second, third]) == [[first, second], [third]]
-    markdown = f"text\n```python\n{first}```\n\n```toml\nn = 1\n```\n```python\n{second}```\n"
-    assert python_blocks(markdown) == [first, second]
+def test_free_names_and_written_files():
+    assert free_names("from math import pi\nx = pi\n") == set()
+    assert free_names("print(x * 2)\n") == {"x"}
+    assert free_names("import os\nprint(os.sep, [y for y in 'ab'], len)\n") == set()
+    markdown = "text\n```python\nx = 1\n```\n\n```toml\nn = 1\n```\n```python\ny = 2\n```\n"
+    assert python_blocks(markdown) == ["x = 1\n", "y = 2\n"]
     assert written_files('write("out/a.csv"); plot("b.png"); name = "c.txt"') == \
         ["b.png", "out/a.csv"]
 
 
 # ------------------------------------------------------------------ the README, as printed
-@pytest.mark.parametrize("group", SEQUENCES, ids=[_label(g) for g in SEQUENCES])
-def test_readme_sequence_runs_as_printed_in_an_empty_folder(group, tmp_path):
-    script = "\n".join(group)
+@pytest.mark.parametrize("script", BLOCKS, ids=[f"block{i}" for i in range(1, len(BLOCKS) + 1)])
+def test_readme_block_runs_alone_as_printed_in_an_empty_folder(script, tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env,
