@@ -390,7 +390,7 @@ def test_good_sweep_parameters_keep_their_ids_and_write_strict_json(tmp_path):
     sweep = Sweep("jam", {"seed": [np.int64(0), 1], "pressure": [np.float64(1e-2)]},
                   {"n": np.int32(8), "alpha": 2})
     tasks = sweep.tasks()
-    assert [type(t["n"]) for t in tasks] == [int, int] and type(tasks[0]["alpha"]) is int
+    assert [type(t["n"]) for t in tasks] == [int, int] and type(tasks[0]["alpha"]) is float
     same = Sweep("jam", {"seed": [0, 1], "pressure": [1e-2]}, {"n": 8, "alpha": 2})
     assert [t["id"] for t in tasks] == [t["id"] for t in same.tasks()]
     records = run_sweep(sweep, tmp_path, client="serial", progress=False)

@@ -1,6 +1,9 @@
 """A store's records: one line of strict JSON each, what counts as one when read back,
-and which one of a task's records is kept (the stores' shared rules)."""
+which one of a task's records is kept (the stores' shared rules), and which record is a
+task's (:func:`_of_tasks`)."""
 import json
+
+from .spec import normalised_task_id
 
 
 def _parse_record(line):
@@ -24,9 +27,9 @@ def _encode_record(record):
     return (json.dumps(record, allow_nan=False) + "\n").encode("ascii")
 
 
-def _merge_record(records, record):
-    """Merge ``record`` into ``records`` (a dict id -> record, in order of first appearance);
-    True if it is now the one kept for its id.
+def _merge_record(records, record, key=None):
+    """Merge ``record`` into ``records`` (a dict id -> record, in order of first appearance)
+    under ``key`` (default: its id); True if it is now the one kept for it.
 
     One record per task id: an "ok" record is kept over a later record that is
     not ok, and otherwise the last one written wins.  Why: a sweep re-runs a
@@ -35,11 +38,32 @@ def _merge_record(records, record):
     same kind is a deliberate re-run; a failure written after a result can only
     come from a duplicated line or a race, and must not hide the computed result.
     """
-    old = records.get(record["id"])
+    key = record["id"] if key is None else key
+    old = records.get(key)
     if old is None or record["status"] == "ok" or old["status"] != "ok":
-        records[record["id"]] = record
+        records[key] = record
         return True
     return False
+
+
+def _of_tasks(records, ids):
+    """The records of the tasks ``ids``: a dict task id -> record, from a store's ``records``
+    (a dict id -> record).
+
+    A task's record is the one under its id, or one under another id whose
+    parameters are the task's (:func:`.spec.normalised_task_id`): a store
+    written before the real parameters were held as floats named a task
+    after the spelling of its parameters (``alpha = 2``, ``alpha = 2.0``), and
+    such a record is the task's, kept with its own id.  Of several, the one
+    :func:`_merge_record` keeps (an ok one over one that is not).
+    """
+    ids = set(ids)
+    out = {}
+    for record in records.values():
+        key = record["id"] if record["id"] in ids else normalised_task_id(record.get("params"))
+        if key in ids:
+            _merge_record(out, record, key)
+    return out
 
 
 def _packing_of(records, task_id):

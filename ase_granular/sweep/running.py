@@ -12,6 +12,7 @@ import numpy as np
 
 from ..interrupts import sigint_deferred, sigint_ignored
 from ..progress import ProgressBar
+from .records import _of_tasks
 from .store import open_store
 from .tasks import (_STARTUP_LIMIT, _WORKFLOW_FUNCTIONS, _failed_record, _remove_stale_temp_files,
                     _run, _run_remote, _TaskProcess, warm_up)
@@ -19,7 +20,9 @@ from .tasks import (_STARTUP_LIMIT, _WORKFLOW_FUNCTIONS, _failed_record, _remove
 
 def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_failed=False,
               progress=True, timeout=None):
-    """Run the tasks of ``sweep`` not yet in ``store``; return all its records.
+    """Run the tasks of ``sweep`` not yet in ``store``; return all its records (a record stored
+    under the id an earlier version gave the task counts as the task's: see
+    :func:`.records._of_tasks`).
 
     ``store``: a folder (records in ``<store>/results.jsonl``, packings in
     ``<store>/packings/``), an ASE database (a name ending in ``.db``, or a
@@ -62,11 +65,12 @@ def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_fa
     if packings is not None:
         _remove_stale_temp_files(packings)
     tasks = sweep.tasks()
+    ids = [t["id"] for t in tasks]
 
     def settled(record):
         return record is not None and (record["status"] == "ok" or not retry_failed)
 
-    recorded = results.records()
+    recorded = _of_tasks(results.records(), ids)
     todo = [t for t in tasks if not settled(recorded.get(t["id"]))]
     bar = ProgressBar(len(tasks), label=f"sweep {sweep.workflow}", enabled=progress,
                       initial=len(tasks) - len(todo), unit="tasks")
@@ -82,11 +86,10 @@ def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_fa
         with sigint_ignored(interrupted):
             bar.close()
             results.close()
-    recorded = results.records(full=True)
+    recorded = _of_tasks(results.records(full=True), ids)
     if interrupted:
-        raise SweepInterrupted(sum(t["id"] in recorded for t in tasks), len(tasks),
-                               results.path) from None
-    return [recorded[t["id"]] for t in tasks if t["id"] in recorded]
+        raise SweepInterrupted(len(recorded), len(tasks), results.path) from None
+    return [recorded[i] for i in ids if i in recorded]
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -145,7 +148,9 @@ def _run_serial(todo, results, packings, timeout, settled, bar):
 
 
 def _claim(results, task, settled):
-    """Claim ``task`` if no other run has it and no record settles it since the run began."""
+    """Claim ``task`` if no other run has it and no record settles it since the run began
+    (one under its id: the records of other spellings of its parameters were all read
+    when the run began, see :func:`.records._of_tasks`)."""
     if not results.claim(task["id"]):
         return False
     if settled(results.records().get(task["id"])):   # another run finished it meanwhile

@@ -14,10 +14,20 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Parameter:
-    """A parameter of sweep tasks: its default and what it means."""
+    """A parameter of sweep tasks: its default and what it means.
+
+    Its type is its default's: ``int`` (an integer, refused otherwise) or
+    ``float`` (a real number, held as a float however it is written: ``2``
+    and ``2.0`` are one value, and one task id).
+    """
 
     default: typing.Union[int, float]
     meaning: str
+
+    @property
+    def type(self):
+        """``int`` or ``float``: what a task holds (see the class docstring)."""
+        return type(self.default)
 
 
 #: The parameters of sweep tasks.  Every task carries them all (a task's id is
@@ -33,7 +43,7 @@ PARAMETERS = {
     "strain_step": Parameter(1e-2, "strain increment"),
 }
 DEFAULTS = {name: parameter.default for name, parameter in PARAMETERS.items()}
-INTEGER_PARAMETERS = ("n", "seed")   # the others are real numbers
+INTEGER_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.type is int)  # n, seed
 _JAM_PARAMETERS = ("n", "alpha", "pressure", "seed", "phi0", "ratio")
 
 
@@ -81,8 +91,10 @@ class Sweep:
     pressure, ``seed``, ``phi0`` the initial packing fraction, ``ratio``; for
     ``shear`` also ``max_strain`` and ``strain_step``); a parameter that the
     workflow does not read is refused.  ``n`` and ``seed`` must be integers,
-    the others finite numbers (a bool is neither); a parameter is in ``grid``
-    or in ``fixed``, not both; a ValueError names the parameter and the fix.
+    the others finite numbers (a bool is neither), held as floats: ``alpha =
+    2`` and ``alpha = 2.0`` are one task, with one id; a parameter is in
+    ``grid`` or in ``fixed``, not both; a ValueError names the parameter and
+    the fix.
     """
 
     workflow: str
@@ -114,7 +126,7 @@ class Sweep:
         self.fixed = {name: _check_parameter(name, v, f"fixed[{name!r}]")
                       for name, v in self.fixed.items()}
         for name, values in self.grid.items():
-            seen = set()               # numbers: equal values hash alike (2 and 2.0)
+            seen = set()
             for value in values:
                 if value in seen:
                     raise ValueError(f"grid[{name!r}] repeats {value!r}: each value once")
@@ -174,13 +186,15 @@ def _toml():
 
 
 def _check_parameter(name, value, where):
-    """``value`` as a Python int or float, or a ValueError naming ``where`` and the fix.
+    """``value`` as its parameter's type (:attr:`Parameter.type`), or a ValueError naming
+    ``where`` and the fix.
 
     ``n`` and ``seed`` must be integers, the others finite real numbers; a bool
-    is neither (``n = True`` must not run as n = 1).  Python ints and floats
-    are kept as given (so task ids do not change); numpy scalars become Python ones.
+    is neither (``n = True`` must not run as n = 1).  An integer parameter is a
+    Python int, a real one a Python float however it was written (``2``, ``2.0``,
+    ``numpy.float32(2)``), so that one task has one id (:func:`task_id`).
     """
-    integer = name in INTEGER_PARAMETERS
+    integer = PARAMETERS[name].type is int
     if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real)
             or (integer and not isinstance(value, numbers.Integral))):
         if integer:
@@ -194,16 +208,42 @@ def _check_parameter(name, value, where):
         if isinstance(value, (bool, np.bool_)):
             fix += " (a bool is not a number here)"
         raise ValueError(f"{where} = {value!r} ({type(value).__name__}): {name} must be {fix}")
-    if isinstance(value, numbers.Integral):
+    if integer:
         return int(value)
-    value = float(value)
-    if not math.isfinite(value):
+    try:
+        real = float(value)
+    except OverflowError:             # an int beyond a float's range
+        real = math.inf
+    if not math.isfinite(real):
         raise ValueError(f"{where} = {value!r}: {name} must be a finite number, not NaN or "
                          f"infinite")
-    return value
+    return real
 
 
 def task_id(params):
-    """A stable name for a task: a hash of its parameters (order-independent)."""
+    """A stable name for a task: a hash of its parameters (order-independent).
+
+    The hash is of the values as given: :class:`Sweep` gives each parameter its
+    type first (a real one is a float), and :func:`normalised_task_id` names the
+    task of parameters written in any spelling.
+    """
     text = json.dumps(params, sort_keys=True, default=float)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def normalised_task_id(params):
+    """The id of the task whose parameters are ``params``, each given its type first, or
+    None if they are not a task's (not a dict, a value its parameter refuses).
+
+    For the records of stores written before the real parameters were held as
+    floats, whose ids are hashes of the spelling written (``alpha = 2`` and
+    ``alpha = 2.0`` had two ids): such a record's parameters give the id of
+    the task they are (see :func:`.records._of_tasks`).  Never raises.
+    """
+    if not isinstance(params, dict):
+        return None
+    try:
+        return task_id({name: _check_parameter(name, value, name) if name in PARAMETERS else value
+                        for name, value in params.items()})
+    except (ValueError, TypeError, OverflowError, RecursionError):
+        return None

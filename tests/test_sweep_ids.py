@@ -1,0 +1,131 @@
+"""One physical task, one id: real parameters are held as floats however they are
+written (``alpha = 2`` and ``alpha = 2.0``), integer ones stay integers, and stores
+written when the spelling made the id keep their tasks (nothing is computed again)."""
+import numpy as np
+import pytest
+from test_db_store import STORES
+
+from ase_granular.sweep import (INTEGER_PARAMETERS, PARAMETERS, WORKFLOWS, Sweep, open_store,
+                                read_results, run_sweep, spec, tasks)
+
+REAL = [name for name in WORKFLOWS["shear"].parameters if name not in INTEGER_PARAMETERS]
+#: an integral value of each real parameter that a task can run with
+INTEGRAL = {"alpha": 2, "pressure": 1, "phi0": 1, "ratio": 2, "max_strain": 1, "strain_step": 1}
+
+
+@pytest.fixture(params=sorted(STORES))
+def backend(request):
+    return STORES[request.param]
+
+
+def test_the_real_parameters_are_those_of_float_type_and_the_rest_are_integers():
+    assert sorted(INTEGER_PARAMETERS) == ["n", "seed"]
+    assert sorted(REAL) == sorted(INTEGRAL)
+    assert all(PARAMETERS[name].type is float for name in REAL)
+
+
+@pytest.mark.parametrize("name", REAL)
+@pytest.mark.parametrize("where", ["grid", "fixed"])
+def test_an_integer_and_a_float_spelling_of_a_real_parameter_are_one_task(name, where):
+    value = INTEGRAL[name]
+    ids = set()
+    for spelling in (value, float(value), np.int64(value), np.float32(value)):
+        grid, fixed = {"seed": [0, 1]}, {}
+        (grid if where == "grid" else fixed)[name] = [spelling] if where == "grid" else spelling
+        sweep_tasks = Sweep("shear", grid, fixed).tasks()
+        assert [type(t[name]) for t in sweep_tasks] == [float, float]
+        assert [type(t["seed"]) for t in sweep_tasks] == [int, int]
+        ids.add(tuple(t["id"] for t in sweep_tasks))
+    assert len(ids) == 1, ids
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+def test_editing_a_sweep_file_to_an_integer_spelling_keeps_every_id(tmp_path, suffix):
+    def write(alpha, pressure):
+        path = tmp_path / f"s{suffix}"              # the numbers as written, in both formats
+        if suffix == ".json":
+            path.write_text(f'{{"workflow": "jam", "grid": {{"seed": [0, 1], "pressure": '
+                            f'{pressure}}}, "fixed": {{"alpha": {alpha}, "n": 8}}}}')
+        else:
+            path.write_text(f'workflow = "jam"\n[grid]\nseed = [0, 1]\npressure = {pressure}\n'
+                            f"[fixed]\nalpha = {alpha}\nn = 8\n")
+        return [t["id"] for t in Sweep.from_file(path).tasks()]
+
+    assert write("2.0", "[1.0, 2.5]") == write("2", "[1, 2.5]") == write("2e0", "[1e0, 2.5]")
+
+
+def test_distinct_values_of_a_real_parameter_are_distinct_tasks():
+    ids = [t["id"] for t in Sweep("jam", {"alpha": [2, 2.5, 3, 1e300]}).tasks()]
+    assert len(set(ids)) == 4
+
+
+@pytest.mark.parametrize("name", INTEGER_PARAMETERS)
+@pytest.mark.parametrize("value", [16.5, 2.0, np.float64(3.0), 1e3])
+def test_an_integer_parameter_refuses_a_float_naming_it(name, value):
+    with pytest.raises(ValueError, match=rf"fixed\['{name}'\] = .*{name} must be an integer"):
+        Sweep("jam", {"alpha": [2]}, {name: value})
+
+
+def test_a_real_parameter_beyond_a_floats_range_is_refused_naming_it():
+    with pytest.raises(ValueError, match=r"fixed\['alpha'\] = 1000.*alpha must be a finite"):
+        Sweep("jam", {"seed": [0]}, {"alpha": 10 ** 400})
+
+
+def old_spelling(monkeypatch):
+    """The parameters kept as written, as before they were given their types: what a
+    sweep written then named its tasks after."""
+    checked = spec._check_parameter
+    monkeypatch.setattr(spec, "_check_parameter",
+                        lambda name, value, where: (value if isinstance(value, int)
+                                                    else checked(name, value, where)))
+
+
+def test_a_store_written_under_the_old_ids_is_not_computed_again(tmp_path, monkeypatch,
+                                                                backend):
+    store = backend.store(tmp_path)
+    integral = Sweep("jam", {"seed": [0, 1], "pressure": [1e-2, 1]}, {"n": 8, "alpha": 2})
+    with monkeypatch.context() as patch:
+        old_spelling(patch)
+        old = Sweep("jam", {"seed": [0, 1], "pressure": [1e-2, 1]}, {"n": 8, "alpha": 2})
+        assert type(old.tasks()[0]["alpha"]) is int
+        old_records = run_sweep(old, store, client="serial", progress=False)
+    new_ids = [t["id"] for t in integral.tasks()]
+    assert [r["id"] for r in old_records] != new_ids        # the old ids: the spelling's
+    assert all(r["status"] == "ok" for r in old_records)
+
+    def computed(task):
+        raise AssertionError(f"task {task['id']} computed again")
+
+    monkeypatch.setitem(tasks._WORKFLOW_FUNCTIONS, "jam", computed)
+    for spelling in (2, 2.0):
+        sweep = Sweep("jam", {"seed": [0, 1], "pressure": [1e-2, 1]}, {"n": 8, "alpha": spelling})
+        assert [t["id"] for t in sweep.tasks()] == new_ids
+        assert run_sweep(sweep, store, client="serial", progress=False) == old_records
+    assert backend.raw_records(store) == old_records          # nothing written twice
+    assert read_results(store) == old_records
+    for record in old_records:                                # packings under the old ids
+        assert len(open_store(store).packing(record["id"])) == 8
+
+
+def test_an_old_failed_record_is_retried_under_the_new_id_and_the_result_kept(tmp_path,
+                                                                             monkeypatch):
+    store = tmp_path / "s"
+    with monkeypatch.context() as patch:
+        old_spelling(patch)
+        patch.setitem(tasks._WORKFLOW_FUNCTIONS, "jam",
+                      lambda task: (_ for _ in ()).throw(RuntimeError("broken")))
+        (failed,) = run_sweep(Sweep("jam", {"seed": [0]}, {"n": 8, "alpha": 2}), store,
+                              client="serial", progress=False)
+    assert failed["status"] == "error"
+    sweep = Sweep("jam", {"seed": [0]}, {"n": 8, "alpha": 2})
+    assert run_sweep(sweep, store, client="serial", progress=False) == [failed]
+    (done,) = run_sweep(sweep, store, client="serial", progress=False, retry_failed=True)
+    assert done["status"] == "ok" and done["id"] == sweep.tasks()[0]["id"] != failed["id"]
+    assert done["params"]["alpha"] == 2.0 and type(done["params"]["alpha"]) is float
+    assert run_sweep(sweep, store, client="serial", progress=False) == [done]
+
+
+@pytest.mark.parametrize("params", [None, [], "x", {"alpha": "2"}, {"alpha": float("nan")},
+                                    {"n": 2.5}, {"alpha": [1]}, {"seed": True}])
+def test_a_record_whose_parameters_are_not_a_tasks_is_no_tasks(params):
+    assert spec.normalised_task_id(params) is None
