@@ -3,8 +3,10 @@
 
 Also what the examples share with it (:class:`ArgumentParser`,
 :func:`run_command`): a mistake of the user's (a bad argument or value, a
-missing file) is one line on stderr and exit code 2, an interrupt (Ctrl-C)
-one line and exit code 130; anything else, a bug, keeps its traceback.
+missing file, a store that cannot be written here) is one line on stderr and
+exit code 2, an interrupt (Ctrl-C) one line and exit code 130; for a sweep, a
+store that could not take a write (a full disk, an I/O error) one line and exit
+code 3; anything else, a bug, keeps its traceback.
 """
 import argparse
 import os
@@ -20,6 +22,7 @@ FILE_ERRORS = (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirect
                PermissionError)
 USER_ERRORS = (ValueError, TypeError) + FILE_ERRORS
 EXIT_USER_ERROR = 2      # as argparse's for a bad argument
+EXIT_STORAGE_ERROR = 3   # a sweep's store could not be written: the disk is full, an I/O error
 EXIT_INTERRUPTED = 130   # 128 + SIGINT, as a shell's
 TRACEBACK_VARIABLE = "ASE_GRANULAR_TRACEBACK"   # set (to 1) for the traceback of a user error
 
@@ -117,6 +120,16 @@ def user_error(prog, error):
     return EXIT_USER_ERROR
 
 
+def storage_error(prog, error):
+    """Print ``PROG: error: MESSAGE`` (one line) for a store that could not take a write
+    (a :class:`~ase_granular.sweep.StorageError`: the disk is full, an I/O error); exit
+    code 3.  ``ASE_GRANULAR_TRACEBACK`` as for :func:`user_error`."""
+    if os.environ.get(TRACEBACK_VARIABLE):
+        raise error
+    print(f"{prog}: error: {_one_line(error)}", file=sys.stderr)
+    return EXIT_STORAGE_ERROR
+
+
 def _one_line(error):
     if isinstance(error, OSError) and error.filename is not None:
         text = f"{error.strerror}: {error.filename}"
@@ -149,8 +162,11 @@ def _parser():
         description="Run the tasks of a sweep file that are not yet in its store, one record\n"
                     "per task as it finishes. Run the same command again to resume an\n"
                     "interrupted sweep (Ctrl-C: exit code 130). Exit code 1 if a task failed,\n"
-                    "2 for a bad argument or sweep file. Progress goes to stderr: a live bar\n"
-                    "on a terminal (with tqdm installed), plain lines elsewhere.",
+                    "2 for a bad argument or sweep file (or a store that cannot be written\n"
+                    "here), 3 if the store could not take a write (a full disk, an I/O error:\n"
+                    "the tasks not recorded are computed by the same command, with room).\n"
+                    "Progress goes to stderr: a live bar on a terminal (with tqdm installed),\n"
+                    "plain lines elsewhere.",
         epilog="sweep file (TOML, or JSON with the same keys):\n"
                '    workflow = "jam"\n'
                "    [grid]              # lists of values: one task per combination\n"
@@ -220,6 +236,10 @@ def _sweep(args, prog):
         records = sweep.run_sweep(description, store, client=client, workers=args.workers,
                                   retry_failed=args.retry_failed, progress=not args.quiet,
                                   timeout=args.timeout)
+    except sweep.ReadOnlyStoreError as error:    # the user's: a store they cannot write
+        return user_error(prog, error)
+    except sweep.StorageError as error:          # a full disk: not the tasks' failure
+        return storage_error(prog, error)
     finally:
         if client not in (None, "serial"):
             client.close()

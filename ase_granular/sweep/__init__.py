@@ -9,7 +9,10 @@ scheduler: ``Client("tcp://...")``, dask-jobqueue on SLURM/PBS) and records each
 task in a store as it finishes.  Running the same sweep on the same store again
 computes only the tasks not yet recorded, so an interrupted sweep resumes
 where it stopped.  A task that raises is recorded with its error and the
-others go on.
+others go on; a store that cannot take a write (a full disk) stops the sweep
+with a :class:`.StorageError`, and nothing is recorded for the task whose record
+or packing it was: a rerun with room computes it.  Reading a store, or a
+rerun with nothing left to run, needs no write access.
 
 Two stores, one protocol (:class:`.ResultsStore`), chosen by the name given
 (:func:`.open_store`):
@@ -33,6 +36,8 @@ is in :class:`.ResultsStore`.
 One room a module, each importing only those above it:
 
 - :mod:`~ase_granular.sweep.spec`: the parameters, the workflows and :class:`.Sweep`;
+- :mod:`~ase_granular.sweep.errors`: a store that cannot be written
+  (:class:`.StorageError`: a full disk; :class:`.ReadOnlyStoreError`);
 - :mod:`~ase_granular.sweep.claims`: claims on tasks (files with a heartbeat);
 - :mod:`~ase_granular.sweep.records`: a record's line of strict JSON, and
   which of a task's records is kept;
@@ -48,6 +53,7 @@ without it.
 """
 from .claims import CLAIM_STALE_AFTER
 from .db import DB_SERVER_SCHEMES, DbStore, db_key_value_pairs, packing_from_row
+from .errors import ReadOnlyStoreError, StorageError
 from .jsonl import RESULTS, JsonlStore
 from .running import SweepInterrupted, run_sweep
 from .spec import (DEFAULTS, INTEGER_PARAMETERS, PARAMETERS, SWEEP_FILE_KEYS, WORKFLOWS, Parameter,
@@ -59,4 +65,5 @@ __all__ = ["Sweep", "run_sweep", "SweepInterrupted", "run_task", "warm_up", "ope
            "read_results", "ResultsStore", "JsonlStore", "DbStore", "packing_from_row",
            "db_key_value_pairs", "Parameter", "PARAMETERS", "DEFAULTS", "INTEGER_PARAMETERS",
            "Workflow", "WORKFLOWS", "SWEEP_FILE_KEYS", "describe_workflows", "task_id",
-           "BACKENDS", "RESULTS", "DB_SERVER_SCHEMES", "CLAIM_STALE_AFTER", "TEMP_STALE_AFTER"]
+           "BACKENDS", "RESULTS", "DB_SERVER_SCHEMES", "CLAIM_STALE_AFTER", "TEMP_STALE_AFTER",
+           "StorageError", "ReadOnlyStoreError"]

@@ -10,6 +10,8 @@ import time
 import uuid
 from pathlib import Path
 
+from .errors import _writing
+
 CLAIM_STALE_AFTER = 120.0   # seconds without a heartbeat after which a claim is stale
 _HOST = socket.gethostname()
 
@@ -59,8 +61,9 @@ class _Claims:
 
     @contextlib.contextmanager
     def _locked(self):
-        self.folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        with _writing(self.folder / ".lock"):   # a store that cannot be written: name it
+            self.folder.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
             yield
@@ -117,18 +120,19 @@ class _Claims:
                 heartbeat.join()
 
     def _create(self, path):
-        try:
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            return False
-        try:
-            os.write(fd, json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time(),
-                                     "token": self.token}).encode())
-        except BaseException:
+        with _writing(path):
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                return False
+            try:
+                os.write(fd, json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time(),
+                                         "token": self.token}).encode())
+            except BaseException:
+                os.close(fd)
+                path.unlink(missing_ok=True)
+                raise
             os.close(fd)
-            path.unlink(missing_ok=True)
-            raise
-        os.close(fd)
         return True
 
     def _remove(self, name, unreadable=False):

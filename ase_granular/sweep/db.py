@@ -1,13 +1,16 @@
 """The database store: one row per record of an ASE database (:class:`DbStore`), the
 packing as the row's atoms, parameters and figures as key-value pairs for ``ase db``."""
+import contextlib
 import math
 import os
+import sqlite3
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .claims import CLAIM_STALE_AFTER, _Claims, _ClaimsOfARun
+from .errors import _writing
 from .records import _encode_record, _merge_record, _packing_of, _parse_record
 
 DB_SERVER_SCHEMES = ("postgresql://", "postgres://", "mysql://", "mariadb://")
@@ -40,7 +43,8 @@ class DbStore(_ClaimsOfARun):
        :meth:`append` returns.
     2. SQLite's own locks serialise the writers of all processes (each waits
        up to ase.db's 20 s timeout); the tables are created under the claims'
-       file lock (ase.db does not create them atomically).  ase.db's lock
+       file lock (ase.db does not create them atomically), by the first
+       append.  ase.db's lock
        file (``<name>.lock``) is not used: a writer killed while holding it
        leaves it behind, and every later write would wait on it forever.
     3. A writer killed mid-transaction leaves a journal that the next
@@ -58,6 +62,13 @@ class DbStore(_ClaimsOfARun):
     all).  SQLite's locks are POSIX locks: two runs on one database file on a
     network file system are only as safe as its POSIX locks are (SQLite's own
     warning); one run at a time is safe, since only its client writes.
+
+    Reading an SQLite file writes nothing, not even the claims' lock: a store
+    on a read-only file system, or someone else's, reads (a file without the
+    tables yet holds no records); an append there raises a
+    :class:`.ReadOnlyStoreError` naming the path, and a full disk (or an I/O
+    error) a :class:`.StorageError`.  On a server the tables are created
+    under the claims' lock by reads too (ase.db creates them on connecting).
 
     Parameters
     ----------
@@ -95,9 +106,13 @@ class DbStore(_ClaimsOfARun):
         self._seen = 0         # rows read, records or not
         self._last = 0         # the highest row id read
 
-    def _database(self):
-        """The ase.db connection, the tables created if need be (one run at a time)."""
+    def _database(self, *, create=False):
+        """The ase.db connection; with ``create``, the tables created if need be (under the
+        claims' lock: one run at a time).  Without, an SQLite file is only read, and
+        one without the tables yet gives None (no records)."""
         if self._db is None:
+            if not (create or self.server or _has_tables(self.path)):
+                return None
             from ase.db import connect
             try:
                 db = connect(str(self.path), type="extract_from_name" if self.server else "db",
@@ -106,8 +121,11 @@ class DbStore(_ClaimsOfARun):
                 raise ImportError(f"{self.path}: ase.db needs the ase-db-backends package for a "
                                   f"database server (pip install ase-db-backends): {error}") \
                     from error
-            with self.claims._locked():
-                db.count()
+            if create or self.server:
+                with self.claims._locked(), _writing(self.path):
+                    db.count()
+            else:
+                db.count()       # the tables are there: ase.db only reads
             self._db = db
         return self._db
 
@@ -122,17 +140,19 @@ class DbStore(_ClaimsOfARun):
             atoms = Atoms()
         elif "radius" in atoms.arrays:
             data["radius"] = np.array(atoms.arrays["radius"], dtype=float)
-        self._database().write(atoms, key_value_pairs=db_key_value_pairs(record), data=data)
+        db = self._database(create=True)
+        with _writing(self.path):
+            db.write(atoms, key_value_pairs=db_key_value_pairs(record), data=data)
 
     def records(self, *, full=False):
         """All records, one per task id (a dict id -> record, in order of first appearance),
         as appended; ``full``: read every row again."""
         if full:
             self._forget()
-        if not self.server and not self.path.exists():
+        db = None if not self.server and not self.path.exists() else self._database()
+        if db is None:
             self._forget()
             return {}
-        db = self._database()
         count = db.count()
         rows = list(db.select(f"id>{self._last}", sort="id")) if count != self._seen else []
         if count != self._seen + len(rows):     # rows were deleted: read them all again
@@ -151,6 +171,18 @@ class DbStore(_ClaimsOfARun):
         (:func:`packing_from_row`)."""
         _packing_of(self.records(), task_id)
         return packing_from_row(self._database().get(id=self._rows[task_id]))
+
+
+def _has_tables(path):
+    """Whether the SQLite file ``path`` has ase.db's tables, read without writing (a file
+    that is not a database says True: ase.db's own read then says what it is)."""
+    try:
+        uri = f"{Path(path).resolve().as_uri()}?mode=ro"
+        with contextlib.closing(sqlite3.connect(uri, uri=True, timeout=20)) as con:
+            return con.execute("SELECT COUNT(*) FROM sqlite_master "
+                               "WHERE name='systems'").fetchone()[0] > 0
+    except sqlite3.DatabaseError:
+        return True
 
 
 def _row_record(row):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from ..io import read_packing
 from .claims import CLAIM_STALE_AFTER, _Claims, _ClaimsOfARun
+from .errors import _writing
 from .records import _encode_record, _merge_record, _packing_of, _parse_record
 
 RESULTS = "results.jsonl"
@@ -53,20 +54,26 @@ class JsonlStore(_ClaimsOfARun):
         self._inode = None
 
     def append(self, record):
-        """Append one record, durably, never glued to a torn line (see the promises above)."""
+        """Append one record, durably, never glued to a torn line (see the promises above).
+
+        A store that cannot be written raises a :class:`.ReadOnlyStoreError`, a full disk
+        (or an I/O error) a :class:`.StorageError`, naming the file; a line cut short by
+        it stays a torn line of its own (promise 3).
+        """
         line = _encode_record(record)
-        self.root.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            size = os.fstat(fd).st_size
-            if size and os.pread(fd, 1, size - 1) != b"\n":
-                line = b"\n" + line          # terminate a torn last line first
-            while line:
-                line = line[os.write(fd, line):]
-            os.fsync(fd)
-        finally:
-            os.close(fd)                    # and with it the lock
+        with _writing(self.path):
+            self.root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                size = os.fstat(fd).st_size
+                if size and os.pread(fd, 1, size - 1) != b"\n":
+                    line = b"\n" + line          # terminate a torn last line first
+                while line:
+                    line = line[os.write(fd, line):]
+                os.fsync(fd)
+            finally:
+                os.close(fd)                    # and with it the lock
 
     def records(self, *, full=False):
         """All records, one per task id (a dict id -> record, in order of first appearance);

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..interrupts import sigint_deferred, sigint_ignored
 from ..progress import ProgressBar
+from .errors import StorageError
 from .records import _of_tasks
 from .store import open_store
 from .tasks import (_STARTUP_LIMIT, _WORKFLOW_FUNCTIONS, _failed_record, _remove_stale_temp_files,
@@ -194,10 +195,15 @@ def _run_on_dask(todo, results, packings, client, workers, timeout, settled, bar
                 record = future.result()
             except Exception as error:   # e.g. the worker died: record it, go on
                 record = _failed_record(task, "error", f"{type(error).__name__}: {error}", None)
+            if isinstance(record, StorageError):   # its packing could not be written
+                raise record
             results.append(record)
             results.release(task["id"])
             bar.update(1, f"{record['status']} {task['id'][:8]}")
         finished = True
+    except StorageError:
+        finished = True    # nothing more is recorded: what the workers say now concerns no task
+        raise
     except KeyboardInterrupt:
         if cluster is not None:
             with sigint_ignored():

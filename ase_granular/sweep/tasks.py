@@ -19,11 +19,13 @@ import numpy as np
 
 from ..io import json_safe, write_packing
 from .claims import _HOST, _pid_alive
+from .errors import StorageError, _writing
 from .store import open_store
 
 
 def run_task(task, store, *, backend=None):
-    """Run one task in this process and return its record (never raises: errors are recorded).
+    """Run one task in this process and return its record (the task's errors are in it; a
+    packing that cannot be written raises a :class:`.StorageError`, not the task's error).
 
     ``store`` and ``backend`` as in :func:`.open_store`.  The record is not
     appended to the store; for a :class:`.DbStore` it carries the packing
@@ -38,7 +40,11 @@ def _run(function, task, packings):
     """The record of ``task``, run by ``function`` here.  Its packing is written
     to the folder ``packings`` (extxyz, ``"packing"``: its path), or, when
     ``packings`` is None, kept in the record as an Atoms under ``"atoms"``, for
-    the store to write (see :attr:`.ResultsStore.packings`)."""
+    the store to write (see :attr:`.ResultsStore.packings`).
+
+    A packing that cannot be written (a full disk, a store that cannot be
+    written) raises a :class:`.StorageError`: the store's failure, not the
+    task's, so it is not recorded and a rerun computes the task."""
     start = time.perf_counter()
     record = {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"}}
     try:
@@ -48,9 +54,12 @@ def _run(function, task, packings):
             done["atoms"] = atoms.copy()
         else:
             packing = Path(packings) / f"{task['id']}.extxyz"
-            _write_atomically(packing, lambda path: write_packing(path, atoms))
+            with _writing(packing):
+                _write_atomically(packing, lambda path: write_packing(path, atoms))
             done["packing"] = str(packing)
         record.update(done)
+    except StorageError:
+        raise
     except Exception as error:  # a failed task must not stop the sweep
         record.update(status="error", error=f"{type(error).__name__}: {error}",
                       traceback=traceback.format_exc(limit=5))
@@ -222,7 +231,7 @@ class _TaskProcess:
                                   f"or loading the workflow (exit code {code})", 0.0)
         start = time.perf_counter()
         try:
-            return self._ask(("run", key, task, packings), time.monotonic() + timeout)
+            reply = self._ask(("run", key, task, packings), time.monotonic() + timeout)
         except TimeoutError:
             self._kill(packings)
             return _failed_record(task, "timeout", f"TimeoutError: the task took longer than "
@@ -231,6 +240,9 @@ class _TaskProcess:
             code = self._kill(packings)
             return _failed_record(task, "error", f"the task process died (exit code {code})",
                                   time.perf_counter() - start)
+        if isinstance(reply, StorageError):   # its packing could not be written: not recorded
+            raise reply
+        return reply
 
     def close(self):
         if self._proc is not None:
@@ -347,7 +359,10 @@ def _serve(task_fd, result_fd, parent):
                 reply = f"cannot load the workflow in a task process: {type(error).__name__}: {error}"
         else:
             _, key, task, packings = message
-            reply = _run(functions[key], task, packings)
+            try:
+                reply = _run(functions[key], task, packings)
+            except StorageError as error:     # raised in the parent (see _TaskProcess.run)
+                reply = error
         _send(result_fd, reply)
 
 
@@ -373,10 +388,15 @@ _LOCAL = threading.local()   # one task process per thread of a Dask worker
 
 
 def _run_remote(function, task, packings, timeout):
-    """Run one task where Dask put it: in the worker (no timeout), or in a task process."""
-    if timeout is None:
-        return _run(function, task, packings)
-    runner = getattr(_LOCAL, "runner", None)
-    if runner is None:
-        runner = _LOCAL.runner = _TaskProcess()
-    return runner.run(function, task, packings, timeout)
+    """Run one task where Dask put it: in the worker (no timeout), or in a task process.
+    Its record, or the :class:`.StorageError` of its packing, for the client to raise
+    (returned: a task that raises is logged by the worker with its traceback)."""
+    try:
+        if timeout is None:
+            return _run(function, task, packings)
+        runner = getattr(_LOCAL, "runner", None)
+        if runner is None:
+            runner = _LOCAL.runner = _TaskProcess()
+        return runner.run(function, task, packings, timeout)
+    except StorageError as error:
+        return error
