@@ -192,7 +192,8 @@ def _check_parameter(name, value, where):
     ``n`` and ``seed`` must be integers, the others finite real numbers; a bool
     is neither (``n = True`` must not run as n = 1).  An integer parameter is a
     Python int, a real one a Python float however it was written (``2``, ``2.0``,
-    ``numpy.float32(2)``), so that one task has one id (:func:`task_id`).
+    ``numpy.float32(2)``; ``-0.0`` is ``0.0``), so that one task has one id
+    (:func:`task_id`).
     """
     integer = PARAMETERS[name].type is int
     if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real)
@@ -217,7 +218,7 @@ def _check_parameter(name, value, where):
     if not math.isfinite(real):
         raise ValueError(f"{where} = {value!r}: {name} must be a finite number, not NaN or "
                          f"infinite")
-    return real
+    return real + 0.0                 # -0.0 is 0.0: one task
 
 
 def task_id(params):
