@@ -15,15 +15,15 @@ Invariants, for each file read by :meth:`Sweep.from_file`:
   anywhere in a grid or fixed is refused with a ValueError naming the file and where
   the value is (``grid['alpha']``).
 
-Each property is a plain ``check_*`` function, run by the tests at the sizes below and,
-at any size, by hand::
+Each property is a plain ``check_*`` function, run by the tests at the sizes below,
+and at many times them by hand::
 
-    python -c "import test_sweep_file_fuzz as f; f.by_hand(5000)"   # from tests/
+    ASE_GRANULAR_FUZZ_SCALE=15 python -m pytest tests/test_sweep_file_fuzz.py
 """
 import json
 import math
-import time
 
+from helpers import FUZZ_SCALE
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -192,40 +192,20 @@ def check_bad_value_is_refused_naming_it(folder, sweep, data):
 
 
 # ---------------------------------------------------------------- the tests
-@settings(max_examples=200, **FUZZ)
+@settings(max_examples=FUZZ_SCALE * 200, **FUZZ)
 @given(sweep=sweeps(), data=st.data())
 def test_ids_are_stable_under_spellings_and_the_count_is_the_grids_product(tmp_path, sweep,
                                                                              data):
     check_ids_stable_and_count(tmp_path, sweep, data)
 
 
-@settings(max_examples=300, **FUZZ)
+@settings(max_examples=FUZZ_SCALE * 300, **FUZZ)
 @given(first=sweeps(max_grid=3), second=sweeps(max_grid=3))
 def test_distinct_physical_tasks_have_distinct_ids(first, second):
     check_one_id_per_physical_task(first, second)
 
 
-@settings(max_examples=200, **FUZZ)
+@settings(max_examples=FUZZ_SCALE * 200, **FUZZ)
 @given(sweep=sweeps(max_grid=2), data=st.data())
 def test_a_bad_value_is_refused_naming_the_file_and_the_parameter(tmp_path, sweep, data):
     check_bad_value_is_refused_naming_it(tmp_path, sweep, data)
-
-
-def by_hand(examples):
-    """Run each property on ``examples`` cases; print the cases and seconds of each."""
-    import tempfile
-    from pathlib import Path
-    with tempfile.TemporaryDirectory() as folder:
-        folder = Path(folder)
-        runs = {
-            "ids and count": given(sweep=sweeps(), data=st.data())(
-                lambda sweep, data: check_ids_stable_and_count(folder, sweep, data)),
-            "one id per task": given(first=sweeps(max_grid=3), second=sweeps(max_grid=3))(
-                check_one_id_per_physical_task),
-            "bad values": given(sweep=sweeps(max_grid=2), data=st.data())(
-                lambda sweep, data: check_bad_value_is_refused_naming_it(folder, sweep, data)),
-        }
-        for what, run in runs.items():
-            start = time.perf_counter()
-            settings(max_examples=examples, **FUZZ)(run)()
-            print(f"{what}: {examples} cases, {time.perf_counter() - start:.1f} s")
