@@ -129,3 +129,35 @@ def test_an_old_failed_record_is_retried_under_the_new_id_and_the_result_kept(tm
                                     {"n": 2.5}, {"alpha": [1]}, {"seed": True}])
 def test_a_record_whose_parameters_are_not_a_tasks_is_no_tasks(params):
     assert spec.normalised_task_id(params) is None
+
+
+# ---------------------------------------------------------------- a record holds its workflow's
+@pytest.mark.parametrize("workflow", sorted(WORKFLOWS))
+def test_a_record_holds_its_own_workflows_parameters(tmp_path, monkeypatch, backend, workflow):
+    """A jam or moduli record carries no ``max_strain`` or ``strain_step`` (nor does the
+    database's key list); its parameters still name its task, and a rerun computes
+    nothing."""
+    monkeypatch.setitem(tasks._WORKFLOW_FUNCTIONS, workflow,
+                        lambda task: ({"phi": 0.8}, _tiny_packing()))
+    store = backend.store(tmp_path)
+    sweep = Sweep(workflow, {"seed": [0, 1]}, {"n": 4})
+    records = run_sweep(sweep, store, client="serial", progress=False)
+    wanted = {"workflow", *WORKFLOWS[workflow].parameters}
+    for record, task in zip(records, sweep.tasks()):
+        assert set(record["params"]) == wanted
+        assert spec.normalised_task_id(record["params"]) == task["id"] == record["id"]
+    if backend is STORES["db"]:
+        from ase.db import connect
+        keys = set().union(*(row.key_value_pairs for row in connect(str(store)).select()))
+        unread = {"max_strain", "strain_step"} - wanted
+        assert keys and not (keys & unread), keys
+
+    def computed(task):
+        raise AssertionError(f"task {task['id']} computed again")
+    monkeypatch.setitem(tasks._WORKFLOW_FUNCTIONS, workflow, computed)
+    assert run_sweep(sweep, store, client="serial", progress=False) == records
+
+
+def _tiny_packing():
+    from ase_granular import random_packing
+    return random_packing(4, 0.5, seed=0)

@@ -221,6 +221,18 @@ def _check_parameter(name, value, where):
     return real + 0.0                 # -0.0 is 0.0: one task
 
 
+def task_parameters(task):
+    """What a task's record holds as its ``params``: its workflow and the parameters that
+    workflow reads (a jam task's record has no ``max_strain``).
+
+    The task's id is still the hash of all parameters (:meth:`Sweep.tasks`, so
+    that ids do not change); :func:`normalised_task_id` fills in the defaults
+    of those a record leaves out.
+    """
+    workflow = WORKFLOWS[task["workflow"]]
+    return {"workflow": task["workflow"], **{name: task[name] for name in workflow.parameters}}
+
+
 def task_id(params):
     """A stable name for a task: a hash of its parameters (order-independent).
 
@@ -236,6 +248,8 @@ def normalised_task_id(params):
     """The id of the task whose parameters are ``params``, each given its type first, or
     None if they are not a task's (not a dict, a value its parameter refuses).
 
+    Parameters left out (a record holds only those its workflow reads:
+    :func:`task_parameters`) take their defaults, as in :meth:`Sweep.tasks`.
     For the records of stores written before the real parameters were held as
     floats, whose ids are hashes of the spelling written (``alpha = 2`` and
     ``alpha = 2.0`` had two ids): such a record's parameters give the id of
@@ -244,7 +258,8 @@ def normalised_task_id(params):
     if not isinstance(params, dict):
         return None
     try:
-        return task_id({name: _check_parameter(name, value, name) if name in PARAMETERS else value
-                        for name, value in params.items()})
+        given = {name: _check_parameter(name, value, name) if name in PARAMETERS else value
+                 for name, value in params.items()}
+        return task_id(dict(DEFAULTS, **given))     # a record holds its workflow's only
     except (ValueError, TypeError, OverflowError, RecursionError):
         return None

@@ -20,6 +20,7 @@ import numpy as np
 from ..io import json_safe, write_packing
 from .claims import _HOST, _pid_alive
 from .errors import StorageError, _writing
+from .spec import task_parameters
 from .store import open_store
 
 
@@ -46,7 +47,7 @@ def _run(function, task, packings):
     written) raises a :class:`.StorageError`: the store's failure, not the
     task's, so it is not recorded and a rerun computes the task."""
     start = time.perf_counter()
-    record = {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"}}
+    record = {"id": task["id"], "params": task_parameters(task)}
     try:
         figures, atoms = function(task)
         done = {"status": "ok", "figures": json_safe(figures, strict=True)}
@@ -168,7 +169,7 @@ def _remove_temp_files(folder, dead):
 
 
 def _failed_record(task, status, error, seconds):
-    return {"id": task["id"], "params": {k: v for k, v in task.items() if k != "id"},
+    return {"id": task["id"], "params": task_parameters(task),
             "status": status, "error": error, "seconds": seconds}
 
 
