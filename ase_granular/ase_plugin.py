@@ -15,10 +15,13 @@
     none of that name), and jamBashBulk's own ``.txt`` files are recognised by
     their header line;
   - ``granular-extxyz``: the package's exact extxyz
-    (:func:`~ase_granular.io.read_packing`,
+    (:func:`~ase_granular.io.read_granular_extxyz`,
+    :func:`~ase_granular.io.write_granular_extxyz`, frame by frame
     :func:`~ase_granular.io.write_packing`), by name only: its files are
     plain extxyz, which keep ASE's ``.extxyz`` / ``.xyz`` and ASE's own
-    reader reads.
+    reader reads.  Several frames a file (code ``+F``): ``index`` selects
+    them as for ASE's ``extxyz``.  ``jambashbulk`` holds one packing a file
+    (code ``1``): ASE gives it for ``index`` 0, -1 or ``':'``.
 
 The readers and writers live in :mod:`ase_granular.io`, which ASE's
 ``ase.io`` imports when a file is read or written (``module=`` of each
@@ -55,10 +58,12 @@ jambashbulk = ExternalIOFormat(
 )
 
 #: the package's exact extxyz (every float by repr, radii included); no extension
-#: of its own: its files are extxyz, which ASE's ``extxyz`` format reads as well
+#: of its own: its files are extxyz, which ASE's ``extxyz`` format reads as well.
+#: Several frames a file (``+``), as the optimisers' extxyz trajectories hold them:
+#: ``index`` selects them as for ASE's ``extxyz``
 granular_extxyz = ExternalIOFormat(
     desc="Extended XYZ of a granular packing, every float exact (ase-granular)",
-    code="1F",
+    code="+F",
     module="ase_granular.io",
 )
 

@@ -156,7 +156,20 @@ def write_packing(path, atoms):
     ``atoms.info`` item that would not be read back equal (see the module
     docstring): numbers, booleans, numeric arrays and one-line strings without
     backslashes that do not look like numbers or booleans are safe.
+
+    A calculator's results are not written (compute them again on the frame
+    read back).  Several frames in one file: write each to the same open file
+    (or ``ase.io.write(path, images, format='granular-extxyz')``).
     """
+    text = _packing_text(atoms)
+    with _text_file(path, "w") as f:
+        f.write(text)
+
+
+def _packing_text(atoms):
+    """The exact extxyz frame of ``atoms`` (:func:`write_packing`), checked to read back."""
+    if not isinstance(atoms, Atoms):
+        raise TypeError(f"a packing frame is one ase.Atoms, got {type(atoms).__name__}")
     n = len(atoms)
     columns = [("species", "S", 1, np.array(atoms.get_chemical_symbols(), dtype=object)[:, None]),
                ("pos", "R", 3, atoms.positions)]
@@ -181,10 +194,7 @@ def write_packing(path, atoms):
 
     prefix = f'Lattice="{lattice}" Properties={properties}'
     info = _header_info(atoms, prefix, row(0) if n else None)
-    with _text_file(path, "w") as f:
-        f.write(f"{n}\n{prefix} {info}\n")
-        for i in range(n):
-            f.write(row(i) + "\n")
+    return "".join([f"{n}\n{prefix} {info}\n", *(row(i) + "\n" for i in range(n))])
 
 
 def _header_info(atoms, prefix, first_row):
@@ -305,6 +315,12 @@ def read_packing(path, index=-1):
         raise ValueError(f"{label}: no configuration at index {index!r}") from None
     if not isinstance(atoms, Atoms):
         raise ValueError(f"{label}: expected one configuration")
+    return _checked_radius(atoms, label)
+
+
+def _checked_radius(atoms, label):
+    """``atoms`` read from extxyz, its ``radius`` column checked numeric, one per disc,
+    and made float (:func:`read_packing`, :func:`read_granular_extxyz`)."""
     if "radius" in atoms.arrays:
         radius = atoms.arrays["radius"]
         if radius.dtype.kind not in "iuf" or radius.ndim != 1:
@@ -322,14 +338,31 @@ def _exact(value):
     return str(value)
 
 
-def read_granular_extxyz(fd):
-    """ASE's reader of format ``'granular-extxyz'``: :func:`read_packing` of ``fd``."""
-    return read_packing(fd)
+def read_granular_extxyz(fd, index=-1):
+    """ASE's reader of format ``'granular-extxyz'``, a multi-frame format.
+
+    A generator of the frames of ``fd`` (a path or a text file) that ``index``
+    (an int or a slice) selects, exactly as ASE's own ``extxyz`` reader selects
+    them (``ase.io.read`` and ``ase.io.iread`` pass a slice), each with the
+    ``radius`` checks of :func:`read_packing`.
+    """
+    from ase.io.extxyz import read_xyz   # here: see ase_plugin on import order
+
+    label = getattr(fd, "name", "<file>") if hasattr(fd, "read") else fd
+    for atoms in read_xyz(fd, index):
+        yield _checked_radius(atoms, label)
 
 
-def write_granular_extxyz(fd, atoms):
-    """ASE's writer of format ``'granular-extxyz'``: :func:`write_packing` to ``fd``."""
-    write_packing(fd, atoms)
+def write_granular_extxyz(fd, images):
+    """ASE's writer of format ``'granular-extxyz'``: each frame of ``images`` (an
+    Atoms or a sequence of them, as ``ase.io.write`` passes) by :func:`write_packing`.
+
+    Every frame is checked before the first is written.
+    """
+    frames = [images] if isinstance(images, Atoms) else list(images)
+    texts = [_packing_text(atoms) for atoms in frames]
+    with _text_file(fd, "w") as f:
+        f.write("".join(texts))
 
 
 @contextlib.contextmanager

@@ -84,7 +84,8 @@ def test_ase_io_formats_registry():
     assert (jbb.code, jbb.module_name, jbb.extensions) == ("1F", "ase_granular.io", ["jbb"])
     assert jbb.can_read and jbb.can_write
     gx = ioformats["granular-extxyz"]
-    assert (gx.code, gx.module_name, gx.extensions) == ("1F", "ase_granular.io", [])
+    # several frames a file (the optimisers' extxyz trajectories)
+    assert (gx.code, gx.module_name, gx.extensions) == ("+F", "ase_granular.io", [])
     assert gx.can_read and gx.can_write
     # ASE's own extension table is untouched: .jbb is ours, .xyz stays ASE's extxyz
     from ase.io.formats import extension2format
@@ -134,7 +135,7 @@ def test_ase_info_lists_the_plugin():
     assert set(lines[lines.index("IOFormatPlugin") + 2].split(", ")) == set(FORMATS)
     formats = _run(["-m", "ase", "info", "--formats"])
     assert "  jambashbulk [rw/single, ext=jbb]: jamBashBulk packing" in formats
-    assert "  granular-extxyz [rw/single]: Extended XYZ" in formats
+    assert "  granular-extxyz [rw/multi]: Extended XYZ" in formats
     files = _run(["-m", "ase", "info", "--files", str(PACKING), str(LOG)])
     packing_line, log_line = files.splitlines()
     assert packing_line.endswith("(jambashbulk)") and "jambashbulk)" not in log_line
@@ -290,6 +291,92 @@ def test_granular_extxyz_is_exact_and_plain_extxyz(tmp_path):
         back.calc = GranularCalculator()
         assert back.get_potential_energy() == atoms.get_potential_energy()
         np.testing.assert_array_equal(back.get_stress(), atoms.get_stress())
+
+
+#: indices as ase.io.read takes them: ints, negative ints, slices and their strings
+INDICES = [0, 1, 2, -1, -2, -4, 5, -9, ":", "1:3", "::2", "1::2", "-3:", "::-1", "5:",
+           slice(None), slice(1, None, 2), slice(-2, None), slice(3, 0, -1), slice(0, 0)]
+
+
+def _frames(count):
+    frames = [random_packing(3 + i, 0.6, tilt=0.3 * i - 0.4, seed=20 + i) for i in range(count)]
+    for i, atoms in enumerate(frames):
+        atoms.info["frame"] = i
+        atoms.arrays["radius"] *= 1.0 + 1e-9 * np.arange(len(atoms))   # all digits matter
+    return frames
+
+
+def _selection(read, path, index, fmt):
+    """What ``read(path, index, format=fmt)`` gives: frame numbers, or the exception's type."""
+    try:
+        images = read(path, index, format=fmt)
+    except Exception as err:
+        return type(err)
+    if isinstance(images, ase.Atoms):
+        return images.info["frame"]
+    return [atoms.info["frame"] for atoms in images]
+
+
+@pytest.mark.parametrize("count", [1, 2, 4, 7])
+def test_granular_extxyz_selects_frames_as_ase_extxyz(tmp_path, count):
+    """A file of several frames (appended, as the optimisers' extxyz trajectories
+    are written): ``ase.io.read`` and ``ase.io.iread`` select by ``index``
+    exactly as ASE's own extxyz, every frame exact."""
+    frames = _frames(count)
+    path = tmp_path / "frames.extxyz"
+    for atoms in frames:
+        ase.io.write(path, atoms, format="granular-extxyz", append=True)
+    for index in INDICES:
+        want = _selection(ase.io.read, path, index, "extxyz")
+        assert _selection(ase.io.read, path, index, "granular-extxyz") == want, index
+        iread = lambda *a, **k: list(ase.io.iread(*a, **k))     # noqa: E731
+        assert _selection(iread, path, index, "granular-extxyz") == \
+            _selection(iread, path, index, "extxyz"), index
+    assert [a.info["frame"] for a in ase.io.iread(path, format="granular-extxyz")] == \
+        list(range(count))
+    for atoms, back in zip(frames, ase.io.read(path, ":", format="granular-extxyz")):
+        _same_packing(back, atoms)
+    _same_packing(ase.io.read(path, 0, format="granular-extxyz"), frames[0])
+
+
+def test_granular_extxyz_writes_a_list_and_checks_every_frame_first(tmp_path):
+    frames = _frames(3)
+    appended, path = tmp_path / "appended.extxyz", tmp_path / "frames.extxyz"
+    for atoms in frames:
+        ase.io.write(appended, atoms, format="granular-extxyz", append=True)
+    ase.io.write(path, frames, format="granular-extxyz")
+    assert path.read_text() == appended.read_text()
+    assert [a.info["frame"] for a in ase.io.read(path, ":", format="granular-extxyz")] == \
+        [0, 1, 2]
+    frames[2].info["note"] = "two\nlines"
+    bad = tmp_path / "bad.extxyz"
+    with pytest.raises(ValueError, match=r"atoms.info\['note'\]"):
+        ase.io.write(bad, frames, format="granular-extxyz")
+    assert not bad.exists() or bad.read_text() == ""        # no frame written
+
+
+@pytest.mark.parametrize("index", [0, -1, ":", "0:", "-1:", slice(None), 1, -2, "1:", "2::"])
+def test_jambashbulk_is_one_packing_a_file_as_ase_single_image_formats(tmp_path, index):
+    """0, -1 and ':' give the packing; an index past it fails as for ASE's own
+    one-image formats (vasp's POSCAR here)."""
+    atoms = _packings()[0]
+    path = tmp_path / "p.jbb"
+    ase.io.write(path, atoms)
+    ase.io.write(tmp_path / "POSCAR", atoms, format="vasp")
+    try:
+        expected = ase.io.read(tmp_path / "POSCAR", index, format="vasp")
+    except Exception as err:
+        with pytest.raises(type(err)):
+            ase.io.read(path, index)
+        with pytest.raises(type(err)):
+            next(ase.io.iread(path, index))
+        return
+    back = ase.io.read(path, index)
+    assert isinstance(back, list) == isinstance(expected, list)
+    for frame in back if isinstance(back, list) else [back]:
+        _same_packing(frame, atoms)
+    with pytest.raises(ValueError, match="can only store 1 Atoms"):
+        ase.io.write(tmp_path / "two.jbb", [atoms, atoms])
 
 
 # ------------------------------------------------------------------ properties
