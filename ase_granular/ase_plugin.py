@@ -47,14 +47,18 @@ CITATION = ("ase-granular, an ASE calculator for 2D soft discs on sheared period
             "the soft-disc model and jamming protocol of C. S. O'Hern, L. E. Silbert, "
             "A. J. Liu and S. R. Nagel, Phys. Rev. E 68, 011306 (2003)")
 
-#: jamBashBulk packings: ``.jbb``, and jamBashBulk's ``.txt`` files recognised by
-#: their header line (``N = 16 ,L = ... ,L1= {``, after any ``#`` comment lines)
+#: jamBashBulk packings: ``.jbb``, and jamBashBulk's own ``.txt`` files recognised by
+#: their header line (``N = 16 ,L = ... ,L1= {``, after a UTF-8 byte-order mark and
+#: ``#`` comment lines, if any).  One packing a file (``1``); read as bytes (``B``:
+#: ASE opens the file in binary mode), so that comments may hold any bytes (an
+#: author's name in Latin-1) and the reader names the file for what it cannot read
 jambashbulk = ExternalIOFormat(
     desc="jamBashBulk packing of 2D discs (lattice vectors, x y R per disc)",
-    code="1F",
+    code="1B",
     module="ase_granular.io",
     ext=["jbb"],
-    magic_regex=rb"\s*(?:#[^\n]*\n\s*)*N\s*=\s*\d+\s*,\s*L\s*=[^\n]*?L1\s*=\s*\{",
+    magic_regex=(rb"(?:\xef\xbb\xbf)?\s*(?:#[^\n]*\n\s*)*"
+                 rb"N\s*=\s*\d+\s*,\s*L\s*=[^\n]*?L1\s*=\s*\{"),
 )
 
 #: the package's exact extxyz (every float by repr, radii included); no extension

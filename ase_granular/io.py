@@ -367,7 +367,8 @@ def write_granular_extxyz(fd, images):
 
 @contextlib.contextmanager
 def _text_file(file, mode):
-    """``file`` itself if it is an open file, else ``open(file, mode)``, closed on exit.
+    """``file`` itself if it is an open file, else ``open(file, mode)``, closed on exit
+    (``mode`` may be binary, ``'rb'`` / ``'wb'``: the caller then handles bytes).
 
     A path opened for writing or appending gets its parent folders first
     (:func:`writable_path`).
@@ -399,7 +400,7 @@ def writable_path(path):
 
 # ------------------------------------------------------------------ jamBashBulk
 #: a number as jamBashBulk prints it (fixed point), or in any notation Python reads
-_JBB_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)"
+_JBB_NUMBER = r"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[-+]?(?:nan|inf)"
 #: one ``name = value`` item of the header line, the value a number or ``{ a , b }``
 _JBB_ITEM = re.compile(r"([A-Za-z]\w*)\s*=\s*(\{[^{}]*\}|[^\s,{}]+)")
 #: this module's comment line with the cell thickness (jamBashBulk has no z)
@@ -418,10 +419,16 @@ def read_jambashbulk(fd):
     jamBashBulk prints long doubles (19 decimals); each number is read as the
     nearest double.
 
+    The file is read as bytes: a UTF-8 byte-order mark is dropped, ``#``
+    comment lines may hold any bytes (an author's name in Latin-1 comes back
+    with U+FFFD for what is not UTF-8; comments are not returned), and every
+    other line must be UTF-8 text with ASCII numbers.
+
     Parameters
     ----------
-    fd : str, os.PathLike or text file
-        The packing file (jamBashBulk names them ``N16~P1e-3~0001.txt``).
+    fd : str, os.PathLike, binary or text file
+        The packing file (jamBashBulk names them ``N16~P1e-3~0001.txt``);
+        ``ase.io.read`` passes it opened in binary mode.
 
     Returns
     -------
@@ -439,14 +446,13 @@ def read_jambashbulk(fd):
     Raises
     ------
     ValueError
-        Naming the problem, for a file without the header line, without
-        ``N``, ``L1`` or ``L2``, with a value that is not a number, or whose
-        disc block does not hold ``3 N`` numbers between ``{`` and ``}``.
+        Naming the file and the problem, for a file without the header line,
+        without ``N``, ``L1`` or ``L2``, with a value that is not a number,
+        whose disc block does not hold ``3 N`` numbers between ``{`` and
+        ``}``, or with bytes that are not UTF-8 outside ``#`` comments.
     """
-    with _text_file(fd, "r") as f:
-        text = f.read()
     label = (getattr(fd, "name", None) or "<file>") if hasattr(fd, "read") else fd
-    lines = text.splitlines()
+    lines = _jbb_lines(fd, label)
     lz = 1.0
     for number, line in enumerate(lines):
         stripped = line.strip()
@@ -464,10 +470,9 @@ def read_jambashbulk(fd):
     if missing:
         raise ValueError(f"{label}: the header line {lines[number].strip()!r} has no "
                          f"{', '.join(missing)}: not a jamBashBulk packing")
-    try:
-        n = int(header["N"])
-    except ValueError:
-        raise ValueError(f"{label}: N = {header['N']!r} is not a number of discs") from None
+    if not re.fullmatch(r"[0-9]+", header["N"]):
+        raise ValueError(f"{label}: N = {header['N']!r} is not a number of discs")
+    n = int(header["N"])
     L1, L2 = (_jbb_vector(header[name], name, label) for name in ("L1", "L2"))
 
     body = "\n".join(lines[number + 1:])
@@ -580,8 +585,44 @@ def write_jambashbulk(fd, atoms, pressure=None, target_pressure=None):
     lines = [f"# written by ase-granular (cell thickness Lz = {f(cell[2, 2])})", header, "{"]
     lines += [f"{f(x)} ,\t{f(y)} ,\t{f(r)} ,\t" for (x, y), r in zip(xy, radius.astype(float))]
     lines += ["}", "", ""]
-    with _text_file(fd, "w") as out:
-        out.write("\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    with _text_file(fd, "wb") as out:
+        binary = isinstance(out, (io.RawIOBase, io.BufferedIOBase)) or \
+            "b" in str(getattr(out, "mode", ""))
+        out.write(text.encode("ascii") if binary else text)
+
+
+def _jbb_lines(fd, label):
+    """The lines of a jamBashBulk file (a path, a binary or a text file), decoded.
+
+    A UTF-8 byte-order mark is dropped; ``#`` comment lines are decoded with
+    U+FFFD for bytes that are not UTF-8 (an author's name in Latin-1), every
+    other line strictly as UTF-8, whose failure is a ``ValueError`` naming
+    the file, the line and the byte.
+    """
+    try:
+        with _text_file(fd, "rb") as f:
+            data = f.read()
+    except UnicodeDecodeError as err:     # a text file object whose encoding fails
+        raise ValueError(f"{label}: the file is not text in its encoding ({err}); pass the "
+                         "path, or the file opened in binary mode ('rb')") from None
+    if isinstance(data, str):             # a text file object: its characters, as UTF-8
+        data = data.encode("utf-8", errors="surrogateescape")
+    if not isinstance(data, bytes):
+        raise TypeError(f"{label}: read() gave {type(data).__name__}, not bytes or str")
+    lines = []
+    for number, raw in enumerate(data.removeprefix(b"\xef\xbb\xbf").splitlines(), 1):
+        if raw.lstrip().startswith(b"#"):
+            lines.append(raw.decode("utf-8", errors="replace"))
+            continue
+        try:
+            lines.append(raw.decode("utf-8"))
+        except UnicodeDecodeError as err:
+            raise ValueError(f"{label}: line {number} holds the byte "
+                             f"{raw[err.start:err.start + 1]!r} (column {err.start + 1}), "
+                             "which is not UTF-8 text; outside '#' comment lines a "
+                             "jamBashBulk file holds ASCII numbers and punctuation") from None
+    return lines
 
 
 def _jbb_text(value):

@@ -81,7 +81,8 @@ def test_loading_the_plugin_costs_ase_users_no_numba_or_matscipy():
 
 def test_ase_io_formats_registry():
     jbb = ioformats["jambashbulk"]
-    assert (jbb.code, jbb.module_name, jbb.extensions) == ("1F", "ase_granular.io", ["jbb"])
+    # one packing a file, read as bytes (comments may hold any bytes)
+    assert (jbb.code, jbb.module_name, jbb.extensions) == ("1B", "ase_granular.io", ["jbb"])
     assert jbb.can_read and jbb.can_write
     gx = ioformats["granular-extxyz"]
     # several frames a file (the optimisers' extxyz trajectories)
@@ -134,7 +135,7 @@ def test_ase_info_lists_the_plugin():
     assert lines[lines.index("CalculatorPlugin") + 2] == "granular"
     assert set(lines[lines.index("IOFormatPlugin") + 2].split(", ")) == set(FORMATS)
     formats = _run(["-m", "ase", "info", "--formats"])
-    assert "  jambashbulk [rw/single, ext=jbb]: jamBashBulk packing" in formats
+    assert "  jambashbulk [rw/single/binary, ext=jbb]: jamBashBulk packing" in formats
     assert "  granular-extxyz [rw/multi]: Extended XYZ" in formats
     files = _run(["-m", "ase", "info", "--files", str(PACKING), str(LOG)])
     packing_line, log_line = files.splitlines()
@@ -255,6 +256,65 @@ def test_jambashbulk_reader_names_the_problem(tmp_path, text, match):
     path.write_text(text)
     with pytest.raises(ValueError, match=match):
         ase.io.read(path, format="jambashbulk")
+
+
+#: what may come before the header line: a UTF-8 byte-order mark, comment lines of
+#: any bytes (an author's name in Latin-1, in cp1252, in UTF-8; bytes of no encoding)
+PREFIXES = [b"\xef\xbb\xbf", b"\xef\xbb\xbf# by Jos\xc3\xa9\n",
+            b"# author: Jos\xe9 M\xfcller\n", b"\xef\xbb\xbf#\x93quoted\x94\n# \xff\xfe\x00\n",
+            b"  # \xe9\n\n#\xc3\n"]
+
+
+@pytest.mark.parametrize("prefix", PREFIXES)
+@pytest.mark.parametrize("suffix", [".jbb", ".txt"])
+@pytest.mark.parametrize("newline", [b"\n", b"\r\n"])
+def test_jambashbulk_reads_a_byte_order_mark_and_any_bytes_in_comments(tmp_path, prefix,
+                                                                       suffix, newline):
+    """By extension or by content (ASE's ``filetype``), by path or from a binary
+    file object: the packing as without the prefix."""
+    want = ase.io.read(PACKING)
+    path = tmp_path / f"packing{suffix}"
+    path.write_bytes((prefix + PACKING.read_bytes()).replace(b"\n", newline))
+    assert filetype(str(path)) == "jambashbulk"
+    _same_packing(ase.io.read(path), want)
+    with open(path, "rb") as fd:
+        _same_packing(ase.io.read(fd, format="jambashbulk"), want)
+    lz = random_packing(5, 0.8, lz=2.5, seed=11)         # the writer's Lz comment still read
+    ase.io.write(tmp_path / "lz.jbb", lz)
+    (tmp_path / "lz.jbb").write_bytes(prefix + (tmp_path / "lz.jbb").read_bytes())
+    _same_packing(ase.io.read(tmp_path / "lz.jbb"), lz)
+
+
+@pytest.mark.parametrize("where, old, new, match", [
+    ("a disc line", b"{\n", b"{\n\xe9", r"line 7 holds the byte b'\\xe9' \(column 1\)"),
+    ("the header", b" ,P = ", b" ,\xff= ", r"line 5 holds the byte b'\\xff' \(column 1\d\d\)"),
+    ("a number", b"{\n", b"{\n\xd9\xa3", r"= '\u0663[0-9.]+' is not a number"),   # Arabic-Indic 3
+    ("N", b"N = 16 ,", b"N = 1\xd9\xa6 ,", r"N = '1\u0666' is not a number of discs"),
+    ("N", b"N = 16 ,", b"N = 1_6 ,", r"N = '1_6' is not a number of discs"),
+])
+def test_jambashbulk_reader_names_the_file_for_bytes_it_cannot_read(tmp_path, where, old,
+                                                                     new, match):
+    """Outside comments numbers are strict: ASCII digits, and bytes that are not
+    UTF-8 give a ValueError naming the file, the line and the byte."""
+    path = tmp_path / "bad.jbb"
+    path.write_bytes(PACKING.read_bytes().replace(old, new, 1))
+    with pytest.raises(ValueError, match=re.escape(str(path)) + ".*" + match):
+        ase.io.read(path)
+
+
+def test_jambashbulk_from_a_text_file_object(tmp_path):
+    """A text file object (StringIO, or a file opened in text mode): read as its
+    characters; one whose encoding fails gives a ValueError naming the file."""
+    want = ase.io.read(PACKING)
+    text = "\ufeff# Jos\u00e9\n" + PACKING.read_text()
+    _same_packing(ase.io.read(io.StringIO(text), format="jambashbulk"), want)
+    path = tmp_path / "latin.jbb"
+    path.write_bytes(b"# Jos\xe9\n" + PACKING.read_bytes())
+    _same_packing(ase.io.read(path), want)
+    with open(path, encoding="utf-8") as fd:
+        with pytest.raises(ValueError, match=re.escape(str(path)) + r": the file is not text"
+                                             r".*opened in binary mode"):
+            ase.io.read(fd, format="jambashbulk")
 
 
 # ------------------------------------------------------------------ extxyz
