@@ -10,8 +10,8 @@
   where one is given, by extension or content:
 
   - ``jambashbulk``: jamBashBulk packings
-    (:func:`~ase_granular.io.read_jambashbulk`,
-    :func:`~ase_granular.io.write_jambashbulk`); extension ``.jbb`` (ASE has
+    (:func:`~ase_granular.jambashbulk.read_jambashbulk`,
+    :func:`~ase_granular.jambashbulk.write_jambashbulk`); extension ``.jbb`` (ASE has
     none of that name), and jamBashBulk's own ``.txt`` files are recognised by
     their header line;
   - ``granular-extxyz``: the package's exact extxyz
@@ -23,12 +23,12 @@
     them as for ASE's ``extxyz``.  ``jambashbulk`` holds one packing a file
     (code ``1``): ASE gives it for ``index`` 0, -1 or ``':'``.
 
-The readers and writers live in :mod:`ase_granular.io`, which ASE's
-``ase.io`` imports when a file is read or written (``module=`` of each
-format).  ASE's newer plugin collection (``ase._4.plugins``, behind
+The readers and writers live in :mod:`ase_granular.jambashbulk` and
+:mod:`ase_granular.io`, which ASE's ``ase.io`` imports when a file is read or
+written (``module=`` of each format).  ASE's newer plugin collection (``ase._4.plugins``, behind
 ``ase info --formats``) looks them up in this module instead, under the
 same names, ``read_<format>`` and ``write_<format>``: this module forwards
-those names to :mod:`ase_granular.io`.
+those names to the modules of the formats.
 
 ASE loads the ``ase.ioformats`` entry points while ``ase.io.formats`` is
 still being imported, and the ``ase.plugins`` ones while ``ase._4.plugins``
@@ -55,7 +55,7 @@ CITATION = ("ase-granular, an ASE calculator for 2D soft discs on sheared period
 jambashbulk = ExternalIOFormat(
     desc="jamBashBulk packing of 2D discs (lattice vectors, x y R per disc)",
     code="1B",
-    module="ase_granular.io",
+    module="ase_granular.jambashbulk",
     ext=["jbb"],
     magic_regex=(rb"(?:\xef\xbb\xbf)?\s*(?:#[^\n]*\n\s*)*"
                  rb"N\s*=\s*\d+\s*,\s*L\s*=[^\n]*?L1\s*=\s*\{"),
@@ -72,15 +72,15 @@ granular_extxyz = ExternalIOFormat(
 )
 
 
-#: functions forwarded to :mod:`ase_granular.io` for ASE's plugin collection
-_IO_FUNCTIONS = ("read_jambashbulk", "write_jambashbulk",
-                 "read_granular_extxyz", "write_granular_extxyz")
+#: functions forwarded for ASE's plugin collection, and the module of each
+_IO_FUNCTIONS = {"read_jambashbulk": "jambashbulk", "write_jambashbulk": "jambashbulk",
+                 "read_granular_extxyz": "io", "write_granular_extxyz": "io"}
 
 
 def __getattr__(name):
     if name in _IO_FUNCTIONS:
-        from . import io
-        return getattr(io, name)
+        import importlib
+        return getattr(importlib.import_module(f"ase_granular.{_IO_FUNCTIONS[name]}"), name)
     if name != "__ase_plugins__":
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     from ase._4.plugins.plugin import CalculatorPlugin

@@ -82,7 +82,8 @@ def test_loading_the_plugin_costs_ase_users_no_numba_or_matscipy():
 def test_ase_io_formats_registry():
     jbb = ioformats["jambashbulk"]
     # one packing a file, read as bytes (comments may hold any bytes)
-    assert (jbb.code, jbb.module_name, jbb.extensions) == ("1B", "ase_granular.io", ["jbb"])
+    assert (jbb.code, jbb.module_name, jbb.extensions) == ("1B", "ase_granular.jambashbulk",
+                                                          ["jbb"])
     assert jbb.can_read and jbb.can_write
     gx = ioformats["granular-extxyz"]
     # several frames a file (the optimisers' extxyz trajectories)
