@@ -158,8 +158,9 @@ def write_packing(path, atoms):
     docstring): numbers, booleans, numeric arrays and one-line strings without
     backslashes that do not look like numbers or booleans are safe.
 
-    A calculator's results are not written (compute them again on the frame
-    read back).  Several frames in one file: write each to the same open file
+    Integer arrays must hold 32-bit integers, as which ASE's reader reads them
+    back.  A calculator's results are not written (compute them again on the
+    frame read back).  Several frames in one file: write each to the same open file
     (or ``ase.io.write(path, images, format='granular-extxyz')``).
     """
     text = _packing_text(atoms)
@@ -185,6 +186,12 @@ def _packing_text(atoms):
             raise ValueError(f"cannot write per-disc array {name!r}: the extxyz Properties "
                              "header needs a name of letters, digits and _ (no ':', spaces, "
                              "quotes or '='), other than 'species' and 'pos'; rename it")
+        int32 = np.iinfo(np.int32)
+        if kind == "I" and values.size and (values.min() < int32.min or values.max() > int32.max):
+            raise ValueError(f"cannot write per-disc array {name!r}: ASE's extxyz reader reads "
+                             f"integer columns as 32-bit integers, and it holds {values.min()} "
+                             f"to {values.max()}, beyond {int32.min} to {int32.max}; store it "
+                             "elsewhere, or as floats (exact up to 2**53)")
         values = values.reshape(n, int(np.prod(values.shape[1:], dtype=int)))
         columns.append((name, kind, values.shape[1], values))
     lattice = " ".join(repr(float(x)) for x in atoms.cell.array.ravel())

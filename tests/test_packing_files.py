@@ -127,3 +127,24 @@ def test_write_packing_refuses_a_column_name_the_header_cannot_carry(tmp_path, n
     with pytest.raises(ValueError, match="per-disc array"):
         write_packing(path, atoms)
     assert not path.exists()
+
+
+@pytest.mark.parametrize("values", [[0, 2**31], [-2**31 - 1, 5], [7, 2**40]])
+@pytest.mark.parametrize("dtype", [np.int64, np.uint64])
+def test_write_packing_refuses_an_integer_column_beyond_int32(tmp_path, values, dtype):
+    """ASE's extxyz reader reads integer columns as int32: a larger value, in the first
+    row or a later one, is refused naming the column, before the file is written."""
+    if dtype is np.uint64 and min(values) < 0:
+        values = [abs(v) for v in values]
+    atoms = _small_packing()
+    atoms.arrays["tag"] = np.zeros(len(atoms), dtype=dtype)
+    atoms.arrays["tag"][[0, 3]] = values
+    path = tmp_path / "p.extxyz"
+    with pytest.raises(ValueError, match=r"per-disc array 'tag'.*32-bit integers"):
+        write_packing(path, atoms)
+    assert not path.exists()
+    atoms.arrays["tag"] = np.array([2**31 - 1, 0, 1, 0, 3, 9], dtype=dtype)
+    if dtype is np.int64:
+        atoms.arrays["tag"][1] = -2**31
+    write_packing(path, atoms)                      # the int32 range itself round-trips
+    np.testing.assert_array_equal(read_packing(path).arrays["tag"], atoms.arrays["tag"])
