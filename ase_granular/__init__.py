@@ -20,7 +20,8 @@ workflows; everything else lives in namespaces, one module a room, in layers
   :mod:`~ase_granular.shear`;
 - analysis: :mod:`~ase_granular.analysis`, :mod:`~ase_granular.hessian`,
   :mod:`~ase_granular.modes`, :mod:`~ase_granular.elasticity`;
-- IO and sweeps: :mod:`~ase_granular.io`, :mod:`~ase_granular.progress`,
+- IO and sweeps: :mod:`~ase_granular.io`, :mod:`~ase_granular.jambashbulk`,
+  :mod:`~ase_granular.progress`,
   :mod:`~ase_granular.sweep` (a subpackage: sweeps of tasks and their
   stores, on Dask, optional), :mod:`~ase_granular.cli`,
   :mod:`~ase_granular.plotting` (matplotlib, optional).
@@ -43,9 +44,9 @@ _NAMES = {
     "NotRelaxed": "elasticity", "UnstablePacking": "elasticity",
     "vibrational_modes": "modes", "density_of_states": "modes",
 }
-_NAMESPACES = ("analysis", "cell", "contact", "elasticity", "hessian", "io", "jamming",
-               "kernels", "linalg", "modes", "neighbours", "optimize", "packing", "shear",
-               "sweep")
+_NAMESPACES = ("analysis", "cell", "contact", "elasticity", "hessian", "io", "jambashbulk",
+               "jamming", "kernels", "linalg", "modes", "neighbours", "optimize", "packing",
+               "shear", "sweep")
 
 __all__ = list(_NAMES) + list(_NAMESPACES)
 __version__ = "0.1.0"
