@@ -186,7 +186,9 @@ def write_jambashbulk(fd, atoms, pressure=None, target_pressure=None):
         if not np.all(np.isfinite(values)):
             raise ValueError(f"the {name} hold NaN or inf: jamBashBulk stores finite numbers")
     f = _jbb_text
-    header = (f"N = {n} ,L = {f(np.sqrt(cell[0, 0] * cell[1, 1]))} ,L1= {{ {f(cell[0, 0])} , "
+    area = float(cell[0, 0]) * float(cell[1, 1])
+    side = np.sqrt(area) if np.isfinite(area) else np.sqrt(cell[0, 0]) * np.sqrt(cell[1, 1])
+    header = (f"N = {n} ,L = {f(side)} ,L1= {{ {f(cell[0, 0])} , "
               f"{f(cell[0, 1])} }}  ,L2= {{ {f(cell[1, 0])} , {f(cell[1, 1])} }}  ,")
     for name, value, key in (("P", pressure, "pressure"),
                              ("P0", target_pressure, "target_pressure")):

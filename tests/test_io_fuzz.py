@@ -24,28 +24,24 @@ is refused by ``ase.io.write``.
 
 Examples are fixed (``derandomize=True``) and few enough for the suite (a
 few hundred, seconds).  By hand, for thousands:
-``ASE_GRANULAR_IO_FUZZ_EXAMPLES=5000 python -m pytest -q tests/test_io_fuzz.py``
-(that many examples for each test).
+``ASE_GRANULAR_FUZZ_SCALE=20 python -m pytest -q tests/test_io_fuzz.py``
+(twenty times the suite's examples, as for every fuzzer here).
 """
 import io
-import os
 from pathlib import Path
 
 import ase.io
 import numpy as np
 from ase import Atoms
 from ase.calculators.singlepoint import SinglePointCalculator
+from helpers import FUZZ_SCALE
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ase_granular.io import read_packing, read_trajectory
 
-#: examples for each test when run by hand (0: the suite's own numbers)
-BY_HAND = int(os.environ.get("ASE_GRANULAR_IO_FUZZ_EXAMPLES", "0"))
-
-
 def fuzz(examples):
-    return settings(max_examples=BY_HAND or examples, derandomize=True, deadline=None,
+    return settings(max_examples=FUZZ_SCALE * examples, derandomize=True, deadline=None,
                     database=None, print_blob=False,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
