@@ -11,6 +11,7 @@ section "Cell, properties and units".
 """
 import copy
 import numbers
+import warnings
 
 import numpy as np
 from ase import Atoms
@@ -129,6 +130,7 @@ class GranularCalculator(Calculator):
         self._nlist = None
         self._asked = set()     # properties asked for the current configuration
         self._anticipated = set()
+        self._thickness = _ThicknessWatch()
         super().__init__(k=k, alpha=alpha, radii=radii, skin=skin, **kwargs)
 
     def __copy__(self):
@@ -334,6 +336,9 @@ class GranularCalculator(Calculator):
         if old is None or "cell" in changes or "pbc" in changes:
             H, volume = planar_cell(atoms.cell.array, atoms.pbc)
             slope = plane_slope(atoms.cell.array)
+            if old is not None:
+                self._thickness.see(old.volume / abs(np.linalg.det(old.H)),
+                                    volume / abs(np.linalg.det(H)))
         else:
             H, volume, slope = old.H, old.volume, old.slope
         nl = self._nlist
@@ -404,6 +409,40 @@ def granular_calculator(atoms, who="ase_granular"):
         raise NotGranular(f"{who} needs atoms.calc to be a GranularCalculator (got {got}): "
                           "atoms.calc = GranularCalculator()")
     return calc
+
+
+class ThicknessDriftWarning(UserWarning):
+    """The cell's thickness ``Lz`` keeps changing from call to call (see
+    :class:`_ThicknessWatch`)."""
+
+
+class _ThicknessWatch:
+    """Warns once when the thickness ``V / A`` drifts: changed by more than
+    :attr:`RELATIVE` in the same direction at :attr:`CALLS` cell changes in a
+    row.  The energy does not depend on ``Lz`` (``s_zz = 0``), so an ASE cell
+    filter run at ``scalar_pressure`` without the in-plane mask squeezes it
+    at every step and never converges; a user who sets ``Lz`` once is not
+    warned."""
+
+    RELATIVE = 1e-6
+    CALLS = 3
+
+    def __init__(self):
+        self.run, self.sign, self.warned = 0, 0, False
+
+    def see(self, before, after):
+        change = (after - before) / before
+        sign = int(np.sign(change)) if abs(change) > self.RELATIVE else 0
+        self.run = self.run + 1 if sign and sign == self.sign else (1 if sign else 0)
+        self.sign = sign
+        if self.run >= self.CALLS and not self.warned:
+            self.warned = True
+            warnings.warn(
+                f"the cell's thickness Lz has changed at {self.run} cell changes in a row "
+                f"(now {after:.6g}): the energy does not depend on it (s_zz = 0), so an ASE "
+                "cell filter run at scalar_pressure squeezes it for ever; pass "
+                "mask=[1, 1, 0, 0, 0, 1] to the filter (warned once)",
+                ThicknessDriftWarning, stacklevel=5)
 
 
 class _State:

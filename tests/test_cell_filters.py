@@ -34,6 +34,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from ase_granular import GranularCalculator, random_packing
+from ase_granular.calculator import ThicknessDriftWarning
 from ase_granular.analysis import packing_fraction
 from ase_granular.cell import plane_slope, thickness
 from ase_granular.optimize import FIRE, fire_parameters
@@ -178,10 +179,52 @@ def test_scalar_pressure_without_mask_squeezes_lz():
     filt = UnitCellFilter(atoms, scalar_pressure=1e-2)
     lz = [atoms.cell.array[2, 2]]
     opt = BFGS(filt, logfile=None, alpha=1.0)
-    for _ in opt.irun(fmax=1e-8, steps=40):
-        assert atoms.get_stress()[2] == 0.0
-        lz.append(atoms.cell.array[2, 2])
+    with pytest.warns(ThicknessDriftWarning, match="mask"):      # and the calculator says so
+        for _ in opt.irun(fmax=1e-8, steps=40):
+            assert atoms.get_stress()[2] == 0.0
+            lz.append(atoms.cell.array[2, 2])
     assert np.all(np.diff(lz[1:]) < 0.0) and lz[-1] < 0.95   # irun yields once before a step
+
+
+def _thickness_warnings(run):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run()
+    return [w for w in caught if issubclass(w.category, ThicknessDriftWarning)]
+
+
+def test_a_filter_squeezing_lz_at_a_pressure_is_warned_once_naming_the_mask():
+    """Without the mask at ``scalar_pressure`` the run drifts in Lz and never converges:
+    the calculator sees the thickness change at every cell change and says so, once."""
+    atoms = random_packing(32, 0.9, seed=2)
+    atoms.calc = GranularCalculator()
+    caught = _thickness_warnings(lambda: BFGS(UnitCellFilter(atoms, scalar_pressure=1e-2),
+                                              logfile=None, alpha=1.0).run(fmax=1e-8, steps=30))
+    assert len(caught) == 1, caught
+    assert "mask=[1, 1, 0, 0, 0, 1]" in str(caught[0].message)
+
+    masked = random_packing(32, 0.9, seed=2)
+    masked.calc = GranularCalculator()
+    assert not _thickness_warnings(lambda: BFGS(
+        UnitCellFilter(masked, mask=[1, 1, 0, 0, 0, 1], scalar_pressure=1e-2),
+        logfile=None, alpha=1.0).run(fmax=1e-8, steps=30))
+    free = random_packing(32, 0.9, seed=2)          # zero pressure, no mask: Lz moves ~1e-10
+    free.calc = GranularCalculator()
+    assert not _thickness_warnings(lambda: BFGS(UnitCellFilter(free), logfile=None,
+                                                alpha=1.0).run(fmax=1e-8, steps=30))
+
+    def set_lz_once_then_shear():
+        user = random_packing(32, 0.9, seed=2)
+        user.calc = GranularCalculator()
+        cell = user.cell.array.copy()
+        cell[2, 2] = 3.0
+        user.set_cell(cell)
+        user.get_stress()
+        for step in range(5):
+            cell[1, 0] += 0.01 * cell[0, 0]
+            user.set_cell(cell, scale_atoms=True)
+            user.get_stress()
+    assert not _thickness_warnings(set_lz_once_then_shear)
 
 
 # ------------------------------------------------------------------ filters at fixed pressure
