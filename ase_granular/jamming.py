@@ -108,8 +108,8 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     k, alpha = model_parameters(atoms)
     diameter = mean_diameter(atoms)
     fmax = ftol * target_pressure * diameter
+    _check_resolvable(atoms, target_pressure, ftol)
     target_x = reduced_overlap(target_pressure, k, alpha, diameter)
-    _check_resolvable(atoms, fmax, target_x * diameter)
 
     jammed = []                     # (phi, x) of jammed states of the current packing
     below = above = None            # latest phi under / over the target
@@ -224,17 +224,48 @@ def _safeguard(new_phi, phi, below, above):
     return float(np.clip(new_phi, phi * (1.0 - MAX_PHI_STEP), phi * (1.0 + MAX_PHI_STEP)))
 
 
-def _check_resolvable(atoms, fmax, overlap):
-    """Refuse targets below the rounding floor: of the positions for the overlap, of the
-    forces for the force tolerance."""
+def _unresolvable(atoms, pressure, ftol):
+    """Why ``pressure`` (with ``ftol``) is below the rounding floor of ``atoms``, or ''.
+
+    The floors: of the positions for the overlap (``100 eps sqrt(A)``), and of
+    the forces for the force tolerance ``ftol p d`` (that resolution times the
+    contact stiffness at the overlap).
+    """
     k, alpha = model_parameters(atoms)
+    diameter = mean_diameter(atoms)
     resolution = 100.0 * np.finfo(float).eps * np.sqrt(cell_area(atoms))
+    overlap = reduced_overlap(pressure, k, alpha, diameter) * diameter
     if not overlap > resolution:
-        raise ValueError(f"the contact overlap at this pressure, {overlap:.3g} (alpha = "
-                         f"{alpha:g}), is below the double-precision resolution {resolution:.3g} "
-                         "of the positions: raise the pressure or alpha")
-    stiffness = float(stiffness_array(overlap, k, alpha))
-    floor = resolution * stiffness
+        return (f"the contact overlap at this pressure, {overlap:.3g} (alpha = {alpha:g}), is "
+                f"below the double-precision resolution {resolution:.3g} of the positions")
+    floor = resolution * float(stiffness_array(overlap, k, alpha))
+    fmax = ftol * pressure * diameter
     if fmax < floor:
-        raise ValueError(f"force tolerance {fmax:.3g} is below the double-precision floor "
-                         f"{floor:.3g} of this packing: raise the pressure or ftol")
+        return (f"the force tolerance {fmax:.3g} (ftol {ftol:g} times p d) is below the "
+                f"double-precision floor {floor:.3g} of this packing")
+    return ""
+
+
+def smallest_resolvable_pressure(atoms, ftol=FORCE_TOLERANCE):
+    """The lowest target pressure :func:`jam` accepts for ``atoms`` at ``ftol`` (to 1 %).
+
+    Both floors fall with the pressure faster than the tolerance does, so the
+    accepted pressures are those above this one.
+    """
+    low, high = 1e-300, 1e300
+    while high / low > 1.01:
+        middle = np.sqrt(low) * np.sqrt(high)
+        if _unresolvable(atoms, middle, ftol):
+            low = middle
+        else:
+            high = middle
+    return float(high)
+
+
+def _check_resolvable(atoms, pressure, ftol):
+    """Refuse a target below the rounding floor, naming the lowest pressure that is not."""
+    why = _unresolvable(atoms, pressure, ftol)
+    if why:
+        lowest = smallest_resolvable_pressure(atoms, ftol)
+        raise ValueError(f"{why}: raise the target pressure to at least {lowest:.2g} (or "
+                         f"jam's ftol, or alpha)")

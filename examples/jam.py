@@ -14,7 +14,7 @@ from ase_granular import GranularCalculator, random_packing
 from ase_granular.cli import (ArgumentParser, non_negative_int, positive_float, positive_int,
                               run_command)
 from ase_granular.io import write_packing
-from ase_granular.jamming import jam
+from ase_granular.jamming import jam, set_packing_fraction, smallest_resolvable_pressure
 
 
 def main():
@@ -32,6 +32,16 @@ def main():
 
     atoms = random_packing(args.n, 0.8, seed=args.seed)
     atoms.calc = GranularCalculator(alpha=args.alpha)
+    # every target checked before any work: at about phi_J (0.84), where jam compresses to
+    near_jamming = atoms.copy()
+    near_jamming.calc = GranularCalculator(alpha=args.alpha)
+    set_packing_fraction(near_jamming, 0.84)
+    lowest = smallest_resolvable_pressure(near_jamming)
+    too_low = [p for p in args.pressures if p < lowest]
+    if too_low:
+        raise ValueError(f"--pressures {' '.join(f'{p:g}' for p in too_low)}: below "
+                         f"{lowest:.2g}, where double precision cannot resolve the overlaps "
+                         f"of {args.n} discs at alpha = {args.alpha:g}; raise them or alpha")
     print(f"{'p target':>9} {'phi':>9} {'Z':>6} {'Z_stable':>8} {'rattlers':>8} "
           f"{'p':>10} {'E/N':>10} {'max|F|':>9} {'time':>6}")
     for target in sorted(args.pressures):  # as pressure_series: up from the jamming point

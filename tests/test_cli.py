@@ -450,6 +450,8 @@ def test_every_examples_help_shows_its_defaults(example):
      r"jam.py: error: alpha must be > 1"),
     ("jam.py", ["--n", "8", "--out", "{tmp}/file"], r"jam.py: error: File exists: .*file"),
     ("vdos.py", ["--p-min", "1"], r"vdos.py: error: need --p-min below --p-max"),
+    ("jam.py", ["--n", "16", "--pressures", "1e-2", "1e-14", "--out", "{tmp}/j"],
+     r"jam.py: error: --pressures 1e-14: below [0-9.e-]+, where double precision"),
     ("phi_j_distribution.py", ["--seeds", "0"], r"argument --seeds: must be a positive integer"),
     ("jamming_scaling.py", ["--p-min", "0.5"], r"argument --p-min: must be below 1e-2"),
 ])

@@ -214,6 +214,25 @@ def test_jam_refuses_an_overlap_below_the_resolution():
         jam(atoms, 1e-3)
 
 
+@pytest.mark.parametrize("n, alpha, ftol", [(16, 2.0, 1e-4), (64, 2.0, 1e-4), (64, 2.5, 1e-4),
+                                            (64, 2.0, 1e-2), (256, 1.5, 1e-4)])
+def test_jams_refusal_names_the_lowest_pressure_it_accepts(n, alpha, ftol):
+    """Below the floor the error names the lowest target pressure ``jam`` accepts, what a
+    sweep or an example can change (a sweep cannot set ftol): just below it jam refuses
+    before any work, just above it the floors pass."""
+    from ase_granular.jamming import _unresolvable, smallest_resolvable_pressure
+    atoms = random_packing(n, 0.85, seed=1)
+    atoms.calc = GranularCalculator(alpha=alpha)
+    lowest = smallest_resolvable_pressure(atoms, ftol)
+    assert 1e-300 < lowest < 1e-3
+    assert _unresolvable(atoms, 1.02 * lowest, ftol) == ""
+    before = atoms.positions.copy()
+    with pytest.raises(ValueError, match=rf"raise the target pressure to at least "
+                                         rf"{lowest:.2g}"):
+        jam(atoms, 0.98 * lowest, ftol=ftol)
+    np.testing.assert_array_equal(atoms.positions, before)      # refused before any work
+
+
 @pytest.mark.parametrize("max_strain, step", [(np.inf, 0.01), (0.1, np.inf), (np.nan, 0.01),
                                               (0.1, 0.0), (-0.1, 0.01)])
 def test_shear_refuses_non_finite_strains(max_strain, step):
