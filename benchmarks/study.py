@@ -59,6 +59,10 @@ STUDIES = {
                                "venv)"),
     "min_peers": ("min_peers", "minimisation from random side by side with LAMMPS (needs a "
                                "LAMMPS venv)"),
+    "point_peers": ("peers.point", "one E+F+S call beside LAMMPS and JAX-MD: agreement and "
+                                   "time per call (needs their venvs)"),
+    "moduli_peers": ("peers.moduli", "elastic moduli beside JAX-MD's athermal_moduli: "
+                                     "agreement and time (needs a JAX-MD venv)"),
 }
 
 
