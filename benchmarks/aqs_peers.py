@@ -1,12 +1,12 @@
 """AQS against LAMMPS in one sitting: the package FIRE path, Newton, and LAMMPS' FIRE and CG.
 
-    python -m benchmarks aqs_peers --lammps-python .peer-venvs/peers-lammps/bin/python
+    python -m benchmarks aqs_peers --lammps-python /tmp/peer-venvs/lammps/bin/python
     python -m benchmarks aqs_peers --lammps-python ... --steps 50 --rounds 1    # quicker
     python -m benchmarks aqs_peers --steps 10 --rounds 1                       # no LAMMPS
     python -m benchmarks aqs_peers --smoke         # N = 64, 2 steps, 1 round, no LAMMPS
 
-The AQS target, measured side by side: the whole AQS workflow of the
-LAMMPS peer comparison, on its input: the jammed packing
+The AQS target, measured side by side: the whole AQS workflow, one input
+for every method: the jammed packing
 (``random_packing(1024, 0.84, seed=7)``,
 ``jam(atoms, 1e-3)``, the package FIRE to ``max|F_i| < 1e-12``, positions
 wrapped), sheared in ``--steps`` steps of 1e-4, every relaxation to
@@ -19,23 +19,22 @@ machine's load falls on every method alike):
   (the package FIRE, the default);
 - ``ours Newton``: the same with ``optimizer=Newton`` (one Newton kept, the
   linear-response predictor each step);
-- ``LAMMPS``: the LAMMPS peer script ``wf_lammps.py aqs`` (not in this
-  repository) in a venv with ``lammps[mpi]`` (``--lammps-python``), which runs
-  LAMMPS' FIRE and then its CG on the same configuration file; its own wall
-  times are read from its JSON.  Without ``--lammps-python`` LAMMPS is left
-  out (a note says so).
+- ``LAMMPS``: ``benchmarks/peers/lammps_peer.py aqs`` in a venv with
+  ``lammps[mpi]`` (``--lammps-python``; the venv's commands are in that
+  script), which runs LAMMPS' FIRE and then its CG (FIRE's ``dt`` and
+  ``dtmax`` those of ``fire_parameters``) on the configuration file
+  written here, the same ``--steps``; its own wall times are read from its
+  JSON.  Without ``--lammps-python`` LAMMPS is left out (a note says so).
 
 Printed: one table (wall seconds: median and range over the rounds; force
 evaluations; ratios to ours FIRE, measured in this run), and how the curves
-agree: ``max|tau_Newton - tau_FIRE|`` up to the first stress drop of the FIRE
+agree (LAMMPS' with ours FIRE: the first step where they differ by more than
+1e-9, and max |dtau| before it), and ours' two: ``max|tau_Newton - tau_FIRE|`` up to the first stress drop of the FIRE
 curve, and the steps where the two curves differ by more than 1e-9 (they
 land in different minima at an instability).  The JSON keeps it all.
 The packing is ``systems.jammed``.  Nothing asserts on a time.
 """
-import json
-import os
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -43,12 +42,12 @@ from pathlib import Path
 import numpy as np
 
 from ase_granular import GranularCalculator, quasistatic_shear
-from ase_granular.optimize import Newton
+from ase_granular.optimize import Newton, fire_parameters
 
+from .peers import rotated, run_peer, write_config
 from .study import Study
 from .systems import FMAX, jammed
 
-PEERS = Path(__file__).resolve().parent.parent.parent / "shared" / "peers" / "workflows"
 STRAIN_STEP = 1e-4
 
 
@@ -65,23 +64,28 @@ def ours(base, steps, newton):
             "methods": [r["method"] for r in records]}
 
 
-def peer_lammps(python, folder, workflow, quick=False):
-    """``wf_lammps.py <workflow>`` (``aqs`` or ``min``) on the configurations in ``folder``
-    (``configs/``, as ``wf_ours.py configs`` writes them); its runs, from its JSON."""
-    env = dict(os.environ, PEER_OUT=str(folder),
-               PYTHONPATH=str(PEERS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    args = [python, str(PEERS / "wf_lammps.py"), workflow] + (["--quick"] if quick else [])
-    subprocess.run(args, env=env, check=True, stdout=subprocess.DEVNULL)
-    name = {"aqs": "wf2_aqs_lammps", "min": "wf1_min_lammps"}[workflow]
-    with open(Path(folder) / "results" / f"{name}.json") as f:
-        return json.load(f)["runs"]
+def lammps(python, config, steps, atoms):
+    """``lammps_peer.py aqs`` on ``config`` (of ``atoms``): its FIRE and CG runs."""
+    answer = run_peer(python, "lammps", "aqs", config, "--steps", steps,
+                      "--strain-step", STRAIN_STEP, "--fmax", FMAX, *fire_options(atoms))
+    return {case: {"wall_s": run["wall_s"], "force_evaluations": run["force_evaluations"],
+                   "tau": run["tau"], "versions": answer["versions"]}
+            for case, run in answer["runs"].items()}
 
 
-def lammps(python, folder, steps):
-    """``wf_lammps.py aqs`` on the configuration in ``folder``; its FIRE and CG runs."""
-    runs = peer_lammps(python, folder, "aqs", quick=steps == 50)
-    return {run["case"]: {"wall_s": run["wall_s"], "force_evaluations": run["force_evaluations"],
-                          "tau": run.get("tau")} for run in runs}
+def fire_options(atoms):
+    """``--fire-dt``, ``--fire-dtmax`` of the LAMMPS peer: ``fire_parameters(atoms)``, as ours."""
+    p = fire_parameters(atoms)
+    return ["--fire-dt", p["dt"], "--fire-dtmax", p["dtmax"]]
+
+
+def branch(tau, reference, tolerance=1e-9):
+    """``(first step where |tau - reference| > tolerance, max |tau - reference| before it)``."""
+    tau, reference = np.asarray(tau), np.asarray(reference)
+    apart = np.flatnonzero(np.abs(tau - reference) > tolerance)
+    before = apart[0] if len(apart) else len(tau)
+    return (int(apart[0]) if len(apart) else None,
+            float(np.max(np.abs(tau[:before] - reference[:before]))) if before else None)
 
 
 def first_drop(tau):
@@ -97,13 +101,11 @@ class AqsPeers(Study):
 
     @classmethod
     def arguments(cls, parser):
-        parser.add_argument("--lammps-python", help="python of a venv with LAMMPS (run.sh)")
-        parser.add_argument("--steps", type=int, default=500,
-                            help="strain steps of 1e-4 (LAMMPS runs 500, or 50 with its "
-                                 "--quick)")
+        parser.add_argument("--lammps-python", help="python of a venv with lammps[mpi] "
+                                                    "(benchmarks/peers/lammps_peer.py)")
+        parser.add_argument("--steps", type=int, default=500, help="strain steps of 1e-4")
         parser.add_argument("--rounds", type=int, default=2)
-        parser.add_argument("--n", type=int, default=1024,
-                            help="discs (LAMMPS only at the peer workflows' 1024)")
+        parser.add_argument("--n", type=int, default=1024, help="discs")
 
     @classmethod
     def smoke(cls, options):
@@ -112,10 +114,7 @@ class AqsPeers(Study):
 
     def setup(self):
         o = self.options
-        if o.lammps_python and (o.steps not in (50, 500) or o.n != 1024):
-            raise SystemExit("with LAMMPS, --steps is 500 or 50 and --n 1024 (what "
-                             "wf_lammps.py aqs runs)")
-        self.base = jammed(o.n)    # the peer workflows' AQS start (wf_ours.py configs) at 1024
+        self.base = jammed(o.n)
         ours(self.base, 2, False)
         ours(self.base, 2, True)                              # compile, untimed
 
@@ -124,18 +123,14 @@ class AqsPeers(Study):
         runs = {"ours FIRE": [], "ours Newton": []}
         with tempfile.TemporaryDirectory() as folder:
             if o.lammps_python:
-                configs = Path(folder) / "configs"
-                configs.mkdir()
-                np.savez(configs / "jammed_p0.001_N1024.npz", positions=base.positions[:, :2],
-                         radii=base.arrays["radius"], cell=base.cell.array,
-                         meta=json.dumps({"by": "python -m benchmarks aqs_peers"}))
+                config = write_config(Path(folder) / "jammed.npz", base, by="aqs_peers")
                 runs.update({"LAMMPS fire": [], "LAMMPS cg": []})
             methods = ["ours FIRE", "ours Newton"] + (["LAMMPS"] if o.lammps_python else [])
             for r in range(o.rounds):
-                order = methods[r % len(methods):] + methods[:r % len(methods)]
-                for method in order:
+                for method in rotated(methods, r):
                     if method == "LAMMPS":
-                        for case, result in lammps(o.lammps_python, folder, o.steps).items():
+                        for case, result in lammps(o.lammps_python, config, o.steps,
+                                                     base).items():
                             runs[f"LAMMPS {case}"].append(result)
                     else:
                         runs[method].append(ours(base, o.steps, method == "ours Newton"))
@@ -171,6 +166,12 @@ class AqsPeers(Study):
                   f"{int(np.sum(np.diff(tau_f[:before]) < 0))} stress decreases",
                   "Newton's steps by method: "
                   f"{ {m: methods_used.count(m) for m in sorted(set(methods_used))} }"]
+        for name in ("LAMMPS fire", "LAMMPS cg"):
+            if runs.get(name):
+                first, before = branch(runs[name][0]["tau"], tau_f)
+                lines.append(f"{name} against ours FIRE: the first step differing by > 1e-9 "
+                             f"is {first}; max|dtau| before it "
+                             f"{'-' if before is None else f'{before:.1e}'}")
         if not results["lammps"]:
             lines.append("(LAMMPS left out: pass --lammps-python)")
         return "\n".join(lines)

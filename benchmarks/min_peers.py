@@ -1,21 +1,23 @@
 """Minimisation from random against LAMMPS in one sitting: FIRE, Newton, LAMMPS' FIRE and CG.
 
-    python -m benchmarks min_peers --lammps-python .peer-venvs/peers-lammps/bin/python
+    python -m benchmarks min_peers --lammps-python /tmp/peer-venvs/lammps/bin/python
     python -m benchmarks min_peers --rounds 1 --sizes 1024      # quicker, no LAMMPS
     python -m benchmarks min_peers --smoke        # N = 64, one round, no LAMMPS
 
-The "minimisation from random" report: the minimisation workflow of the
-LAMMPS peer comparison, ``random_packing(N, 0.88,
-seed=20251101)`` (the peers' configuration, the same numbers) relaxed at
-fixed cell to ``max|F_i| < 1e-12``:
+The "minimisation from random" report: ``random_packing(N, 0.88,
+seed=20251101)``, written once to the peers' configuration file (every
+method starts from the same numbers), relaxed at fixed cell to
+``max|F_i| < 1e-12``:
 
 - ``ours FIRE``: the package FIRE with ``fire_parameters`` (the default path);
 - ``ours Newton``: ``Newton`` with its defaults,
   which is FIRE finished by Newton (FIRE while a force exceeds 1e-3 of the
   median contact force, then Newton);
-- ``LAMMPS fire``, ``LAMMPS cg``: the LAMMPS peer script ``wf_lammps.py min``
-  (not in this repository) in a venv with ``lammps[mpi]`` (``--lammps-python``),
-  its own wall times from its JSON (at N = 1024 the median of its 3 repeats).
+- ``LAMMPS fire``, ``LAMMPS cg``: ``benchmarks/peers/lammps_peer.py min`` in a
+  venv with ``lammps[mpi]`` (``--lammps-python``; the venv's commands are in
+  that script), FIRE's ``dt`` and ``dtmax`` those of ``fire_parameters``,
+  its own wall times (of ``minimize`` alone) from its JSON (at N <= 1024 the
+  median of ``--lammps-repeats`` repeats, 3 by default).
 
 Rounds rotate the order (ours FIRE, ours Newton, LAMMPS).  Printed: a table
 per size (wall seconds, median and range over rounds; evaluations; ratios
@@ -23,18 +25,16 @@ to LAMMPS' FIRE measured in this run) and each method's final energy per
 disc.  ``PreconLBFGS`` with :class:`ase_granular.optimize.ContactPrecon` is
 the ``precon`` study's.  Nothing asserts on a time.
 """
-import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.optimize import FIRE, Newton, fire_parameters
 
-from .aqs_peers import peer_lammps
+from .aqs_peers import fire_options
+from .peers import rotated, run_peer, write_config
 from .study import Study
 from .systems import FMAX
 
@@ -64,9 +64,12 @@ class MinPeers(Study):
 
     @classmethod
     def arguments(cls, parser):
-        parser.add_argument("--lammps-python", help="python of a venv with LAMMPS (run.sh)")
+        parser.add_argument("--lammps-python", help="python of a venv with lammps[mpi] "
+                                                    "(benchmarks/peers/lammps_peer.py)")
         parser.add_argument("--sizes", type=int, nargs="+", default=[1024, 16384])
         parser.add_argument("--rounds", type=int, default=2)
+        parser.add_argument("--lammps-repeats", type=int, default=3,
+                            help="LAMMPS runs per round at N <= 1024 (one above)")
 
     @classmethod
     def smoke(cls, options):
@@ -74,10 +77,6 @@ class MinPeers(Study):
         options.sizes, options.rounds, options.lammps_python = [64], 1, None
 
     def setup(self):
-        o = self.options
-        if o.lammps_python and sorted(o.sizes) not in ([1024], [1024, 16384]):
-            raise SystemExit("with LAMMPS, --sizes is 1024 or 1024 16384 (what wf_lammps.py "
-                             "min runs)")
         ours(64, "ours FIRE")
         ours(64, "ours Newton")                                 # compile, untimed
 
@@ -86,29 +85,30 @@ class MinPeers(Study):
         runs = {(n, m): [] for n in o.sizes for m in ("ours FIRE", "ours Newton")}
         with tempfile.TemporaryDirectory() as folder:
             methods = ["ours FIRE", "ours Newton"]
+            configs = {}
             if o.lammps_python:
-                configs = Path(folder) / "configs"
-                configs.mkdir()
                 for n in o.sizes:
                     atoms = random_packing(n, PHI, seed=SEED)
-                    np.savez(configs / f"random_phi{PHI}_N{n}.npz",
-                             positions=atoms.positions[:, :2], radii=atoms.arrays["radius"],
-                             cell=atoms.cell.array,
-                             meta=json.dumps({"by": "python -m benchmarks min_peers"}))
+                    atoms.calc = GranularCalculator()
+                    configs[n] = (write_config(Path(folder) / f"random_N{n}.npz", atoms,
+                                               by="min_peers"), fire_options(atoms))
                     for case in ("LAMMPS fire", "LAMMPS cg"):
                         runs[(n, case)] = []
                 methods.append("LAMMPS")
             for r in range(o.rounds):
-                order = methods[r % len(methods):] + methods[:r % len(methods)]
-                for method in order:
+                for method in rotated(methods, r):
                     if method == "LAMMPS":
-                        for run in peer_lammps(o.lammps_python, folder, "min",
-                                               quick=o.sizes == [1024]):
-                            if run["case"] in ("fire", "cg"):
-                                runs[(run["N"], f"LAMMPS {run['case']}")].append(
-                                    {"wall_s": run["wall_s"],
-                                     "force_evaluations": run["force_evaluations"],
-                                     "energy_per_disc": run["energy_per_disc"]})
+                        for n, (config, fire) in configs.items():
+                            repeats = o.lammps_repeats if n <= 1024 else 1
+                            answer = run_peer(o.lammps_python, "lammps", "min", config,
+                                              "--fmax", FMAX, "--repeats", repeats, *fire)
+                            for case, reps in answer["runs"].items():
+                                walls = [x["wall_s"] for x in reps]
+                                runs[(n, f"LAMMPS {case}")].append(
+                                    {"wall_s": statistics.median(walls), "wall_s_all": walls,
+                                     "force_evaluations": reps[0]["force_evaluations"],
+                                     "energy_per_disc": reps[0]["energy_per_disc"],
+                                     "converged": reps[0]["converged"]})
                     else:
                         for n in o.sizes:
                             runs[(n, method)].append(ours(n, method))
