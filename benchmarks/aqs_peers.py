@@ -1,6 +1,6 @@
 """AQS against LAMMPS in one sitting: the package FIRE path, Newton, and LAMMPS' FIRE and CG.
 
-    python -m benchmarks aqs_peers --lammps-python /tmp/peer-venvs/lammps/bin/python
+    python -m benchmarks aqs_peers --lammps-python <venvs>/lammps/bin/python
     python -m benchmarks aqs_peers --lammps-python ... --steps 50 --rounds 1    # quicker
     python -m benchmarks aqs_peers --steps 10 --rounds 1                       # no LAMMPS
     python -m benchmarks aqs_peers --smoke         # N = 64, 2 steps, 1 round, no LAMMPS
@@ -29,8 +29,8 @@ machine's load falls on every method alike):
 Printed: one table (wall seconds: median and range over the rounds; force
 evaluations; ratios to ours FIRE, measured in this run), and how the curves
 agree (LAMMPS' with ours FIRE: the first step where they differ by more than
-1e-9, and max |dtau| before it), and ours' two: ``max|tau_Newton - tau_FIRE|`` up to the first stress drop of the FIRE
-curve, and the steps where the two curves differ by more than 1e-9 (they
+1e-9, and max |dtau| before it), and ours' two: ``max|tau_Newton -
+tau_FIRE|`` up to the first stress drop of the FIRE curve, and the steps where the two curves differ by more than 1e-9 (they
 land in different minima at an instability).  The JSON keeps it all.
 The packing is ``systems.jammed``.  Nothing asserts on a time.
 """

@@ -1,6 +1,6 @@
 """Minimisation from random against LAMMPS in one sitting: FIRE, Newton, LAMMPS' FIRE and CG.
 
-    python -m benchmarks min_peers --lammps-python /tmp/peer-venvs/lammps/bin/python
+    python -m benchmarks min_peers --lammps-python <venvs>/lammps/bin/python
     python -m benchmarks min_peers --rounds 1 --sizes 1024      # quicker, no LAMMPS
     python -m benchmarks min_peers --smoke        # N = 64, one round, no LAMMPS
 

@@ -11,15 +11,15 @@ Two kinds of file live here:
   ``min_peers`` sit one folder up), and this module's two helpers,
   :func:`write_config` and :func:`run_peer`.
 
-The venvs (outside the repository, any folder)::
+The venvs (``<venvs>``: any folder outside the repository)::
 
-    python3 -m venv /tmp/peer-venvs/lammps
-    /tmp/peer-venvs/lammps/bin/pip install 'lammps[mpi]' numpy
-    python3 -m venv /tmp/peer-venvs/jaxmd
-    /tmp/peer-venvs/jaxmd/bin/pip install jax-md
+    python3 -m venv <venvs>/lammps
+    <venvs>/lammps/bin/pip install 'lammps[mpi]' numpy
+    python3 -m venv <venvs>/jaxmd
+    <venvs>/jaxmd/bin/pip install jax-md
 
-and the studies take ``--lammps-python /tmp/peer-venvs/lammps/bin/python``
-and ``--jaxmd-python /tmp/peer-venvs/jaxmd/bin/python``; without them the
+and the studies take ``--lammps-python <venvs>/lammps/bin/python``
+and ``--jaxmd-python <venvs>/jaxmd/bin/python``; without them the
 peers are left out (and ``--smoke`` never runs them).
 """
 import json

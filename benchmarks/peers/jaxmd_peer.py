@@ -1,15 +1,15 @@
 """The JAX-MD peer (CPU, float64): single point, per-call time and elastic moduli.
 
-The venv (outside the repository)::
+The venv (``<venvs>``: any folder outside the repository)::
 
-    python3 -m venv /tmp/peer-venvs/jaxmd
-    /tmp/peer-venvs/jaxmd/bin/pip install jax-md
+    python3 -m venv <venvs>/jaxmd
+    <venvs>/jaxmd/bin/pip install jax-md
 
 Run it from the repository root (the harness does: ``python -m benchmarks
-point_peers|moduli_peers --jaxmd-python /tmp/peer-venvs/jaxmd/bin/python``),
+point_peers|moduli_peers --jaxmd-python <venvs>/jaxmd/bin/python``),
 or by hand::
 
-    /tmp/peer-venvs/jaxmd/bin/python benchmarks/peers/jaxmd_peer.py single --config c.npz
+    <venvs>/jaxmd/bin/python benchmarks/peers/jaxmd_peer.py single --config c.npz
     ... percall --config c.npz [--target-s 1]
     ... moduli --config c.npz [--repeats 5]
 

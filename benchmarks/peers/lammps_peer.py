@@ -1,18 +1,18 @@
 """The LAMMPS peer: single point, per-call time, minimisation and AQS on the harness's file.
 
-The venv (outside the repository; the PyPI wheel, MPICH from its ``mpi``
-extra)::
+The venv (``<venvs>``: any folder outside the repository; the PyPI wheel,
+MPICH from its ``mpi`` extra)::
 
-    python3 -m venv /tmp/peer-venvs/lammps
-    /tmp/peer-venvs/lammps/bin/pip install 'lammps[mpi]' numpy
+    python3 -m venv <venvs>/lammps
+    <venvs>/lammps/bin/pip install 'lammps[mpi]' numpy
 
 The wheel's ``liblammps.so`` needs ``libmpi.so.12``, which the ``mpich``
 wheel puts in ``<venv>/lib``, off the loader's path: this script preloads it
 from ``sys.prefix``.  Run it from the repository root (the harness does:
 ``python -m benchmarks point_peers|min_peers|aqs_peers --lammps-python
-/tmp/peer-venvs/lammps/bin/python``), or by hand::
+<venvs>/lammps/bin/python``), or by hand::
 
-    /tmp/peer-venvs/lammps/bin/python benchmarks/peers/lammps_peer.py single --config c.npz
+    <venvs>/lammps/bin/python benchmarks/peers/lammps_peer.py single --config c.npz
     ... percall --config c.npz [--target-s 1]
     ... min --config c.npz [--styles fire cg] [--repeats 3] [--fmax 1e-12]
     ... aqs --config c.npz [--styles fire cg] [--steps 500] [--strain-step 1e-4]

@@ -1,6 +1,6 @@
 """Elastic moduli beside JAX-MD's ``athermal_moduli``: agreement and time, in one sitting.
 
-    python -m benchmarks moduli_peers --jaxmd-python /tmp/peer-venvs/jaxmd/bin/python
+    python -m benchmarks moduli_peers --jaxmd-python <venvs>/jaxmd/bin/python
     python -m benchmarks moduli_peers --rounds 1          # ours alone
     python -m benchmarks moduli_peers --smoke             # N = 64, one round, no JAX-MD
 

@@ -1,7 +1,7 @@
 """One E+F+S call beside LAMMPS and JAX-MD: agreement and time per call, in one sitting.
 
-    python -m benchmarks point_peers --lammps-python /tmp/peer-venvs/lammps/bin/python \\
-        --jaxmd-python /tmp/peer-venvs/jaxmd/bin/python
+    python -m benchmarks point_peers --lammps-python <venvs>/lammps/bin/python \\
+        --jaxmd-python <venvs>/jaxmd/bin/python
     python -m benchmarks point_peers --alphas 2 --rounds 1       # quicker, no peers
     python -m benchmarks point_peers --smoke       # N = 64, one round, no peers
 
