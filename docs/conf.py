@@ -28,7 +28,7 @@ extensions = [
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-exclude_patterns = ["_build"]
+exclude_patterns = ["_build", "_static"]
 
 # MyST: $...$ and $$...$$ maths, anchors for the headings of every page (links
 # such as theory.md#the-list-reuse-bound)
@@ -43,6 +43,12 @@ autodoc_member_order = "bysource"
 # the sweep package needs Dask only inside its functions; mocked so that the
 # docs never need the distributed extra
 autodoc_mock_imports = ["dask", "distributed"]
+
+# the maths renders offline: MathJax bundled in docs/_static (its README says
+# which file of which release), no CDN
+html_static_path = ["_static"]
+mathjax_path = "mathjax/tex-svg-full.js"
+mathjax3_config = {"options": {"enableMenu": False}}
 
 html_theme = "alabaster"
 html_title = f"ase-granular {release}"

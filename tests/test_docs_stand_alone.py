@@ -73,3 +73,14 @@ def test_no_path_outside_the_repository_no_tracker_numbers_no_uncommitted_stamps
             found.append(f"{_relative(path)}:{number}: a stamp with uncommitted changes: "
                          f"{line.strip()}")
     assert not found, "\n".join(found)
+
+
+def test_the_maths_renders_offline_from_a_bundled_mathjax():
+    """The built pages load MathJax from the docs' own static files, not a CDN."""
+    namespace = {"__file__": str(ROOT / "docs" / "conf.py")}
+    exec(compile((ROOT / "docs" / "conf.py").read_text(), "conf.py", "exec"), namespace)
+    path = namespace["mathjax_path"]
+    assert not re.match(r"[a-z]+:|//", path), path
+    assert "_static" in namespace["html_static_path"]
+    assert (ROOT / "docs" / "_static" / path).is_file()
+    assert (ROOT / "docs" / "_static" / "mathjax" / "LICENSE").is_file()
