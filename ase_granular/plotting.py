@@ -27,7 +27,7 @@ FORCE_COLOUR = "#a50f15"
 
 
 def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
-                 max_linewidth=4.0, title=None, legend=True, dpi=150):
+                 max_linewidth=4.0, title=None, legend=True, dpi=150, stamp=None):
     """Draw the discs in the (sheared) cell, periodic images at the edges, force chains.
 
     The cell is drawn box-flipped (tilt within +-1/2 of the first vector, the
@@ -98,11 +98,11 @@ def plot_packing(atoms, path=None, *, ax=None, forces=True, network=None,
     ax.set_axis_off()
     if title:
         ax.set_title(title)
-    return _finish(fig, path, dpi)
+    return save_figure(fig, path, dpi=dpi, stamp=stamp)
 
 
 def plot_stress_strain(records, path=None, *, packing=None, stress_unit=None, title=None,
-                       dpi=150):
+                       dpi=150, stamp=None):
     """Shear stress, pressure and Z without rattlers against shear strain, three panels.
 
     ``records`` are the dicts of :func:`~ase_granular.shear.quasistatic_shear`
@@ -119,6 +119,8 @@ def plot_stress_strain(records, path=None, *, packing=None, stress_unit=None, ti
         Any other unit, as ``(value, label)``: the stresses are divided by
         ``value``.  With neither, the stresses as recorded, labelled "energy /
         area".
+    stamp : str, optional
+        What made the figure, written under it (see :func:`save_figure`).
     """
     strain = np.array([r["strain"] for r in records])
     if stress_unit is not None and not isinstance(stress_unit, tuple):
@@ -129,7 +131,7 @@ def plot_stress_strain(records, path=None, *, packing=None, stress_unit=None, ti
         raise ValueError("give packing= (the model's units) or stress_unit=(value, label), "
                          "not both")
     if packing is not None:
-        scale, unit = _stress_unit(packing)
+        scale, unit = model_stress_unit(packing)
     elif stress_unit is not None:
         scale, unit = float(stress_unit[0]), stress_unit[1]
     else:
@@ -154,10 +156,10 @@ def plot_stress_strain(records, path=None, *, packing=None, stress_unit=None, ti
     if title:
         axes[0].set_title(title)
     fig.tight_layout()
-    return _finish(fig, path, dpi)
+    return save_figure(fig, path, dpi=dpi, stamp=stamp)
 
 
-def plot_jamming_scaling(rows, fits, fit_ranges, path=None, *, dpi=150):
+def plot_jamming_scaling(rows, fits, fit_ranges, path=None, *, dpi=150, stamp=None):
     """Log-log scaling near jamming: p, E/N and Z - Z_iso against phi - phi_J.
 
     ``rows``: dicts with ``alpha``, ``dphi``, ``pressure``, ``energy_per_disc``,
@@ -194,7 +196,7 @@ def plot_jamming_scaling(rows, fits, fit_ranges, path=None, *, dpi=150):
     for ax in axes:
         ax.legend(frameon=False, fontsize=8)
     fig.tight_layout()
-    return _finish(fig, path, dpi)
+    return save_figure(fig, path, dpi=dpi, stamp=stamp)
 
 
 def _model_scales(atoms):
@@ -209,12 +211,13 @@ def _model_scales(atoms):
 
 
 def _power_label(exponent):
-    """``k d^x`` as mathtext: ``k``, ``k d`` or ``k d^x``."""
+    """``k <d>^x`` as mathtext: ``k``, ``k <d>`` or ``k <d>^x`` (``<d>`` the mean diameter;
+    mathtext sets an accent such as ``\bar d`` off its letter)."""
     if exponent == 0:
         return "$k$"
     if exponent == 1:
-        return r"$k\bar d$"
-    return rf"$k\bar d^{{{exponent:g}}}$"
+        return r"$k\langle d\rangle$"
+    return rf"$k\langle d\rangle^{{{exponent:g}}}$"
 
 
 def _force_unit(atoms):
@@ -223,15 +226,39 @@ def _force_unit(atoms):
     return k * d ** (alpha - 1.0), _power_label(alpha - 1.0)
 
 
-def _stress_unit(atoms):
-    """The model's 2D stress unit ``k d**(alpha - 2)``: ``(value, label)``."""
+def model_stress_unit(atoms):
+    """The model's 2D stress unit ``k <d>**(alpha - 2)`` of a packing with a
+    GranularCalculator (``<d>`` its mean diameter): ``(value, label)``, the label
+    as mathtext, e.g. for a title ``f"p = {p / value:.2g} {label}"``."""
     k, alpha, d = _model_scales(atoms)
     return k * d ** (alpha - 2.0), _power_label(alpha - 2.0)
 
 
-def _finish(fig, path, dpi):
+def save_figure(fig, path, *, dpi=150, stamp=None):
+    """Save ``fig`` to ``path`` (None: not saved; parents created) and return it.
+
+    ``stamp``: a line saying what made the figure (e.g. :func:`run_stamp`),
+    written small under it and, in a PNG, as its text chunk ``Stamp``.
+    Every plotting function here takes ``stamp=`` and ends here.
+    """
+    if stamp:
+        fig.text(0.995, 0.002, stamp, ha="right", va="bottom", fontsize=5.5, color="0.45")
     if path is not None:
         if not hasattr(path, "write"):
             path = writable_path(path)
-        fig.savefig(path, dpi=dpi, bbox_inches="tight")
+        metadata = {"Stamp": stamp} if stamp and str(path).lower().endswith(".png") else None
+        fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata=metadata)
     return fig
+
+
+def run_stamp():
+    """``ase-granular <version> · python <the command as typed> · <UTC date>``: what made
+    a figure in a script or example."""
+    import sys
+    import time
+    from pathlib import Path
+    from . import __version__
+    command = " ".join(["python", Path(sys.argv[0]).name if sys.argv[0] else "-c",
+                        *sys.argv[1:]])
+    return (f"ase-granular {__version__} · {command} · "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")

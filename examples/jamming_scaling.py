@@ -25,7 +25,7 @@ from ase_granular.cli import ArgumentParser, positive_float, positive_int, run_c
 from ase_granular.io import RecordWriter
 from ase_granular.progress import ProgressBar
 from ase_granular.jamming import jamming_scaling, pressure_series
-from ase_granular.plotting import plot_jamming_scaling
+from ase_granular.plotting import plot_jamming_scaling, run_stamp
 
 PUBLISHED_PHI_J = 0.84
 PUBLISHED = {"pressure": lambda a: a - 1, "energy_per_disc": lambda a: a, "dZ": lambda a: 0.5}
@@ -75,7 +75,8 @@ def main():
                                 "phi_J_std": float(out["phi_J"].std(ddof=1)),
                                 "exponents": {k: v[0] for k, v in out["fits"].items()},
                                 "seconds": time.perf_counter() - start})
-            plot_jamming_scaling(all_rows, fits, fit_ranges, args.out / f"scaling_N{n}.png")
+            plot_jamming_scaling(all_rows, fits, fit_ranges, args.out / f"scaling_N{n}.png",
+                                 stamp=run_stamp())
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     report(summary)
 

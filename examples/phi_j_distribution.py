@@ -129,6 +129,7 @@ def plot(phi, fit, path):
     import matplotlib.ticker
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from ase_granular.plotting import run_stamp, save_figure
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6))
     for n, values in phi.items():
         left.hist(values, bins=12, histtype="step", density=True, label=f"N = {n}")
@@ -149,7 +150,7 @@ def plot(phi, fit, path):
     right.set(xlabel="N", ylabel=r"width of $P(\phi_J)$", title="width against N")
     right.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=150)
+    save_figure(fig, path, dpi=150, stamp=run_stamp())
     plt.close(fig)
     print(f"wrote {path}")
 

@@ -17,7 +17,7 @@ from ase_granular.cli import (ArgumentParser, non_negative_float, non_negative_i
                               positive_float, positive_int, run_command)
 from ase_granular.io import read_records, write_packing
 from ase_granular.jamming import jam
-from ase_granular.plotting import plot_packing, plot_stress_strain
+from ase_granular.plotting import model_stress_unit, plot_packing, plot_stress_strain, run_stamp
 from ase_granular.shear import quasistatic_shear
 
 
@@ -60,11 +60,12 @@ def main():
           f"tau = {records[-1]['shear_stress']:.4g}, p = {records[-1]['pressure']:.4g}, "
           f"{changes} contact changes")
 
+    unit, label = model_stress_unit(atoms)
     plot_packing(atoms, args.out / "packing.png",
                  title=f"N = {args.n}, strain {records[-1]['strain']:g}, "
-                       f"p = {records[-1]['pressure']:.2g}")
+                       f"p = {records[-1]['pressure'] / unit:.2g} {label}", stamp=run_stamp())
     plot_stress_strain(read_records(args.out / "records.csv"), args.out / "stress_strain.png",
-                       packing=atoms,
+                       packing=atoms, stamp=run_stamp(),
                        title=f"AQS, N = {args.n}, p0 = {args.pressure:g}, alpha = {args.alpha:g}")
     print(f"wrote {args.out}/ in {time.perf_counter() - start:.1f} s")
 

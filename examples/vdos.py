@@ -144,6 +144,7 @@ def plot(path, rows, spectra, summary):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from ase_granular.plotting import run_stamp, save_figure
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
     for p, freqs in sorted(spectra.items(), reverse=True):
@@ -173,7 +174,7 @@ def plot(path, rows, spectra, summary):
     ax2.set_ylabel(r"$G / B$")
     ax2.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120, stamp=run_stamp())
 
 
 # ------------------------------------------------------------------ timing

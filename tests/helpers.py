@@ -39,3 +39,29 @@ def assert_matches(got, ref, rtol=1e-12, atol=1e-14, names=PROPERTIES):
 def reference_of(atoms, k=1.0, alpha=2.0):
     return brute_force(atoms.positions, atoms.cell.array, atoms.arrays["radius"], k=k, alpha=alpha)
 
+
+
+def png_text(path):
+    """The text chunks (tEXt, zTXt, iTXt) of a PNG file, as a dict."""
+    import struct
+    import zlib
+    data = open(path, "rb").read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", path
+    out, at = {}, 8
+    while at < len(data):
+        length, kind = struct.unpack(">I4s", data[at:at + 8])
+        body = data[at + 8:at + 8 + length]
+        if kind == b"tEXt":
+            key, _, value = body.partition(b"\0")
+            out[key.decode("latin-1")] = value.decode("latin-1")
+        elif kind == b"zTXt":
+            key, _, rest = body.partition(b"\0")
+            out[key.decode("latin-1")] = zlib.decompress(rest[1:]).decode("latin-1")
+        elif kind == b"iTXt":
+            key, _, rest = body.partition(b"\0")
+            compressed, rest = rest[0], rest[2:]
+            _language, _, rest = rest.partition(b"\0")
+            _translated, _, text = rest.partition(b"\0")
+            out[key.decode("latin-1")] = (zlib.decompress(text) if compressed else text).decode()
+        at += 12 + length
+    return out

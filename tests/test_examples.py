@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import png_text
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 ROOT = EXAMPLES.parent
@@ -52,6 +53,9 @@ def test_each_example_runs_at_its_smallest_configuration(tmp_path, example):
     written = {p.name for p in out.rglob("*") if p.is_file()}
     assert written, f"{example} wrote nothing into {out}"
     assert set(pictures) <= written, written
+    for picture in out.rglob("*.png"):              # each says what made it
+        stamp = png_text(picture).get("Stamp", "")
+        assert stamp.startswith("ase-granular ") and f"python {example}" in stamp, stamp
 
 
 def test_a_sweep_example_without_dask_says_which_extra_in_one_line(tmp_path):

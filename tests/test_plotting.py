@@ -36,8 +36,8 @@ def test_packing_legend_names_colours_and_force_widths(jammed):
     # forces in the model's unit k d**(alpha - 1): here alpha = 2.5
     unit = 1.0 * mean_diameter(jammed) ** 1.5
     largest = contact_network(jammed).force.max() / unit
-    assert labels[3] == rf"contact force {largest:.2g} $k\bar d^{{1.5}}$ (largest)"
-    assert labels[4] == rf"contact force {largest / 2:.2g} $k\bar d^{{1.5}}$"
+    assert labels[3] == rf"contact force {largest:.2g} $k\langle d\rangle^{{1.5}}$ (largest)"
+    assert labels[4] == rf"contact force {largest / 2:.2g} $k\langle d\rangle^{{1.5}}$"
     widths = [h.get_linewidth() for h in legend.legend_handles[3:]]
     assert widths == [4.0, 2.0]
     assert plot_packing(jammed, legend=False).axes[0].get_legend() is None
@@ -51,7 +51,7 @@ def test_stress_strain_axes_carry_units(jammed):
 
     scaled = plot_stress_strain(_records(), packing=jammed)   # k d**(alpha - 2), alpha 2.5
     unit = mean_diameter(jammed) ** 0.5
-    assert scaled.axes[0].get_ylabel() == r"shear stress $\tau$ / $k\bar d^{0.5}$"
+    assert scaled.axes[0].get_ylabel() == r"shear stress $\tau$ / $k\langle d\rangle^{0.5}$"
     np.testing.assert_allclose(scaled.axes[0].lines[0].get_ydata(),
                                [1e-3 * s / unit for s in (0.0, 0.01, 0.02)], rtol=1e-15)
     np.testing.assert_allclose(scaled.axes[2].lines[0].get_ydata(), [4.1] * 3)  # Z unscaled
