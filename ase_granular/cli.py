@@ -225,6 +225,7 @@ def _sweep(args, prog):
     from . import sweep
     try:
         description = sweep.Sweep.from_file(args.file)
+        sweep.checked_tasks(description)         # a value a workflow refuses: before any work
         store = sweep.open_store(args.store or Path(args.file).with_suffix(""), args.backend,
                                  claims=args.claims)
         client = "serial" if args.serial else None

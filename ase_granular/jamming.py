@@ -103,8 +103,7 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
         within ``rtol`` of the target; RuntimeError after ``max_iterations``
         minimisations.
     """
-    if not target_pressure > 0.0:
-        raise ValueError(f"target_pressure must be positive, got {target_pressure}")
+    check_target_pressure(target_pressure)
     k, alpha = model_parameters(atoms)
     diameter = mean_diameter(atoms)
     fmax = ftol * target_pressure * diameter
@@ -222,6 +221,14 @@ def _safeguard(new_phi, phi, below, above):
         if not below < new_phi < above:
             new_phi = 0.5 * (below + above)
     return float(np.clip(new_phi, phi * (1.0 - MAX_PHI_STEP), phi * (1.0 + MAX_PHI_STEP)))
+
+
+def check_target_pressure(target_pressure):
+    """Refuse a target pressure :func:`jam` refuses on its face (not positive and finite),
+    before any work; the floor of double precision needs the packing
+    (:func:`smallest_resolvable_pressure`)."""
+    if not 0.0 < target_pressure < np.inf:
+        raise ValueError(f"target_pressure must be positive and finite, got {target_pressure}")
 
 
 def _unresolvable(atoms, pressure, ftol):

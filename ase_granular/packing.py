@@ -5,6 +5,20 @@ import numpy as np
 from ase import Atoms
 
 
+def check_packing_arguments(n, phi, *, ratio=1.4, radius=0.5, lz=1.0, tilt=0.0, seed=None):
+    """Refuse what :func:`random_packing` refuses, with its ValueError, before any work."""
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    for name, value in (("phi", phi), ("ratio", ratio), ("radius", radius), ("lz", lz)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    if not np.isfinite(tilt):
+        raise ValueError(f"tilt must be finite, got {tilt!r}")
+    if isinstance(seed, (bool, np.bool_)) or (isinstance(seed, numbers.Integral) and seed < 0):
+        raise ValueError(f"seed must be a non-negative integer (or None, or a numpy "
+                         f"Generator), got {seed!r}")
+
+
 def random_packing(n: int, phi: float, *, ratio: float = 1.4, radius: float = 0.5,
                    tilt: float = 0.0, lz: float = 1.0, seed=None) -> Atoms:
     """Uniformly random disc centres in a square (optionally sheared) cell.
@@ -31,16 +45,7 @@ def random_packing(n: int, phi: float, *, ratio: float = 1.4, radius: float = 0.
         With ``arrays['radius']``, ``pbc = (True, True, False)``, symbols
         'X' and all z at ``lz / 2``.
     """
-    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ValueError(f"n must be a positive integer, got {n!r}")
-    for name, value in (("phi", phi), ("ratio", ratio), ("radius", radius), ("lz", lz)):
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    if not np.isfinite(tilt):
-        raise ValueError(f"tilt must be finite, got {tilt!r}")
-    if isinstance(seed, (bool, np.bool_)) or (isinstance(seed, numbers.Integral) and seed < 0):
-        raise ValueError(f"seed must be a non-negative integer (or None, or a numpy "
-                         f"Generator), got {seed!r}")
+    check_packing_arguments(n, phi, ratio=ratio, radius=radius, lz=lz, tilt=tilt, seed=seed)
     n_small = (n + 1) // 2
     radii = np.full(n, float(radius))
     radii[n_small:] *= ratio

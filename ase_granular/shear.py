@@ -103,9 +103,7 @@ def quasistatic_shear(atoms: Atoms, max_strain: float, strain_step: float, *,
     before Newton corrects it.  The default stays the package FIRE (the
     measured comparison, and why: ``docs/performance.md``).
     """
-    if not (0 < strain_step < np.inf and 0 <= max_strain < np.inf):
-        raise ValueError(f"need a finite strain_step > 0 and max_strain >= 0, got "
-                         f"strain_step={strain_step!r}, max_strain={max_strain!r}")
+    check_strain_grid(max_strain, strain_step)
     reference = atoms.cell.array.copy()
     fmax = default_fmax(atoms) if fmax is None else fmax
     strains = _strain_grid(max_strain, strain_step)
@@ -214,14 +212,25 @@ def first_contact_change(atoms, strain_step, max_strain, *, tolerance=1e-6, fmax
 MAX_STRAIN_STEPS = 10**7
 
 
-def _strain_grid(max_strain, strain_step):
-    """0, step, 2 step, ... up to max_strain (included; exact multiples, no drift)."""
+def check_strain_grid(max_strain, strain_step):
+    """Refuse the strains :func:`quasistatic_shear` refuses, with its ValueError, before any
+    work: a finite ``strain_step > 0``, a finite ``max_strain >= 0``, and at most
+    :data:`MAX_STRAIN_STEPS` increments."""
+    if not (0 < strain_step < np.inf and 0 <= max_strain < np.inf):
+        raise ValueError(f"need a finite strain_step > 0 and max_strain >= 0, got "
+                         f"strain_step={strain_step!r}, max_strain={max_strain!r}")
     steps = max_strain / strain_step
     if not steps <= MAX_STRAIN_STEPS:
         raise ValueError(f"max_strain / strain_step = {steps:.3g} increments, more than "
                          f"{MAX_STRAIN_STEPS:g} (each a relaxation): got strain_step="
                          f"{strain_step!r}, max_strain={max_strain!r}; choose a larger "
                          "strain_step")
+
+
+def _strain_grid(max_strain, strain_step):
+    """0, step, 2 step, ... up to max_strain (included; exact multiples, no drift)."""
+    check_strain_grid(max_strain, strain_step)
+    steps = max_strain / strain_step
     n = int(np.ceil(steps - 1e-9))
     return np.minimum(np.arange(n + 1) * strain_step, max_strain)
 

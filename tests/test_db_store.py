@@ -328,12 +328,12 @@ def test_a_row_is_the_packing_with_its_radii_and_the_record(tmp_path, moduli_db)
 
 def test_a_failed_task_is_a_row_with_its_error_and_traceback(tmp_path):
     path = tmp_path / "sweep.db"
-    (record,) = run_sweep(Sweep("jam", {"pressure": [-1.0]}, {"n": 8}), path, client="serial",
-                          progress=False)
+    (record,) = run_sweep(Sweep("jam", {"pressure": [1e-300]}, {"n": 8}), path,
+                          client="serial", progress=False)       # below the floor: fails
     assert record["status"] == "error"
     row = connect(path).get(task=record["id"])
     assert row.natoms == 0 and row.status == "error"
-    assert "target_pressure must be positive" in row.error
+    assert "raise the target pressure to at least" in row.error
     assert "Traceback" in json.loads(row.data["record"])["traceback"]
     with pytest.raises(ValueError, match="no radii .* not the packing of a finished task"):
         packing_from_row(row)

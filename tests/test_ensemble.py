@@ -62,13 +62,15 @@ def test_local_cluster_equals_serial(tmp_path, serial, backend):
 
 
 def test_a_failing_task_is_recorded_and_the_rest_complete(tmp_path, backend):
-    sweep = Sweep("jam", {"pressure": [1e-2, -1.0, 1e-3]}, {"n": 16})
+    # below the double-precision floor: a failure of the task itself, found only on its
+    # packing (a value every packing would refuse is refused before the sweep starts)
+    sweep = Sweep("jam", {"pressure": [1e-2, 1e-300, 1e-3]}, {"n": 16})
     store = backend.store(tmp_path)
     records = run_sweep(sweep, store, workers=2, progress=False)
     status = {r["params"]["pressure"]: r["status"] for r in records}
-    assert status == {1e-2: "ok", -1.0: "error", 1e-3: "ok"}
+    assert status == {1e-2: "ok", 1e-300: "error", 1e-3: "ok"}
     bad = next(r for r in records if r["status"] == "error")
-    assert "target_pressure must be positive" in bad["error"]
+    assert "raise the target pressure to at least" in bad["error"]
     # a second run does not retry it unless asked
     again = run_sweep(sweep, store, client="serial", progress=False)
     assert len(read_results(store)) == 3 and len(again) == 3

@@ -67,12 +67,34 @@ def test_the_repeat_check_treats_an_int_and_a_float_of_one_value_as_one():
     assert sweep.Sweep("jam", {"alpha": [2, 2.5]}).grid["alpha"] == [2, 2.5]
 
 
-@pytest.mark.parametrize("name,value", [("seed", -5), ("strain_step", 1e-300)])
-def test_an_unrunnable_parameter_is_recorded_with_an_error_naming_it(tmp_path, name, value):
-    """Every workflow checks its own input: the task's record names the parameter."""
-    fixed = {"n": 8, "max_strain": 0.01, "strain_step": 1e-3}
+@pytest.mark.parametrize("workflow,name,value", [
+    ("shear", "seed", -5), ("shear", "strain_step", 1e-300), ("shear", "strain_step", 0.0),
+    ("shear", "max_strain", -0.1), ("jam", "n", -3), ("jam", "phi0", 0.0),
+    ("moduli", "ratio", -1.4), ("jam", "alpha", 1.0), ("moduli", "pressure", 0.0)])
+def test_an_unrunnable_parameter_is_refused_before_any_work_naming_it(tmp_path, workflow,
+                                                                      name, value):
+    """Every workflow's own argument check runs on every task before the sweep starts:
+    a value it would refuse is a ValueError naming the parameter (a user's error, exit 2
+    from the command line), not a failed task, and nothing is written."""
+    fixed = {"n": 8}
+    if workflow == "shear":
+        fixed.update(max_strain=0.01, strain_step=1e-3)
     fixed[name] = value
-    records = run_sweep(Sweep("shear", {"alpha": [2.0]}, fixed), tmp_path, client="serial",
-                        progress=False)
-    assert records[0]["status"] == "error"
-    assert name in records[0]["error"], records[0]["error"]
+    store = tmp_path / "store"
+    with pytest.raises(ValueError, match=name):
+        run_sweep(Sweep(workflow, {"seed": [0, 1]} if name != "seed" else {"alpha": [2.0]},
+                        fixed), store, client="serial", progress=False)
+    assert not store.exists()
+
+
+def test_a_sweep_file_with_an_unrunnable_value_exits_2_in_one_line(tmp_path):
+    import subprocess
+    import sys
+    path = tmp_path / "s.toml"
+    path.write_text('workflow = "jam"\n[grid]\nseed = [0, 1]\n[fixed]\nn = -3\n')
+    done = subprocess.run([sys.executable, "-m", "ase_granular.cli", "sweep", str(path),
+                           "--serial"], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert "n must be a positive integer, got -3" in line, line
+    assert not (tmp_path / "s").exists()

@@ -16,7 +16,18 @@ from .errors import StorageError
 from .records import _of_tasks
 from .store import open_store
 from .tasks import (_STARTUP_LIMIT, _WORKFLOW_FUNCTIONS, _failed_record, _remove_stale_temp_files,
+                    check_task,
                     _run, _run_remote, _TaskProcess, warm_up)
+
+
+def checked_tasks(sweep):
+    """The tasks of ``sweep``, each checked by its workflow's own argument checks
+    (:func:`.tasks.check_task`): a ValueError naming the parameter for a value a workflow
+    would refuse."""
+    tasks = sweep.tasks()
+    for task in tasks:
+        check_task(task)
+    return tasks
 
 
 def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_failed=False,
@@ -55,17 +66,22 @@ def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_fa
     submits them.  The records returned are those in the store at the end, of
     this run and of others.
 
+    Before any work (nothing is opened or written), every task is checked by
+    its workflow's own argument checks (:func:`.tasks.check_task`): a value a
+    workflow would refuse (``n = -3``, ``pressure = 0``) is a ValueError naming
+    the parameter, not a failed task.
+
     In a folder, a packing is written by the task to a temporary file
     (``<id>.extxyz.tmp<pid>@<host>``) and renamed; the temporary file is
     removed if the write fails, and those of writers that died are removed
     when a sweep starts (see :func:`.tasks._remove_stale_temp_files`).
     """
     timeout = _check_timeout(timeout)
+    tasks = checked_tasks(sweep)
     results = open_store(store, backend)
     packings = None if results.packings is None else str(results.packings)
     if packings is not None:
         _remove_stale_temp_files(packings)
-    tasks = sweep.tasks()
     ids = [t["id"] for t in tasks]
 
     def settled(record):

@@ -68,6 +68,29 @@ def _run(function, task, packings):
     return record
 
 
+def check_task(task):
+    """Refuse, before any work, a task its workflow would refuse: the workflows' own
+    argument checks (random_packing's, the calculator's, jam's and quasistatic_shear's),
+    their ValueError prefixed with the sweep's names of the parameters."""
+    from ..calculator import GranularCalculator
+    from ..jamming import check_target_pressure
+    from ..packing import check_packing_arguments
+    from ..shear import check_strain_grid
+    checks = [("n, phi0, ratio, seed (random_packing's n, phi, ratio, seed)",
+               lambda: check_packing_arguments(task["n"], task["phi0"], ratio=task["ratio"],
+                                               seed=task["seed"])),
+              ("alpha", lambda: GranularCalculator(alpha=task["alpha"])),
+              ("pressure", lambda: check_target_pressure(task["pressure"]))]
+    if task["workflow"] == "shear":
+        checks.append(("max_strain, strain_step",
+                       lambda: check_strain_grid(task["max_strain"], task["strain_step"])))
+    for names, check in checks:
+        try:
+            check()
+        except (ValueError, TypeError) as error:
+            raise ValueError(f"{names}: {error}") from None
+
+
 def _jammed(task):
     from ..calculator import GranularCalculator
     from ..jamming import jam
