@@ -14,10 +14,8 @@ from hypothesis import strategies as st
 
 from ase_granular import GranularCalculator, random_packing
 from ase_granular.optimize import FIRE, Newton, fire_parameters
-from ase_granular.analysis import contact_network
-from ase_granular.shear import stable_pairs
 
-from test_newton import assert_true_minimum, enthalpy, pressure_of
+from test_newton import assert_true_minimum, backbone_pairs, enthalpy, pressure_of, with_calc
 
 FMAX = 1e-10
 
@@ -28,28 +26,18 @@ def start(n, phi, seed, alpha):
     return atoms
 
 
-def copy_of(atoms, alpha):
-    out = atoms.copy()
-    out.calc = GranularCalculator(alpha=alpha)
-    return out
-
-
-def backbone(atoms):
-    return stable_pairs(contact_network(atoms))
-
-
 @settings(derandomize=True, deadline=None, database=None, max_examples=FUZZ_SCALE * 25,
           suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(12, 48), phi=st.floats(0.86, 0.95), seed=st.integers(0, 2 ** 20),
        alpha=st.sampled_from([2.0, 2.5]))
 def test_fixed_cell_newton_reaches_a_true_minimum_as_fire(n, phi, seed, alpha):
     atoms = start(n, phi, seed, alpha)
-    fire = copy_of(atoms, alpha)
+    fire = with_calc(atoms, alpha)
     assert FIRE(fire, logfile=None, **fire_parameters(fire)).run(fmax=FMAX, steps=10 ** 6)
     opt = Newton(atoms, logfile=None)
     assert opt.run(fmax=FMAX, steps=1000), opt.failures
     assert_true_minimum(atoms, FMAX)
-    if backbone(atoms) == backbone(fire):
+    if backbone_pairs(atoms) == backbone_pairs(fire):
         assert abs(atoms.get_potential_energy() / fire.get_potential_energy() - 1) < 1e-8
 
 
@@ -60,7 +48,7 @@ def test_fixed_cell_newton_reaches_a_true_minimum_as_fire(n, phi, seed, alpha):
 def test_fixed_pressure_newton_reaches_a_true_minimum_as_fire(n, phi, seed, log_p, alpha):
     p = 10.0 ** log_p
     atoms = start(n, phi, seed, alpha)
-    fire = copy_of(atoms, alpha)
+    fire = with_calc(atoms, alpha)
     assert FIRE(fire, logfile=None, pressure=p).run(fmax=FMAX, steps=4 * 10 ** 6)
     opt = Newton(atoms, logfile=None, pressure=p)
     assert opt.run(fmax=FMAX, steps=1000), opt.failures
@@ -68,5 +56,5 @@ def test_fixed_pressure_newton_reaches_a_true_minimum_as_fire(n, phi, seed, log_
     area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
     assert abs(pressure_of(atoms) - p) < FMAX * n / area
     assert_true_minimum(atoms, FMAX)
-    if backbone(atoms) == backbone(fire):
+    if backbone_pairs(atoms) == backbone_pairs(fire):
         assert abs(enthalpy(atoms, p) / enthalpy(fire, p) - 1) < 1e-8
