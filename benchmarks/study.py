@@ -51,12 +51,16 @@ STUDIES = {
                                "tolerance"),
     "robustness": ("robustness", "Newton on random AQS and jam scenes: converged, NaN, "
                                  "fallbacks"),
+    "compile_ab": ("compile_ab", "the cold compile of a first get_forces() + get_stress(): "
+                                 "this tree against another checkout"),
     "linalg": ("linalg", "the linear algebra of Newton's step: factorisations, orders, "
                          "preconditioned CG"),
     "precon": ("precon", "ASE's preconditioned optimisers with the package's ContactPrecon "
                          "against FIRE"),
     "aqs_peers": ("aqs_peers", "the whole AQS run side by side with LAMMPS (needs a LAMMPS "
                                "venv)"),
+    "aqs_oracle": ("aqs_oracle", "FIRE and Newton step by step over an AQS run: fallbacks, "
+                                 "and the best choice of method per step"),
     "min_peers": ("min_peers", "minimisation from random side by side with LAMMPS (needs a "
                                "LAMMPS venv)"),
     "point_peers": ("peers.point", "one E+F+S call beside LAMMPS and JAX-MD: agreement and "
