@@ -53,6 +53,8 @@ STUDIES = {
                                  "fallbacks"),
     "compile_ab": ("compile_ab", "the cold compile of a first get_forces() + get_stress(): "
                                  "this tree against another checkout"),
+    "assembly": ("assembly", "the Hessian assembly against COO (and 2x2 block) triplets "
+                             "through scipy: agreement and time"),
     "linalg": ("linalg", "the linear algebra of Newton's step: factorisations, orders, "
                          "preconditioned CG"),
     "precon": ("precon", "ASE's preconditioned optimisers with the package's ContactPrecon "
