@@ -95,9 +95,9 @@ class CompileAB(Study):
                 "rounds": o.rounds, "cold": not o.smoke, "runs": runs}
 
     def report(self, results):
-        lines = [f"first get_forces() + get_stress(), 64 discs, "
-                 f"{'a fresh NUMBA_CACHE_DIR each run' if results['cold'] else 'the existing cache'}"
-                 f"; {results['rounds']} rounds", "",
+        cache = "a fresh NUMBA_CACHE_DIR each run" if results["cold"] else "the existing cache"
+        lines = [f"first get_forces() + get_stress(), 64 discs, {cache}; "
+                 f"{results['rounds']} rounds", "",
                  "| tree | commit | runs | import s | get_forces() s | get_stress() s | "
                  "first F+S s, each run | median (range) |",
                  "|---|---|---:|---|---|---|---|---|"]
