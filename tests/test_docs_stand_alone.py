@@ -10,6 +10,10 @@ the benchmarks and ``pyproject.toml``:
 - no internal tracker number ("issue 14", "issue #3"): a reader has no tracker;
 - no stamp says "uncommitted": a stamp names the commit that reproduces what
   it stamps;
+- in the README and ``docs/*.md``, no figure is credited to code that is not
+  in the repository ("a scratch script", "not in the repository", "not
+  committed"): a stamp names the study or script that reproduces it (the
+  words are matched across a line break);
 - no control character (a backslash escape such as ``\\theta`` written
   through a string that turned it into a tab).
 """
@@ -28,6 +32,10 @@ TEXT_FILES = sorted(
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 OUTSIDE = re.compile(r"\.\./shared|\.\./\.library|/work/|/tmp/|DESIGN-NOTES|ANCHORS\.md"
                      r"|the original note")
+#: a figure credited to code a reader cannot run (README and docs/*.md; across line breaks)
+_GAP = r"[\s>]+"                  # a space, or a line break (inside a quote block too)
+UNREPRODUCIBLE = re.compile(rf"scratch{_GAP}scripts?|not{_GAP}in{_GAP}the{_GAP}repository"
+                            rf"|not{_GAP}committed", re.I)
 TRACKER = re.compile(r"\bissues?\s*#?\d+|\bitem \d+ at\b", re.I)
 
 
@@ -73,6 +81,31 @@ def test_no_path_outside_the_repository_no_tracker_numbers_no_uncommitted_stamps
             found.append(f"{_relative(path)}:{number}: a stamp with uncommitted changes: "
                          f"{line.strip()}")
     assert not found, "\n".join(found)
+
+
+DOCS = [p for p in TEXT_FILES if p.suffix == ".md"
+        and (p.parent == ROOT / "docs" or p == ROOT / "README.md")]
+
+
+@pytest.mark.parametrize("text, found", [
+    ("measured by a scratch script", True), ("Scratch scripts, not\n> committed", True),
+    ("by scripts that are not in the repository", True),
+    ("a script not in\nthe repository", True),
+    ("a script that was not in\n> the repository", True),
+    ("the script committed at a5cf8d7", False),
+    ("`benchmarks/assembly.py`, in the repository", False), ("scratch space, overwritten", False)])
+def test_the_pattern_of_unreproducible_figures(text, found):
+    assert bool(UNREPRODUCIBLE.search(text)) is found
+
+
+@pytest.mark.parametrize("path", DOCS, ids=_relative)
+def test_no_figure_is_credited_to_code_outside_the_repository(path):
+    text = path.read_text(encoding="utf-8")
+    found = [f"{_relative(path)}:{text.count(chr(10), 0, m.start()) + 1}: "
+             f"{' '.join(text[max(0, m.start() - 60):m.end() + 20].split())}"
+             for m in UNREPRODUCIBLE.finditer(text)]
+    assert not found, ("figures credited to code that is not in the repository (commit "
+                       "the script as a study and stamp its command):\n" + "\n".join(found))
 
 
 def test_the_maths_renders_offline_from_a_bundled_mathjax():
