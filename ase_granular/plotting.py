@@ -253,12 +253,26 @@ def save_figure(fig, path, *, dpi=150, stamp=None):
 
 def run_stamp():
     """``ase-granular <version> · python <the command as typed> · <UTC date>``: what made
-    a figure in a script or example."""
+    a figure in a script or example (``--out`` and its folder left out: the figure is
+    there).  None, so no stamp, when the environment variable ``ASE_GRANULAR_STAMP`` is
+    ``off``: ``docs/make_figures.py`` stamps the figures it copies itself."""
+    import os
     import sys
     import time
     from pathlib import Path
     from . import __version__
-    command = " ".join(["python", Path(sys.argv[0]).name if sys.argv[0] else "-c",
-                        *sys.argv[1:]])
-    return (f"ase-granular {__version__} · {command} · "
+    if os.environ.get("ASE_GRANULAR_STAMP") == "off":
+        return None
+    script = sys.argv[0] or "-c"
+    if Path(script).is_absolute():
+        script = Path(script).name
+    arguments, skip = [], False
+    for argument in sys.argv[1:]:
+        if skip:
+            skip = False
+        elif argument == "--out":
+            skip = True
+        elif not argument.startswith("--out="):
+            arguments.append(argument)
+    return (f"ase-granular {__version__} · {' '.join(['python', script, *arguments])} · "
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")

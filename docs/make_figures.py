@@ -174,7 +174,7 @@ def run(context, script, arguments, out, *, env=None, log_name=None, out_args=No
     with open(log, "w") as f:
         print("$", " ".join(command), file=f, flush=True)
         done = subprocess.run(command, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT,
-                              env=dict(os.environ, **(env or {})))
+                              env=dict(os.environ, ASE_GRANULAR_STAMP="off", **(env or {})))
     seconds = time.perf_counter() - start
     context.loads.append(load_average())
     if done.returncode != 0:
