@@ -7,9 +7,10 @@ numbers, a calculator attached) written by ``ase.io.write`` (a list, or one fram
 ``append=True``), then read back by ``ase.io.read`` with random ints and
 slices (and their strings) and by ``ase.io.iread``.  Invariant: the frames
 selected are those ASE's own ``extxyz`` reader selects from the same file
-(which are Python's ``frames[index]``, but for a slice with a stop >= 0 and a
-negative start or step, which ASE's extxyz counts from the stop), each bit
-for bit the frame
+(mostly Python's ``frames[index]``, but not always, and not the same in every
+ASE version: with a slice's stop >= 0 and a negative start or step ASE counts
+from the stop, and ASE releases differ on an empty frame's index -2; so the
+fuzzer holds the package to ASE, not to Python), each bit for bit the frame
 written, without the calculator (its results are not stored), the user's
 frames unchanged; :func:`~ase_granular.io.read_packing` and
 :func:`~ase_granular.io.read_trajectory` select the same frames.
@@ -150,22 +151,6 @@ def _iread(path, index, format):
     return list(ase.io.iread(path, index, format=format))
 
 
-def _python_selection(index, count):
-    """Python's ``frames[index]`` as frame numbers, None where ASE's extxyz may differ:
-    for a stop >= 0 it scans only the frames up to the stop, then slices those, so a
-    negative start or step counts from there (``slice(-2, 1)`` of 3 frames gives
-    frame 0, ``slice(None, 2, -1)`` of 5 gives none)."""
-    if isinstance(index, str):
-        index = ase.io.formats.string2index(index)
-    if isinstance(index, int):
-        return ("one", [range(count)[index]]) if -count <= index < count else StopIteration
-    negative = (index.start is not None and index.start < 0) or \
-        (index.step is not None and index.step < 0)
-    if negative and index.stop is not None and index.stop >= 0:
-        return None
-    return ("list", list(range(count)[index]))
-
-
 @fuzz(150)
 @given(frames=extxyz_frames(), indices=st.lists(INDICES, min_size=1, max_size=6),
        appended=st.booleans())
@@ -187,9 +172,6 @@ def test_granular_extxyz_frames_come_back_as_ase_extxyz_selects_them(tmp_path_fa
             want, _ = _selected(read, path, index, "extxyz")
             got, images = _selected(read, path, index, "granular-extxyz")
             assert got == want, (index, read)
-            if read is ase.io.read:
-                python = _python_selection(index, len(frames))
-                assert python is None or want == python, index
             for back in images or []:
                 _check_frame(back, frames[back.info["frame"]])
         # the package's own readers select as ASE does

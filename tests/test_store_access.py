@@ -164,6 +164,43 @@ def test_a_database_without_tables_reads_as_empty_and_writes_nothing(tmp_path):
         assert snapshot(tmp_path) == before
 
 
+def test_a_database_whose_tables_are_being_created_reads_as_it_becomes(tmp_path, monkeypatch):
+    """ase.db creates its tables one statement at a time (Python's sqlite3 commits each
+    CREATE TABLE at once), so a reader without the lock can meet ``systems`` before
+    ``information``: it waits for the rest and, while they are missing, reads no
+    records, writes nothing and never raises (ase.db's own reader said "no such table:
+    information", seen on a loaded machine while a sweep started)."""
+    import threading
+    import time
+    from ase.db.sqlite import init_statements
+    from ase_granular.sweep import db as db_store
+    monkeypatch.setattr(db_store, "_TABLES_WAIT", 0.2, raising=False)
+    for done in range(1, len(init_statements)):        # every partial state of the schema
+        path = tmp_path / f"partial{done}.db"
+        with sqlite3.connect(path) as con:
+            for statement in init_statements[:done]:
+                con.execute(statement)
+        before = snapshot(tmp_path)
+        assert read_results(path) == [] and open_store(path).records() == {}
+        assert snapshot(tmp_path) == before
+
+    # tables completed while a reader waits: it reads the database as ase.db made it
+    path = tmp_path / "completed.db"
+    with sqlite3.connect(path) as con:
+        con.execute(init_statements[0])
+    monkeypatch.setattr(db_store, "_TABLES_WAIT", 5.0, raising=False)
+
+    def complete():
+        time.sleep(0.3)
+        with sqlite3.connect(path) as con:
+            for statement in init_statements[1:]:
+                con.execute(statement)
+    writer = threading.Thread(target=complete)
+    writer.start()
+    assert read_results(path) == []
+    writer.join()
+
+
 # ---------------------------------------------------------------- a full disk
 @pytest.fixture(scope="module")
 def compiled():

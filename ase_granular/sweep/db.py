@@ -173,16 +173,40 @@ class DbStore(_ClaimsOfARun):
         return packing_from_row(self._database().get(id=self._rows[task_id]))
 
 
+#: how long a reader waits for tables another process is creating (seconds)
+_TABLES_WAIT = 5.0
+
+
 def _has_tables(path):
     """Whether the SQLite file ``path`` has ase.db's tables, read without writing (a file
-    that is not a database says True: ase.db's own read then says what it is)."""
-    try:
-        uri = f"{Path(path).resolve().as_uri()}?mode=ro"
-        with contextlib.closing(sqlite3.connect(uri, uri=True, timeout=20)) as con:
-            return con.execute("SELECT COUNT(*) FROM sqlite_master "
-                               "WHERE name='systems'").fetchone()[0] > 0
-    except sqlite3.DatabaseError:
-        return True
+    that is not a database says True: ase.db's own read then says what it is).
+
+    ase.db creates its tables one statement at a time, and Python's sqlite3 commits
+    each ``CREATE TABLE`` at once, so a reader that takes no lock can see ``systems``
+    before ``information`` and its ``version`` row, which come last (ase.db's own
+    reader then fails: "no such table: information").  Tables whose ``version``
+    row is missing are being created: the reader waits for them (up to
+    :data:`_TABLES_WAIT` s) and, should they stay incomplete, reads no records.
+    """
+    import time
+    uri = f"{Path(path).resolve().as_uri()}?mode=ro"
+    deadline = time.monotonic() + _TABLES_WAIT
+    while True:
+        try:
+            with contextlib.closing(sqlite3.connect(uri, uri=True, timeout=20)) as con:
+                names = {row[0] for row in con.execute("SELECT name FROM sqlite_master")}
+                if "systems" not in names:
+                    return False
+                if "user_index" in names:            # ase.db's first version: complete
+                    return True
+                if "information" in names and con.execute(
+                        "SELECT COUNT(*) FROM information WHERE name='version'").fetchone()[0]:
+                    return True
+        except sqlite3.DatabaseError:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
 
 
 def _row_record(row):
