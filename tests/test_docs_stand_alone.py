@@ -117,3 +117,14 @@ def test_the_maths_renders_offline_from_a_bundled_mathjax():
     assert "_static" in namespace["html_static_path"]
     assert (ROOT / "docs" / "_static" / path).is_file()
     assert (ROOT / "docs" / "_static" / "mathjax" / "LICENSE").is_file()
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "docs").glob("*.png")), ids=_relative)
+def test_every_figure_carries_a_stamp_naming_a_commit(path):
+    """The PNG text chunk ``Stamp`` (written by ``docs/make_figures.py``): a commit that
+    reproduces the figure, never "uncommitted"."""
+    from helpers import png_text
+    stamp = png_text(path).get("Stamp")
+    assert stamp, f"{_relative(path)} carries no stamp (python docs/make_figures.py stamps it)"
+    assert "uncommitted" not in stamp, f"{_relative(path)}: {stamp}"
+    assert re.search(r"\bcommit [0-9a-f]{7,}\b", stamp), f"{_relative(path)}: {stamp}"
