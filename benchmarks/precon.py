@@ -129,8 +129,8 @@ def run_fire(atoms, max_steps, budget):
                   "builds": 0, "solves": 0, "smallest_max_force": fm}
 
 
-def run_ase(make, atoms, max_steps, budget):
-    """One ASE optimiser run to FMAX; ASE's warnings, line-search prints and log records
+def run_ase(make, atoms, max_steps, budget, fmax=FMAX):
+    """One ASE optimiser run to ``fmax``; ASE's warnings, line-search prints and log records
     are counted, not shown."""
     opt = make(atoms)
     smallest = [np.inf]
@@ -152,7 +152,7 @@ def run_ase(make, atoms, max_steps, budget):
                 contextlib.redirect_stdout(io.StringIO()):
             warnings.simplefilter("always")
             try:
-                outcome = "converged" if opt.run(fmax=FMAX, steps=max_steps) else \
+                outcome = "converged" if opt.run(fmax=fmax, steps=max_steps) else \
                     "out of steps"
             except OutOfTime:
                 outcome = f"over the {budget:g} s budget"

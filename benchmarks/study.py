@@ -59,6 +59,8 @@ STUDIES = {
                          "preconditioned CG"),
     "precon": ("precon", "ASE's preconditioned optimisers with the package's ContactPrecon "
                          "against FIRE"),
+    "precon_rules": ("precon_rules", "ContactPrecon's shift mu0, a factorisation against a "
+                                     "solve, and the rebuild rule, from random"),
     "aqs_peers": ("aqs_peers", "the whole AQS run side by side with LAMMPS (needs a LAMMPS "
                                "venv)"),
     "aqs_oracle": ("aqs_oracle", "FIRE and Newton step by step over an AQS run: fallbacks, "
@@ -268,4 +270,4 @@ def main(argv=None):
 
 
 #: studies that pin BLAS by default (their ``--blas-threads``), read before numpy is imported
-BLAS_PINNED = {"suite": "1", "precon": "1", "linalg": "1"}
+BLAS_PINNED = {"suite": "1", "precon": "1", "precon_rules": "1", "linalg": "1"}
