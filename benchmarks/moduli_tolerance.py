@@ -13,14 +13,15 @@ largest residual force on a backbone disc over the backbone's median contact
 force, as ``elastic_constants`` checks it) is recorded; then relaxed by the
 package FIRE to max|F_i| < 1e-12 times the median contact force, where the
 reference ``G`` is computed.  The positions are then moved off that minimum
-along one random direction (``--perturbations`` directions, each a Gaussian
-vector per disc), by amplitudes from 1e-6 to 1 times the median overlap
+along ``--perturbations`` random directions (each a Gaussian vector per
+disc), by amplitudes from 1e-6 to 1 times the median overlap
 (rms per disc); at each: whether the contact set changed, the residual
 ratio, and ``G`` (``check=False``) as the relative error
 ``|G - G_ref| / |G_ref|``.  Reported: per bin of the residual ratio, the
-number of states (and how many changed their contacts) and the median and
-largest relative error; and the residual
-ratio that ``jam`` leaves.  Nothing here is timed.
+number of states (and how many changed their contacts), the median, 90th
+percentile and largest relative error (states with no contact left apart);
+the reference ``G`` of each packing, and the residual ratio that ``jam``
+leaves.  Nothing here is timed.
 """
 import numpy as np
 
@@ -112,24 +113,31 @@ class ModuliTolerance(Study):
 
     def report(self, results):
         jams = [p["ratio_after_jam"] for p in results["packings"]]
+        moduli = ", ".join(f"{p['G']:.3g}" for p in results["packings"])
         lines = [f"{len(results['packings'])} packings; the residual ratio after `jam`: median "
-                 f"{np.median(jams):.2g}, range {min(jams):.2g}-{max(jams):.2g}", "",
-                 "| residual / median force | states | median relative error of G | largest "
-                 "| failed | contacts changed | largest error, contacts unchanged |",
-                 "|---|---:|---:|---:|---:|---:|---:|"]
-        for lo, hi in zip(BINS[:-1], BINS[1:]):
-            inside = [s for s in results["states"] if lo <= s["ratio"] < hi]
+                 f"{np.median(jams):.2g}, range {min(jams):.2g}-{max(jams):.2g}; G (reference): "
+                 f"{moduli}", "",
+                 "| residual / median force | states | median relative error of G | 90th "
+                 "percentile | largest | failed | contacts changed | largest error, contacts "
+                 "unchanged |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        # a ratio of exactly 0 from a moved packing: no contact left between backbone discs
+        rows = [("no contact left", lambda r: r == 0.0)] + [
+            (f"{lo:g} to {hi:g}", lambda r, lo=lo, hi=hi: r > 0.0 and lo <= r < hi)
+            for lo, hi in zip(BINS[:-1], BINS[1:])]
+        for label, test in rows:
+            inside = [s for s in results["states"] if test(s["ratio"])]
             if not inside:
                 continue
             errors = [s["error"] for s in inside if not isinstance(s["error"], str)]
             failed = len(inside) - len(errors)
             med = f"{np.median(errors):.2g}" if errors else "-"
+            p90 = f"{np.quantile(errors, 0.9):.2g}" if errors else "-"
             top = f"{max(errors):.2g}" if errors else "-"
             same = [s["error"] for s in inside
                     if not s["changed"] and not isinstance(s["error"], str)]
             changed = sum(s["changed"] for s in inside)
             top_same = f"{max(same):.2g}" if same else "-"
-            lines.append(f"| {lo:g} to {hi:g} | {len(inside)} | {med} | {top} | {failed} | "
+            lines.append(f"| {label} | {len(inside)} | {med} | {p90} | {top} | {failed} | "
                          f"{changed} | {top_same} |")
         return "\n".join(lines)
 
