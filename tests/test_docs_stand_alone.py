@@ -12,8 +12,9 @@ the benchmarks and ``pyproject.toml``:
   it stamps;
 - in the README and ``docs/*.md``, no figure is credited to code that is not
   in the repository ("a scratch script", "not in the repository", "not
-  committed"): a stamp names the study or script that reproduces it (the
-  words are matched across a line break);
+  committed", "not recorded in the repository", "never committed"): a stamp
+  names the study or script that reproduces it (the words are matched across
+  a line break);
 - no control character (a backslash escape such as ``\\theta`` written
   through a string that turned it into a tab).
 """
@@ -35,7 +36,8 @@ OUTSIDE = re.compile(r"\.\./shared|\.\./\.library|/work/|/tmp/|DESIGN-NOTES|ANCH
 #: a figure credited to code a reader cannot run (README and docs/*.md; across line breaks)
 _GAP = r"[\s>]+"                  # a space, or a line break (inside a quote block too)
 UNREPRODUCIBLE = re.compile(rf"scratch{_GAP}scripts?|not{_GAP}in{_GAP}the{_GAP}repository"
-                            rf"|not{_GAP}committed", re.I)
+                            rf"|not{_GAP}committed|not{_GAP}recorded{_GAP}in{_GAP}the"
+                            rf"{_GAP}repository|never{_GAP}committed", re.I)
 TRACKER = re.compile(r"\bissues?\s*#?\d+|\bitem \d+ at\b", re.I)
 
 
@@ -92,6 +94,9 @@ DOCS = [p for p in TEXT_FILES if p.suffix == ".md"
     ("by scripts that are not in the repository", True),
     ("a script not in\nthe repository", True),
     ("a script that was not in\n> the repository", True),
+    ("the runs are not recorded in\n> the repository", True),
+    ("by a script that was never\ncommitted", True),
+    ("the runs are recorded in the study", False),
     ("the script committed at a5cf8d7", False),
     ("`benchmarks/assembly.py`, in the repository", False), ("scratch space, overwritten", False)])
 def test_the_pattern_of_unreproducible_figures(text, found):
