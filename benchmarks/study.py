@@ -55,10 +55,14 @@ STUDIES = {
                                  "this tree against another checkout"),
     "assembly": ("assembly", "the Hessian assembly against COO (and 2x2 block) triplets "
                              "through scipy: agreement and time"),
+    "moduli_tolerance": ("moduli_tolerance", "the shear modulus of packings moved off their "
+                                             "minimum against their residual force"),
     "linalg": ("linalg", "the linear algebra of Newton's step: factorisations, orders, "
                          "preconditioned CG"),
     "precon": ("precon", "ASE's preconditioned optimisers with the package's ContactPrecon "
                          "against FIRE"),
+    "precon_rules": ("precon_rules", "ContactPrecon's shift mu0, a factorisation against a "
+                                     "solve, and the rebuild rule, from random"),
     "aqs_peers": ("aqs_peers", "the whole AQS run side by side with LAMMPS (needs a LAMMPS "
                                "venv)"),
     "aqs_oracle": ("aqs_oracle", "FIRE and Newton step by step over an AQS run: fallbacks, "
@@ -268,4 +272,4 @@ def main(argv=None):
 
 
 #: studies that pin BLAS by default (their ``--blas-threads``), read before numpy is imported
-BLAS_PINNED = {"suite": "1", "precon": "1", "linalg": "1"}
+BLAS_PINNED = {"suite": "1", "precon": "1", "precon_rules": "1", "linalg": "1"}
