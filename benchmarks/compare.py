@@ -108,7 +108,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import git_commit
+from .study import changed_files, commit_text, git_commit
 
 WORKER = Path(__file__).resolve().parent / "compare_worker.py"
 WORKER_TIMEOUT_S = 3600
@@ -217,7 +217,7 @@ def machine_info(args, trees):
         "numba": numba.__version__, "ase": ase.__version__,
         "rounds": args.rounds, "quick": args.quick, "same_answers": args.same_answers,
         "load_average_start": os.getloadavg(),
-        "trees": {label: {"path": str(tree), "commit": git_commit(tree),
+        "trees": {label: {"path": str(tree), "commit": commit_text(git_commit(tree), changed_files(tree)),
                           "source_hash": source_hash(tree)}
                   for label, tree in trees.items()},
     }

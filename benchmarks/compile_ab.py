@@ -28,7 +28,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .study import ROOT, Study, git_commit
+from .study import ROOT, Study, changed_files, commit_text, git_commit
 
 PROBE = """
 import json, time
@@ -90,7 +90,7 @@ class CompileAB(Study):
             for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
                 runs[name].append(probe(trees[name]) if o.smoke else cold(trees[name]))
                 self.log(f"round {r + 1}: {name} {runs[name][-1]['first_fs_s']:.2f} s")
-        return {"trees": {name: {"path": str(tree), "commit": git_commit(tree)}
+        return {"trees": {name: {"path": str(tree), "commit": commit_text(git_commit(tree), changed_files(tree))}
                           for name, tree in trees.items()},
                 "rounds": o.rounds, "cold": not o.smoke, "runs": runs}
 

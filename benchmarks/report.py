@@ -1,8 +1,11 @@
 """The printed report: one table over N, the speed-versus-error rows, the targets.
 
-Everything here reads the results dictionary that run.py writes as JSON, so
-a report can be re-printed from a JSON file (``run.py --report FILE``).
+Everything here reads the results dictionary that the suite writes as JSON, so
+a report can be re-printed from a JSON file
+(``python -m benchmarks suite --report FILE``).
 """
+from .study import commit_text
+
 # (label, how to get the value from one N's results, kind)
 PER_CALL_ROWS = [
     ("ASE get_potential_energy()", ("percall", "ase_E"), "time"),
@@ -322,8 +325,7 @@ def context_line(results):
     smoke = ("SMOKE RUN (every path once at N <= 256; the figures mean nothing). "
              if mode == "smoke" else "")
     return (f"{smoke}Machine: {m['cpu_count']} CPUs, {load}; BLAS threads {m['blas_threads']}; "
-            f"git {str(m.get('git_commit'))[:10]}"
-            f"{' + uncommitted package changes' if m.get('package_uncommitted_changes') else ''}; "
+            f"git {commit_text(str(m.get('git_commit'))[:10], m.get('changed_files', []))}; "
             f"{m.get('total_seconds', 0):.0f} s in all")
 
 

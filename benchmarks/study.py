@@ -114,18 +114,32 @@ class Study:
 
 
 # ------------------------------------------------------------------ the stamp
+def _git(tree, *args):
+    try:
+        return subprocess.run(["git", "-C", str(tree), *args], capture_output=True,
+                              text=True).stdout.strip()
+    except OSError:
+        return ""
+
+
 def git_commit(tree=ROOT):
-    """Short commit of ``tree``, marked when tracked files have uncommitted changes."""
-    def git(*a):
-        try:
-            return subprocess.run(["git", "-C", str(tree), *a], capture_output=True,
-                                  text=True).stdout.strip()
-        except OSError:
-            return ""
-    commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
-        commit += " + uncommitted changes"
-    return commit
+    """Short commit of ``tree`` (``"unknown"`` outside a checkout)."""
+    return _git(tree, "rev-parse", "--short", "HEAD") or "unknown"
+
+
+def changed_files(tree=ROOT):
+    """The tracked files of ``tree`` that differ from its commit: what a stamp must name,
+    since the commit alone then does not reproduce the measurement."""
+    lines = _git(tree, "status", "--porcelain", "--untracked-files=no").splitlines()
+    return [line.split(maxsplit=1)[1] for line in lines if line.strip()]
+
+
+def commit_text(commit, changed):
+    """``commit``, followed by the files the measured tree had changed, if any."""
+    if not changed:
+        return commit
+    shown = ", ".join(changed) if len(changed) <= 6 else f"{len(changed)} files"
+    return f"{commit}, with changes to {shown} (not reproducible from the commit alone)"
 
 
 def versions(names=("ase-granular", "numpy", "scipy", "numba", "ase", "matscipy")):
@@ -141,7 +155,8 @@ def versions(names=("ase-granular", "numpy", "scipy", "numba", "ase", "matscipy"
 def stamp(options=None):
     """Where and when a measurement ran: commit, machine, versions, load, command."""
     import ase_granular
-    return {"commit": git_commit(), "package": str(Path(ase_granular.__file__).parent),
+    return {"commit": git_commit(), "changed_files": changed_files(),
+            "package": str(Path(ase_granular.__file__).parent),
             "command": "python -m benchmarks " + shlex.join(sys.argv[1:]),
             "date": datetime.now().astimezone().isoformat(timespec="seconds"),
             "platform": platform.platform(), "host": platform.node(),
@@ -155,7 +170,8 @@ def stamp_lines(s):
     """The stamp as markdown lines, for the top of a report."""
     load = ", ".join(f"{x:.2f}" for x in s["load_average_start"])
     end = ", ".join(f"{x:.2f}" for x in s.get("load_average_end", ()))
-    return [f"- commit {s['commit']} · {s['host']}, {s['cpu_count']} cores, {s['platform']} · "
+    commit = commit_text(s["commit"], s.get("changed_files", []))
+    return [f"- commit {commit} · {s['host']}, {s['cpu_count']} cores, {s['platform']} · "
             f"Python {s['python']}, numpy {s['versions']['numpy']}, numba "
             f"{s['versions']['numba']}",
             f"- `{s['command']}` ({s['mode']}) · {s['date']} · load average (1, 5, 15 min) "

@@ -133,7 +133,6 @@ def meta(settings, options):
     out = stamp(options)
     out.update(load_average_start=os.getloadavg(), cpu_count=os.cpu_count(),
                git_commit=out["commit"],
-               package_uncommitted_changes="uncommitted" in out["commit"],
                blas_threads=options.blas_threads, settings=settings.as_dict(),
                started=time.strftime("%Y-%m-%d %H:%M:%S"))
     return out

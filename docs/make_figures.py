@@ -30,7 +30,7 @@ run.  A stamp must name a commit that reproduces what it stamps, so the full
 mode refuses to start (exit 2, naming the files) while tracked files of
 ``ase_granular/``, ``examples/``, ``benchmarks/`` or ``docs/make_figures.py``
 differ from it: commit, then regenerate.  ``--quick`` runs all the same and
-marks its stamps "+ uncommitted changes".  Each picture carries its stamp
+names in its stamps the files that differ from the commit.  Each picture carries its stamp
 twice: in the strip under it and as the PNG text chunk ``Stamp`` (which the
 tests read).  Work files and logs go to ``out/make_figures/<mode>/``.
 """
@@ -92,11 +92,11 @@ def commit_stamp():
         changed = git("status", "--porcelain", "--untracked-files=no", "--", *MEASURED)
     except (OSError, subprocess.CalledProcessError):
         return "(not a git checkout)", []
-    files = [line[3:] for line in changed.splitlines()]
+    files = [line.split(maxsplit=1)[1] for line in changed.splitlines() if line.strip()]
     if not files:
         return f"commit {commit}", []
     shown = ", ".join(Path(f).name for f in files) if len(files) <= 8 else f"{len(files)} files"
-    return f"commit {commit} + uncommitted changes to {shown}", files
+    return f"commit {commit}, with changes to {shown} (not reproducible from it alone)", files
 
 
 def machine():

@@ -133,3 +133,27 @@ def test_every_figure_carries_a_stamp_naming_a_commit(path):
     assert stamp, f"{_relative(path)} carries no stamp (python docs/make_figures.py stamps it)"
     assert "uncommitted" not in stamp, f"{_relative(path)}: {stamp}"
     assert re.search(r"\bcommit [0-9a-f]{7,}\b", stamp), f"{_relative(path)}: {stamp}"
+
+
+def test_a_stamp_names_the_files_that_differ_from_its_commit(tmp_path):
+    """The harness' and the figures script's stamps: the commit, and by name each tracked
+    file that differs from it (the first of them once lost its first letter to a strip)."""
+    import subprocess
+    import sys
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.study import changed_files, commit_text, git_commit
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+    git("init", "-q")
+    for name in ("a.py", "b.py"):
+        (tmp_path / name).write_text("x = 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "m")
+    assert changed_files(tmp_path) == []
+    commit = git_commit(tmp_path)
+    assert commit_text(commit, []) == commit
+    for name in ("a.py", "b.py"):
+        (tmp_path / name).write_text("x = 2\n")
+    assert changed_files(tmp_path) == ["a.py", "b.py"]
+    assert "a.py, b.py" in commit_text(commit, changed_files(tmp_path))
