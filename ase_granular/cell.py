@@ -13,7 +13,9 @@ the xy projection of ``a1`` and ``a2``; the stress is divided by ASE's volume
 ``z = p . c`` (:func:`plane_slope`, ``c = 0`` in the xy-plane) whose tilt
 gives the stress its ``xz`` and ``yz``.  The cells the model cannot read (an
 xy projection with no area, or no volume) are refused by :func:`planar_cell`
-with their values and the fix.  :func:`reduce_lattice` and
+with their values and the fix; :func:`check_cell_against_discs` refuses, by
+name, a cell its discs make absurd for a neighbour list (too many images, or
+too long for doubles).  :func:`reduce_lattice` and
 :func:`deformation_in_basis` express a cell in a reduced basis (the
 Lees-Edwards box flip) and in the basis of the list's build.
 
@@ -360,3 +362,66 @@ def apply_shear(atoms, strain, reference_cell):
     cell = reference_cell.copy()
     cell[1, 0] = reference_cell[1, 0] + strain * reference_cell[1, 1]
     atoms.set_cell(cell, scale_atoms=True)
+
+
+# ------------------------------------------------------------------ the cell against its discs
+#: the most list entries per disc (images included) a build may hold, on average
+MAX_ENTRIES_PER_DISC = 2000
+
+#: the longest vector of the reduced cell, in units of ``2 r_max + skin``: beyond,
+#: doubles resolve a position in the cell to worse than ~1e-8 of it (and matscipy's
+#: C-int bins and squared lengths leave their range further on)
+MAX_CELL_SPAN = 1e8
+
+
+def estimated_entries(radii, skin, H):
+    """Expected entries of matscipy's full list for discs spread over cell ``H``.
+
+    A disc sees every disc (and image, its own included) whose centre is
+    within ``r_i + r_j + skin``, so on average
+    ``N pi <(r_i + r_j + skin)**2> / A`` entries per disc, with
+    ``<(r_i + r_j + s)**2> = (2 <r> + s)**2 + 2 var(r)``.  In a cell thinner
+    than that distance the images along the shortest lattice vector ``b``
+    count instead, ``2 (2 <r> + s) / |b|`` of a disc's own: the larger of
+    the two is returned.  ``|b|`` is taken as the shorter row of ``H``, which
+    is no shorter than the lattice's shortest vector: for any basis the
+    estimate is a lower bound of the one for the reduced basis.
+    """
+    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    mean, var = float(np.mean(radii)), float(np.var(radii))
+    per_disc = len(radii) * np.pi * ((2.0 * mean + skin) ** 2 + 2.0 * var) / area
+    shortest = min(math.hypot(H[0, 0], H[0, 1]), math.hypot(H[1, 0], H[1, 1]))
+    per_disc = max(per_disc, 2.0 * (2.0 * mean + skin) / shortest)
+    return per_disc * len(radii), per_disc
+
+
+def check_cell_against_discs(radii, skin, reach, H, reduced):
+    """Refuse a cell the list cannot serve: absurdly many images, or too long for doubles.
+
+    ValueError naming the numbers and the fix when a build would hold more
+    than ``MAX_ENTRIES_PER_DISC`` entries per disc (:func:`estimated_entries`)
+    or the reduced cell's longer vector exceeds ``MAX_CELL_SPAN`` times
+    ``reach = 2 r_max + skin``.  ``reduced``: whether ``H`` is the reduced
+    basis; for another the checks use lower bounds valid in any basis (the
+    area over the shorter row for the length), so they can run first.
+    """
+    total, per_disc = estimated_entries(radii, skin, H)
+    if not per_disc <= MAX_ENTRIES_PER_DISC:
+        raise ValueError(
+            f"the neighbour list would hold about {per_disc:.3g} entries per disc "
+            f"({total:.3g} in all; the limit is {MAX_ENTRIES_PER_DISC} per disc): the discs "
+            f"(mean radius {float(np.mean(radii)):.3g}) or the skin ({skin:.3g}) are large "
+            f"against the cell {np.asarray(H).tolist()}; use a smaller skin, or a larger cell "
+            "with more discs")
+    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    lengths = (math.hypot(H[0, 0], H[0, 1]), math.hypot(H[1, 0], H[1, 1]))
+    span = max(lengths) if reduced else area / min(lengths)
+    if not span <= MAX_CELL_SPAN * reach:
+        raise ValueError(
+            f"the cell {np.asarray(H).tolist()} is too long for its discs: a vector of its "
+            f"shortest basis is {'' if reduced else 'at least '}{span:.3g} long, {span / reach:.3g} times the "
+            f"longest contact distance 2 r_max + skin = {reach:.3g}; at most "
+            f"{MAX_CELL_SPAN:.0e} times is accepted (doubles would resolve a position there "
+            f"to worse than {MAX_CELL_SPAN * np.finfo(float).eps:.0e} of it); for a "
+            "direction with no periodic images, a length of the discs' extent plus "
+            "2 r_max + skin gives the same answers")
