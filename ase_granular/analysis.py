@@ -28,7 +28,7 @@ import numpy as np
 from .backbone import DIMENSION, find_rattlers
 from .backbone import rattlers as pair_rattlers
 from .calculator import GranularCalculator, granular_calculator
-from .cell import planar_cell, thickness
+from .cell import planar_area, planar_cell, thickness
 from .contact import force_array
 from .kernels import contact_mask
 
@@ -54,7 +54,7 @@ def cell_area(atoms):
     """In-plane area of the cell ``|det(H)|`` (length**2), ``H`` the xy projection of
     ``a1, a2`` (:func:`ase_granular.cell.planar_cell`)."""
     H, volume = planar_cell(atoms.cell.array, atoms.pbc)
-    return abs(float(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]))
+    return planar_area(H)
 
 
 def packing_fraction(atoms):

@@ -19,7 +19,7 @@ from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
                                         all_changes)
 
 from . import kernels
-from .cell import planar_cell, plane_slope
+from .cell import planar_area, planar_cell, plane_slope
 from .hessian import hessian_matrix
 from .jit import inline, jit
 from .neighbours import NeighbourList, PairView, default_skin
@@ -337,8 +337,7 @@ class GranularCalculator(Calculator):
             H, volume = planar_cell(atoms.cell.array, atoms.pbc)
             slope = plane_slope(atoms.cell.array)
             if old is not None:
-                self._thickness.see(old.volume / abs(np.linalg.det(old.H)),
-                                    volume / abs(np.linalg.det(H)))
+                self._thickness.see(old.volume / planar_area(old.H), volume / planar_area(H))
         else:
             H, volume, slope = old.H, old.volume, old.slope
         nl = self._nlist

@@ -365,6 +365,11 @@ def apply_shear(atoms, strain, reference_cell):
 
 
 # ------------------------------------------------------------------ the cell against its discs
+def planar_area(H):
+    """``|det H|`` of a 2x2 lattice basis ``H`` (rows): the cell's in-plane area."""
+    return abs(float(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]))
+
+
 #: the most list entries per disc (images included) a build may hold, on average
 MAX_ENTRIES_PER_DISC = 2000
 
@@ -387,7 +392,7 @@ def estimated_entries(radii, skin, H):
     is no shorter than the lattice's shortest vector: for any basis the
     estimate is a lower bound of the one for the reduced basis.
     """
-    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    area = planar_area(H)
     mean, var = float(np.mean(radii)), float(np.var(radii))
     per_disc = len(radii) * np.pi * ((2.0 * mean + skin) ** 2 + 2.0 * var) / area
     shortest = min(math.hypot(H[0, 0], H[0, 1]), math.hypot(H[1, 0], H[1, 1]))
@@ -413,7 +418,7 @@ def check_cell_against_discs(radii, skin, reach, H, reduced):
             f"(mean radius {float(np.mean(radii)):.3g}) or the skin ({skin:.3g}) are large "
             f"against the cell {np.asarray(H).tolist()}; use a smaller skin, or a larger cell "
             "with more discs")
-    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    area = planar_area(H)
     lengths = (math.hypot(H[0, 0], H[0, 1]), math.hypot(H[1, 0], H[1, 1]))
     span = max(lengths) if reduced else area / min(lengths)
     if not span <= MAX_CELL_SPAN * reach:

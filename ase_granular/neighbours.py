@@ -25,7 +25,7 @@ import numpy as np
 from matscipy.neighbours import neighbour_list
 
 from .cell import (cartesian, check_cell_against_discs, deformation_in_basis,
-                   deformation_norm, inverse_2x2, reduce_lattice, to_cartesian)
+                   deformation_norm, inverse_2x2, planar_area, reduce_lattice, to_cartesian)
 from .jit import inline, jit
 
 
@@ -576,7 +576,7 @@ _within_reuse_bound = within_reuse_bound.py_func   # from Python: no dispatch co
 def _bins(H, n, per_bin=4.0):
     """Bins ``(n1, n2)`` along the two lattice vectors of ``H``, about ``per_bin`` discs each;
     each count in ``[1, n]``, so the sort's memory is ``O(n)`` for any cell shape."""
-    area = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    area = planar_area(H)
     side = math.sqrt(per_bin * area / n)
     len1 = math.hypot(H[0, 0], H[0, 1])
     return (int(min(max(len1 / side, 1.0), n)),
