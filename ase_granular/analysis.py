@@ -140,7 +140,9 @@ def contact_network(atoms):
     """All contacts of ``atoms`` (see :class:`ContactNetwork`), from its calculator's list.
 
     Works for any tilt and for unwrapped positions; self-image contacts (a
-    cell narrower than a diameter) are included once.
+    cell narrower than a diameter) are included once.  With positions in
+    double-double (``positions_lo``) the contacts, branch vectors and overlaps
+    are the view's own (:mod:`ase_granular.extended`).
     """
     pairs = granular_calculator(atoms).pair_view(atoms)
     touching = contact_mask(pairs)
@@ -151,7 +153,10 @@ def contact_network(atoms):
     i[flip], j[flip] = j[flip], i[flip]
     branch[flip] *= -1.0
     distance = np.sqrt(np.einsum("pc,pc->p", branch, branch))
-    overlap = pairs.radius_n[i_n] + pairs.radius_n[j_n] - distance
+    if len(pairs.overlap_p):         # positions in double-double: the view's own overlaps
+        overlap = pairs.overlap_p[touching].copy()
+    else:
+        overlap = pairs.radius_n[i_n] + pairs.radius_n[j_n] - distance
     return ContactNetwork(n_discs=len(atoms), i=i, j=j, branch=branch, distance=distance,
                           overlap=overlap, force=force_array(overlap, pairs.k, pairs.alpha))
 

@@ -28,7 +28,7 @@ import numpy as np
 from .contact import energy as contact_energy
 from .contact import energy_difference, force_magnitude, in_contact
 from .jit import inline, jit
-from .kernels import pair_geometry, pair_vector
+from .kernels import carries_overlaps, entry_geometry, pair_geometry, pair_vector
 from .cell import planar_cell
 from .linalg import STATUS, best_connected, cg, factorise, pin_value
 from .neighbours import NeighbourList, default_skin
@@ -90,11 +90,13 @@ def _pair_rattlers(pairs, min_contacts):
     i_c = np.empty(m, np.int64)
     j_c = np.empty(m, np.int64)
     k = 0
+    overlap_p, given = pairs.overlap_p, carries_overlaps(pairs)
     for p in range(m):
         i, j, dx, dy = pair_vector(pairs, p)
         if i == j:
             continue
-        if in_contact(pair_geometry(dx, dy, pairs.radius_n[i] + pairs.radius_n[j])[1]):
+        if in_contact(entry_geometry(overlap_p, given, p, dx, dy,
+                                     pairs.radius_n[i] + pairs.radius_n[j])[1]):
             i_c[k] = i
             j_c[k] = j
             k += 1
@@ -246,11 +248,12 @@ def flagged_energy(pairs, flag_n):
     """Energy of the contacts with a flagged disc (``flag_n``, internal order) on either side."""
     radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
     total = 0.0
+    overlap_p, given = pairs.overlap_p, carries_overlaps(pairs)
     for p in range(pairs.i_p.shape[0]):
         i, j, dx, dy = pair_vector(pairs, p)
         if i == j or not (flag_n[i] or flag_n[j]):
             continue
-        d, delta = pair_geometry(dx, dy, radii[i] + radii[j])
+        d, delta = entry_geometry(overlap_p, given, p, dx, dy, radii[i] + radii[j])
         total += contact_energy(delta, k, alpha)
     return total
 

@@ -18,11 +18,11 @@ from ase import Atoms
 from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
                                         all_changes)
 
-from . import kernels
+from . import extended, kernels
 from .cell import planar_area, planar_cell, plane_slope
 from .hessian import hessian_matrix
 from .jit import inline, jit
-from .neighbours import NeighbourList, PairView, default_skin
+from .neighbours import NO_OVERLAPS, NO_VECTORS, NeighbourList, PairView, default_skin
 
 # properties only the per-disc kernel computes
 _PER_DISC = frozenset(("energies", "stresses"))
@@ -106,6 +106,18 @@ class GranularCalculator(Calculator):
     ``-sum_k h_k F_k / (2V)`` to (xz, yz).  That term is 0 at force balance
     and for discs in one plane; it is left out, so that no property depends
     on z (docs/theory.md, "Out-of-plane cell parts").
+
+    **Positions in double-double.** If ``atoms.arrays["positions_lo"]`` is
+    present (N x 3, the low parts of the positions, ``|lo| <= ulp / 2``), the
+    discs are at ``positions + positions_lo``: each pair's overlap is formed
+    in double-double (:mod:`ase_granular.extended`) and every property, and
+    every consumer of :meth:`pair_view`, uses it.  The results are accurate to
+    a few ulps of the force scale however small the overlaps, not to ``eps L``
+    (``docs/theory.md``, "Positions in double-double").  A change of the low
+    parts is a change of the positions; without them nothing is computed in
+    double-double.  An optimiser that moves the positions in double leaves the
+    low parts behind: the package's refuse them, and
+    :func:`ase_granular.extended.add_displacement` moves both.
 
     Coincident discs (distance exactly 0) have their finite energy
     ``k sigma**alpha / alpha`` but exert no force and no stress on each other.
@@ -198,8 +210,14 @@ class GranularCalculator(Calculator):
         if radius is None or getattr(radius, "shape", None) != old_radius.shape or \
                 radius.dtype != np.float64:
             return list(all_changes) + ["radius"]
-        return _CHANGES[changes(pos, st.positions, atoms.cell.array, st.cell,
-                                atoms.pbc, st.pbc, radius, old_radius)]
+        mask = changes(pos, st.positions, atoms.cell.array, st.cell, atoms.pbc, st.pbc,
+                       radius, old_radius)
+        lo = atoms.arrays.get("positions_lo")
+        if lo is not None or st.lo is not None:       # positions in double-double
+            if lo is None or st.lo is None or getattr(lo, "shape", None) != st.lo.shape or \
+                    getattr(lo, "dtype", None) != np.float64 or differ(lo, st.lo):
+                mask |= 1
+        return _CHANGES[mask]
 
     def get_property(self, name, atoms=None, allow_calculation=True):
         if name not in self.implemented_properties:
@@ -330,6 +348,7 @@ class GranularCalculator(Calculator):
             # the list copies the positions into our snapshot as it reads them
             # (check_state saw the snapshot's dtype and shape: no checks needed)
             old.set_view(self._nlist.update(positions, old.H, old.positions, same_cell=True))
+            self._low_parts(atoms, old)
             self._state = old
             return old
         positions = _checked_positions(atoms)
@@ -357,8 +376,33 @@ class GranularCalculator(Calculator):
         # a change of the out-of-plane parts alone keeps the lattice: no new geometry
         same_cell = old is not None and ("cell" not in changes or np.array_equal(H, old.H))
         st.set_view(nl.update(positions, H, snapshot, same_cell=same_cell))
+        self._low_parts(atoms, st)
         self._state = st
         return st
+
+    def _low_parts(self, atoms, st):
+        """Read ``atoms.arrays["positions_lo"]`` into the state, with the overlaps it gives
+        (:func:`ase_granular.extended.pair_overlaps`), or clear them.
+
+        The list holds every pair within ``r_i + r_j + margin`` of the high parts;
+        the low parts move a pair vector by at most ``2 max |lo|``, so the list is
+        rebuilt if its margin is not above that.
+        """
+        lo = atoms.arrays.get("positions_lo")
+        if lo is None:
+            if st.lo is not None:
+                st.set_low_parts(None)
+            return
+        positions = st.positions
+        lo, reach = extended.checked_lo(positions, lo)
+        nl = self._nlist
+        if not nl.margin(positions, st.H) > reach:
+            if not nl.skin > 0.0:
+                raise ValueError("positions_lo needs a neighbour list with a skin: skin=0 "
+                                 "lists only the pairs the high parts put in contact; pass "
+                                 "skin=None (the default) or a positive skin")
+            st.set_view(nl.rebuild(positions, st.H, st.positions.copy()))
+        st.set_low_parts(lo, *extended.pair_overlaps(positions, lo, st.H, st.view))
 
     def disc_radii(self, atoms):
         """The radii this calculator uses for ``atoms`` (a new array, checked):
@@ -457,7 +501,8 @@ class _State:
     """
 
     __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
-                 "volume", "slope", "model", "view", "_list_view")
+                 "volume", "slope", "model", "view", "_list_view", "lo", "overlap_p",
+                 "vector_pc")
 
     def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, slope, model):
         self.positions = positions
@@ -470,6 +515,9 @@ class _State:
         self.slope = slope
         self.model = model            # (k, alpha, skin)
         self.view = self._list_view = None
+        self.lo = None                # the low parts of the positions (a copy), or None
+        self.overlap_p = NO_OVERLAPS  # their overlaps and pair vectors, in the list's order
+        self.vector_pc = NO_VECTORS
 
     def __getstate__(self):
         # the views of the list's arrays are not copied (see the list's _Geometry): the
@@ -483,10 +531,22 @@ class _State:
             setattr(self, name, value)
 
     def set_view(self, view):
-        """The list's view with this model's ``k`` and ``alpha`` (made once per list view)."""
+        """The list's view with this model's ``k`` and ``alpha`` and the state's overlaps (made
+        once per list view)."""
         if view is not self._list_view:
             self._list_view = view
-            self.view = view._replace(k=float(self.model[0]), alpha=float(self.model[1]))
+            self.view = view._replace(k=float(self.model[0]), alpha=float(self.model[1]),
+                                      overlap_p=self.overlap_p, vector_pc=self.vector_pc)
+
+    def set_low_parts(self, lo, overlap_p=NO_OVERLAPS, vector_pc=NO_VECTORS):
+        """The positions' low parts (or None) and the overlaps and pair vectors they give
+        (list order)."""
+        self.lo = lo
+        if lo is None:
+            overlap_p, vector_pc = NO_OVERLAPS, NO_VECTORS
+        self.overlap_p, self.vector_pc = overlap_p, vector_pc
+        if self.view is not None:
+            self.view = self.view._replace(overlap_p=overlap_p, vector_pc=vector_pc)
 
 
 def _voigt(virials, volume):
@@ -586,6 +646,12 @@ def _differ(a, b):
     for q in range(whole, n):
         count += a[q] != b[q]
     return count != 0
+
+
+@jit
+def differ(a, b):
+    """Whether arrays ``a`` and ``b`` of one shape differ anywhere (:func:`_differ`)."""
+    return _differ(a.ravel(), b.ravel())
 
 
 @jit

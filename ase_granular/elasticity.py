@@ -38,7 +38,7 @@ from .calculator import granular_calculator
 from .analysis import rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
 from .jit import jit
-from .kernels import pair_vector
+from .kernels import carries_overlaps, entry_vector
 from .linalg import UnstablePacking  # noqa: F401 (raised by elastic_constants: caught from here)
 from .linalg import best_connected, solve_translation_free
 
@@ -112,13 +112,15 @@ def affine_terms(pairs, index, n_kept):
     tau = np.zeros(3)
     xi = np.zeros((n_kept, 2, 3))
     order, radii, k, alpha = pairs.order_n, pairs.radius_n, pairs.k, pairs.alpha
+    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
     for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
         a = index[order[i]]
         b = index[order[j]]
         if a < 0 or b < 0:
             continue
-        d, phi1, phi2 = contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
+        d, phi1, phi2 = contact_stiffness(overlap_p, given, p, dx, dy, radii[i] + radii[j], k,
+                                          alpha)
         if d < 0.0:
             continue
         nx = dx / d

@@ -12,15 +12,17 @@ contact law).  A position is a double-double ``x = hi + lo`` (two doubles,
 
 which avoids the cancellation of ``sigma - |D|``: ``delta`` comes out to a few
 ulps of itself plus a few ``u^2 L`` (``u = 2^-53``, ``L`` the largest
-coordinate), where the plain kernels carry ``u L``.  The force law of
-:mod:`ase_granular.contact` is then applied to that accurate overlap in
-double, and the forces, the energy and the virial are summed in double
-(per pair, not per disc: see :func:`_dd_force_loop`).  Results are float64.
+coordinate), where the plain kernels carry ``u L``.
 
-This is a separate entry point, :func:`energy_forces_stress`, not a mode of
-the calculator: the calculator's results, its change detection and the
-optimisers stay in double, and nothing changes for a user without
-``positions_lo``.
+The calculator computes these overlaps once per configuration when the Atoms
+carry ``positions_lo`` (:func:`pair_overlaps`) and hands them to every kernel
+in the pair view (:attr:`~ase_granular.neighbours.PairView.overlap_p`): the
+energy, forces, stress, contacts, rattlers, Hessian and elastic terms then
+use the same law (:mod:`ase_granular.contact`) on those overlaps, in double,
+with the double pair vector for the directions.  Results are float64.
+Without ``positions_lo`` nothing is computed here and the view carries no
+overlaps.  :func:`add_displacement` and :func:`scale_positions` move both
+parts exactly (a Newton step, an affine compression).
 
 The error-free transformations (:func:`two_sum`, :func:`fast_two_sum`,
 :func:`two_prod`) and the double-word sums and products (:func:`dd_add`,
@@ -34,13 +36,10 @@ import math
 
 import numpy as np
 
-from .calculator import (_checked_positions, _real_array, _tilted_plane_stress,
-                         granular_calculator)
-from .cell import _two_product, inverse_2x2, planar_cell, plane_slope
-from .contact import energy_times_alpha, force_magnitude
+from .cell import _two_product, inverse_2x2
 from .jit import inline, jit
-from .kernels import _add_pair_force, inner_count, pair_distance, to_user_order
-from .neighbours import NeighbourList, PairView
+from .kernels import inner_count, pair_distance
+from .neighbours import PairView
 
 #: the unit roundoff of double precision, ``2**-53``
 U = 2.0 ** -53
@@ -239,67 +238,35 @@ def _prepare(positions, lo, x_nc, order_n, offset_sc, H):
     return X, O, worst
 
 
-@inline
-def _dd_force_loop(pairs, X, O, lo, hi, shifted, f, w):
-    """Entries ``lo..hi``: add their forces to ``f``, their virial ``D (x) f`` to
-    ``w = [wxx, wyy, wxy]``; return ``alpha`` times their energy.
-
-    The twin of :func:`ase_granular.kernels._force_loop` in double-double
-    pair vectors (``X``, ``O`` from :func:`_prepare`).  The virial is summed
-    per pair, not as ``sum x_n (x) F_n``: that form cancels terms of size
-    ``L |f|`` and would give back the ``u L`` this kernel removes.
-    """
-    e = 0.0
-    wxx = 0.0
-    wyy = 0.0
-    wxy = 0.0
-    radius_n, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    for p in range(lo, hi):
+@jit
+def _overlaps(pairs, X, O):
+    """Every entry's overlap :func:`overlap_dd` and pair vector (its high parts) from the
+    double-double discs ``X`` and image vectors ``O`` of :func:`_prepare` (the list's
+    order)."""
+    m = pairs.i_p.shape[0]
+    out = np.empty(m)
+    vec = np.empty((m, 2))
+    inner = inner_count(pairs.image_p, pairs.offset_sc)
+    radius_n = pairs.radius_n
+    for p in range(m):
         i = pairs.i_p[p]
         j = pairs.j_p[p]
-        o = pairs.image_p[p] if shifted else 0
-        dxh, dxl, dyh, dyl = pair_vector_dd(X, O, i, j, o, shifted)
-        d, delta = overlap_dd(dxh, dxl, dyh, dyl, radius_n[i], radius_n[j])
-        delta = max(delta, 0.0)
-        fmag = force_magnitude(delta, k, alpha)
-        e += energy_times_alpha(delta, fmag)
-        c = fmag / d if d > 0.0 else 0.0
-        fx = c * dxh
-        fy = c * dyh
-        _add_pair_force(f, i, j, fx, fy)
-        wxx += dxh * fx
-        wyy += dyh * fy
-        wxy += dxh * fy
-    w[0] += wxx
-    w[1] += wyy
-    w[2] += wxy
-    return e
+        dxh, dxl, dyh, dyl = pair_vector_dd(X, O, i, j, pairs.image_p[p], p >= inner)
+        out[p] = overlap_dd(dxh, dxl, dyh, dyl, radius_n[i], radius_n[j])[1]
+        vec[p, 0] = dxh
+        vec[p, 1] = dyh
+    return out, vec
 
 
 @jit
-def _energy_forces_stress(pairs, X, O, volume):
-    """Energy, forces (N x 3, user order) and Voigt stress ``-W / volume`` (as
-    :func:`ase_granular.kernels.energy_forces_stress`, in double-double pair vectors)."""
-    f_nc = np.zeros((pairs.rank_u.shape[0], 2))
-    w = np.zeros(3)
-    inner = inner_count(pairs.image_p, pairs.offset_sc)
-    e = _dd_force_loop(pairs, X, O, 0, inner, False, f_nc, w)
-    e += _dd_force_loop(pairs, X, O, inner, pairs.i_p.shape[0], True, f_nc, w)
-    stress = np.zeros(6)
-    stress[0] = -w[0] / volume
-    stress[1] = -w[1] / volume
-    stress[5] = -w[2] / volume
-    return e / pairs.alpha, to_user_order(f_nc, pairs.rank_u), stress
-
-
-@jit
-def energy_forces_stress_spread(positions, lo, H, volume, *fields):
-    """:func:`_prepare` and :func:`_energy_forces_stress` of ``PairView(*fields)``; returns
-    ``(energy, forces, stress, worst)``."""
+def overlaps_spread(positions, lo, H, *fields):
+    """``(overlap_p, vector_pc, worst)``: each entry's overlap and pair vector of
+    ``PairView(*fields)`` with the discs at ``positions + lo`` in the user's cell ``H``
+    (2x2), and :func:`_prepare`'s ``worst``."""
     pairs = PairView(*fields)
     X, O, worst = _prepare(positions, lo, pairs.x_nc, pairs.order_n, pairs.offset_sc, H)
-    e, f, s = _energy_forces_stress(pairs, X, O, volume)
-    return e, f, s, worst
+    overlap_p, vector_pc = _overlaps(pairs, X, O)
+    return overlap_p, vector_pc, worst
 
 
 @jit
@@ -323,36 +290,33 @@ def _scan_lo(hi, lo):
 
 
 # ------------------------------------------------------------ Python entry points
-def checked_lo(atoms, lo=None):
-    """The low parts of the positions, checked: ``lo`` or ``atoms.arrays["positions_lo"]``.
+def checked_lo(positions, lo):
+    """The low parts ``lo`` of ``positions`` (N x 3 float64), checked.
 
     Returns ``(lo, reach)``: a float copy, N x 3 (z ignored), finite, with
     ``|lo| <= ulp(hi) / 2`` in x and y (``hi`` the positions), and ``2 max |lo|``
     (in the plane); ValueError (TypeError for a non-numeric array) naming the
     problem and the fix otherwise.
     """
-    n = len(atoms)
-    if lo is None:
-        if "positions_lo" not in atoms.arrays:
-            raise ValueError("no low parts: set atoms.arrays['positions_lo'] (N x 3, the "
-                             "positions' low parts, |lo| <= ulp(positions) / 2), or pass lo=")
-        lo = atoms.arrays["positions_lo"]
-    lo = _real_array("positions_lo", lo)
-    if lo.shape != (n, 3):
-        raise ValueError(f"positions_lo must have shape ({n}, 3), one row per disc like the "
-                         f"positions, got {lo.shape}")
-    hi = _checked_positions(atoms)
-    u, c, reach = _scan_lo(hi, lo)
+    array = np.asarray(lo)
+    if array.dtype.kind not in "iuf":
+        raise TypeError(f"positions_lo must be an array of numbers (real, not {array.dtype})")
+    lo = np.array(array, dtype=float)
+    if lo.shape != positions.shape:
+        raise ValueError(f"positions_lo must have shape {positions.shape}, one row per disc "
+                         f"like the positions, got {lo.shape}")
+    u, c, reach = _scan_lo(positions, lo)
     if u >= 0 and not np.isfinite(lo[u, c]):
         raise ValueError(f"positions_lo[{u}, {c}] is {lo[u, c]}: the low parts must be "
                          "finite (NaN or inf)")
     if u >= 0:
-        bound = 0.5 * np.spacing(abs(hi[u, c]))
+        bound = 0.5 * np.spacing(abs(positions[u, c]))
         raise ValueError(
             f"positions_lo[{u}, {c}] = {lo[u, c]!r} exceeds half an ulp of the position "
-            f"{hi[u, c]!r} ({bound!r}): normalise the pair first, e.g. "
+            f"{positions[u, c]!r} ({bound!r}): normalise the pair first, e.g. "
             "hi, lo = ase_granular.extended.normalised(hi, lo), and store hi as the "
-            "positions")
+            "positions (an optimiser that moves the positions in double leaves the low "
+            "parts behind: delete them, or move both)")
     return lo, reach
 
 
@@ -360,7 +324,7 @@ def normalised(hi, lo):
     """``(s, e)`` with ``s + e = hi + lo`` exactly and ``|e| <= ulp(s) / 2`` (numpy arrays).
 
     :func:`two_sum` elementwise: turns a position and a correction (or any two
-    doubles) into the pair :func:`energy_forces_stress` expects.
+    doubles) into the pair the calculator expects.
     """
     hi = np.asarray(hi, dtype=float)
     lo = np.asarray(lo, dtype=float)
@@ -369,41 +333,63 @@ def normalised(hi, lo):
     return s, (hi - (s - bb)) + (lo - bb)
 
 
-def energy_forces_stress(atoms, lo=None):
-    """Energy, forces and stress with double-double pair separations and overlaps.
+def add_displacement(atoms, u):
+    """Move ``atoms`` by ``u`` (N x 2 or N x 3, z ignored) in double-double, exactly.
 
-    ``atoms.calc`` must be a :class:`~ase_granular.calculator.GranularCalculator`;
-    the positions are ``atoms.positions + lo`` with ``lo`` (default
-    ``atoms.arrays["positions_lo"]``, N x 3, z ignored, ``|lo| <= ulp / 2``,
-    see :func:`checked_lo`).  Returns ``(energy, forces, stress)`` as
-    float64, in the calculator's conventions (forces N x 3 with z = 0, ASE
-    Voigt stress, energy per volume).  The overlaps are accurate to a few
-    ulps of themselves, not to ``u L``, so the forces are accurate to a few
-    ``u`` of the force scale however small the overlaps
-    (``docs/theory.md``, "Positions in double-double").
-
-    Uses the calculator's neighbour list (brought up to date for
-    ``atoms.positions``, like any property); neither the calculator's results
-    nor ``atoms`` are changed.  With ``lo = 0`` the results are those of the
-    plain kernels to round-off.
+    ``positions + positions_lo + u`` is formed without rounding (:func:`two_sum`
+    per coordinate, then :func:`normalised`), and stored back as the high parts
+    (``atoms.positions``) and the low parts (``atoms.arrays["positions_lo"]``,
+    created as zeros if absent).  The update of a Newton step near jamming: the
+    step itself in double, its sum with the positions exact.
     """
-    calc = granular_calculator(atoms, "ase_granular.extended.energy_forces_stress")
-    lo, reach = checked_lo(atoms, lo)
-    view = calc.pair_view(atoms)                  # checks the positions, cell and radii
-    H, volume = planar_cell(atoms.cell.array, atoms.pbc)
+    u = np.asarray(u, dtype=float)
     positions = atoms.arrays["positions"]
-    # the list holds every pair closer than sigma + margin at the high parts; the low
-    # parts move a pair vector by at most 2 max|lo|, so a smaller margin needs a fresh list
-    nl = calc.neighbour_list
-    if not nl.margin(positions, H) > reach:
-        fresh = NeighbourList(nl.user_radii, nl.skin)
-        view = fresh.rebuild(positions, H, np.empty(positions.shape))._replace(
-            k=view.k, alpha=view.alpha)
-    e, forces, stress, worst = energy_forces_stress_spread(positions, lo, H, volume, *view)
+    lo = atoms.arrays.get("positions_lo")
+    lo = np.zeros(positions.shape) if lo is None else np.array(lo, dtype=float)
+    hi = positions.copy()
+    sh, sl = normalised(hi[:, :2], u[:, :2])          # exact: sh + sl = hi + u
+    hh, hl = normalised(sh, sl + lo[:, :2])           # one rounding: u (|sl| + |lo|) <= u ulp
+    hi[:, :2] = hh
+    lo[:, :2] = hl
+    atoms.arrays["positions"][:] = hi
+    atoms.arrays["positions_lo"] = lo
+
+
+def scale_positions(atoms, factor):
+    """Scale the positions (both parts) by the double ``factor`` in double-double: the
+    affine part of a compression at fixed cell shape with low parts."""
+    lo = atoms.arrays.get("positions_lo")
+    hi = atoms.arrays["positions"]
+    lo = np.zeros(hi.shape) if lo is None else lo
+    ph, pl = _scaled(hi[:, :2].copy(), lo[:, :2].copy(), float(factor))
+    out_lo = np.zeros(hi.shape)
+    out_lo[:, :2] = pl
+    atoms.arrays["positions"][:, :2] = ph
+    atoms.arrays["positions_lo"] = out_lo
+
+
+@jit
+def _scaled(hi, lo, factor):
+    """``(hi + lo) factor`` in double-double (:func:`dd_mul`), elementwise, normalised."""
+    out_h = np.empty(hi.shape)
+    out_l = np.empty(hi.shape)
+    for q in range(hi.shape[0]):
+        for c in range(hi.shape[1]):
+            out_h[q, c], out_l[q, c] = dd_mul(hi[q, c], lo[q, c], factor, 0.0)
+    return out_h, out_l
+
+
+def pair_overlaps(positions, lo, H, view):
+    """``(overlap_p, vector_pc)``: each entry's overlap and pair vector (rounded to double)
+    of ``view`` (a :class:`~ase_granular.neighbours.PairView` of ``positions``) with the
+    discs at ``positions + lo`` in the user's in-plane cell ``H``.
+
+    The list must hold every pair the low parts can bring into contact (its
+    margin above ``2 max |lo|``: the caller's check).  RuntimeError if the list's
+    lattice vectors are not integers in ``H``'s basis to within rounding.
+    """
+    overlap_p, vector_pc, worst = overlaps_spread(positions, lo, H, *view)
     if not worst < 0.25:      # the list's lattice vectors are within rounding of integers
         raise RuntimeError(f"the list's lattice vectors are {worst} away from integers in "
                            "the cell's basis: an internal inconsistency")
-    slope = plane_slope(atoms.cell.array)
-    if slope is not None:
-        _tilted_plane_stress(stress, slope)
-    return float(e), forces, stress
+    return overlap_p, vector_pc

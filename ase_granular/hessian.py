@@ -29,7 +29,7 @@ import scipy.sparse
 
 from .contact import derivatives, in_contact
 from .jit import inline, jit
-from .kernels import pair_geometry, pair_vector
+from .kernels import carries_overlaps, entry_geometry, entry_vector
 
 
 _DIAGONAL = (1 << 32) - 1          # contact number of a diagonal block in a row key
@@ -95,13 +95,15 @@ def _sort_network(keys, lo, hi):
 
 
 @inline
-def contact_stiffness(dx, dy, sigma, k, alpha):
+def contact_stiffness(overlap_p, given, p, dx, dy, sigma, k, alpha):
     """``(d, phi'(d), phi''(d))`` of one pair, or d = -1 when it does not contribute.
 
     A pair contributes when it is in contact by the energy's test
-    (:func:`ase_granular.contact.in_contact`) at a non-zero distance.
+    (:func:`ase_granular.contact.in_contact`) at a non-zero distance; its
+    overlap is :func:`ase_granular.kernels.entry_geometry`'s (``overlap_p`` the
+    view's, read before the caller's loop).
     """
-    d, delta = pair_geometry(dx, dy, sigma)
+    d, delta = entry_geometry(overlap_p, given, p, dx, dy, sigma)
     if not (in_contact(delta) and d > 0.0):
         return -1.0, 0.0, 0.0
     phi1, phi2 = derivatives(delta, k, alpha)
@@ -161,11 +163,13 @@ def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
     diag = work_f[3 * m:3 * (m + n)].reshape((n, 3))    # sum of K of each disc
     diag[:] = 0.0
     nc = 0
+    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
     for p in range(m):
-        i, j, dx, dy = pair_vector(pairs, p)
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
         if i == j or block[i] < 0 or block[j] < 0:   # self-image: no dependence on x
             continue
-        d, phi1, phi2 = contact_stiffness(dx, dy, radii[i] + radii[j], k, alpha)
+        d, phi1, phi2 = contact_stiffness(overlap_p, given, p, dx, dy, radii[i] + radii[j], k,
+                                          alpha)
         if d < 0.0:
             continue
         inv = 1.0 / d

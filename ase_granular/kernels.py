@@ -57,12 +57,48 @@ def pair_geometry(dx, dy, sigma):
 
 
 @inline
-def _pair_terms(dx, dy, sigma, k, alpha):
-    """``(alpha * phi, c)`` of one pair: its energy times alpha and ``|f| / |D|``.
+def entry_geometry(overlap_p, given, p, dx, dy, sigma):
+    """``(d, delta)`` of list entry ``p`` with pair vector ``(dx, dy)``: :func:`pair_geometry`,
+    the overlap taken from ``overlap_p`` (the view's) if ``given`` (:func:`carries_overlaps`).
+
+    The one place a kernel reads an entry's overlap: the view carries overlaps
+    when the positions have low parts (:mod:`ase_granular.extended`), formed
+    there to a few ulps of themselves.  The caller reads ``pairs.overlap_p``
+    and ``given`` once, before its loop, and the energy and force kernels
+    pass ``given`` as a constant, one copy of the loop for each (an array read
+    from the view inside the loop cost numba a reference count per entry, and
+    a test of ``given`` per entry kept the loop from vectorising: 17 and 2.5
+    times the plain energy kernel, measured).
+    """
+    d, delta = pair_geometry(dx, dy, sigma)
+    if given:
+        delta = overlap_p[p]
+    return d, delta
+
+
+@inline
+def carries_overlaps(pairs):
+    """Whether the view carries its own overlaps and pair vectors (positions in
+    double-double)."""
+    return pairs.overlap_p.shape[0] != 0
+
+
+@inline
+def entry_vector(pairs, vector_pc, given, p):
+    """:func:`pair_vector` of entry ``p``, or ``vector_pc[p]`` (the view's, read by the caller
+    before its loop) if ``given`` (:func:`carries_overlaps`)."""
+    if given:
+        return pairs.i_p[p], pairs.j_p[p], vector_pc[p, 0], vector_pc[p, 1]
+    return pair_vector(pairs, p)
+
+
+@inline
+def _pair_terms(overlap_p, given, p, dx, dy, sigma, k, alpha):
+    """``(alpha * phi, c)`` of entry ``p``: its energy times alpha and ``|f| / |D|``.
 
     Both are 0 out of contact, and ``c`` is 0 for coincident discs.
     """
-    d, delta = pair_geometry(dx, dy, sigma)
+    d, delta = entry_geometry(overlap_p, given, p, dx, dy, sigma)
     delta = max(delta, 0.0)
     fmag = force_magnitude(delta, k, alpha)
     return energy_times_alpha(delta, fmag), (fmag / d if d > 0.0 else 0.0)
@@ -79,7 +115,8 @@ def _add_pair_force(f, i, j, fx, fy):
 
 @inline
 def pair_vector(pairs, p):
-    """``(i, j, Dx, Dy)`` of list entry ``p``."""
+    """``(i, j, Dx, Dy)`` of list entry ``p``, from the positions (:func:`entry_vector`: the
+    view's own vectors where it carries them)."""
     i = pairs.i_p[p]
     j = pairs.j_p[p]
     o = pairs.image_p[p]
@@ -111,10 +148,10 @@ def inner_count(image_p, offset_sc):
 
 
 @inline
-def _entry(pairs, p, shifted):
-    """:func:`pair_vector` of entry ``p``; ``shifted=False`` for an entry of the zero shift."""
-    if shifted:
-        return pair_vector(pairs, p)
+def _entry(pairs, vector_pc, given, p, shifted):
+    """:func:`entry_vector` of entry ``p``; ``shifted=False`` for an entry of the zero shift."""
+    if shifted or given:
+        return entry_vector(pairs, vector_pc, given, p)
     i = pairs.i_p[p]
     j = pairs.j_p[p]
     x = pairs.x_nc
@@ -122,25 +159,32 @@ def _entry(pairs, p, shifted):
 
 
 @inline
-def _force_loop(pairs, lo, hi, shifted, f):
+def _force_loop(pairs, lo, hi, shifted, given, f):
     """Entries ``lo..hi``: add their forces to ``f``; return ``(alpha * energy, Oxx, Oyy, Oxy)``.
 
     ``O = sum (S B) (x) f`` is the part of the virial from the image vectors
-    (0 for the zero shift; dead code where unused).
+    (0 for the zero shift; dead code where unused); for a view with its own
+    pair vectors (``given``, a constant), ``O = sum D (x) f``, the whole virial
+    (below).
     """
+    overlap_p, vector_pc = pairs.overlap_p, pairs.vector_pc
     e = 0.0
     oxx = 0.0
     oyy = 0.0
     oxy = 0.0
     radius_n, k, alpha, offset_sc = pairs.radius_n, pairs.k, pairs.alpha, pairs.offset_sc
     for p in range(lo, hi):
-        i, j, dx, dy = _entry(pairs, p, shifted)
-        ea, c = _pair_terms(dx, dy, radius_n[i] + radius_n[j], k, alpha)
+        i, j, dx, dy = _entry(pairs, vector_pc, given, p, shifted)
+        ea, c = _pair_terms(overlap_p, given, p, dx, dy, radius_n[i] + radius_n[j], k, alpha)
         e += ea
         fx = c * dx
         fy = c * dy
         _add_pair_force(f, i, j, fx, fy)
-        if shifted:
+        if given:
+            oxx += dx * fx
+            oyy += dy * fy
+            oxy += dx * fy
+        elif shifted:
             o = pairs.image_p[p]
             oxx += offset_sc[o, 0] * fx
             oyy += offset_sc[o, 1] * fy
@@ -149,32 +193,55 @@ def _force_loop(pairs, lo, hi, shifted, f):
 
 
 @inline
-def _energy_loop(pairs, lo, hi, shifted):
+def _energy_loop(pairs, lo, hi, shifted, given):
     """``alpha`` times the energy of entries ``lo..hi``."""
     e = 0.0
     radius_n, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    overlap_p, vector_pc = pairs.overlap_p, pairs.vector_pc
     for p in range(lo, hi):
-        i, j, dx, dy = _entry(pairs, p, shifted)
-        e += _pair_terms(dx, dy, radius_n[i] + radius_n[j], k, alpha)[0]
+        i, j, dx, dy = _entry(pairs, vector_pc, given, p, shifted)
+        e += _pair_terms(overlap_p, given, p, dx, dy, radius_n[i] + radius_n[j], k, alpha)[0]
     return e
+
+
+@inline
+def _energy_entries(pairs, given):
+    """``alpha`` times the energy of every entry (``given`` a constant: two loops each)."""
+    inner = inner_count(pairs.image_p, pairs.offset_sc)
+    return (_energy_loop(pairs, 0, inner, False, given)
+            + _energy_loop(pairs, inner, pairs.i_p.shape[0], True, given))
+
+
+@inline
+def _force_entries(pairs, f, given):
+    """:func:`_force_loop` over every entry: ``(alpha * energy, Oxx, Oyy, Oxy)`` of both
+    runs of entries summed (``given`` a constant)."""
+    inner = inner_count(pairs.image_p, pairs.offset_sc)
+    e, ixx, iyy, ixy = _force_loop(pairs, 0, inner, False, given, f)
+    es, oxx, oyy, oxy = _force_loop(pairs, inner, pairs.i_p.shape[0], True, given, f)
+    return e + es, ixx + oxx, iyy + oyy, ixy + oxy
+
+
+@inline
+def _forces(pairs, f):
+    """:func:`_force_entries` with the copy of the loops for the view (:func:`carries_overlaps`)."""
+    if carries_overlaps(pairs):
+        return _force_entries(pairs, f, True)
+    return _force_entries(pairs, f, False)
 
 
 @jit
 def energy(pairs):
     """Total energy only."""
-    inner = inner_count(pairs.image_p, pairs.offset_sc)
-    e = _energy_loop(pairs, 0, inner, False)
-    e += _energy_loop(pairs, inner, pairs.i_p.shape[0], True)
-    return e / pairs.alpha
+    if carries_overlaps(pairs):
+        return _energy_entries(pairs, True) / pairs.alpha
+    return _energy_entries(pairs, False) / pairs.alpha
 
 
 @jit
 def accumulate_forces(pairs, f_nc):
     """Add the pair forces to ``f_nc`` (internal order, N x 2); return the energy."""
-    inner = inner_count(pairs.image_p, pairs.offset_sc)
-    e = _force_loop(pairs, 0, inner, False, f_nc)[0]
-    e += _force_loop(pairs, inner, pairs.i_p.shape[0], True, f_nc)[0]
-    return e / pairs.alpha
+    return _forces(pairs, f_nc)[0] / pairs.alpha
 
 
 @jit
@@ -184,9 +251,7 @@ def add_forces(pairs, f_nc):
     The minimisers' kernel: FIRE needs no energy (the forces are the same bits
     as :func:`accumulate_forces`').
     """
-    inner = inner_count(pairs.image_p, pairs.offset_sc)
-    _force_loop(pairs, 0, inner, False, f_nc)
-    _force_loop(pairs, inner, pairs.i_p.shape[0], True, f_nc)
+    _forces(pairs, f_nc)
 
 
 @jit
@@ -202,23 +267,25 @@ def accumulate_forces_virial(pairs, f_nc, w):
     """As :func:`accumulate_forces`, with ``f_nc`` zero on entry, also adding the virial
     ``W = sum D (x) f`` to ``w = [wxx, wyy, wxy]``; returns the energy.
 
-    With ``D = x_j - x_i + S B``, ``W = sum_n x_n (x) f_n + sum (S B) (x) f``.
+    With ``D = x_j - x_i + S B``, ``W = sum_n x_n (x) f_n + sum (S B) (x) f``.  A
+    view with its own pair vectors (double-double positions) sums ``D (x) f`` per
+    pair instead: its ``D`` is not ``x_j - x_i + S B`` in double, and the per-disc
+    form would cancel terms of size ``L |f|`` back to the ``eps L`` those vectors
+    remove.
     """
-    inner = inner_count(pairs.image_p, pairs.offset_sc)
-    e = _force_loop(pairs, 0, inner, False, f_nc)[0]
-    es, oxx, oyy, oxy = _force_loop(pairs, inner, pairs.i_p.shape[0], True, f_nc)
+    e, oxx, oyy, oxy = _forces(pairs, f_nc)
     wxx = 0.0
     wyy = 0.0
     wxy = 0.0
     x = pairs.x_nc
-    for q in range(f_nc.shape[0]):
+    for q in range(0 if carries_overlaps(pairs) else f_nc.shape[0]):
         wxx += x[q, 0] * f_nc[q, 0]
         wyy += x[q, 1] * f_nc[q, 1]
         wxy += x[q, 0] * f_nc[q, 1]
     w[0] += wxx + oxx
     w[1] += wyy + oyy
     w[2] += wxy + oxy
-    return (e + es) / pairs.alpha
+    return e / pairs.alpha
 
 
 @jit
@@ -252,9 +319,10 @@ def per_disc(pairs):
     e_n = np.zeros(n)
     w_n = np.zeros((n, 3))  # xx, yy, xy
     radius_n, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
     for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
-        ea, c = _pair_terms(dx, dy, radius_n[i] + radius_n[j], k, alpha)
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
+        ea, c = _pair_terms(overlap_p, given, p, dx, dy, radius_n[i] + radius_n[j], k, alpha)
         half_e = 0.5 * ea / alpha
         e_n[i] += half_e
         e_n[j] += half_e
@@ -286,9 +354,11 @@ def contact_mask(pairs):
     when it has energy.
     """
     out = np.zeros(pairs.i_p.shape[0], dtype=np.bool_)
+    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
     for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = pair_vector(pairs, p)
-        out[p] = in_contact(pair_geometry(dx, dy, pairs.radius_n[i] + pairs.radius_n[j])[1])
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
+        out[p] = in_contact(entry_geometry(overlap_p, given, p, dx, dy,
+                                           pairs.radius_n[i] + pairs.radius_n[j])[1])
     return out
 
 

@@ -28,6 +28,12 @@ from .cell import (cartesian, check_cell_against_discs, deformation_in_basis,
                    deformation_norm, inverse_2x2, planar_area, reduce_lattice, to_cartesian)
 from .jit import inline, jit
 
+#: the :attr:`PairView.overlap_p` and ``vector_pc`` of a view whose kernels form the pair
+#: vectors and overlaps themselves
+NO_OVERLAPS = np.zeros(0)
+NO_OVERLAPS.flags.writeable = False
+NO_VECTORS = np.zeros((0, 2))
+NO_VECTORS.flags.writeable = False
 
 
 class PairView(NamedTuple):
@@ -52,6 +58,12 @@ class PairView(NamedTuple):
     ``r_i + r_j`` is listed.  ``order_n[n]`` is the user index of internal
     disc ``n``, ``rank_u[u]`` the internal index of user disc ``u``.  ``k`` and
     ``alpha`` are the contact law's parameters (:mod:`ase_granular.contact`).
+``overlap_p`` and ``vector_pc`` are empty (each kernel forms ``D`` as above
+and ``delta = r_i + r_j - |D|``) or hold every entry's overlap and pair
+vector, computed more accurately than the positions ``x_nc`` allow (from
+positions in double-double, :mod:`ase_granular.extended`: ``D`` to within
+half an ulp of itself, ``delta`` to a few ulps of itself); the kernels then
+take both from them (:func:`ase_granular.kernels.entry_geometry`).
     ``cell`` is the current in-plane cell in the list's lattice basis (rows;
     the same lattice as the user's cell).  The arrays are read-only views of
     the list's own, valid until the next update of the list.
@@ -69,13 +81,18 @@ class PairView(NamedTuple):
     alpha: float
     order_n: np.ndarray      # uint32
     rank_u: np.ndarray       # uint32
+    overlap_p: np.ndarray    # float: empty, or each entry's overlap in extended precision
+    vector_pc: np.ndarray    # float, M x 2 or empty: each entry's D, rounded from extended
 
     def user_pairs(self):
         """``(i_p, j_p)`` of every entry in the user's disc numbering."""
         return self.order_n[self.i_p], self.order_n[self.j_p]
 
     def branch_vectors(self):
-        """``D`` of every entry (M x 2): from disc ``i`` to the image of disc ``j``."""
+        """``D`` of every entry (M x 2): from disc ``i`` to the image of disc ``j`` (a copy of
+        ``vector_pc`` where the view carries pair vectors)."""
+        if len(self.vector_pc):
+            return self.vector_pc.copy()
         return self.x_nc[self.j_p] - self.x_nc[self.i_p] + self.offset_sc[self.image_p]
 
 
@@ -348,7 +365,8 @@ class NeighbourList:
                                 _read_only(self._image), _read_only(self.lattice_shifts),
                                 _read_only(geo.offsets), _read_only(geo.x),
                                 _read_only(self._radii), _read_only(geo.B), 0.0, 0.0,
-                                _read_only(self.order), _read_only(self.rank))
+                                _read_only(self.order), _read_only(self.rank), NO_OVERLAPS,
+                                NO_VECTORS)
         return geo.view
 
     def _deformed(self, H):
@@ -666,7 +684,9 @@ def moved(pairs, x_nc, offset_sc, cell):
     """The same list entries with other positions, image vectors and cell.
 
     For compiled minimisers that move the discs (and the cell) between
-    kernel calls on their own copies of ``x_nc`` and ``offset_sc``.
+    kernel calls on their own copies of ``x_nc`` and ``offset_sc``; the
+    overlaps of ``pairs`` belong to its positions, so the moved view has none.
     """
     return PairView(pairs.i_p, pairs.j_p, pairs.image_p, pairs.shift_sc, offset_sc, x_nc,
-                    pairs.radius_n, cell, pairs.k, pairs.alpha, pairs.order_n, pairs.rank_u)
+                    pairs.radius_n, cell, pairs.k, pairs.alpha, pairs.order_n, pairs.rank_u,
+                    pairs.overlap_p[:0], pairs.vector_pc[:0])

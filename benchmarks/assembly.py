@@ -52,8 +52,8 @@ def _stiffness(pairs, p, index):
     bj = index[order[j]]
     if i == j or bi < 0 or bj < 0:
         return -1, -1, i, j, 0.0, 0.0, 0.0
-    d, phi1, phi2 = contact_stiffness(dx, dy, pairs.radius_n[i] + pairs.radius_n[j],
-                                      pairs.k, pairs.alpha)
+    d, phi1, phi2 = contact_stiffness(pairs.overlap_p, False, p, dx, dy,
+                                      pairs.radius_n[i] + pairs.radius_n[j], pairs.k, pairs.alpha)
     if d < 0.0:
         return -1, -1, i, j, 0.0, 0.0, 0.0
     inv = 1.0 / d                          # as hessian_csr computes them, to the bit

@@ -4,15 +4,20 @@
     python -m benchmarks extended --smoke         # N = 64: that every path runs
 
 A jammed-like random packing of N discs (``random_packing``, phi = 0.9, tilt
-0.1, FIRE to max |F| < 1e-8), low parts of half an ulp at random.  Three
+0.1, FIRE to max |F| < 1e-8), low parts of half an ulp at random.  Two
 pairs of timings, interleaved, each the minimum of ``REPEATS`` calls:
 
-- kernel: ``kernels.energy_forces_stress_spread`` against
-  ``extended.energy_forces_stress_spread`` on the same pair view;
+- kernel: ``kernels.energy_forces_stress_spread`` on the pair view without
+  overlaps, against ``extended.overlaps_spread`` (the double-double pair
+  vectors and overlaps) followed by the same kernel on the view that carries
+  them;
 - entry point: the calculator's energy, forces and stress after a change of
-  the positions (``calc.calculate``, the list reused) against
-  ``extended.energy_forces_stress`` on the same Atoms (list reused, the
-  completeness margin asked).
+  the positions (``calc.calculate``, the list reused), on the Atoms without
+  low parts and on a copy with them (the completeness margin asked, the
+  overlaps formed, the kernel run).
+
+Whether the plain path slowed is the before/after question of
+``python -m benchmarks.compare`` (two source trees, interleaved).
 """
 import time
 
@@ -45,6 +50,9 @@ def measure(n, repeats, rounds):
     lo = np.zeros((n, 3))
     lo[:, :2] = rng.uniform(-0.5, 0.5, (n, 2)) * np.spacing(np.abs(atoms.positions[:, :2]))
     atoms.arrays["positions_lo"] = lo
+    dd = atoms.copy()
+    dd.calc = GranularCalculator()
+    del atoms.arrays["positions_lo"]
     view = atoms.calc.pair_view(atoms)
     H, volume = planar_cell(atoms.cell.array, atoms.pbc)
     pos = atoms.arrays["positions"]
@@ -53,7 +61,9 @@ def measure(n, repeats, rounds):
         kernels.energy_forces_stress_spread(volume, *view)
 
     def dd_kernel():
-        extended.energy_forces_stress_spread(pos, lo, H, volume, *view)
+        overlap_p, vector_pc, _ = extended.overlaps_spread(pos, lo, H, *view)
+        kernels.energy_forces_stress_spread(
+            volume, *view._replace(overlap_p=overlap_p, vector_pc=vector_pc))
 
     step = np.zeros_like(pos)
     step[0, 0] = 1e-12
@@ -63,7 +73,8 @@ def measure(n, repeats, rounds):
         atoms.calc.calculate(atoms, ["energy", "forces", "stress"])
 
     def dd_api():
-        extended.energy_forces_stress(atoms)
+        dd.positions += step
+        dd.calc.calculate(dd, ["energy", "forces", "stress"])
 
     for call in (plain_kernel, dd_kernel, plain_api, dd_api):
         call()                                    # compiled, list built

@@ -347,6 +347,19 @@ CASES = [  # (n1, n2, rel_delta, seed, tilt, rotate, alpha)
 ]
 
 
+def _results(atoms):
+    """The calculator's energy, forces and stress of ``atoms``."""
+    return atoms.get_potential_energy(), atoms.get_forces(), atoms.get_stress()
+
+
+def _plain(atoms, **kwargs):
+    """The results of ``atoms`` without its low parts, from a calculator of its own."""
+    plain = atoms.copy()
+    del plain.arrays["positions_lo"]
+    plain.calc = GranularCalculator(**kwargs)
+    return _results(plain)
+
+
 @pytest.mark.parametrize("n1, n2, rel_delta, seed, tilt, rotate, alpha", CASES)
 def test_packing_to_a_few_eps_of_the_force_scale(n1, n2, rel_delta, seed, tilt, rotate, alpha):
     """Energy, forces and stress of a packing with tiny overlaps against the 50-digit
@@ -357,13 +370,17 @@ def test_packing_to_a_few_eps_of_the_force_scale(n1, n2, rel_delta, seed, tilt, 
     before = {name: a.copy() for name, a in atoms.arrays.items()}
     cell = atoms.cell.array.copy()
     atoms.calc = GranularCalculator(k=1.3, alpha=alpha)
-    got = X.energy_forces_stress(atoms)
+    got = _results(atoms)
     ref = reference(atoms, 1.3, alpha)
     assert float(ref[3][1]) > 0
     e_err, f_err, s_err = _errors(got, ref)
     assert e_err <= 4 * EPS and f_err <= 4 * EPS and s_err <= 4 * EPS, (e_err, f_err, s_err)
-    plain = (atoms.get_potential_energy(), atoms.get_forces(), atoms.get_stress())
-    plain_err = _errors(plain, ref)
+    # per disc too: the same overlaps, summing to the totals
+    energies, stresses = atoms.get_potential_energies(), atoms.calc.get_property("stresses",
+                                                                                 atoms)
+    assert energies.sum() == pytest.approx(got[0], rel=1e-12)
+    assert np.allclose(stresses.sum(axis=0), got[2], rtol=0, atol=1e-12 * abs(got[2]).max())
+    plain_err = _errors(_plain(atoms, k=1.3, alpha=alpha), ref)
     # the double kernels cannot resolve these overlaps: their forces are off by far more
     assert plain_err[1] > 1e3 * 4 * EPS, plain_err
     # nothing of the user's changed
@@ -374,49 +391,84 @@ def test_packing_to_a_few_eps_of_the_force_scale(n1, n2, rel_delta, seed, tilt, 
     assert np.all(got[2][[2, 3, 4]] == 0.0)
 
 
-def test_without_low_parts_the_plain_kernels_to_round_off():
+def test_zero_low_parts_give_the_plain_kernels_to_round_off():
     """``positions_lo = 0``: the plain kernel's energy, forces and stress, to the plain
     kernel's round-off (a few ulps of the largest coordinate in the pair vectors)."""
     atoms = _packing(8, 8, 1e-2, 7, 0.4)
     atoms.arrays["positions_lo"][:] = 0.0
     atoms.calc = GranularCalculator(alpha=2.5)
-    e, f, s = X.energy_forces_stress(atoms)
+    e, f, s = _results(atoms)
+    pe, pf, ps = _plain(atoms, alpha=2.5)
     ulp = float(np.spacing(np.abs(atoms.positions[:, :2]).max()))
-    assert e == pytest.approx(atoms.get_potential_energy(), rel=1e-12)
+    assert e == pytest.approx(pe, rel=1e-12)
     fmag = 2e-2 ** 1.5
-    assert abs(f - atoms.get_forces()).max() <= 16 * ulp * 1.5 * 2e-2 ** 0.5 + 8 * EPS * fmag
-    plain = atoms.get_stress()
-    assert abs(s - plain).max() <= 1e-10 * abs(plain).max()
-    # and with a sheared cell and unwrapped discs whose list was reused
+    assert abs(f - pf).max() <= 16 * ulp * 1.5 * 2e-2 ** 0.5 + 8 * EPS * fmag
+    assert abs(s - ps).max() <= 1e-10 * abs(ps).max()
+    # and with unwrapped discs whose list was reused
     atoms.positions[:, :2] += 1e-3
-    assert np.allclose(X.energy_forces_stress(atoms)[1], atoms.get_forces(), rtol=0,
-                       atol=1e-12)
+    assert np.allclose(atoms.get_forces(), _plain(atoms, alpha=2.5)[1], rtol=0, atol=1e-12)
     assert atoms.calc.neighbour_list.builds == 1
 
 
-def test_a_list_without_slack_for_the_low_parts_is_not_used(monkeypatch):
-    """When the cached list's completeness margin is below the low parts' reach, a fresh
-    list serves the call: the same answers, the calculator's own list untouched."""
+def test_without_low_parts_nothing_changes():
+    """The view carries no overlaps and the results are the plain kernels' bits; removing the
+    low parts is a change the calculator sees."""
+    atoms = _packing(6, 6, 1e-10, 15, 0.2)
+    atoms.calc = GranularCalculator()
+    dd = _results(atoms)
+    assert atoms.calc.pair_view(atoms).overlap_p.shape == (len(atoms.calc.pair_view(atoms).i_p),)
+    del atoms.arrays["positions_lo"]
+    plain = _results(atoms)
+    assert atoms.calc.pair_view(atoms).overlap_p.shape == (0,)
+    other = atoms.copy()
+    other.calc = GranularCalculator()
+    assert all(np.array_equal(a, b) for a, b in zip(plain, _results(other)))
+    assert not np.array_equal(dd[1], plain[1])
+
+
+def test_a_change_of_the_low_parts_alone_is_seen_and_copies_keep_their_own():
+    """Moving only the low parts changes the results (never the stale ones); a copied
+    calculator answers for its own Atoms' low parts."""
+    import copy
+    atoms = _packing(6, 6, 1e-12, 16, 0.3)
+    atoms.calc = GranularCalculator()
+    first = atoms.get_forces()
+    twin = atoms.copy()
+    twin.calc = copy.copy(atoms.calc)
+    atoms.arrays["positions_lo"][:, :2] *= -1.0
+    second = atoms.get_forces()
+    assert not np.array_equal(first, second)
+    ref = atoms.copy()
+    ref.calc = GranularCalculator()
+    assert np.array_equal(second, ref.get_forces())
+    assert np.array_equal(twin.get_forces(), first)
+    atoms.arrays["positions_lo"] = atoms.arrays["positions_lo"][:, :]   # a new array, same bits
+    assert not atoms.calc.check_state(atoms)
+
+
+def test_a_list_without_slack_for_the_low_parts_is_rebuilt(monkeypatch):
+    """When the cached list's completeness margin is below the low parts' reach, the list
+    is rebuilt before the overlaps are formed: the same answers."""
     atoms = _packing(6, 6, 1e-10, 8, 0.2)
     atoms.calc = GranularCalculator()
-    want = X.energy_forces_stress(atoms)
+    want = _results(atoms)
     nl = atoms.calc.neighbour_list
     monkeypatch.setattr(nl, "margin", lambda positions, H: 0.0)
-    got = X.energy_forces_stress(atoms)
-    assert got[0] == want[0]
-    assert np.array_equal(got[1], want[1]) or abs(got[1] - want[1]).max() <= 4 * EPS * 1e-10
+    atoms.positions[0, 0] += 0.0          # no change: the results stand
+    atoms.arrays["positions_lo"][:, :2] *= 0.5
+    atoms.arrays["positions_lo"][:, :2] *= 2.0   # the same bits again, but asked afresh
+    atoms.calc.reset()
+    got = _results(atoms)
+    assert nl.builds == 2
+    assert got[0] == want[0] and np.array_equal(got[1], want[1])
     assert abs(got[2] - want[2]).max() <= 4 * EPS * abs(want[2]).max()
-    assert atoms.calc.neighbour_list is nl and nl.builds == 1
 
 
-def test_the_calculators_results_are_its_own():
-    """The double-double call leaves the calculator's (double) results as they were."""
-    atoms = _packing(4, 4, 1e-10, 9, 0.3)
-    atoms.calc = GranularCalculator()
-    forces = atoms.get_forces()
-    X.energy_forces_stress(atoms)
-    assert np.array_equal(atoms.calc.results["forces"], forces)
-    assert np.array_equal(atoms.get_forces(), forces)
+def test_a_list_without_skin_is_refused():
+    atoms = _packing(4, 4, 1e-10, 8, 0.2)
+    atoms.calc = GranularCalculator(skin=0.0)
+    with pytest.raises(ValueError, match="skin"):
+        atoms.get_forces()
 
 
 def test_an_out_of_plane_cell_gets_the_calculators_stress_convention():
@@ -426,15 +478,70 @@ def test_an_out_of_plane_cell_gets_the_calculators_stress_convention():
     atoms.set_cell(cell)
     atoms.arrays["positions_lo"][:] = 0.0
     atoms.calc = GranularCalculator()
-    s = X.energy_forces_stress(atoms)[2]
-    plain = atoms.get_stress()
+    s = atoms.get_stress()
+    plain = _plain(atoms)[2]
     assert np.all(plain[[3, 4]] != 0.0)
     assert abs(s - plain).max() <= 1e-9 * abs(plain).max()
 
 
+def test_the_hessian_and_contacts_use_the_double_double_overlaps():
+    """At overlaps of 1e-13 diameters the Hessian agrees with central differences of the
+    double-double forces (steps of 1e-20, moved exactly by add_displacement) and the
+    contact network's overlaps with the 50-digit reference: neither is possible in double,
+    where a step below eps L does not move a disc at all."""
+    import scipy.sparse
+    from ase_granular.analysis import contact_network
+    atoms = _packing(4, 4, 1e-13, 17, 0.3)
+    atoms.calc = GranularCalculator()
+    network = contact_network(atoms)
+    assert len(network.i) > 0 and np.all(network.overlap > 0.0)
+    H = atoms.calc.get_hessian(atoms).toarray()
+    h = 1e-20
+    n = len(atoms)
+    numeric = np.zeros((2 * n, 2 * n))
+    for q in range(n):
+        for c in range(2):
+            u = np.zeros((n, 2))
+            u[q, c] = h
+            probe = atoms.copy()
+            probe.calc = GranularCalculator()
+            X.add_displacement(probe, u)
+            plus = probe.get_forces()[:, :2].ravel()
+            X.add_displacement(probe, -2.0 * u)
+            minus = probe.get_forces()[:, :2].ravel()
+            numeric[:, 2 * q + c] = -(plus - minus) / (2 * h)
+    assert abs(H - numeric).max() <= 1e-6 * abs(H).max()
+    assert scipy.sparse.issparse(atoms.calc.get_hessian(atoms))
+    ref_pairs = _reference_overlaps(atoms)
+    for i, j, delta in zip(network.i, network.j, network.overlap):
+        want = ref_pairs[(int(i), int(j))]
+        assert abs(delta - want) <= 8 * EPS * want + 64 * EPS ** 2 * 10
+
+
+def _reference_overlaps(atoms):
+    """The 50-digit overlap of every contact, keyed by (i, j), i < j, the largest over images."""
+    hi = atoms.positions[:, :2]
+    lo = atoms.arrays["positions_lo"][:, :2]
+    radii = atoms.arrays["radius"]
+    H = atoms.cell.array[:2, :2]
+    xs = [[_mp(hi[q, c]) + _mp(lo[q, c]) for c in range(2)] for q in range(len(hi))]
+    out = {}
+    for i in range(len(hi)):
+        for j in range(i + 1, len(hi)):
+            for a in range(-6, 7):
+                for b in range(-6, 7):
+                    if np.hypot(*(hi[j] - hi[i] + a * H[0] + b * H[1])) > radii[i] + radii[j] + 0.1:
+                        continue
+                    D = [xs[j][c] - xs[i][c] + a * _mp(H[0, c]) + b * _mp(H[1, c])
+                         for c in range(2)]
+                    delta = _mp(radii[i]) + _mp(radii[j]) - mpmath.sqrt(D[0] ** 2 + D[1] ** 2)
+                    if delta > 0:
+                        out[(i, j)] = max(out.get((i, j), -1.0), float(delta))
+    return out
+
+
 # ------------------------------------------------------------------ bad input
 @pytest.mark.parametrize("change, error, words", [
-    (lambda a: a.arrays.pop("positions_lo"), ValueError, "positions_lo"),
     (lambda a: a.arrays.__setitem__("positions_lo", np.zeros((len(a), 2))), ValueError,
      "shape"),
     (lambda a: a.arrays["positions_lo"].__setitem__((3, 1), np.nan), ValueError, "NaN"),
@@ -449,18 +556,18 @@ def test_an_out_of_plane_cell_gets_the_calculators_stress_convention():
 def test_bad_low_parts_are_refused(change, error, words):
     atoms = _packing(4, 4, 1e-10, 11, 0.3)
     atoms.calc = GranularCalculator()
-    want = X.energy_forces_stress(atoms)
+    want = _results(atoms)
     good = atoms.arrays["positions_lo"].copy()
     change(atoms)
     before = {name: a.copy() for name, a in atoms.arrays.items()}
     with pytest.raises(error, match=words):
-        X.energy_forces_stress(atoms)
+        atoms.get_forces()
     assert set(before) == set(atoms.arrays)
     assert all(np.array_equal(before[name], atoms.arrays[name],
                               equal_nan=before[name].dtype.kind == "f") for name in before)
     # nothing was cached from the refusal
     atoms.arrays["positions_lo"] = good
-    got = X.energy_forces_stress(atoms)
+    got = _results(atoms)
     assert got[0] == want[0] and np.array_equal(got[1], want[1])
 
 
@@ -469,8 +576,9 @@ def test_a_low_part_of_half_an_ulp_is_accepted_and_z_is_ignored():
     atoms.calc = GranularCalculator()
     lo = atoms.arrays["positions_lo"]
     lo[0, :2] = 0.5 * np.spacing(np.abs(atoms.positions[0, :2]))
+    e, f, s = _results(atoms)
     lo[:, 2] = 1e3
-    e, f, s = X.energy_forces_stress(atoms)
+    assert np.array_equal(atoms.get_forces(), f)
     assert np.isfinite(e) and np.all(np.isfinite(f)) and np.all(np.isfinite(s))
 
 
@@ -479,13 +587,30 @@ def test_positions_are_checked_by_the_calculator():
     atoms.calc = GranularCalculator()
     atoms.positions[2, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        X.energy_forces_stress(atoms)
+        atoms.get_forces()
 
 
-def test_another_calculator_is_refused():
-    atoms = _packing(4, 4, 1e-10, 14, 0.3)
-    with pytest.raises(TypeError, match="GranularCalculator"):
-        X.energy_forces_stress(atoms)
+def test_moves_in_double_double_are_exact():
+    """add_displacement and scale_positions: the sums and products of both parts, exact
+    to the double-double rounding, normalised."""
+    from fractions import Fraction as Fr
+    atoms = _packing(4, 4, 1e-10, 18, 0.3)
+    hi0 = atoms.positions.copy()
+    lo0 = atoms.arrays["positions_lo"].copy()
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(len(atoms), 2)) * 1e-20
+    X.add_displacement(atoms, u)
+    hi, lo = atoms.positions.copy(), atoms.arrays["positions_lo"].copy()
+    for q in range(len(atoms)):
+        for c in range(2):
+            exact = Fr(hi0[q, c]) + Fr(lo0[q, c]) + Fr(u[q, c])
+            assert abs(Fr(hi[q, c]) + Fr(lo[q, c]) - exact) <= Fr(U) ** 2 * 4 * abs(exact)
+            assert abs(lo[q, c]) <= 0.5 * np.spacing(abs(hi[q, c]))
+    X.scale_positions(atoms, 1.0 - 3e-11)
+    for q in range(len(atoms)):
+        exact = (Fr(hi[q, 0]) + Fr(lo[q, 0])) * Fr(1.0 - 3e-11)
+        got = Fr(atoms.positions[q, 0]) + Fr(atoms.arrays["positions_lo"][q, 0])
+        assert abs(got - exact) <= 8 * Fr(U) ** 2 * abs(exact)
 
 
 @pytest.mark.parametrize("seed", [0, 3])
@@ -509,4 +634,4 @@ def test_low_parts_come_back_bit_for_bit_from_the_exact_extxyz(tmp_path, seed):
         read = back(path)
         assert np.array_equal(read.positions, atoms.positions)
         assert np.array_equal(read.arrays["positions_lo"], lo)
-        assert X.checked_lo(read, read.arrays["positions_lo"]) is not None
+        assert X.checked_lo(read.positions, read.arrays["positions_lo"])[1] > 0
