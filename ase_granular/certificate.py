@@ -84,7 +84,13 @@ class Certificate(NamedTuple):
     of a stable packing of ``n_backbone`` discs with the cell shape ``"fixed"``
     and ``"free"``, :func:`ase_granular.analysis.isostatic_contacts`);
     ``rattlers`` and ``bucklers`` (masks over every disc,
-    :func:`ase_granular.analysis.rattlers` and :func:`~ase_granular.analysis.bucklers`).  ``pressure`` the ``p`` of the enthalpy, ``stress_residual``
+    :func:`ase_granular.analysis.rattlers` and :func:`~ase_granular.analysis.bucklers`).
+    ``max_force`` the largest residual force on a disc and ``min_contact_force``
+    the smallest contact force between backbone discs (their ratio
+    :attr:`force_balance`).  With positions in double-double
+    (``positions_lo``) the contacts, their forces, the Hessian and the affine
+    terms all come from the double-double overlaps (:mod:`ase_granular.extended`),
+    so the certificate holds at that precision.  ``pressure`` the ``p`` of the enthalpy, ``stress_residual``
     ``s + p I`` in Voigt order (2D stress, energy per area: zero at a
     stationary point of the enthalpy), ``n_backbone`` the discs kept.
     """
@@ -103,6 +109,18 @@ class Certificate(NamedTuple):
     isostatic: Optional[dict] = None
     rattlers: Optional[np.ndarray] = None
     bucklers: Optional[np.ndarray] = None
+    max_force: Optional[float] = None
+    min_contact_force: Optional[float] = None
+
+    @property
+    def force_balance(self):
+        """``max_force / min_contact_force``: the largest residual force against the weakest
+        force the backbone holds (inf without a backbone contact).  Far below 1 the
+        weakest contact is resolved; the certificate tests a stationary point only to
+        this ratio."""
+        if not self.min_contact_force:
+            return float("inf")
+        return self.max_force / self.min_contact_force
 
     @property
     def excess_contacts(self):
@@ -209,7 +227,8 @@ def certify(atoms, pressure=None) -> Certificate:
     common = dict(pressure=p, stress_residual=residual, n_backbone=n_kept,
                   n_contacts=stable_contacts(network, rattler),
                   isostatic={cell: isostatic_contacts(n_kept, cell) for cell in ("fixed", "free")},
-                  rattlers=rattler, bucklers=network_bucklers(network, rattler))
+                  rattlers=rattler, bucklers=network_bucklers(network, rattler),
+                  **_force_balance(atoms, network, rattler))
     if n_kept < 2:                           # no backbone: the cell block alone
         values, vectors = np.linalg.eigh(K)
         scale = max(float(np.abs(values).max()), np.finfo(float).tiny)
@@ -245,6 +264,15 @@ def certify(atoms, pressure=None) -> Certificate:
         verdict = "jammed"
     return Certificate(verdict, inertia, backbone, schur, float(values[0]),
                        _signed(vectors[:, 0]), moduli=_moduli(schur), **common)
+
+
+def _force_balance(atoms, network, rattler):
+    """``max_force`` and ``min_contact_force`` of :class:`Certificate`."""
+    forces = atoms.get_forces()[:, :2]
+    backbone = ~(rattler[network.i] | rattler[network.j]) & (network.i != network.j)
+    return {"max_force": float(np.sqrt(np.einsum("ij,ij->i", forces, forces).max(initial=0.0))),
+            "min_contact_force": float(network.force[backbone].min(initial=np.inf))
+            if backbone.any() else 0.0}
 
 
 def bordered(H, X, K):

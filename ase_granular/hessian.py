@@ -110,6 +110,46 @@ def contact_stiffness(overlap_p, given, p, dx, dy, sigma, k, alpha):
     return d, phi1, phi2
 
 
+@inline
+def _gather(pairs, block, kk, diag, keys, fill, given):
+    """The contacts' blocks ``K`` (``kk``), their sums per disc (``diag``) and the row keys
+    of :func:`hessian_csr` (``given`` a constant: the view's own overlaps); returns the
+    contacts."""
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    overlap_p, vector_pc = pairs.overlap_p, pairs.vector_pc
+    nc = 0
+    for p in range(pairs.i_p.shape[0]):
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
+        if i == j or block[i] < 0 or block[j] < 0:   # self-image: no dependence on x
+            continue
+        d, phi1, phi2 = contact_stiffness(overlap_p, given, p, dx, dy, radii[i] + radii[j], k,
+                                          alpha)
+        if d < 0.0:
+            continue
+        inv = 1.0 / d
+        nx = dx * inv
+        ny = dy * inv
+        ct = phi1 * inv
+        kxx = phi2 * nx * nx + ct * ny * ny
+        kxy = (phi2 - ct) * nx * ny
+        kyy = phi2 * ny * ny + ct * nx * nx
+        kk[nc, 0] = kxx
+        kk[nc, 1] = kxy
+        kk[nc, 2] = kyy
+        diag[i, 0] += kxx
+        diag[i, 1] += kxy
+        diag[i, 2] += kyy
+        diag[j, 0] += kxx
+        diag[j, 1] += kxy
+        diag[j, 2] += kyy
+        keys[fill[i]] = (block[j] << 32) | nc
+        fill[i] += 1
+        keys[fill[j]] = (block[i] << 32) | nc
+        fill[j] += 1
+        nc += 1
+    return nc
+
+
 @jit
 def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
     """The Hessian of the pair energy in CSR form, ``(data, indices, indptr)``.
@@ -162,37 +202,10 @@ def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
     kk = work_f[:3 * m].reshape((m, 3))                  # K of each contact: xx, xy, yy
     diag = work_f[3 * m:3 * (m + n)].reshape((n, 3))    # sum of K of each disc
     diag[:] = 0.0
-    nc = 0
-    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
-    for p in range(m):
-        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
-        if i == j or block[i] < 0 or block[j] < 0:   # self-image: no dependence on x
-            continue
-        d, phi1, phi2 = contact_stiffness(overlap_p, given, p, dx, dy, radii[i] + radii[j], k,
-                                          alpha)
-        if d < 0.0:
-            continue
-        inv = 1.0 / d
-        nx = dx * inv
-        ny = dy * inv
-        ct = phi1 * inv
-        kxx = phi2 * nx * nx + ct * ny * ny
-        kxy = (phi2 - ct) * nx * ny
-        kyy = phi2 * ny * ny + ct * nx * nx
-        kk[nc, 0] = kxx
-        kk[nc, 1] = kxy
-        kk[nc, 2] = kyy
-        diag[i, 0] += kxx
-        diag[i, 1] += kxy
-        diag[i, 2] += kyy
-        diag[j, 0] += kxx
-        diag[j, 1] += kxy
-        diag[j, 2] += kyy
-        keys[fill[i]] = (block[j] << 32) | nc
-        fill[i] += 1
-        keys[fill[j]] = (block[i] << 32) | nc
-        fill[j] += 1
-        nc += 1
+    if carries_overlaps(pairs):      # one copy of the gather for each: see entry_geometry
+        nc = _gather(pairs, block, kk, diag, keys, fill, True)
+    else:
+        nc = _gather(pairs, block, kk, diag, keys, fill, False)
 
     # sort each row by column: a fixed sorting network for up to 8 keys (the
     # diagonal and 7 contacts; branch-free: rows are short and their columns

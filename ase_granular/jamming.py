@@ -28,6 +28,19 @@ Pressures down to ~1e-7 (with ``k = 1``, diameters ~1) work in double
 precision; :func:`jam` refuses a target whose force tolerance would fall below
 the rounding floor of the forces (``100 eps L`` times the contact stiffness,
 L the cell size).
+
+Below that floor, ``precision="double-double"``
+------------------------------------------------
+The same protocol with the positions' low parts active
+(``atoms.arrays["positions_lo"]``, :mod:`ase_granular.extended`): the
+pressure, the forces and the certificate come from double-double overlaps,
+and each minimisation is :func:`relax_extended`, a Newton refinement in
+double-double (:func:`ase_granular.optimize.refine.refine`) from the state
+at hand, and where that fails (the state is not near a stable minimum: the
+packing rearranges) the package FIRE in double to a few times the rounding
+floor of the double forces first, then the refinement again.  The force
+tolerance ``ftol * p * dbar`` can then lie far below the double floor
+(``docs/theory.md``, "Newton in double-double").
 """
 import numpy as np
 from ase import Atoms
@@ -39,8 +52,11 @@ from .contact import overlap_for_force, stiffness_array
 from .interrupts import guarded
 from .certificate import certify
 from .saddles import escape_cell, escape_discs, unstable_discs
+from .elasticity import nonaffine_response
+from .extended import add_displacement, scale_positions
 from .optimize import FIRE, fire_parameters, relax
 from .optimize.cellstep import default_cell_factor
+from .optimize.refine import refine
 
 FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
 PRESSURE_TOLERANCE = 1e-2   # relative
@@ -48,6 +64,17 @@ SLOPE_GUESS = 0.5           # d x / d phi, measured for bidisperse discs, both a
 MAX_PHI_STEP = 0.05         # relative change of phi in one step
 COMPRESSION_STEP = 0.01     # first relative compression of an unjammed packing
 CELL_MODES = ("fixed", "free")   # jam's cell: shape kept, or relaxed at fixed pressure
+PRECISIONS = ("double", "double-double")   # jam's positions: double, or with low parts
+#: :func:`jam_extended`: the double jam's pressure over the lowest resolvable one, and the
+#: continuation's relative steps of the pressure (first, largest, smallest), and most steps
+START_FACTOR = 10.0
+FIRST_STEP = 0.05
+#: where a continuation step above the double floor fails, FIRE in double first relaxes to
+#: this fraction of :func:`force_floor` (a few eps L times the stiffness)
+DOUBLE_STOP = 0.05
+MAX_STEP = 0.5
+MIN_STEP = 1e-4
+MAX_CONTINUATION = 5000
 
 
 # ------------------------------------------------------------------ jamming
@@ -56,6 +83,10 @@ def set_packing_fraction(atoms, phi):
     factor = np.sqrt(packing_fraction(atoms) / phi)
     cell = atoms.cell.array.copy()
     cell[:2, :2] *= factor
+    if "positions_lo" in atoms.arrays:    # both parts of the positions, in double-double
+        atoms.set_cell(cell, scale_atoms=False)
+        scale_positions(atoms, factor)
+        return
     atoms.set_cell(cell, scale_atoms=True)
 
 
@@ -72,7 +103,8 @@ def reduced_overlap(p, k, alpha, diameter):
 @guarded
 def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
         rtol: float = PRESSURE_TOLERANCE, optimizer=None, optimizer_kwargs=None,
-        max_iterations: int = 60, steps: int = 1_000_000, cell: str = "fixed") -> dict:
+        max_iterations: int = 60, steps: int = 1_000_000, cell: str = "fixed",
+        precision: str = "double") -> dict:
     """Bring ``atoms`` to a jammed state at the 2D pressure ``target_pressure``.
 
     Compresses or decompresses affinely at fixed cell shape and minimises the
@@ -106,13 +138,21 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     cell : {"fixed", "free"}
         ``"fixed"`` (default): the cell shape is kept (the O'Hern protocol);
         ``"free"``: then relaxed at fixed pressure, cell shape free, as above.
+    precision : {"double", "double-double"}
+        ``"double"`` (default): positions in double, targets above the rounding
+        floor (:func:`smallest_resolvable_pressure`); ``"double-double"``: the
+        positions carry low parts (``atoms.arrays["positions_lo"]``, created)
+        and every minimisation is :func:`relax_extended`, for targets far below
+        that floor (the module docstring).  ``optimizer`` then drives the
+        double stage only; ``cell="free"`` is not available with it.
 
     Returns
     -------
     dict
         :func:`~ase_granular.analysis.packing_summary` plus
         ``target_pressure``, ``iterations``, ``steps`` (optimiser steps),
-        ``fmax_tolerance``, ``rattlers`` (mask), ``cell`` (the mode) and
+        ``fmax_tolerance``, ``rattlers`` (mask), ``cell`` (the mode),
+        ``precision``, ``max_force`` (the largest residual force reached) and
         ``certificate``, the verdict of
         :func:`ase_granular.certificate.certify` at ``target_pressure``
         (``"jammed"``, ``"shear-unstable"`` or ``"not jammed"``), and ``escapes``
@@ -125,10 +165,18 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     """
     check_cell_mode(cell)
     check_target_pressure(target_pressure)
+    check_precision(precision, cell)
     k, alpha = model_parameters(atoms)
     diameter = mean_diameter(atoms)
     fmax = ftol * target_pressure * diameter
+    if precision == "double-double":
+        return jam_extended(atoms, target_pressure, ftol=ftol, rtol=rtol, optimizer=optimizer,
+                            optimizer_kwargs=optimizer_kwargs, steps=steps)
     _check_resolvable(atoms, target_pressure, ftol)
+
+    def relax_to(tolerance):
+        return relax(atoms, tolerance, optimizer=optimizer, optimizer_kwargs=optimizer_kwargs,
+                     steps=steps)
     target_x = reduced_overlap(target_pressure, k, alpha, diameter)
 
     jammed = []                     # (phi, x) of jammed states of the current packing
@@ -137,14 +185,12 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     previous_phi = None
     total_steps = escapes = 0
     for iteration in range(1, max_iterations + 1):
-        total_steps += relax(atoms, fmax, optimizer=optimizer,
-                             optimizer_kwargs=optimizer_kwargs, steps=steps)
+        total_steps += relax_to(fmax)
         p = pressure(atoms)
         phi = packing_fraction(atoms)
         if abs(p / target_pressure - 1.0) <= rtol:
-            settled = settle(atoms, target_pressure, fmax, lambda tolerance: relax(
-                atoms, tolerance, optimizer=optimizer, optimizer_kwargs=optimizer_kwargs,
-                steps=steps), cell_free=False, converged=True)
+            settled = settle(atoms, target_pressure, fmax, relax_to, cell_free=False,
+                             converged=True)
             total_steps += settled["steps"]
             escapes += settled["escapes"]
             certificate = settled["certificate"]
@@ -159,7 +205,8 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
             result = packing_summary(atoms, network)
             result.update(target_pressure=target_pressure, iterations=iteration,
                           steps=total_steps, fmax_tolerance=fmax, rattlers=rattlers(network),
-                          cell=cell, certificate=certificate.verdict, escapes=escapes)
+                          cell=cell, certificate=certificate.verdict, escapes=escapes,
+                          precision=precision, max_force=largest_force(atoms.get_forces()))
             return result
         if p < target_pressure:
             below = phi
@@ -347,6 +394,147 @@ def check_cell_mode(cell):
     work."""
     if not isinstance(cell, str) or cell not in CELL_MODES:
         raise ValueError(f"cell must be 'fixed' or 'free', got {cell!r}")
+
+
+def check_precision(precision, cell="fixed"):
+    """Refuse a ``precision`` :func:`jam` refuses (not one of :data:`PRECISIONS`, or
+    double-double with the cell free), before any work."""
+    if not isinstance(precision, str) or precision not in PRECISIONS:
+        raise ValueError(f"precision must be 'double' or 'double-double', got {precision!r}")
+    if precision == "double-double" and cell != "fixed":
+        raise ValueError("precision='double-double' relaxes at fixed cell shape only: "
+                         "pass cell='fixed' (a free cell in double-double is not built)")
+
+
+def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_TOLERANCE,
+                 optimizer=None, optimizer_kwargs=None, steps=1_000_000,
+                 max_continuation=MAX_CONTINUATION):
+    """:func:`jam` with ``precision="double-double"``: a jammed packing at a target pressure
+    below the double-precision floor, by continuation from one above it.
+
+    1. :func:`jam` in double (its default ``ftol``) at ``p0 = max(target,
+       START_FACTOR *`` :func:`smallest_resolvable_pressure` ``)``, FIRE in
+       double on to ``DOUBLE_STOP`` times :func:`force_floor`, then
+       :func:`~ase_granular.optimize.refine.refine` with the low parts active to
+       ``ftol p0 dbar``.
+    2. Steps of the pressure towards the target, each a relative change of at most
+       ``step`` (from ``FIRST_STEP``, grown by half after a success up to
+       ``MAX_STEP``, quartered after a failure, the state restored): the packing
+       fraction for the goal from the measured ``dx/dphi``
+       (:func:`reduced_overlap`), the affine compression in double-double
+       (:func:`set_packing_fraction`) plus the linear non-affine response of the
+       backbone (:func:`ase_granular.elasticity.nonaffine_response`), then
+       :func:`~ase_granular.optimize.refine.refine` to ``ftol`` times the goal's
+       ``p dbar``.  Without the predictor the affine step alone opens contacts
+       by the dozen once it exceeds a few per cent of the overlaps: the
+       non-affine displacements near jamming are tens of times the strain.
+    3. At the target, :func:`~ase_granular.certificate.certify` (on the
+       double-double contacts).
+
+    Where a step fails above the double floor (a rearrangement: the packing
+    loses its backbone on the way, which a Newton refinement cannot follow),
+    the package FIRE in double relaxes the predicted state first, to
+    ``DOUBLE_STOP`` times :func:`force_floor`, and the refinement starts from
+    there.  RuntimeError if a step below the floor falls below ``MIN_STEP``
+    (a rearrangement there: FIRE in double cannot resolve it), or after
+    ``max_continuation`` steps.  Returns :func:`jam`'s dict (``iterations``:
+    continuation steps, ``steps``: the double jam's optimiser steps plus the
+    Newton iterations, ``factorisations``).
+    """
+    check_target_pressure(target_pressure)
+    k, alpha = model_parameters(atoms)
+    diameter = mean_diameter(atoms)
+    fmax = ftol * target_pressure * diameter
+    start = max(target_pressure, START_FACTOR * smallest_resolvable_pressure(atoms))
+    atoms.arrays.pop("positions_lo", None)
+    first = jam(atoms, start, rtol=rtol, optimizer=optimizer,
+                optimizer_kwargs=optimizer_kwargs, steps=steps)
+    total_steps = first["steps"] + relax(
+        atoms, DOUBLE_STOP * force_floor(atoms, start), optimizer=optimizer,
+        optimizer_kwargs=optimizer_kwargs, steps=steps)     # to the floor of the double forces
+    atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    refined = refine(atoms, ftol * start * diameter)
+    factorisations = refined.factorisations
+    total_steps += refined.iterations
+    if not refined.converged:
+        raise RuntimeError(f"jam: the double-double refinement of the packing jammed at "
+                           f"{start:.3g} stopped ({refined.message})")
+    p, phi = pressure(atoms), packing_fraction(atoms)
+    slope, step, iteration = SLOPE_GUESS, FIRST_STEP, 0
+    while abs(p / target_pressure - 1.0) > rtol:
+        iteration += 1
+        if iteration > max_continuation:
+            raise RuntimeError(f"jam: pressure {p:.4g} after {max_continuation} continuation "
+                               f"steps towards {target_pressure:.4g}")
+        goal = max(target_pressure, p * (1.0 - step)) if p > target_pressure else \
+            min(target_pressure, p * (1.0 + step))
+        x, x_goal = (reduced_overlap(q, k, alpha, diameter) for q in (p, goal))
+        saved = (atoms.positions.copy(), atoms.arrays["positions_lo"].copy(),
+                 atoms.cell.array.copy())
+        factorisations += _predicted_compression(atoms, phi + (x_goal - x) / slope)
+        refined = refine(atoms, ftol * goal * diameter)
+        factorisations += refined.factorisations
+        total_steps += refined.iterations
+        if refined.converged:
+            p_new, phi_new = pressure(atoms), packing_fraction(atoms)
+            x_new = reduced_overlap(p_new, k, alpha, diameter)
+            if phi_new != phi and (x_new - x) / (phi_new - phi) > 0.0:
+                slope = (x_new - x) / (phi_new - phi)
+            p, phi = p_new, phi_new
+            step = min(1.5 * step, MAX_STEP)
+            continue
+        if not _unresolvable(atoms, goal, FORCE_TOLERANCE):
+            # a rearrangement above the double floor: FIRE in double, then the refinement
+            del atoms.arrays["positions_lo"]
+            total_steps += relax(atoms, max(ftol * goal * diameter,
+                                            DOUBLE_STOP * force_floor(atoms, goal)),
+                                 optimizer=optimizer, optimizer_kwargs=optimizer_kwargs,
+                                 steps=steps)
+            atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+            refined = refine(atoms, ftol * goal * diameter)
+            factorisations += refined.factorisations
+            total_steps += refined.iterations
+            if refined.converged:
+                p, phi = pressure(atoms), packing_fraction(atoms)
+                continue
+        atoms.set_cell(saved[2], scale_atoms=False)
+        atoms.positions = saved[0]
+        atoms.arrays["positions_lo"] = saved[1]
+        step *= 0.25
+        if step < MIN_STEP:
+            raise RuntimeError(
+                f"jam: at pressure {p:.4g} no step of the pressure by {MIN_STEP:g} or more "
+                f"refines ({refined.message}): the packing rearranges there, which the "
+                "double-double refinement cannot follow")
+    certificate = certify(atoms, target_pressure)
+    network = contact_network(atoms)
+    result = packing_summary(atoms, network)
+    result.update(target_pressure=target_pressure, iterations=iteration, steps=total_steps,
+                  fmax_tolerance=fmax, rattlers=rattlers(network), cell="fixed",
+                  certificate=certificate.verdict, escapes=first["escapes"],
+                  precision="double-double", max_force=largest_force(atoms.get_forces()),
+                  start_pressure=start, factorisations=factorisations)
+    return result
+
+
+def _predicted_compression(atoms, phi):
+    """Take a minimum to packing fraction ``phi``: the affine part in double-double and the
+    backbone's linear non-affine response; returns the factorisations (one)."""
+    keep = ~rattlers(contact_network(atoms))
+    factor = np.sqrt(packing_fraction(atoms) / phi)
+    response = nonaffine_response(atoms, np.array([factor - 1.0, factor - 1.0, 0.0]), keep,
+                                  check=False)
+    set_packing_fraction(atoms, phi)
+    u = np.zeros((len(atoms), 2))
+    u[keep] = response.u[:, :, 0]
+    add_displacement(atoms, u)
+    return 1
+
+
+def largest_force(forces):
+    """``max_i |F_i|`` of an N x 3 (or N x 2) force array."""
+    f = np.asarray(forces)[:, :2]
+    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max(initial=0.0)))
 
 
 def check_target_pressure(target_pressure):

@@ -131,7 +131,10 @@ def strained(atoms, start, e, u):
     """Set ``atoms`` to the state ``start`` (positions, cell) deformed by ``I + e``
     (``e = (e_xx, e_yy, e_xy)``, the certificate's coordinates,
     ``I + e = [[1 + e_xx, 0], [e_xy, 1 + e_yy]]``) after displacing the discs by ``u``
-    (N x 2) in the undeformed frame."""
+    (N x 2) in the undeformed frame.  A move in double: the positions' low parts, if any
+    (``positions_lo``), are dropped (the move is far larger than they are, and the
+    relaxation that follows brings them back)."""
+    atoms.arrays.pop("positions_lo", None)
     positions, cell = start
     F = np.array([[1.0 + e[0], 0.0], [e[2], 1.0 + e[1]]])
     new_cell = cell.copy()

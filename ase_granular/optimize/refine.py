@@ -1,0 +1,217 @@
+"""Newton refinement with positions in double-double: force balance below the double floor.
+
+Layer: optimisers.  Near the jamming point the overlaps shrink with the
+pressure, and double positions (``eps L``, about ``1e-14`` for a cell of 50
+diameters) no longer resolve them.  With the positions' low parts in
+``atoms.arrays["positions_lo"]`` the calculator forms every overlap in
+double-double (:mod:`ase_granular.extended`); :func:`refine` then relaxes the
+discs to a force balance far below ``eps L`` by mixed-precision Newton
+iterations, as in iterative refinement of a linear system:
+
+- the residual, the forces, in double-double positions (the calculator);
+- the step ``p = A^-1 F`` in double, ``A`` the Hessian on the double-double
+  contacts with one disc pinned and the rattlers' floppy directions raised
+  (:func:`newton_matrix`), one sparse factorisation
+  (:func:`ase_granular.linalg.factorise`) per iteration;
+- the update exact: ``x + t p`` in double-double
+  (:func:`ase_granular.extended.add_displacement`), ``t`` halved until the
+  point is better.
+
+Each step is accepted by the energy (Armijo's sufficient decrease, the
+energy itself from double-double overlaps) while its decrease is resolved,
+and by the force norm near force balance, where the energy's changes
+(``|F| |p|``, some 20 orders below the energy) fall beneath its rounding:
+there each Newton step on a positive definite matrix shrinks the residual
+by about ``kappa u`` (``kappa`` the Hessian's condition number, ``u`` the
+unit roundoff) while that is below 1, so a handful of iterations take it
+from the double floor to the double-double one.  Where the matrix is not
+positive definite (a saddle), it is shifted (Levenberg and Marquardt: the
+smallest of ``MIN_SHIFT``, ``10 MIN_SHIFT``, ... times the typical backbone
+stiffness that is), the shift lowered tenfold after each step.
+
+Derivation and the convergence argument: ``docs/theory.md``, "Newton in
+double-double".
+"""
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse
+
+from ..backbone import rattlers, typical_stiffness
+from ..calculator import granular_calculator
+from ..extended import add_displacement
+from ..linalg import best_connected, factorise
+from ..linalg import pin as pin_disc
+
+#: what :attr:`Refinement.status` means
+STATUS = {0: "converged", 1: "iterations", 2: "stalled", 3: "unstable"}
+
+#: most halvings of a Newton step before the refinement counts as stalled
+MAX_HALVINGS = 40
+
+#: the Levenberg-Marquardt shifts of an indefinite backbone matrix, relative to its
+#: typical stiffness: the first of MIN_SHIFT, 10 MIN_SHIFT, ... that is positive definite
+MIN_SHIFT = 1e-12
+MAX_SHIFT = 1e2
+
+#: sufficient decrease of the energy (Armijo), and the relative change of the energy
+#: below which its rounding hides it and the force norm decides instead
+ARMIJO = 1e-4
+ENERGY_RESOLUTION = 1e-9
+
+#: how far past contact a rattler's step aims, in units of its overlap (none: see
+#: :func:`rattler_steps`)
+#: (:func:`rattler_steps`), and the relative shift of its 2x2 block
+RATTLER_OVERSHOOT = 0.0
+RATTLER_SHIFT = 1e-6
+
+
+class Refinement(NamedTuple):
+    """The outcome of :func:`refine`: ``status`` (a key of :data:`STATUS`), ``iterations``
+    (Newton steps taken, rattler moves included), ``fmax`` (the largest residual force
+    reached), ``factorisations``, ``force_calls`` (evaluations of the forces) and
+    ``history`` (the largest force before each iteration, and at the end)."""
+
+    status: int
+    iterations: int
+    fmax: float
+    factorisations: int
+    force_calls: int
+    history: tuple
+
+    @property
+    def converged(self):
+        return self.status == 0
+
+    @property
+    def message(self):
+        return STATUS[self.status]
+
+
+def largest_force(forces):
+    """``max_i |F_i|`` of an N x 2 (or N x 3, z ignored) array."""
+    f = np.asarray(forces)[:, :2]
+    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max(initial=0.0)))
+
+
+def refine(atoms, fmax, *, max_iterations=50):
+    """Relax ``atoms`` until every force is below ``fmax``, with positions in double-double.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        With a :class:`~ase_granular.GranularCalculator`; changed in place, both
+        ``atoms.positions`` and ``atoms.arrays["positions_lo"]`` (created as
+        zeros if absent).  The cell is not changed.
+    fmax : float
+        Force tolerance (energy / length), positive; it may lie far below the
+        double-precision floor ``eps L k``.
+    max_iterations : int
+        Most Newton iterations (and rattler moves).
+
+    Returns
+    -------
+    Refinement
+        ``status`` 0 when converged.  Not converged: 1, iterations exhausted;
+        2, a better point was not found in :data:`MAX_HALVINGS` halvings (the
+        residual is at the double-double floor, or the Newton matrix is too
+        ill-conditioned for double: ``kappa u >= 1``); 3, no backbone, or a
+        shift up to :data:`MAX_SHIFT` did not make its matrix positive
+        definite.  The atoms keep the last accepted
+        positions.
+    """
+    if not 0.0 < fmax < np.inf:
+        raise ValueError(f"fmax must be positive and finite, got {fmax}")
+    calc = granular_calculator(atoms, "refine")
+    if "positions_lo" not in atoms.arrays:
+        atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    calls = factorisations = 0
+    history = []
+
+    def evaluate():
+        nonlocal calls
+        calls += 1
+        return atoms.get_potential_energy(), atoms.get_forces()[:, :2]
+
+    e, f = evaluate()
+    shift = 0.0
+    for iteration in range(max_iterations):
+        largest = largest_force(f)
+        history.append(largest)
+        if largest < fmax:
+            return Refinement(0, iteration, largest, factorisations, calls, tuple(history))
+        H = calc.get_hessian(atoms)
+        rattler = rattlers(calc.pair_view(atoms))
+        pin = best_connected(H, rattler)
+        if pin < 0:
+            return Refinement(3, iteration, largest, factorisations, calls, tuple(history))
+        typical = typical_stiffness(H.diagonal(), rattler)
+        base = newton_matrix(H, rattler, pin, typical)
+        shift = shift / 10.0 if shift > MIN_SHIFT else 0.0
+        while True:                 # Levenberg-Marquardt: the smallest shift that is PD
+            A = base if shift == 0.0 else base + scipy.sparse.identity(
+                base.shape[0], format="csr") * (shift * typical)
+            factor = factorise(A)
+            factorisations += 1
+            if not (factor.breakdown or factor.negative):
+                break
+            shift = MIN_SHIFT if shift == 0.0 else 10.0 * shift
+            if shift > MAX_SHIFT:
+                return Refinement(3, iteration, largest, factorisations, calls,
+                                  tuple(history))
+        p = factor.solve(f.ravel()).reshape(-1, 2)
+        step = _accept(atoms, p, e, f, evaluate)
+        if step is None:
+            return Refinement(2, iteration, largest, factorisations, calls, tuple(history))
+        e, f = step
+    largest = largest_force(f)
+    history.append(largest)
+    return Refinement(0 if largest < fmax else 1, max_iterations, largest, factorisations,
+                      calls, tuple(history))
+
+
+def newton_matrix(H, rattler, pin, typical, shift=RATTLER_SHIFT):
+    """The matrix of a refinement step: the whole Hessian ``H`` (CSR, every disc), disc
+    ``pin`` pinned (:func:`ase_granular.linalg.pin`), each rattler's diagonal raised by
+    ``shift * typical``.
+
+    The rattlers stay in the system: a rattler wedged between two backbone discs
+    (two opposite contacts, the k < 3 rule's rattler) carries their force, and a
+    backbone step that left it out pushed the discs to no avail (measured: 8
+    iterations without progress).  The raise only fixes their floppy directions
+    (a rattler without contacts, the transverse directions of one with one or
+    two), along which its force has no component.
+    """
+    A = scipy.sparse.csr_matrix(H, copy=True)
+    pin_disc(A, pin)
+    if rattler.any():
+        A = A + scipy.sparse.diags(np.repeat(rattler, 2) * (shift * typical), format="csr")
+    return A
+
+
+def _accept(atoms, p, e, f, evaluate):
+    """Move ``atoms`` by ``t p`` (``t = 1, 1/2, ...``), in double-double, to the first point
+    that is better than the start; its ``(energy, forces)``, or None (the start restored).
+
+    Better: the energy falls by Armijo's sufficient decrease, ``E(t) <= E(0) - c t F.p``,
+    where that decrease is resolved (above :data:`ENERGY_RESOLUTION` of the energy);
+    where it is not (near force balance), the force norm falls.
+    """
+    hi = atoms.positions.copy()
+    lo = atoms.arrays["positions_lo"].copy()
+    slope = float(np.einsum("ij,ij->", f, p))       # -dE/dt at t = 0, > 0 for descent
+    norm = float(np.einsum("ij,ij->", f, f))
+    t = 1.0
+    for _ in range(MAX_HALVINGS):
+        add_displacement(atoms, t * p)
+        e_t, f_t = evaluate()
+        if t * slope > ENERGY_RESOLUTION * abs(e):
+            better = e_t <= e - ARMIJO * t * slope
+        else:
+            better = float(np.einsum("ij,ij->", f_t, f_t)) < norm
+        if better:
+            return e_t, f_t
+        atoms.positions = hi
+        atoms.arrays["positions_lo"] = lo.copy()
+        t *= 0.5
+    return None
