@@ -34,12 +34,10 @@ Below that floor, ``precision="double-double"``
 The same protocol with the positions' low parts active
 (``atoms.arrays["positions_lo"]``, :mod:`ase_granular.extended`): the
 pressure, the forces and the certificate come from double-double overlaps,
-and each minimisation is :func:`relax_extended`, a Newton refinement in
-double-double (:func:`ase_granular.optimize.refine.refine`) from the state
-at hand, and where that fails (the state is not near a stable minimum: the
-packing rearranges) the package FIRE in double to a few times the rounding
-floor of the double forces first, then the refinement again.  The force
-tolerance ``ftol * p * dbar`` can then lie far below the double floor
+and the packing reaches the target by continuation from one jammed in double
+above the floor, each step refined by Newton in double-double
+(:func:`jam_extended`, :func:`ase_granular.optimize.refine.refine`).  The
+force tolerance ``ftol * p * dbar`` can then lie far below the double floor
 (``docs/theory.md``, "Newton in double-double").
 """
 import numpy as np
@@ -141,10 +139,11 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     precision : {"double", "double-double"}
         ``"double"`` (default): positions in double, targets above the rounding
         floor (:func:`smallest_resolvable_pressure`); ``"double-double"``: the
-        positions carry low parts (``atoms.arrays["positions_lo"]``, created)
-        and every minimisation is :func:`relax_extended`, for targets far below
-        that floor (the module docstring).  ``optimizer`` then drives the
-        double stage only; ``cell="free"`` is not available with it.
+        positions carry low parts (``atoms.arrays["positions_lo"]``, created),
+        for targets far below that floor (:func:`jam_extended`).  ``optimizer``
+        then drives the double stage only; ``cell="free"`` is not available
+        with it.  With ``"double"`` any low parts are dropped first (the
+        optimisers move the positions in double).
 
     Returns
     -------
@@ -173,6 +172,7 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
         return jam_extended(atoms, target_pressure, ftol=ftol, rtol=rtol, optimizer=optimizer,
                             optimizer_kwargs=optimizer_kwargs, steps=steps)
     _check_resolvable(atoms, target_pressure, ftol)
+    atoms.arrays.pop("positions_lo", None)
 
     def relax_to(tolerance):
         return relax(atoms, tolerance, optimizer=optimizer, optimizer_kwargs=optimizer_kwargs,
@@ -412,7 +412,9 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
     """:func:`jam` with ``precision="double-double"``: a jammed packing at a target pressure
     below the double-precision floor, by continuation from one above it.
 
-    1. :func:`jam` in double (its default ``ftol``) at ``p0 = max(target,
+    1. For a packing that carries low parts already and refines where it stands
+       (a previous result: a ladder of pressures), that state.  Otherwise
+       :func:`jam` in double (its default ``ftol``) at ``p0 = max(target,
        START_FACTOR *`` :func:`smallest_resolvable_pressure` ``)``, FIRE in
        double on to ``DOUBLE_STOP`` times :func:`force_floor`, then
        :func:`~ase_granular.optimize.refine.refine` with the low parts active to
@@ -445,20 +447,25 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
     k, alpha = model_parameters(atoms)
     diameter = mean_diameter(atoms)
     fmax = ftol * target_pressure * diameter
-    start = max(target_pressure, START_FACTOR * smallest_resolvable_pressure(atoms))
-    atoms.arrays.pop("positions_lo", None)
-    first = jam(atoms, start, rtol=rtol, optimizer=optimizer,
-                optimizer_kwargs=optimizer_kwargs, steps=steps)
-    total_steps = first["steps"] + relax(
-        atoms, DOUBLE_STOP * force_floor(atoms, start), optimizer=optimizer,
-        optimizer_kwargs=optimizer_kwargs, steps=steps)     # to the floor of the double forces
-    atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
-    refined = refine(atoms, ftol * start * diameter)
-    factorisations = refined.factorisations
-    total_steps += refined.iterations
-    if not refined.converged:
-        raise RuntimeError(f"jam: the double-double refinement of the packing jammed at "
-                           f"{start:.3g} stopped ({refined.message})")
+    refined = _continued(atoms, ftol, diameter)
+    if refined is not None:          # a packing of low parts, refined where it stands
+        start, escapes = pressure(atoms), 0
+        factorisations, total_steps = refined.factorisations, refined.iterations
+    else:
+        start = max(target_pressure, START_FACTOR * smallest_resolvable_pressure(atoms))
+        first = jam(atoms, start, rtol=rtol, optimizer=optimizer,
+                    optimizer_kwargs=optimizer_kwargs, steps=steps)
+        escapes = first["escapes"]
+        total_steps = first["steps"] + relax(
+            atoms, DOUBLE_STOP * force_floor(atoms, start), optimizer=optimizer,
+            optimizer_kwargs=optimizer_kwargs, steps=steps)  # to the floor of the double forces
+        atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+        refined = refine(atoms, ftol * start * diameter)
+        factorisations = refined.factorisations
+        total_steps += refined.iterations
+        if not refined.converged:
+            raise RuntimeError(f"jam: the double-double refinement of the packing jammed at "
+                               f"{start:.3g} stopped ({refined.message})")
     p, phi = pressure(atoms), packing_fraction(atoms)
     slope, step, iteration = SLOPE_GUESS, FIRST_STEP, 0
     while abs(p / target_pressure - 1.0) > rtol:
@@ -511,10 +518,25 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
     result = packing_summary(atoms, network)
     result.update(target_pressure=target_pressure, iterations=iteration, steps=total_steps,
                   fmax_tolerance=fmax, rattlers=rattlers(network), cell="fixed",
-                  certificate=certificate.verdict, escapes=first["escapes"],
+                  certificate=certificate.verdict, escapes=escapes,
                   precision="double-double", max_force=largest_force(atoms.get_forces()),
                   start_pressure=start, factorisations=factorisations)
     return result
+
+
+def _continued(atoms, ftol, diameter):
+    """The refinement of a packing that already carries low parts, where it stands (to
+    ``ftol`` times its own ``p dbar``), if it converges there; else None (and no low
+    parts), for :func:`jam_extended` to start from a double jam."""
+    if "positions_lo" not in atoms.arrays:
+        return None
+    p = pressure(atoms)
+    if p > 0.0:
+        refined = refine(atoms, ftol * p * diameter)
+        if refined.converged:
+            return refined
+    atoms.arrays.pop("positions_lo")
+    return None
 
 
 def _predicted_compression(atoms, phi):

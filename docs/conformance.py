@@ -294,6 +294,40 @@ def rows_quasi_localised(summary):
     return out
 
 
+def rows_deep_jamming(summary):
+    """Fixed-shape packings down to p = 1e-12 (double-double below the double floor): the
+    square roots where p N^2 >> 1, the isostatic count where p N^2 << 1, the force balance."""
+    out = []
+    sizes = summary["sizes"]
+    for s in sizes:
+        for key, fit_key, quantity in (("deep_dZ", "dZ", "Z - Z_iso ~ p^c, fixed shape"),
+                                       ("deep_GB", "G_over_B", "G/B ~ p^c, fixed shape")):
+            f = s["fits"][fit_key]
+            if f is None:
+                continue
+            agrees = "yes" if abs(f["exponent"] - 0.5) <= 0.1 else "no"
+            out.append(row(f"{key}_{s['n']}", quantity,
+                           "c = 1/2 while p N^2 >> 1 (Goodrich, Liu and Nagel, PRL 109, "
+                           "095704, 2012)", f"{f['exponent']:.3f}", str(s["n"]),
+                           str(s["packings"]), agrees,
+                           f"least squares over p N^2 >= {summary['collapse']:g} "
+                           f"({f['points']} points; no interval); p from 1e-2 to "
+                           f"{s['at_p_min']['pressure']:g}, double-double below the double "
+                           "floor"))
+        low = s["at_p_min"]
+        none = all(e == 0 for e in low["excess_contacts"])
+        out.append(row(f"deep_iso_{s['n']}", "excess contacts over N_iso = 2 (N' - 1) + 1 "
+                       "at the lowest pressure, fixed shape",
+                       "N_c -> N_iso as p N^2 -> 0 (Goodrich, Liu and Nagel, PRL 109, 095704, "
+                       "2012)", f"{sum(e == 0 for e in low['excess_contacts'])} of "
+                       f"{len(low['excess_contacts'])} packings at 0; max|F|/(p d) at most "
+                       f"{low['worst_force_balance']:.1e}", str(s["n"]), str(s["packings"]),
+                       "yes" if none else "no",
+                       f"p = {low['pressure']:g}; backbone positive definite in "
+                       f"{low['backbone_stable']} of {s['packings']}"))
+    return out
+
+
 def rows_jambashbulk(measured):
     return [row("jambashbulk", "jamBashBulk's own packing (N = 16, p = 1e-3): energy, stress, "
                 "contacts, first contact change",
@@ -321,7 +355,7 @@ def merge(rows, path=ROWS_FILE):
 
 
 ORDER = ["phi_J", "phi_J_width", "p_dphi", "E_dphi", "dZ_dphi", "G_dphi", "B_dphi", "GB_dphi",
-         "omega_star", "localised", "theta_e", "theta_l", "theta_all", "gamma", "gamma_all",
+         "deep", "omega_star", "localised", "theta_e", "theta_l", "theta_all", "gamma", "gamma_all",
          "poly", "jambashbulk", "bad_apples",
          "excess", "mu", "memory"]
 

@@ -426,6 +426,22 @@ def job_quasi_localised(context):
             [shown(script, arguments)])
 
 
+def job_deep_jamming(context):
+    """deep_jamming.png and its table from examples/deep_jamming.py (fixed-shape packings from
+    p = 1e-2 to 1e-12, double-double below the double floor)."""
+    script = "examples/deep_jamming.py"
+    arguments = ["--quick"] if context.quick else ["--n", "64", "256", "1024", "--packings",
+                                                   "8", "8", "3"]
+    out = context.work / "deep_jamming"
+    seconds = run(context, script, arguments + ["--no-progress"], out)
+    summary = json.loads((out / "summary.json").read_text())
+    text = summary["markdown"] + "\n\n" + stamp_line(context, seconds,
+                                                      [shown(script, arguments)])
+    conform(context, conformance.rows_deep_jamming(summary), [shown(script, arguments)])
+    return ({"deep_jamming.png": out / "deep_jamming.png"}, {"deep_jamming": text},
+            [shown(script, arguments)])
+
+
 def job_forces(context):
     """forces_and_gaps.png and its table from examples/forces_and_gaps.py (the weak-force and
     gap exponents, bucklers apart and in)."""
@@ -494,9 +510,10 @@ def job_benchmarks(context):
 JOBS = {"shear": job_shear, "jamming": job_jamming, "vdos": job_vdos, "phi_j": job_phi_j,
         "bad_apples": job_bad_apples, "friction": job_friction, "memory": job_memory,
         "forces": job_forces, "jambashbulk": job_jambashbulk, "polydisperse": job_polydisperse,
-        "quasi_localised": job_quasi_localised, "benchmarks": job_benchmarks}
+        "quasi_localised": job_quasi_localised, "deep_jamming": job_deep_jamming,
+        "benchmarks": job_benchmarks}
 DEFAULT_JOBS = ["shear", "jamming", "vdos", "phi_j", "bad_apples", "friction", "memory",
-                "forces", "jambashbulk", "polydisperse", "quasi_localised"]
+                "forces", "jambashbulk", "polydisperse", "quasi_localised", "deep_jamming"]
 
 
 # ------------------------------------------------------------------ docs

@@ -40,6 +40,7 @@ SMALLEST = {
                            ["forces_and_gaps.png", "summary.json"]),
     "quasi_localised.py": (["--quick", "--bootstrap", "20"],
                            ["quasi_localised.png", "summary.json"]),
+    "deep_jamming.py": (["--quick", "--no-progress"], ["deep_jamming.png", "summary.json"]),
 }
 
 
