@@ -45,6 +45,8 @@ BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 STUDIES = {
     "extended": ("extended", "energy, forces and stress with positions in double-double "
                              "against double"),
+    "deep": ("deep", "time to a certified packing and its force balance against p, double "
+                     "and double-double, down to 1e-12"),
     "distributions": ("distributions", "the force and gap analysis against a force call with a "
                                        "new list; what the participation ratios cost"),
     "suite": ("suite", "per-call, FIRE, memory, skin, accuracy, Hessian and workflow times "

@@ -431,7 +431,7 @@ def job_deep_jamming(context):
     p = 1e-2 to 1e-12, double-double below the double floor)."""
     script = "examples/deep_jamming.py"
     arguments = ["--quick"] if context.quick else ["--n", "64", "256", "1024", "--packings",
-                                                   "8", "8", "3"]
+                                                   "4"]
     out = context.work / "deep_jamming"
     seconds = run(context, script, arguments + ["--no-progress"], out)
     summary = json.loads((out / "summary.json").read_text())
