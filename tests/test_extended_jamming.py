@@ -87,3 +87,68 @@ def test_jam_refuses_an_unknown_precision_and_a_free_cell_in_double_double():
         jam(atoms, 1e-3, precision="quad")
     with pytest.raises(ValueError, match="fixed cell"):
         jam(atoms, 1e-3, precision="double-double", cell="free")
+
+
+def _reference(atoms):
+    """Forces and the in-plane virial of ``atoms`` at 50 digits (mpmath), over the pairs the
+    calculator lists: each pair vector formed from the exact positions ``hi + lo`` and the
+    integer image recovered from the listed vector, the law applied exactly."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 50
+    view = atoms.calc.pair_view(atoms)
+    i_u, j_u = view.user_pairs()
+    D = view.branch_vectors()
+    hi = atoms.positions[:, :2]
+    lo = atoms.arrays["positions_lo"][:, :2]
+    H = atoms.cell.array[:2, :2]
+    images = np.rint((D - (hi[j_u] - hi[i_u])) @ np.linalg.inv(H))
+    X = [[mpmath.mpf(hi[q, c]) + mpmath.mpf(lo[q, c]) for c in range(2)] for q in range(len(hi))]
+    Hm = [[mpmath.mpf(v) for v in row] for row in H]
+    radii = atoms.arrays["radius"]
+    k = mpmath.mpf(atoms.calc.parameters["k"])
+    alpha = mpmath.mpf(atoms.calc.parameters["alpha"])
+    F = [[mpmath.mpf(0), mpmath.mpf(0)] for _ in range(len(hi))]
+    W = [mpmath.mpf(0)] * 3
+    largest = mpmath.mpf(0)
+    for i, j, (a, b) in zip(i_u, j_u, images):
+        vec = [X[j][c] - X[i][c] + int(a) * Hm[0][c] + int(b) * Hm[1][c] for c in range(2)]
+        d = mpmath.sqrt(vec[0] ** 2 + vec[1] ** 2)
+        delta = mpmath.mpf(radii[i]) + mpmath.mpf(radii[j]) - d
+        if delta <= 0:
+            continue
+        fmag = k * delta ** (alpha - 1)
+        f = [fmag * vec[0] / d, fmag * vec[1] / d]
+        for c in range(2):
+            F[j][c] += f[c]
+            F[i][c] -= f[c]
+        W[0] += vec[0] * f[0]
+        W[1] += vec[1] * f[1]
+        W[2] += vec[0] * f[1]
+        largest = max(largest, fmag)
+    return F, W, float(largest)
+
+
+@pytest.mark.parametrize("p", [1e-10, 1e-12])
+def test_jammed_packings_agree_with_a_50_digit_evaluation(p):
+    """A packing jammed at p = 1e-10 and 1e-12 (N = 64): forces and stress within a few eps
+    of the contact force scale of the 50-digit reference, where double's error is
+    eps L / delta of it (some 1e-2 to 1e-4 here)."""
+    atoms = random_packing(64, 0.84, seed=3)
+    atoms.calc = GranularCalculator()
+    jam(atoms, p, precision="double-double", ftol=1e-10)
+    F, W, largest = _reference(atoms)
+    ours = atoms.get_forces()
+    eps = np.finfo(float).eps
+    err = max(abs(float(ours[q, c] - F[q][c])) for q in range(len(atoms)) for c in range(2))
+    assert err <= 4 * eps * largest, err / (eps * largest)
+    volume = abs(np.linalg.det(atoms.cell.array))
+    stress = atoms.get_stress()
+    scale = max(abs(float(w)) for w in W) / volume
+    for v, w in zip((0, 1, 5), W):
+        assert abs(stress[v] + float(w) / volume) <= 8 * eps * scale
+    # the double evaluation of the same packing is far off
+    plain = atoms.copy()
+    del plain.arrays["positions_lo"]
+    plain.calc = GranularCalculator()
+    plain_err = np.abs(plain.get_forces() - ours).max()
+    assert plain_err > 1e3 * err
