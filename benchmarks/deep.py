@@ -79,6 +79,7 @@ class Deep(Study):
         return {"rows": rows}
 
     def report(self, results):
+        figure(results["rows"], self.options.json.parent / "deep.png")
         lines = ["Time to a certified packing (jam and certify, fixed shape) and the force "
                  "balance reached:", "",
                  "| N | p | precision | s | max|F| / (p d) | backbone stable | verdict | "
@@ -92,6 +93,35 @@ class Deep(Study):
                          f"{r['force_balance']:.1e} | {r['backbone_stable']} | "
                          f"{r['verdict']} | {r['excess']} |")
         return "\n".join(lines)
+
+
+def figure(rows, path):
+    """Time to a certified packing against the force balance reached, one point a cell."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4))
+    markers = {"double": "o", "double-double": "s"}
+    sizes = sorted({r["n"] for r in rows})
+    colours = dict(zip(sizes, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for r in rows:
+        if r["refused"]:
+            continue
+        ax.loglog(r["force_balance"], r["seconds"], markers[r["precision"]],
+                  color=colours[r["n"]], mfc="none" if r["precision"] == "double" else None)
+        ax.annotate(f"{r['p']:g}", (r["force_balance"], r["seconds"]), fontsize=6,
+                    xytext=(3, 3), textcoords="offset points")
+    for n in sizes:
+        ax.plot([], [], "s", color=colours[n], label=f"N = {n}")
+    ax.plot([], [], "o", mfc="none", color="grey", label="double (refused below its floor)")
+    ax.plot([], [], "s", color="grey", label="double-double")
+    ax.set_xlabel("max |F| / (p d) reached")
+    ax.set_ylabel("s to a certified packing (jam + certify)")
+    ax.set_title("Time against error, fixed shape; labels: the target p", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
 
 
 STUDY = Deep

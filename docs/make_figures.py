@@ -507,11 +507,20 @@ def job_benchmarks(context):
             [shown("-m benchmarks suite", arguments)])
 
 
+def job_deep_benchmark(context):
+    """deep.png from ``python -m benchmarks deep``: the time to a certified packing against the
+    force balance reached, double and double-double (the table is in docs/performance.md)."""
+    arguments = ["--smoke"] if context.quick else ["--sizes", "256,1024"]
+    out = context.work / "deep_benchmark"
+    run(context, "-m benchmarks deep", arguments, out, out_args=["--json", str(out / "deep.json")])
+    return {"deep.png": out / "deep.png"}, {}, [shown("-m benchmarks deep", arguments)]
+
+
 JOBS = {"shear": job_shear, "jamming": job_jamming, "vdos": job_vdos, "phi_j": job_phi_j,
         "bad_apples": job_bad_apples, "friction": job_friction, "memory": job_memory,
         "forces": job_forces, "jambashbulk": job_jambashbulk, "polydisperse": job_polydisperse,
         "quasi_localised": job_quasi_localised, "deep_jamming": job_deep_jamming,
-        "benchmarks": job_benchmarks}
+        "deep_benchmark": job_deep_benchmark, "benchmarks": job_benchmarks}
 DEFAULT_JOBS = ["shear", "jamming", "vdos", "phi_j", "bad_apples", "friction", "memory",
                 "forces", "jambashbulk", "polydisperse", "quasi_localised", "deep_jamming"]
 
