@@ -59,10 +59,8 @@ MAX_SHIFT = 1e2
 ARMIJO = 1e-4
 ENERGY_RESOLUTION = 1e-9
 
-#: how far past contact a rattler's step aims, in units of its overlap (none: see
-#: :func:`rattler_steps`)
-#: (:func:`rattler_steps`), and the relative shift of its 2x2 block
-RATTLER_OVERSHOOT = 0.0
+#: the raise of a rattler's diagonal in :func:`newton_matrix`, relative to the typical
+#: backbone stiffness
 RATTLER_SHIFT = 1e-6
 
 
