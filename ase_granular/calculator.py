@@ -396,7 +396,7 @@ class GranularCalculator(Calculator):
         positions = st.positions
         lo, reach = extended.checked_lo(positions, lo)
         nl = self._nlist
-        if not nl.margin(positions, st.H) > reach:
+        if not nl.last_margin > reach:           # the margin of the update just made
             if not nl.skin > 0.0:
                 raise ValueError("positions_lo needs a neighbour list with a skin: skin=0 "
                                  "lists only the pairs the high parts put in contact; pass "

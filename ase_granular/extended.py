@@ -238,6 +238,20 @@ def _prepare(positions, lo, x_nc, order_n, offset_sc, H):
     return X, O, worst
 
 
+@inline
+def _overlap_run(pairs, X, O, lo, hi, shifted, out, vec):
+    """:func:`_overlaps` for entries ``lo..hi`` (``shifted`` a constant: the zero shift's
+    entries first, without an image vector)."""
+    radius_n = pairs.radius_n
+    for p in range(lo, hi):
+        i = pairs.i_p[p]
+        j = pairs.j_p[p]
+        dxh, dxl, dyh, dyl = pair_vector_dd(X, O, i, j, pairs.image_p[p], shifted)
+        out[p] = overlap_dd(dxh, dxl, dyh, dyl, radius_n[i], radius_n[j])[1]
+        vec[p, 0] = dxh
+        vec[p, 1] = dyh
+
+
 @jit
 def _overlaps(pairs, X, O):
     """Every entry's overlap :func:`overlap_dd` and pair vector (its high parts) from the
@@ -247,14 +261,8 @@ def _overlaps(pairs, X, O):
     out = np.empty(m)
     vec = np.empty((m, 2))
     inner = inner_count(pairs.image_p, pairs.offset_sc)
-    radius_n = pairs.radius_n
-    for p in range(m):
-        i = pairs.i_p[p]
-        j = pairs.j_p[p]
-        dxh, dxl, dyh, dyl = pair_vector_dd(X, O, i, j, pairs.image_p[p], p >= inner)
-        out[p] = overlap_dd(dxh, dxl, dyh, dyl, radius_n[i], radius_n[j])[1]
-        vec[p, 0] = dxh
-        vec[p, 1] = dyh
+    _overlap_run(pairs, X, O, 0, inner, False, out, vec)
+    _overlap_run(pairs, X, O, inner, m, True, out, vec)
     return out, vec
 
 
@@ -281,7 +289,9 @@ def _scan_lo(hi, lo):
             v = lo[q, c]
             if not math.isfinite(v):
                 return q, c, 0.0
-            if c < 2 and math.isfinite(hi[q, c]):
+            # below half an ulp, h + v rounds to h: the exact test only where it does not
+            # (a tie, or a bad low part), which keeps the common case to one sum
+            if c < 2 and math.isfinite(hi[q, c]) and hi[q, c] + v != hi[q, c]:
                 e = math.frexp(hi[q, c])[1]
                 if abs(v) > 0.5 * math.ldexp(1.0, max(e - 53, -1074)):
                     return q, c, 0.0

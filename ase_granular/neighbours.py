@@ -213,6 +213,9 @@ class NeighbourList:
         self.skin = float(skin)
         self.reach = 2.0 * float(user_radii.max()) + self.skin  # longest listed pair
         self.builds = 0
+        #: the completeness margin of the last update (:meth:`margin` at its positions and
+        #: cell, from the same placement of the discs): ``skin`` after a build
+        self.last_margin = -np.inf
         self._pi = self._pj = self._image = self.lattice_shifts = None
         self.order = self.rank = np.arange(len(user_radii), dtype=np.uint32)
         self._radii = user_radii
@@ -267,6 +270,8 @@ class NeighbourList:
                     _check_finite(umax2)
                 if _within_reuse_bound(umax2, geo.strain, self.reach, self.skin):
                     self._geometry = geo
+                    self.last_margin = float(_reuse_margin(umax2, geo.strain, self.reach,
+                                                           self.skin))
                     return self._view(geo)
         return self.rebuild(positions, H, snapshot)
 
@@ -352,6 +357,7 @@ class NeighbourList:
         self._s_build = _in_order(s, x, order, geo.x)
         self._geometry = geo
         self.builds += 1
+        self.last_margin = self.skin
         return self._view(geo)
 
     def user_pairs(self):

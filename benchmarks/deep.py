@@ -68,6 +68,12 @@ class Deep(Study):
     def smoke(cls, o):
         o.sizes, o.pressures = "32", "1e-6,1e-10"
 
+    def setup(self):
+        """Every compiled path once, untimed (a fresh checkout compiles for half a minute)."""
+        for p in (1e-6, 1e-10):
+            for precision in ("double", "double-double"):
+                one(32, p, precision, 0)
+
     def run(self):
         o = self.options
         rows = []

@@ -446,22 +446,29 @@ def test_a_change_of_the_low_parts_alone_is_seen_and_copies_keep_their_own():
     assert not atoms.calc.check_state(atoms)
 
 
-def test_a_list_without_slack_for_the_low_parts_is_rebuilt(monkeypatch):
-    """When the cached list's completeness margin is below the low parts' reach, the list
-    is rebuilt before the overlaps are formed: the same answers."""
+def test_a_list_without_slack_for_the_low_parts_is_rebuilt():
+    """A list whose completeness margin is below the low parts' reach (a skin of a few ulps)
+    is rebuilt before the overlaps are formed: the same answers as a list with slack."""
     atoms = _packing(6, 6, 1e-10, 8, 0.2)
     atoms.calc = GranularCalculator()
     want = _results(atoms)
-    nl = atoms.calc.neighbour_list
-    monkeypatch.setattr(nl, "margin", lambda positions, H: 0.0)
-    atoms.positions[0, 0] += 0.0          # no change: the results stand
-    atoms.arrays["positions_lo"][:, :2] *= 0.5
-    atoms.arrays["positions_lo"][:, :2] *= 2.0   # the same bits again, but asked afresh
-    atoms.calc.reset()
-    got = _results(atoms)
-    assert nl.builds == 2
-    assert got[0] == want[0] and np.array_equal(got[1], want[1])
+    reach = 2.0 * np.abs(atoms.arrays["positions_lo"][:, :2]).max()
+    tight = atoms.copy()
+    tight.calc = GranularCalculator(skin=0.25 * reach)
+    got = _results(tight)
+    builds = tight.calc.neighbour_list.builds
+    assert builds >= 2                      # the update's list, then the rebuild
+    assert tight.calc.neighbour_list.last_margin == tight.calc.neighbour_list.skin
+    assert got[0] == pytest.approx(want[0], rel=1e-14)
+    assert abs(got[1] - want[1]).max() <= 4 * EPS * abs(want[1]).max()
     assert abs(got[2] - want[2]).max() <= 4 * EPS * abs(want[2]).max()
+    # a list with slack is reused: its margin after the move is the one margin() finds
+    atoms.positions[:, :2] += 1e-9
+    atoms.get_forces()
+    nl = atoms.calc.neighbour_list
+    assert nl.builds == 1
+    assert nl.last_margin == pytest.approx(nl.margin(atoms.positions, atoms.cell.array[:2, :2]),
+                                           rel=1e-12)
 
 
 def test_a_list_without_skin_is_refused():
