@@ -204,8 +204,8 @@ def cg(A, b, *, rtol=1e-5, atol=0.0, maxiter=None, M=None, row_atol=0.0):
 
     Returns
     -------
-    x, status, iterations
-        ``status`` :data:`CONVERGED` (0), :data:`MAXITER` (1) or
+    tuple
+        ``(x, status, iterations)``; ``status`` :data:`CONVERGED` (0), :data:`MAXITER` (1) or
         :data:`CURVATURE` (2): a direction ``d`` with ``d^T A d <= 0`` was met,
         and ``x`` is the iterate before it (at the first iteration, the
         preconditioned ``M^-1 b``, a descent direction for a positive

@@ -58,12 +58,13 @@ class PairView(NamedTuple):
     ``r_i + r_j`` is listed.  ``order_n[n]`` is the user index of internal
     disc ``n``, ``rank_u[u]`` the internal index of user disc ``u``.  ``k`` and
     ``alpha`` are the contact law's parameters (:mod:`ase_granular.contact`).
-``overlap_p`` and ``vector_pc`` are empty (each kernel forms ``D`` as above
-and ``delta = r_i + r_j - |D|``) or hold every entry's overlap and pair
-vector, computed more accurately than the positions ``x_nc`` allow (from
-positions in double-double, :mod:`ase_granular.extended`: ``D`` to within
-half an ulp of itself, ``delta`` to a few ulps of itself); the kernels then
-take both from them (:func:`ase_granular.kernels.entry_geometry`).
+    ``overlap_p`` and ``vector_pc`` are empty (each kernel forms ``D`` as
+    above and ``delta = r_i + r_j - |D|``) or hold every entry's overlap and
+    pair vector, computed more accurately than the positions ``x_nc`` allow
+    (from positions in double-double, :mod:`ase_granular.extended`: ``D`` to
+    within half an ulp of itself, ``delta`` to a few ulps of itself); the
+    kernels then take both from them
+    (:func:`ase_granular.kernels.entry_geometry`).
     ``cell`` is the current in-plane cell in the list's lattice basis (rows;
     the same lattice as the user's cell).  The arrays are read-only views of
     the list's own, valid until the next update of the list.

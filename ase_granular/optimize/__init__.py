@@ -12,18 +12,23 @@
 - :mod:`~ase_granular.optimize.precon`: a contact-network preconditioner for
   ASE's preconditioned optimisers;
 - :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them;
+- :mod:`~ase_granular.optimize.refine`: :func:`refine`, Newton with the positions in
+  double-double (their low parts in ``atoms.arrays["positions_lo"]``), for force
+  balance below the double floor (a function, not an ``Optimizer``: it moves both
+  parts of the positions, which ASE's optimisers do not);
 - :mod:`~ase_granular.optimize.protocol`: what a workflow may ask of an
   optimiser beyond ASE's ``Optimizer`` (FIRE-like time steps, a shear
   predictor, counters), declared by each optimiser class.
 
-Every optimiser here is an ``ase.optimize.Optimizer``.
+Every optimiser here but :func:`refine` is an ``ase.optimize.Optimizer``.
 """
 from .fire import FIRE, CellParameters, FireParameters, FireState, fire_parameters
 from .protocol import Capabilities, Counters, GranularOptimizer, capabilities
 from .newton import Newton, NewtonOptions
 from .precon import ContactPrecon
 from .relaxation import ADAPT_EVERY, relax
+from .refine import Refinement, refine
 
 __all__ = ["FIRE", "Newton", "ContactPrecon", "relax", "fire_parameters", "FireParameters",
            "FireState", "CellParameters", "NewtonOptions", "ADAPT_EVERY", "Capabilities",
-           "Counters", "GranularOptimizer", "capabilities"]
+           "Counters", "GranularOptimizer", "capabilities", "refine", "Refinement"]
