@@ -37,7 +37,7 @@ from .analysis import contact_network
 from .calculator import granular_calculator
 from .analysis import rattlers as network_rattlers
 from .hessian import contact_stiffness, disc_index, hessian_matrix
-from .jit import jit
+from .jit import inline, jit
 from .kernels import carries_overlaps, entry_vector
 from .linalg import UnstablePacking  # noqa: F401 (raised by elastic_constants: caught from here)
 from .linalg import best_connected, solve_translation_free
@@ -111,8 +111,18 @@ def affine_terms(pairs, index, n_kept):
     born = np.zeros(5)
     tau = np.zeros(3)
     xi = np.zeros((n_kept, 2, 3))
+    if carries_overlaps(pairs):     # one copy of the loop for each: see entry_geometry
+        _affine_sums(pairs, index, born, tau, xi, True)
+    else:
+        _affine_sums(pairs, index, born, tau, xi, False)
+    return born, tau, xi
+
+
+@inline
+def _affine_sums(pairs, index, born, tau, xi, given):
+    """The sums of :func:`affine_terms` (``given`` a constant: the view's own overlaps)."""
     order, radii, k, alpha = pairs.order_n, pairs.radius_n, pairs.k, pairs.alpha
-    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
+    overlap_p, vector_pc = pairs.overlap_p, pairs.vector_pc
     for p in range(pairs.i_p.shape[0]):
         i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
         a = index[order[i]]
@@ -159,7 +169,6 @@ def affine_terms(pairs, index, n_kept):
         xi[a, 1, 0] -= y0
         xi[a, 1, 1] -= y1
         xi[a, 1, 2] -= y2
-    return born, tau, xi
 
 
 # ------------------------------------------------------------------ tensors

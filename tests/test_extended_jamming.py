@@ -152,3 +152,30 @@ def test_jammed_packings_agree_with_a_50_digit_evaluation(p):
     plain.calc = GranularCalculator()
     plain_err = np.abs(plain.get_forces() - ours).max()
     assert plain_err > 1e3 * err
+
+
+@pytest.mark.parametrize("optimizer", ["FIRE", "Newton"])
+def test_the_double_optimisers_refuse_low_parts(optimizer):
+    """The package's FIRE and Newton move the positions in double: with low parts present
+    they refuse, naming the fix, and leave the Atoms as they were."""
+    from ase_granular import optimize
+    atoms = _jammed(n=32)
+    atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    before = atoms.positions.copy()
+    with pytest.raises(ValueError, match="positions_lo"):
+        getattr(optimize, optimizer)(atoms, logfile=None).run(fmax=1e-12, steps=5)
+    assert np.array_equal(atoms.positions, before)
+    del atoms.arrays["positions_lo"]
+    getattr(optimize, optimizer)(atoms, logfile=None).run(fmax=1e-3, steps=5)
+
+
+def test_jam_in_double_drops_low_parts_and_double_double_continues_from_them():
+    atoms = _jammed(n=32)
+    atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    jam(atoms, 1e-4)
+    assert "positions_lo" not in atoms.arrays
+    first = jam(atoms, 1e-11, precision="double-double", ftol=1e-10)
+    assert first["start_pressure"] > 1e-11
+    again = jam(atoms, 5e-12, precision="double-double", ftol=1e-10)
+    assert again["start_pressure"] == pytest.approx(1e-11, rel=2e-2)   # where it stood
+    assert again["max_force"] < 1e-10 * 5e-12 * mean_diameter(atoms)

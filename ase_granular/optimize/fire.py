@@ -32,7 +32,7 @@ from ..jit import inline, jit
 from ..kernels import accumulate_forces_virial, add_forces
 from ..neighbours import moved, still_complete, strain_since_build
 from .cellstep import DILATION_ONLY, check_pressure, checked_cell_mask, default_cell_factor
-from .protocol import GranularOptimizer, require_plain_atoms
+from .protocol import GranularOptimizer, refuse_low_parts, require_plain_atoms
 
 CONVERGED, OUT_OF_STEPS, LIST_EXPIRED = 0, 1, 2
 GO_ON = -1                  # fire_step: take the step
@@ -466,6 +466,7 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "
                              f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
         granular_calculator(atoms, "ase_granular.optimize.FIRE")
+        refuse_low_parts(atoms, "ase_granular.optimize.FIRE")
         free = self.pressure is not None
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):

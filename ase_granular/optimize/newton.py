@@ -39,7 +39,7 @@ from .fire import FIRE, fire_parameters
 from .linesearch import strong_wolfe
 from .newton_cell import CellSteps
 from .newton_options import NewtonOptions
-from .protocol import Counters, GranularOptimizer, require_plain_atoms
+from .protocol import Counters, GranularOptimizer, refuse_low_parts, require_plain_atoms
 
 _EPS = float(np.finfo(float).eps)
 
@@ -665,6 +665,7 @@ def _largest(forces):
 
 def _check_atoms(atoms):
     granular_calculator(atoms, "ase_granular.optimize.Newton")
+    refuse_low_parts(atoms, "ase_granular.optimize.Newton")
     if atoms.constraints:      # checked at every run and step: they may come later
         raise ValueError("ase_granular.optimize.newton.Newton does not support constraints "
                          f"({atoms.constraints}): remove them, or use an ase.optimize optimiser")

@@ -97,3 +97,17 @@ def capabilities(optimizer):
     if issubclass(cls, GranularOptimizer):
         return Capabilities(fire_like=bool(cls.fire_like), predicts=bool(cls.predicts))
     return Capabilities(fire_like=issubclass(cls, _ASE_FIRE_LIKE), predicts=False)
+
+
+def refuse_low_parts(atoms, who):
+    """ValueError if ``atoms`` carries low parts of its positions (``positions_lo``).
+
+    The package's FIRE and Newton move the positions in double: the low parts
+    would stay behind, no longer the low parts of anything (and the calculator
+    refuses them once they exceed half an ulp of the moved positions).
+    """
+    if "positions_lo" in atoms.arrays:
+        raise ValueError(f"{who} moves the positions in double, which would leave "
+                         "atoms.arrays['positions_lo'] behind: relax with "
+                         "ase_granular.optimize.refine (or jam(..., precision='double-double')), "
+                         "or drop the low parts first: del atoms.arrays['positions_lo']")
