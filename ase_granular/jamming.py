@@ -54,7 +54,7 @@ from .elasticity import nonaffine_response
 from .extended import add_displacement, scale_positions
 from .optimize import FIRE, fire_parameters, relax
 from .optimize.cellstep import default_cell_factor
-from .optimize.refine import refine
+from .optimize.refine import largest_force, refine
 
 FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
 PRESSURE_TOLERANCE = 1e-2   # relative
@@ -551,12 +551,6 @@ def _predicted_compression(atoms, phi):
     u[keep] = response.u[:, :, 0]
     add_displacement(atoms, u)
     return 1
-
-
-def largest_force(forces):
-    """``max_i |F_i|`` of an N x 3 (or N x 2) force array."""
-    f = np.asarray(forces)[:, :2]
-    return float(np.sqrt(np.einsum("ij,ij->i", f, f).max(initial=0.0)))
 
 
 def check_target_pressure(target_pressure):

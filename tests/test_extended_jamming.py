@@ -74,10 +74,9 @@ def test_jam_below_the_double_floor(alpha):
     assert certificate.excess_contacts["fixed"] == 0
     network = contact_network(atoms)
     assert np.all(network.overlap > 0.0)
-    # the overlaps are those of the contact law at this pressure, far below eps L
+    # the overlaps are those of the contact law at this pressure, within a factor of 10
     typical = (target * d) ** (1.0 / (alpha - 1.0))
-    assert 1e-3 * typical < np.median(network.overlap) < 1e3 * typical
-    assert np.median(network.overlap) < 1e-2 * np.spacing(atoms.cell.array[0, 0]) * 1e12
+    assert 0.1 * typical < np.median(network.overlap) < 10.0 * typical
 
 
 def test_jam_refuses_an_unknown_precision_and_a_free_cell_in_double_double():

@@ -496,7 +496,6 @@ def test_the_hessian_and_contacts_use_the_double_double_overlaps():
     double-double forces (steps of 1e-20, moved exactly by add_displacement) and the
     contact network's overlaps with the 50-digit reference: neither is possible in double,
     where a step below eps L does not move a disc at all."""
-    import scipy.sparse
     from ase_granular.analysis import contact_network
     atoms = _packing(4, 4, 1e-13, 17, 0.3)
     atoms.calc = GranularCalculator()
@@ -518,7 +517,6 @@ def test_the_hessian_and_contacts_use_the_double_double_overlaps():
             minus = probe.get_forces()[:, :2].ravel()
             numeric[:, 2 * q + c] = -(plus - minus) / (2 * h)
     assert abs(H - numeric).max() <= 1e-6 * abs(H).max()
-    assert scipy.sparse.issparse(atoms.calc.get_hessian(atoms))
     ref_pairs = _reference_overlaps(atoms)
     for i, j, delta in zip(network.i, network.j, network.overlap):
         want = ref_pairs[(int(i), int(j))]

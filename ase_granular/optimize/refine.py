@@ -66,7 +66,7 @@ RATTLER_SHIFT = 1e-6
 
 class Refinement(NamedTuple):
     """The outcome of :func:`refine`: ``status`` (a key of :data:`STATUS`), ``iterations``
-    (Newton steps taken, rattler moves included), ``fmax`` (the largest residual force
+    (Newton steps taken), ``fmax`` (the largest residual force
     reached), ``factorisations``, ``force_calls`` (evaluations of the forces) and
     ``history`` (the largest force before each iteration, and at the end)."""
 
@@ -105,7 +105,7 @@ def refine(atoms, fmax, *, max_iterations=50):
         Force tolerance (energy / length), positive; it may lie far below the
         double-precision floor ``eps L k``.
     max_iterations : int
-        Most Newton iterations (and rattler moves).
+        Most Newton iterations.
 
     Returns
     -------
@@ -120,7 +120,7 @@ def refine(atoms, fmax, *, max_iterations=50):
     """
     if not 0.0 < fmax < np.inf:
         raise ValueError(f"fmax must be positive and finite, got {fmax}")
-    calc = granular_calculator(atoms, "refine")
+    calc = granular_calculator(atoms, "ase_granular.optimize.refine")
     if "positions_lo" not in atoms.arrays:
         atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
     calls = factorisations = 0
@@ -169,9 +169,9 @@ def refine(atoms, fmax, *, max_iterations=50):
 
 
 def newton_matrix(H, rattler, pin, typical, shift=RATTLER_SHIFT):
-    """The matrix of a refinement step: the whole Hessian ``H`` (CSR, every disc), disc
-    ``pin`` pinned (:func:`ase_granular.linalg.pin`), each rattler's diagonal raised by
-    ``shift * typical``.
+    """The matrix of a refinement step: the whole Hessian ``H`` (CSR, every disc; changed
+    in place), disc ``pin`` pinned (:func:`ase_granular.linalg.pin`), each rattler's
+    diagonal raised by ``shift * typical``.
 
     The rattlers stay in the system: a rattler wedged between two backbone discs
     (two opposite contacts, the k < 3 rule's rattler) carries their force, and a
@@ -180,11 +180,10 @@ def newton_matrix(H, rattler, pin, typical, shift=RATTLER_SHIFT):
     (a rattler without contacts, the transverse directions of one with one or
     two), along which its force has no component.
     """
-    A = scipy.sparse.csr_matrix(H, copy=True)
-    pin_disc(A, pin)
+    pin_disc(H, pin)
     if rattler.any():
-        A = A + scipy.sparse.diags(np.repeat(rattler, 2) * (shift * typical), format="csr")
-    return A
+        H = H + scipy.sparse.diags(np.repeat(rattler, 2) * (shift * typical), format="csr")
+    return H
 
 
 def _accept(atoms, p, e, f, evaluate):
