@@ -217,6 +217,11 @@ class GranularCalculator(Calculator):
             if lo is None or st.lo is None or getattr(lo, "shape", None) != st.lo.shape or \
                     getattr(lo, "dtype", None) != np.float64 or differ(lo, st.lo):
                 mask |= 1
+        cell_lo = atoms.info.get("cell_lo")
+        if cell_lo is not None or st.cell_lo is not None:     # and the cell
+            if cell_lo is None or st.cell_lo is None or \
+                    not np.array_equal(cell_lo, st.cell_lo):
+                mask |= 2
         return _CHANGES[mask]
 
     def get_property(self, name, atoms=None, allow_calculation=True):
@@ -381,28 +386,43 @@ class GranularCalculator(Calculator):
         return st
 
     def _low_parts(self, atoms, st):
-        """Read ``atoms.arrays["positions_lo"]`` into the state, with the overlaps it gives
+        """Read ``atoms.arrays["positions_lo"]`` (and the cell's ``atoms.info["cell_lo"]``)
+        into the state, with the overlaps they give
         (:func:`ase_granular.extended.pair_overlaps`), or clear them.
 
         The list holds every pair within ``r_i + r_j + margin`` of the high parts;
-        the low parts move a pair vector by at most ``2 max |lo|``, so the list is
-        rebuilt if its margin is not above that.
+        the low parts move a pair vector by at most ``2 max |lo|``, and the cell's
+        by at most the ``cell_reach`` of the overlaps, so the list is rebuilt if
+        its margin is not above their sum.
         """
         lo = atoms.arrays.get("positions_lo")
+        cell_lo = atoms.info.get("cell_lo")
         if lo is None:
+            if cell_lo is not None:
+                raise ValueError("atoms.info['cell_lo'] (the cell's low parts) needs the "
+                                 "positions' low parts too: add atoms.arrays['positions_lo'] "
+                                 "(zeros will do), or delete atoms.info['cell_lo']")
             if st.lo is not None:
                 st.set_low_parts(None)
             return
         positions = st.positions
         lo, reach = extended.checked_lo(positions, lo)
+        H_lo = extended.checked_cell_lo(atoms.cell.array, cell_lo)
         nl = self._nlist
-        if not nl.last_margin > reach:           # the margin of the update just made
-            if not nl.skin > 0.0:
-                raise ValueError("positions_lo needs a neighbour list with a skin: skin=0 "
-                                 "lists only the pairs the high parts put in contact; pass "
-                                 "skin=None (the default) or a positive skin")
-            st.set_view(nl.rebuild(positions, st.H, st.positions.copy()))
-        st.set_low_parts(lo, *extended.pair_overlaps(positions, lo, st.H, st.view))
+        for attempt in range(2):
+            if not nl.last_margin > reach:           # the margin of the update just made
+                if not nl.skin > 0.0:
+                    raise ValueError("positions_lo needs a neighbour list with a skin: skin=0 "
+                                     "lists only the pairs the high parts put in contact; "
+                                     "pass skin=None (the default) or a positive skin")
+                st.set_view(nl.rebuild(positions, st.H, st.positions.copy()))
+            overlap_p, vector_pc, cell_reach = extended.pair_overlaps(positions, lo, st.H,
+                                                                      st.view, H_lo)
+            if nl.last_margin > reach + cell_reach:
+                break
+            reach += cell_reach                      # rebuild once: then the margin is the skin
+        st.set_low_parts(lo, overlap_p, vector_pc,
+                         None if cell_lo is None else np.array(cell_lo, dtype=float))
 
     def disc_radii(self, atoms):
         """The radii this calculator uses for ``atoms`` (a new array, checked):
@@ -502,7 +522,7 @@ class _State:
 
     __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
                  "volume", "slope", "model", "view", "_list_view", "lo", "overlap_p",
-                 "vector_pc")
+                 "vector_pc", "cell_lo")
 
     def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, slope, model):
         self.positions = positions
@@ -518,6 +538,7 @@ class _State:
         self.lo = None                # the low parts of the positions (a copy), or None
         self.overlap_p = NO_OVERLAPS  # their overlaps and pair vectors, in the list's order
         self.vector_pc = NO_VECTORS
+        self.cell_lo = None           # the cell's low parts (3 x 3, a copy), or None
 
     def __getstate__(self):
         # the views of the list's arrays are not copied (see the list's _Geometry): the
@@ -538,10 +559,11 @@ class _State:
             self.view = view._replace(k=float(self.model[0]), alpha=float(self.model[1]),
                                       overlap_p=self.overlap_p, vector_pc=self.vector_pc)
 
-    def set_low_parts(self, lo, overlap_p=NO_OVERLAPS, vector_pc=NO_VECTORS):
-        """The positions' low parts (or None) and the overlaps and pair vectors they give
-        (list order)."""
+    def set_low_parts(self, lo, overlap_p=NO_OVERLAPS, vector_pc=NO_VECTORS, cell_lo=None):
+        """The positions' low parts (or None), the overlaps and pair vectors they give
+        (list order), and the cell's low parts (or None)."""
         self.lo = lo
+        self.cell_lo = cell_lo
         if lo is None:
             overlap_p, vector_pc = NO_OVERLAPS, NO_VECTORS
         self.overlap_p, self.vector_pc = overlap_p, vector_pc

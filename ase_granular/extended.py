@@ -3,10 +3,13 @@ r"""Pair separations and overlaps in double-double: energy, forces and stress ne
 Layer: core, beside :mod:`~ase_granular.kernels` (the same pair view, the same
 contact law).  A position is a double-double ``x = hi + lo`` (two doubles,
 ``|lo| <= ulp(hi) / 2``): ``hi`` is ``atoms.positions``, ``lo`` is
-``atoms.arrays["positions_lo"]`` (N x 3, z ignored).  Only the pair vector
-``D`` and the overlap ``delta`` are formed in double-double::
+``atoms.arrays["positions_lo"]`` (N x 3, z ignored).  The in-plane cell may
+carry low parts too, ``atoms.info["cell_lo"]`` (3 x 3, only its in-plane 2 x 2
+block nonzero): a relaxation at fixed pressure moves the cell by strains far
+below ``eps``.  Only the pair vector ``D`` and the overlap ``delta`` are
+formed in double-double::
 
-    D      = (x_j - x_i) + n H                (n integer, H the user's in-plane cell)
+    D      = (x_j - x_i) + n (H + H_lo)       (n integer, H the user's in-plane cell)
     |D|^2  = Dx^2 + Dy^2                      (double-double)
     delta  = (sigma^2 - |D|^2) / (sigma + |D|),   sigma = r_i + r_j (exact, double-double)
 
@@ -21,8 +24,8 @@ energy, forces, stress, contacts, rattlers, Hessian and elastic terms then
 use the same law (:mod:`ase_granular.contact`) on those overlaps, in double,
 with the double pair vector for the directions.  Results are float64.
 Without ``positions_lo`` nothing is computed here and the view carries no
-overlaps.  :func:`add_displacement` and :func:`scale_positions` move both
-parts exactly (a Newton step, an affine compression).
+overlaps.  :func:`add_displacement` and :func:`deform` move both parts
+exactly (a Newton step; an affine strain of the discs and the cell).
 
 The error-free transformations (:func:`two_sum`, :func:`fast_two_sum`,
 :func:`two_prod`) and the double-word sums and products (:func:`dd_add`,
@@ -37,6 +40,7 @@ import math
 import numpy as np
 
 from .cell import _two_product, inverse_2x2
+from .interrupts import sigint_deferred
 from .jit import inline, jit
 from .kernels import inner_count, pair_distance
 from .neighbours import PairView
@@ -124,17 +128,22 @@ def dd_mul(ah, al, bh, bl):
 
 
 @inline
-def lattice_vector(n0, n1, H):
-    """``n0 H[0] + n1 H[1]`` (integers ``n0``, ``n1``) as two double-words ``(xh, xl, yh, yl)``.
+def lattice_vector(n0, n1, H, H_lo):
+    """``n0 (H + H_lo)[0] + n1 (H + H_lo)[1]`` (integers ``n0``, ``n1``; ``H_lo`` the
+    cell's low parts, ``|H_lo| <= ulp(H) / 2``) as two double-words ``(xh, xl, yh, yl)``.
 
-    Each product is exact (:func:`two_prod`), the sum within ``3 u^2``.
+    The products with ``H`` are exact (:func:`two_prod`), their sum within
+    ``3 u^2``; those with ``H_lo`` (of the size of ``u |n H|``) carry ``u`` of
+    themselves, another ``u^2 |n H|``.
     """
     ph, pl = two_prod(n0, H[0, 0])
     qh, ql = two_prod(n1, H[1, 0])
     xh, xl = dd_add(ph, pl, qh, ql)
+    xh, xl = fast_two_sum(xh, xl + (n0 * H_lo[0, 0] + n1 * H_lo[1, 0]))
     ph, pl = two_prod(n0, H[0, 1])
     qh, ql = two_prod(n1, H[1, 1])
     yh, yl = dd_add(ph, pl, qh, ql)
+    yh, yl = fast_two_sum(yh, yl + (n0 * H_lo[0, 1] + n1 * H_lo[1, 1]))
     return xh, xl, yh, yl
 
 
@@ -176,24 +185,24 @@ def pair_vector_dd(X, O, i, j, o, shifted):
 
 
 @jit
-def overlap(xi, xi_lo, xj, xj_lo, n, H, ri, rj):
+def overlap(xi, xi_lo, xj, xj_lo, n, H, ri, rj, H_lo):
     """The overlap of disc ``i`` and the image ``n`` (integers, list of two) of disc ``j``.
 
     ``xi``, ``xj`` the positions' high parts (x, y), ``xi_lo``, ``xj_lo``
-    their low parts, ``H`` the 2x2 cell (rows): :func:`overlap_dd` of
-    ``D = x_j - x_i + n H``, formed as the kernel forms it.  Returns
-    ``(d, delta)``.  For tests and checks.
+    their low parts, ``H`` the 2x2 cell (rows) and ``H_lo`` its low parts:
+    :func:`overlap_dd` of ``D = x_j - x_i + n (H + H_lo)``, formed as the
+    kernel forms it.  Returns ``(d, delta)``.  For tests and checks.
     """
     X = np.array([[xi[0], xi_lo[0], xi[1], xi_lo[1]], [xj[0], xj_lo[0], xj[1], xj_lo[1]]])
     O = np.empty((1, 4))
-    O[0, 0], O[0, 1], O[0, 2], O[0, 3] = lattice_vector(float(n[0]), float(n[1]), H)
+    O[0, 0], O[0, 1], O[0, 2], O[0, 3] = lattice_vector(float(n[0]), float(n[1]), H, H_lo)
     dxh, dxl, dyh, dyl = pair_vector_dd(X, O, 0, 1, 0, True)
     return overlap_dd(dxh, dxl, dyh, dyl, ri, rj)
 
 
 # ------------------------------------------------------------ the kernel
 @jit
-def _prepare(positions, lo, x_nc, order_n, offset_sc, H):
+def _prepare(positions, lo, x_nc, order_n, offset_sc, H, H_lo):
     """The discs and the image vectors of the list in double-double, in the user's lattice.
 
     The list places disc ``n`` at ``x_nc[n] = p - w`` (``w`` a lattice vector
@@ -201,15 +210,19 @@ def _prepare(positions, lo, x_nc, order_n, offset_sc, H):
     integers behind them in the user's basis ``H`` are recovered,
     ``q = rint((p - x_nc) H^-1)`` and ``t = rint(offset H^-1)``, and the
     lattice vectors rebuilt from them in double-double
-    (:func:`lattice_vector`): ``X_n = (p + lo) - q H``, ``O_s = t H``.
-    Returns ``(X (N x 4: xh, xl, yh, yl), O (K x 4), worst)``, ``worst`` the
-    largest distance of a recovered fraction from its integer (a few ulps
-    of the lattice coordinates; far below 1/2).
+    (:func:`lattice_vector`, with the cell's low parts ``H_lo``): ``X_n = (p +
+    lo) - q (H + H_lo)``, ``O_s = t (H + H_lo)``.  Returns ``(X (N x 4: xh, xl,
+    yh, yl), O (K x 4), worst, turns)``, ``worst`` the largest distance of a
+    recovered fraction from its integer (a few ulps of the lattice
+    coordinates; far below 1/2), ``turns`` a bound on ``|n0| + |n1|`` of any
+    entry's lattice vector ``t + q_i - q_j`` (``H_lo`` moves its pair vector
+    by at most ``turns max |H_lo|`` in each coordinate).
     """
     H_inv = inverse_2x2(H)
     n = x_nc.shape[0]
     X = np.empty((n, 4))
     worst = 0.0
+    q_most = 0.0
     for m in range(n):
         u = order_n[m]
         wx = positions[u, 0] - x_nc[m, 0]
@@ -219,23 +232,26 @@ def _prepare(positions, lo, x_nc, order_n, offset_sc, H):
         q0 = np.rint(fx)
         q1 = np.rint(fy)
         worst = max(worst, abs(fx - q0), abs(fy - q1))
+        q_most = max(q_most, abs(q0) + abs(q1))
         if q0 == 0.0 and q1 == 0.0:           # the common case: the list's image is the user's
             X[m, 0], X[m, 1] = positions[u, 0], lo[u, 0]
             X[m, 2], X[m, 3] = positions[u, 1], lo[u, 1]
         else:
-            vxh, vxl, vyh, vyl = lattice_vector(q0, q1, H)
+            vxh, vxl, vyh, vyl = lattice_vector(q0, q1, H, H_lo)
             X[m, 0], X[m, 1] = dd_sub(positions[u, 0], lo[u, 0], vxh, vxl)
             X[m, 2], X[m, 3] = dd_sub(positions[u, 1], lo[u, 1], vyh, vyl)
     k = offset_sc.shape[0]
     O = np.empty((k, 4))
+    t_most = 0.0
     for s in range(k):
         fx = offset_sc[s, 0] * H_inv[0, 0] + offset_sc[s, 1] * H_inv[1, 0]
         fy = offset_sc[s, 0] * H_inv[0, 1] + offset_sc[s, 1] * H_inv[1, 1]
         t0 = np.rint(fx)
         t1 = np.rint(fy)
         worst = max(worst, abs(fx - t0), abs(fy - t1))
-        O[s, 0], O[s, 1], O[s, 2], O[s, 3] = lattice_vector(t0, t1, H)
-    return X, O, worst
+        t_most = max(t_most, abs(t0) + abs(t1))
+        O[s, 0], O[s, 1], O[s, 2], O[s, 3] = lattice_vector(t0, t1, H, H_lo)
+    return X, O, worst, t_most + 2.0 * q_most
 
 
 @inline
@@ -267,14 +283,15 @@ def _overlaps(pairs, X, O):
 
 
 @jit
-def overlaps_spread(positions, lo, H, *fields):
-    """``(overlap_p, vector_pc, worst)``: each entry's overlap and pair vector of
-    ``PairView(*fields)`` with the discs at ``positions + lo`` in the user's cell ``H``
-    (2x2), and :func:`_prepare`'s ``worst``."""
+def overlaps_spread(positions, lo, H, H_lo, *fields):
+    """``(overlap_p, vector_pc, worst, turns)``: each entry's overlap and pair vector of
+    ``PairView(*fields)`` with the discs at ``positions + lo`` in the user's cell ``H +
+    H_lo`` (2x2 each), and :func:`_prepare`'s ``worst`` and ``turns``."""
     pairs = PairView(*fields)
-    X, O, worst = _prepare(positions, lo, pairs.x_nc, pairs.order_n, pairs.offset_sc, H)
+    X, O, worst, turns = _prepare(positions, lo, pairs.x_nc, pairs.order_n, pairs.offset_sc,
+                                  H, H_lo)
     overlap_p, vector_pc = _overlaps(pairs, X, O)
-    return overlap_p, vector_pc, worst
+    return overlap_p, vector_pc, worst, turns
 
 
 @jit
@@ -361,45 +378,146 @@ def add_displacement(atoms, u):
     hh, hl = normalised(sh, sl + lo[:, :2])           # one rounding: u (|sl| + |lo|) <= u ulp
     hi[:, :2] = hh
     lo[:, :2] = hl
-    atoms.arrays["positions"][:] = hi
-    atoms.arrays["positions_lo"] = lo
+    with sigint_deferred():          # both parts or neither, under a Ctrl-C
+        atoms.arrays["positions"][:] = hi
+        atoms.arrays["positions_lo"] = lo
 
 
-def scale_positions(atoms, factor):
-    """Scale the positions (both parts) by the double ``factor`` in double-double: the
-    affine part of a compression at fixed cell shape with low parts."""
+def deform(atoms, strain):
+    """Deform the discs and the in-plane cell by ``I + strain`` in double-double, exactly.
+
+    ``strain`` (2 x 2, rows convention: ``x -> x (I + strain)``, as the cell's
+    rows ``H -> H (I + strain)``) may be far below ``eps``: each coordinate
+    becomes ``x + x strain`` with the product and the sum in double-double
+    (:func:`dd_mul`, :func:`dd_add`), so a strain of ``1e-20`` moves them
+    by ``1e-20`` of themselves where ``I + strain`` in double would be ``I``.
+    Both parts of the positions (``positions_lo`` created if absent) and of
+    the cell (``atoms.info["cell_lo"]``, 3 x 3, created if absent; z untouched)
+    are stored.  The affine part of a compression or of a cell step with low
+    parts.
+    """
+    strain = np.asarray(strain, dtype=float)
+    if strain.shape != (2, 2) or not np.isfinite(strain).all():
+        raise ValueError(f"strain must be a finite 2 x 2 array, got {strain!r}")
+    positions = atoms.arrays["positions"]
     lo = atoms.arrays.get("positions_lo")
-    hi = atoms.arrays["positions"]
-    lo = np.zeros(hi.shape) if lo is None else lo
-    ph, pl = _scaled(hi[:, :2].copy(), lo[:, :2].copy(), float(factor))
-    out_lo = np.zeros(hi.shape)
+    lo = np.zeros(positions.shape) if lo is None else lo
+    cell = atoms.cell.array.copy()
+    cell_lo = np.zeros((3, 3)) if atoms.info.get("cell_lo") is None else \
+        np.array(atoms.info["cell_lo"], dtype=float)
+    ph, pl = _deformed(positions[:, :2].copy(), np.array(lo[:, :2], dtype=float), strain)
+    ch, cl = _deformed(cell[:2, :2].copy(), cell_lo[:2, :2].copy(), strain)
+    out_lo = np.zeros(positions.shape)
     out_lo[:, :2] = pl
-    atoms.arrays["positions"][:, :2] = ph
-    atoms.arrays["positions_lo"] = out_lo
+    cell[:2, :2] = ch
+    cell_lo[:2, :2] = cl
+    with sigint_deferred():          # all four parts or none, under a Ctrl-C
+        atoms.set_cell(cell, scale_atoms=False)
+        atoms.arrays["positions"][:, :2] = ph
+        atoms.arrays["positions_lo"] = out_lo
+        atoms.info["cell_lo"] = cell_lo
 
 
 @jit
-def _scaled(hi, lo, factor):
-    """``(hi + lo) factor`` in double-double (:func:`dd_mul`), elementwise, normalised."""
+def _deformed(hi, lo, strain):
+    """``x (I + strain)`` of the rows ``x = hi + lo`` (N x 2), as ``x + x strain`` in
+    double-double, normalised."""
     out_h = np.empty(hi.shape)
     out_l = np.empty(hi.shape)
     for q in range(hi.shape[0]):
-        for c in range(hi.shape[1]):
-            out_h[q, c], out_l[q, c] = dd_mul(hi[q, c], lo[q, c], factor, 0.0)
+        xh, xl, yh, yl = hi[q, 0], lo[q, 0], hi[q, 1], lo[q, 1]
+        for c in range(2):
+            ah, al = dd_mul(xh, xl, strain[0, c], 0.0)
+            bh, bl = dd_mul(yh, yl, strain[1, c], 0.0)
+            dh, dl = dd_add(ah, al, bh, bl)
+            if c == 0:
+                out_h[q, c], out_l[q, c] = dd_add(xh, xl, dh, dl)
+            else:
+                out_h[q, c], out_l[q, c] = dd_add(yh, yl, dh, dl)
     return out_h, out_l
 
 
-def pair_overlaps(positions, lo, H, view):
-    """``(overlap_p, vector_pc)``: each entry's overlap and pair vector (rounded to double)
-    of ``view`` (a :class:`~ase_granular.neighbours.PairView` of ``positions``) with the
-    discs at ``positions + lo`` in the user's in-plane cell ``H``.
+def drop_low_parts(atoms):
+    """Delete the low parts of the positions and of the cell, if any: the packing in double
+    (each coordinate rounded, up to half an ulp lost)."""
+    atoms.arrays.pop("positions_lo", None)
+    atoms.info.pop("cell_lo", None)
+
+
+def snapshot(atoms):
+    """Both parts of the positions and of the cell, copied: ``restore(atoms, snapshot)``
+    puts them back (a trial move undone)."""
+    lo = atoms.arrays.get("positions_lo")
+    cell_lo = atoms.info.get("cell_lo")
+    return (atoms.positions.copy(), None if lo is None else np.array(lo),
+            atoms.cell.array.copy(), None if cell_lo is None else np.array(cell_lo))
+
+
+def restore(atoms, saved):
+    """Put back the positions and the cell, both parts, of a :func:`snapshot`."""
+    positions, lo, cell, cell_lo = saved
+    with sigint_deferred():
+        atoms.set_cell(cell, scale_atoms=False)
+        atoms.positions = positions
+        for store, key, value in ((atoms.arrays, "positions_lo", lo),
+                                  (atoms.info, "cell_lo", cell_lo)):
+            if value is None:
+                store.pop(key, None)
+            else:
+                store[key] = value.copy()
+
+
+def checked_cell_lo(cell, cell_lo):
+    """The low parts ``cell_lo`` of the in-plane cell ``cell[:2, :2]``, checked: a 2 x 2 float
+    copy (zeros for None).
+
+    ``cell_lo`` is 3 x 3 like the cell, finite, zero outside the in-plane block
+    (the cell's z parts carry no low parts), each in-plane entry at most half an
+    ulp of the cell's; ValueError (TypeError for a non-numeric array) naming the
+    problem and the fix otherwise.
+    """
+    if cell_lo is None:
+        return np.zeros((2, 2))
+    array = np.asarray(cell_lo)
+    if array.dtype.kind not in "iuf":
+        raise TypeError(f"atoms.info['cell_lo'] must be an array of numbers (real, not "
+                        f"{array.dtype})")
+    lo = np.array(array, dtype=float)
+    if lo.shape != (3, 3):
+        raise ValueError(f"atoms.info['cell_lo'] must be 3 x 3 like the cell, got shape "
+                         f"{lo.shape}")
+    if not np.isfinite(lo).all():
+        raise ValueError("atoms.info['cell_lo'] has NaN or inf: the low parts must be finite")
+    if lo[2].any() or lo[:, 2].any():
+        raise ValueError("atoms.info['cell_lo'] is nonzero outside its in-plane 2 x 2 block: "
+                         "only a1 and a2 in the plane carry low parts; set the rest to 0")
+    bound = 0.5 * np.spacing(np.abs(np.asarray(cell, dtype=float)[:2, :2]))
+    bad = np.abs(lo[:2, :2]) > bound
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise ValueError(
+            f"atoms.info['cell_lo'][{r}, {c}] = {lo[r, c]!r} exceeds half an ulp of the cell "
+            f"entry {cell[r][c]!r} ({bound[r, c]!r}): normalise the pair, e.g. hi, lo = "
+            "ase_granular.extended.normalised(hi, lo), and store hi in the cell (a cell "
+            "changed in double leaves its low parts behind: delete them, or move both "
+            "with ase_granular.extended.deform)")
+    return lo[:2, :2].copy()
+
+
+def pair_overlaps(positions, lo, H, view, H_lo=None):
+    """``(overlap_p, vector_pc, cell_reach)``: each entry's overlap and pair vector
+    (rounded to double) of ``view`` (a :class:`~ase_granular.neighbours.PairView` of
+    ``positions``) with the discs at ``positions + lo`` in the user's in-plane cell
+    ``H + H_lo`` (``H_lo`` its low parts, :func:`checked_cell_lo`; default none), and
+    ``cell_reach``, a bound on how far ``H_lo`` moves any entry's pair vector.
 
     The list must hold every pair the low parts can bring into contact (its
-    margin above ``2 max |lo|``: the caller's check).  RuntimeError if the list's
-    lattice vectors are not integers in ``H``'s basis to within rounding.
+    margin above ``2 max |lo| + cell_reach``: the caller's check).  RuntimeError if
+    the list's lattice vectors are not integers in ``H``'s basis to within rounding.
     """
-    overlap_p, vector_pc, worst = overlaps_spread(positions, lo, H, *view)
+    H_lo = np.zeros((2, 2)) if H_lo is None else H_lo
+    overlap_p, vector_pc, worst, turns = overlaps_spread(positions, lo, H, H_lo, *view)
     if not worst < 0.25:      # the list's lattice vectors are within rounding of integers
         raise RuntimeError(f"the list's lattice vectors are {worst} away from integers in "
                            "the cell's basis: an internal inconsistency")
-    return overlap_p, vector_pc
+    return overlap_p, vector_pc, 2.0 * turns * float(np.abs(H_lo).max())

@@ -36,7 +36,8 @@ The same protocol with the positions' low parts active
 pressure, the forces and the certificate come from double-double overlaps,
 and the packing reaches the target by continuation from one jammed in double
 above the floor, each step refined by Newton in double-double
-(:func:`jam_extended`, :func:`ase_granular.optimize.refine.refine`).  The
+(:func:`ase_granular.deep.jam_extended`, :func:`ase_granular.optimize.refine.refine`),
+at fixed shape or with the cell free.  The
 force tolerance ``ftol * p * dbar`` can then lie far below the double floor
 (``docs/theory.md``, "Newton in double-double").
 """
@@ -50,11 +51,10 @@ from .contact import overlap_for_force, stiffness_array
 from .interrupts import guarded
 from .certificate import certify
 from .saddles import escape_cell, escape_discs, unstable_discs
-from .elasticity import nonaffine_response
-from .extended import add_displacement, scale_positions
+from .extended import deform, drop_low_parts
 from .optimize import FIRE, fire_parameters, relax
 from .optimize.cellstep import default_cell_factor
-from .optimize.refine import largest_force, refine
+from .optimize.refine import largest_force
 
 FORCE_TOLERANCE = 1e-4      # residual force / (p dbar)
 PRESSURE_TOLERANCE = 1e-2   # relative
@@ -63,16 +63,6 @@ MAX_PHI_STEP = 0.05         # relative change of phi in one step
 COMPRESSION_STEP = 0.01     # first relative compression of an unjammed packing
 CELL_MODES = ("fixed", "free")   # jam's cell: shape kept, or relaxed at fixed pressure
 PRECISIONS = ("double", "double-double")   # jam's positions: double, or with low parts
-#: :func:`jam_extended`: the double jam's pressure over the lowest resolvable one, and the
-#: continuation's relative steps of the pressure (first, largest, smallest), and most steps
-START_FACTOR = 10.0
-FIRST_STEP = 0.05
-#: where a continuation step above the double floor fails, FIRE in double first relaxes to
-#: this fraction of :func:`force_floor` (a few eps L times the stiffness)
-DOUBLE_STOP = 0.05
-MAX_STEP = 0.5
-MIN_STEP = 1e-4
-MAX_CONTINUATION = 5000
 
 
 # ------------------------------------------------------------------ jamming
@@ -81,9 +71,8 @@ def set_packing_fraction(atoms, phi):
     factor = np.sqrt(packing_fraction(atoms) / phi)
     cell = atoms.cell.array.copy()
     cell[:2, :2] *= factor
-    if "positions_lo" in atoms.arrays:    # both parts of the positions, in double-double
-        atoms.set_cell(cell, scale_atoms=False)
-        scale_positions(atoms, factor)
+    if "positions_lo" in atoms.arrays:    # both parts of discs and cell, in double-double
+        deform(atoms, (factor - 1.0) * np.eye(2))
         return
     atoms.set_cell(cell, scale_atoms=True)
 
@@ -139,11 +128,12 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     precision : {"double", "double-double"}
         ``"double"`` (default): positions in double, targets above the rounding
         floor (:func:`smallest_resolvable_pressure`); ``"double-double"``: the
-        positions carry low parts (``atoms.arrays["positions_lo"]``, created),
-        for targets far below that floor (:func:`jam_extended`).  ``optimizer``
-        then drives the double stage only; ``cell="free"`` is not available
-        with it.  With ``"double"`` any low parts are dropped first (the
-        optimisers move the positions in double).
+        positions carry low parts (``atoms.arrays["positions_lo"]``, created;
+        with ``cell="free"`` the cell too, ``atoms.info["cell_lo"]``), for
+        targets far below that floor
+        (:func:`ase_granular.deep.jam_extended`).  ``optimizer`` then drives
+        the double stages only.  With ``"double"`` any low parts are dropped
+        first (the optimisers move the positions in double).
 
     Returns
     -------
@@ -164,15 +154,16 @@ def jam(atoms: Atoms, target_pressure: float, *, ftol: float = FORCE_TOLERANCE,
     """
     check_cell_mode(cell)
     check_target_pressure(target_pressure)
-    check_precision(precision, cell)
+    check_precision(precision)
     k, alpha = model_parameters(atoms)
     diameter = mean_diameter(atoms)
     fmax = ftol * target_pressure * diameter
     if precision == "double-double":
+        from .deep import jam_extended     # the workflow on top of this one
         return jam_extended(atoms, target_pressure, ftol=ftol, rtol=rtol, optimizer=optimizer,
-                            optimizer_kwargs=optimizer_kwargs, steps=steps)
+                            optimizer_kwargs=optimizer_kwargs, steps=steps, cell=cell)
     _check_resolvable(atoms, target_pressure, ftol)
-    atoms.arrays.pop("positions_lo", None)
+    drop_low_parts(atoms)
 
     def relax_to(tolerance):
         return relax(atoms, tolerance, optimizer=optimizer, optimizer_kwargs=optimizer_kwargs,
@@ -396,161 +387,11 @@ def check_cell_mode(cell):
         raise ValueError(f"cell must be 'fixed' or 'free', got {cell!r}")
 
 
-def check_precision(precision, cell="fixed"):
-    """Refuse a ``precision`` :func:`jam` refuses (not one of :data:`PRECISIONS`, or
-    double-double with the cell free), before any work."""
+def check_precision(precision):
+    """Refuse a ``precision`` :func:`jam` refuses (not one of :data:`PRECISIONS`), before
+    any work."""
     if not isinstance(precision, str) or precision not in PRECISIONS:
         raise ValueError(f"precision must be 'double' or 'double-double', got {precision!r}")
-    if precision == "double-double" and cell != "fixed":
-        raise ValueError("precision='double-double' relaxes at fixed cell shape only: "
-                         "pass cell='fixed' (a free cell in double-double is not built)")
-
-
-def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_TOLERANCE,
-                 optimizer=None, optimizer_kwargs=None, steps=1_000_000,
-                 max_continuation=MAX_CONTINUATION):
-    """:func:`jam` with ``precision="double-double"``: a jammed packing at a target pressure
-    below the double-precision floor, by continuation from one above it.
-
-    1. For a packing that carries low parts already and refines where it stands
-       (a previous result: a ladder of pressures), that state.  Otherwise
-       :func:`jam` in double (its default ``ftol``) at ``p0 = max(target,
-       START_FACTOR *`` :func:`smallest_resolvable_pressure` ``)``, FIRE in
-       double on to ``DOUBLE_STOP`` times :func:`force_floor`, then
-       :func:`~ase_granular.optimize.refine.refine` with the low parts active to
-       ``ftol p0 dbar``.
-    2. Steps of the pressure towards the target, each a relative change of at most
-       ``step`` (from ``FIRST_STEP``, grown by half after a success up to
-       ``MAX_STEP``, quartered after a failure, the state restored): the packing
-       fraction for the goal from the measured ``dx/dphi``
-       (:func:`reduced_overlap`), the affine compression in double-double
-       (:func:`set_packing_fraction`) plus the linear non-affine response of the
-       backbone (:func:`ase_granular.elasticity.nonaffine_response`), then
-       :func:`~ase_granular.optimize.refine.refine` to ``ftol`` times the goal's
-       ``p dbar``.  Without the predictor the affine step alone opens contacts
-       by the dozen once it exceeds a few per cent of the overlaps: the
-       non-affine displacements near jamming are tens of times the strain.
-    3. At the target, :func:`~ase_granular.certificate.certify` (on the
-       double-double contacts).
-
-    Where a step fails above the double floor (a rearrangement: the packing
-    loses its backbone on the way, which a Newton refinement cannot follow),
-    the package FIRE in double relaxes the predicted state first, to
-    ``DOUBLE_STOP`` times :func:`force_floor`, and the refinement starts from
-    there.  RuntimeError if a step below the floor falls below ``MIN_STEP``
-    (a rearrangement there: FIRE in double cannot resolve it), or after
-    ``max_continuation`` steps.  Returns :func:`jam`'s dict (``iterations``:
-    continuation steps, ``steps``: the double jam's optimiser steps plus the
-    Newton iterations, ``factorisations``).
-    """
-    check_target_pressure(target_pressure)
-    k, alpha = model_parameters(atoms)
-    diameter = mean_diameter(atoms)
-    fmax = ftol * target_pressure * diameter
-    refined = _continued(atoms, ftol, diameter)
-    if refined is not None:          # a packing of low parts, refined where it stands
-        start, escapes = pressure(atoms), 0
-        factorisations, total_steps = refined.factorisations, refined.iterations
-    else:
-        start = max(target_pressure, START_FACTOR * smallest_resolvable_pressure(atoms))
-        first = jam(atoms, start, rtol=rtol, optimizer=optimizer,
-                    optimizer_kwargs=optimizer_kwargs, steps=steps)
-        escapes = first["escapes"]
-        total_steps = first["steps"] + relax(
-            atoms, DOUBLE_STOP * force_floor(atoms, start), optimizer=optimizer,
-            optimizer_kwargs=optimizer_kwargs, steps=steps)  # to the floor of the double forces
-        atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
-        refined = refine(atoms, ftol * start * diameter)
-        factorisations = refined.factorisations
-        total_steps += refined.iterations
-        if not refined.converged:
-            raise RuntimeError(f"jam: the double-double refinement of the packing jammed at "
-                               f"{start:.3g} stopped ({refined.message})")
-    p, phi = pressure(atoms), packing_fraction(atoms)
-    slope, step, iteration = SLOPE_GUESS, FIRST_STEP, 0
-    while abs(p / target_pressure - 1.0) > rtol:
-        iteration += 1
-        if iteration > max_continuation:
-            raise RuntimeError(f"jam: pressure {p:.4g} after {max_continuation} continuation "
-                               f"steps towards {target_pressure:.4g}")
-        goal = max(target_pressure, p * (1.0 - step)) if p > target_pressure else \
-            min(target_pressure, p * (1.0 + step))
-        x, x_goal = (reduced_overlap(q, k, alpha, diameter) for q in (p, goal))
-        saved = (atoms.positions.copy(), atoms.arrays["positions_lo"].copy(),
-                 atoms.cell.array.copy())
-        factorisations += _predicted_compression(atoms, phi + (x_goal - x) / slope)
-        refined = refine(atoms, ftol * goal * diameter)
-        factorisations += refined.factorisations
-        total_steps += refined.iterations
-        if refined.converged:
-            p_new, phi_new = pressure(atoms), packing_fraction(atoms)
-            x_new = reduced_overlap(p_new, k, alpha, diameter)
-            if phi_new != phi and (x_new - x) / (phi_new - phi) > 0.0:
-                slope = (x_new - x) / (phi_new - phi)
-            p, phi = p_new, phi_new
-            step = min(1.5 * step, MAX_STEP)
-            continue
-        if not _unresolvable(atoms, goal, FORCE_TOLERANCE):
-            # a rearrangement above the double floor: FIRE in double, then the refinement
-            del atoms.arrays["positions_lo"]
-            total_steps += relax(atoms, max(ftol * goal * diameter,
-                                            DOUBLE_STOP * force_floor(atoms, goal)),
-                                 optimizer=optimizer, optimizer_kwargs=optimizer_kwargs,
-                                 steps=steps)
-            atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
-            refined = refine(atoms, ftol * goal * diameter)
-            factorisations += refined.factorisations
-            total_steps += refined.iterations
-            if refined.converged:
-                p, phi = pressure(atoms), packing_fraction(atoms)
-                continue
-        atoms.set_cell(saved[2], scale_atoms=False)
-        atoms.positions = saved[0]
-        atoms.arrays["positions_lo"] = saved[1]
-        step *= 0.25
-        if step < MIN_STEP:
-            raise RuntimeError(
-                f"jam: at pressure {p:.4g} no step of the pressure by {MIN_STEP:g} or more "
-                f"refines ({refined.message}): the packing rearranges there, which the "
-                "double-double refinement cannot follow")
-    certificate = certify(atoms, target_pressure)
-    network = contact_network(atoms)
-    result = packing_summary(atoms, network)
-    result.update(target_pressure=target_pressure, iterations=iteration, steps=total_steps,
-                  fmax_tolerance=fmax, rattlers=rattlers(network), cell="fixed",
-                  certificate=certificate.verdict, escapes=escapes,
-                  precision="double-double", max_force=largest_force(atoms.get_forces()),
-                  start_pressure=start, factorisations=factorisations)
-    return result
-
-
-def _continued(atoms, ftol, diameter):
-    """The refinement of a packing that already carries low parts, where it stands (to
-    ``ftol`` times its own ``p dbar``), if it converges there; else None (and no low
-    parts), for :func:`jam_extended` to start from a double jam."""
-    if "positions_lo" not in atoms.arrays:
-        return None
-    p = pressure(atoms)
-    if p > 0.0:
-        refined = refine(atoms, ftol * p * diameter)
-        if refined.converged:
-            return refined
-    atoms.arrays.pop("positions_lo")
-    return None
-
-
-def _predicted_compression(atoms, phi):
-    """Take a minimum to packing fraction ``phi``: the affine part in double-double and the
-    backbone's linear non-affine response; returns the factorisations (one)."""
-    keep = ~rattlers(contact_network(atoms))
-    factor = np.sqrt(packing_fraction(atoms) / phi)
-    response = nonaffine_response(atoms, np.array([factor - 1.0, factor - 1.0, 0.0]), keep,
-                                  check=False)
-    set_packing_fraction(atoms, phi)
-    u = np.zeros((len(atoms), 2))
-    u[keep] = response.u[:, :, 0]
-    add_displacement(atoms, u)
-    return 1
 
 
 def check_target_pressure(target_pressure):

@@ -27,6 +27,7 @@ import scipy.sparse.linalg
 from .analysis import cell_area, contact_network, mean_diameter, rattlers
 from .calculator import granular_calculator
 from .elasticity import nonaffine_response
+from .extended import drop_low_parts
 from .hessian import hessian_matrix
 from .linalg import factorise, pinned
 
@@ -131,10 +132,10 @@ def strained(atoms, start, e, u):
     """Set ``atoms`` to the state ``start`` (positions, cell) deformed by ``I + e``
     (``e = (e_xx, e_yy, e_xy)``, the certificate's coordinates,
     ``I + e = [[1 + e_xx, 0], [e_xy, 1 + e_yy]]``) after displacing the discs by ``u``
-    (N x 2) in the undeformed frame.  A move in double: the positions' low parts, if any
-    (``positions_lo``), are dropped (the move is far larger than they are, and the
-    relaxation that follows brings them back)."""
-    atoms.arrays.pop("positions_lo", None)
+    (N x 2) in the undeformed frame.  A move in double: the low parts of the positions
+    and the cell, if any (``positions_lo``, ``cell_lo``), are dropped (the move is far
+    larger than they are, and the relaxation that follows brings them back)."""
+    drop_low_parts(atoms)
     positions, cell = start
     F = np.array([[1.0 + e[0], 0.0], [e[2], 1.0 + e[1]]])
     new_cell = cell.copy()

@@ -30,6 +30,7 @@ from .analysis import (contact_network, mean_diameter, packing_summary, pressure
                        pure_shear_stress_from_stress, rattlers, shear_stress_from_stress)
 from .cell import apply_shear, cell_shear, check_shear_mode, thickness, \
     wrap_positions
+from .extended import restore, snapshot
 from .interrupts import guarded
 from .io import RecordWriter
 from .jamming import FORCE_TOLERANCE
@@ -395,29 +396,29 @@ def first_contact_change(atoms, strain_step, max_strain, *, mode="simple", ensem
     initial = stable_pairs(contact_network(atoms))
 
     def strained_from(state, strain):
-        _restore(atoms, state)
+        restore(atoms, state)
         how.strain(atoms, strain)
         how.relax(atoms)
         return stable_pairs(contact_network(atoms))
 
     lo, hi = 0.0, None
-    lo_state = _snapshot(atoms)
+    lo_state = snapshot(atoms)
     for strain in _strain_grid(max_strain, strain_step)[1:]:
         pairs = strained_from(lo_state, strain)
         if pairs != initial:
-            hi, hi_state, hi_pairs = strain, _snapshot(atoms), pairs
+            hi, hi_state, hi_pairs = strain, snapshot(atoms), pairs
             break
-        lo, lo_state = strain, _snapshot(atoms)
+        lo, lo_state = strain, snapshot(atoms)
     if hi is None:
         return None
     while hi - lo > tolerance:
         mid = 0.5 * (lo + hi)
         pairs = strained_from(lo_state, mid)
         if pairs != initial:
-            hi, hi_state, hi_pairs = mid, _snapshot(atoms), pairs
+            hi, hi_state, hi_pairs = mid, snapshot(atoms), pairs
         else:
-            lo, lo_state = mid, _snapshot(atoms)
-    _restore(atoms, hi_state)
+            lo, lo_state = mid, snapshot(atoms)
+    restore(atoms, hi_state)
     return {"strain_before": float(lo), "strain_after": float(hi),
             "made": hi_pairs - initial, "broken": initial - hi_pairs}
 
@@ -447,13 +448,3 @@ def _strain_grid(max_strain, strain_step):
     steps = max_strain / strain_step
     n = int(np.ceil(steps - 1e-9))
     return np.minimum(np.arange(n + 1) * strain_step, max_strain)
-
-
-def _snapshot(atoms):
-    return atoms.positions.copy(), atoms.cell.array.copy()
-
-
-def _restore(atoms, state):
-    positions, cell = state
-    atoms.set_cell(cell, scale_atoms=False)
-    atoms.positions = positions

@@ -61,7 +61,8 @@ def measure(n, repeats, rounds):
         kernels.energy_forces_stress_spread(volume, *view)
 
     def dd_kernel():
-        overlap_p, vector_pc, _ = extended.overlaps_spread(pos, lo, H, *view)
+        overlap_p, vector_pc, _, _ = extended.overlaps_spread(pos, lo, H, np.zeros((2, 2)),
+                                                              *view)
         kernels.energy_forces_stress_spread(
             volume, *view._replace(overlap_p=overlap_p, vector_pc=vector_pc))
 

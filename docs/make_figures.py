@@ -510,7 +510,8 @@ def job_benchmarks(context):
 def job_deep_benchmark(context):
     """deep.png from ``python -m benchmarks deep``: the time to a certified packing against the
     force balance reached, double and double-double (the table is in docs/performance.md)."""
-    arguments = ["--smoke"] if context.quick else ["--sizes", "256,1024"]
+    arguments = ["--smoke"] if context.quick else ["--sizes", "256,1024,4096",
+                                                   "--cells", "fixed,free"]
     out = context.work / "deep_benchmark"
     run(context, "-m benchmarks deep", arguments, out, out_args=["--json", str(out / "deep.json")])
     return {"deep.png": out / "deep.png"}, {}, [shown("-m benchmarks deep", arguments)]

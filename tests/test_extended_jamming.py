@@ -6,6 +6,7 @@ import pytest
 from ase_granular import GranularCalculator, jam, random_packing
 from ase_granular.analysis import contact_network, mean_diameter, pressure
 from ase_granular.certificate import certify
+from ase_granular.extended import drop_low_parts
 from ase_granular.jamming import smallest_resolvable_pressure
 from ase_granular.optimize.refine import STATUS, largest_force, refine
 
@@ -79,19 +80,24 @@ def test_jam_below_the_double_floor(alpha):
     assert 0.1 * typical < np.median(network.overlap) < 10.0 * typical
 
 
-def test_jam_refuses_an_unknown_precision_and_a_free_cell_in_double_double():
+def test_jam_refuses_an_unknown_precision_or_cell_before_any_work():
     atoms = random_packing(16, 0.84, seed=1)
     atoms.calc = GranularCalculator()
+    before = atoms.positions.copy()
     with pytest.raises(ValueError, match="precision"):
         jam(atoms, 1e-3, precision="quad")
-    with pytest.raises(ValueError, match="fixed cell"):
-        jam(atoms, 1e-3, precision="double-double", cell="free")
+    with pytest.raises(ValueError, match="precision"):
+        jam(atoms, 1e-3, precision=2)
+    with pytest.raises(ValueError, match="cell must be"):
+        jam(atoms, 1e-3, precision="double-double", cell="loose")
+    assert np.array_equal(atoms.positions, before) and "positions_lo" not in atoms.arrays
 
 
 def _reference(atoms):
     """Forces and the in-plane virial of ``atoms`` at 50 digits (mpmath), over the pairs the
-    calculator lists: each pair vector formed from the exact positions ``hi + lo`` and the
-    integer image recovered from the listed vector, the law applied exactly."""
+    calculator lists: each pair vector formed from the exact positions ``hi + lo``, the
+    exact cell ``H + H_lo`` and the integer image recovered from the listed vector, the
+    law applied exactly."""
     mpmath = pytest.importorskip("mpmath")
     mpmath.mp.dps = 50
     view = atoms.calc.pair_view(atoms)
@@ -102,7 +108,8 @@ def _reference(atoms):
     H = atoms.cell.array[:2, :2]
     images = np.rint((D - (hi[j_u] - hi[i_u])) @ np.linalg.inv(H))
     X = [[mpmath.mpf(hi[q, c]) + mpmath.mpf(lo[q, c]) for c in range(2)] for q in range(len(hi))]
-    Hm = [[mpmath.mpf(v) for v in row] for row in H]
+    H_lo = np.array(atoms.info.get("cell_lo", np.zeros((3, 3))), dtype=float)[:2, :2]
+    Hm = [[mpmath.mpf(H[r, c]) + mpmath.mpf(H_lo[r, c]) for c in range(2)] for r in range(2)]
     radii = atoms.arrays["radius"]
     k = mpmath.mpf(atoms.calc.parameters["k"])
     alpha = mpmath.mpf(atoms.calc.parameters["alpha"])
@@ -147,25 +154,95 @@ def test_jammed_packings_agree_with_a_50_digit_evaluation(p):
         assert abs(stress[v] + float(w) / volume) <= 8 * eps * scale
     # the double evaluation of the same packing is far off
     plain = atoms.copy()
-    del plain.arrays["positions_lo"]
+    drop_low_parts(plain)
     plain.calc = GranularCalculator()
     plain_err = np.abs(plain.get_forces() - ours).max()
     assert plain_err > 1e3 * err
 
 
-@pytest.mark.parametrize("optimizer", ["FIRE", "Newton"])
-def test_the_double_optimisers_refuse_low_parts(optimizer):
-    """The package's FIRE and Newton move the positions in double: with low parts present
-    they refuse, naming the fix, and leave the Atoms as they were."""
+@pytest.mark.parametrize("optimizer, kwargs", [("Newton", {}), ("FIRE", {"pressure": 1e-6})])
+def test_the_double_optimisers_refuse_low_parts(optimizer, kwargs):
+    """Newton, and FIRE at fixed pressure, move the positions in double: with low parts
+    present they refuse, naming the fix, and leave the Atoms as they were."""
     from ase_granular import optimize
     atoms = _jammed(n=32)
     atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
     before = atoms.positions.copy()
     with pytest.raises(ValueError, match="positions_lo"):
-        getattr(optimize, optimizer)(atoms, logfile=None).run(fmax=1e-12, steps=5)
+        getattr(optimize, optimizer)(atoms, logfile=None, **kwargs).run(fmax=1e-12, steps=5)
     assert np.array_equal(atoms.positions, before)
     del atoms.arrays["positions_lo"]
-    getattr(optimize, optimizer)(atoms, logfile=None).run(fmax=1e-3, steps=5)
+    getattr(optimize, optimizer)(atoms, logfile=None, **kwargs).run(fmax=1e-3, steps=5)
+
+
+def test_fire_in_double_double_takes_the_compiled_fire_steps():
+    """At a pressure double resolves, FIRE with (zero) low parts takes the steps of the
+    compiled FIRE in double: the two trajectories agree to rounding over 60 steps, and
+    the low parts stay within half an ulp of the positions they belong to."""
+    from ase_granular.optimize import FIRE, fire_parameters
+    atoms = _jammed(p=1e-3)
+    rng = np.random.default_rng(0)
+    atoms.positions[:, :2] += rng.normal(scale=1e-3, size=(len(atoms), 2))
+    plain = atoms.copy()
+    plain.calc = GranularCalculator()
+    extended = atoms.copy()
+    extended.calc = GranularCalculator()
+    extended.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    for a in (plain, extended):
+        FIRE(a, logfile=None, **fire_parameters(a)).run(fmax=1e-12, steps=60)
+    total = extended.positions + extended.arrays["positions_lo"]
+    assert np.abs(total - plain.positions).max() < 1e-12 * mean_diameter(atoms)
+    assert not np.array_equal(extended.positions, atoms.positions)
+    lo = extended.arrays["positions_lo"]
+    assert np.all(np.abs(lo) <= 0.5 * np.spacing(np.abs(extended.positions)))
+    assert np.any(lo != 0.0)
+
+
+def test_fire_in_double_double_relaxes_what_newton_cannot():
+    """Below the floor (p = 1e-12) a disturbance of 100 overlaps breaks contacts: Newton's
+    refinement stops at once (no backbone matrix it can trust), FIRE in double-double
+    relaxes the discs into a basin, and the refinement then finishes the force balance."""
+    from ase_granular.extended import add_displacement
+    from ase_granular.optimize import relax
+    atoms = _jammed(n=64)
+    jam(atoms, 1e-12, precision="double-double", ftol=1e-10)
+    p, d = pressure(atoms), mean_diameter(atoms)
+    add_displacement(atoms, np.random.default_rng(0).normal(scale=1e-10 * d,
+                                                             size=(len(atoms), 2)))
+    newton = atoms.copy()
+    newton.calc = GranularCalculator()
+    assert not refine(newton, 1e-10 * p * d).converged
+    steps = relax(atoms, 1e-3 * p * d)
+    assert 0 < steps < 20_000
+    assert "positions_lo" in atoms.arrays
+    assert largest_force(atoms.get_forces()) < 1e-3 * p * d
+    assert refine(atoms, 1e-10 * p * d).converged
+    assert abs(pressure(atoms) / p - 1.0) < 1e-3
+
+
+def test_a_continuation_step_that_rearranges_below_the_floor_goes_through_fire(monkeypatch):
+    """The continuation's fallback below the floor: its first step is made to land far
+    from its prediction (100 overlaps off), where Newton fails; FIRE in double-double then
+    relaxes it and the refinement converges, with the low parts kept throughout."""
+    import ase_granular.deep as deep
+    from ase_granular.extended import add_displacement
+    atoms = _jammed(n=64)
+    jam(atoms, 1e-11, precision="double-double", ftol=1e-10)
+    d = mean_diameter(atoms)
+    calls = []
+
+    def disturbed(a, fmax, **kwargs):
+        calls.append(fmax)
+        if len(calls) == 2:      # the first continuation step's refinement (1 refines in place)
+            add_displacement(a, np.random.default_rng(1).normal(scale=1e-10 * d,
+                                                                 size=(len(a), 2)))
+        return refine(a, fmax, **kwargs)
+
+    monkeypatch.setattr(deep, "refine", disturbed)
+    result = jam(atoms, 5e-12, precision="double-double", ftol=1e-10)
+    assert result["fire_runs"] == 1
+    assert result["max_force"] < 1e-10 * 5e-12 * d
+    assert "positions_lo" in atoms.arrays
 
 
 def test_jam_in_double_drops_low_parts_and_double_double_continues_from_them():
@@ -178,3 +255,69 @@ def test_jam_in_double_drops_low_parts_and_double_double_continues_from_them():
     again = jam(atoms, 5e-12, precision="double-double", ftol=1e-10)
     assert again["start_pressure"] == pytest.approx(1e-11, rel=2e-2)   # where it stood
     assert again["max_force"] < 1e-10 * 5e-12 * mean_diameter(atoms)
+
+
+# ------------------------------------------------------------------ the cell free
+def _cell_residual(atoms, p):
+    """``max |s + p I|`` (2D stress, energy per area) and the free-cell tolerance scale
+    ``sqrt(N) / A`` (the cell force of FIRE at fixed pressure, per unit fmax)."""
+    from ase_granular.cell import thickness
+    s = atoms.get_stress(voigt=True)[[0, 1, 5]] * thickness(atoms.cell.array)
+    area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
+    return float(np.abs(s + np.array([p, p, 0.0])).max()), np.sqrt(len(atoms)) / area
+
+
+def test_refine_with_the_cell_free_reaches_the_stress_of_the_pressure():
+    """refine(pressure=p): discs and cell (both parts) relaxed until the stress is -p I to
+    within fmax sqrt(N) / A, below what a cell in double resolves (B eps, some 1e-17 here,
+    against a tolerance of 5e-18); the certificate, cell free, says jammed."""
+    atoms = random_packing(64, 0.84, seed=2)
+    atoms.calc = GranularCalculator()
+    jam(atoms, 1e-6, cell="free")
+    d = mean_diameter(atoms)
+    fmax = 1e-10 * 5e-7 * d
+    result = refine(atoms, fmax, pressure=5e-7)
+    assert result.converged and result.cell_steps >= 1
+    assert result.cell_force < fmax and result.fmax < fmax
+    residual, scale = _cell_residual(atoms, 5e-7)
+    assert residual < fmax * scale
+    assert np.any(atoms.info["cell_lo"][:2, :2] != 0.0)
+    rounded = atoms.copy()                  # the cell in double: its low parts dropped
+    del rounded.info["cell_lo"]
+    rounded.calc = GranularCalculator()
+    assert _cell_residual(rounded, 5e-7)[0] > 10 * fmax * scale
+    assert certify(atoms, 5e-7).verdict == "jammed"
+    with pytest.raises(ValueError, match="pressure"):
+        refine(atoms, fmax, pressure=-1.0)
+
+
+def test_jam_in_double_double_with_the_cell_free_is_jammed_at_1e_12(tmp_path):
+    """jam(precision="double-double", cell="free") at p = 1e-12: shear-stabilised (the
+    certificate, cell free: jammed), the force balance and the stress at their
+    tolerances, and written and read back exactly, both parts of discs and cell."""
+    from ase_granular.io import read_packing, write_packing
+    atoms = random_packing(64, 0.84, seed=1)
+    atoms.calc = GranularCalculator()
+    p = 1e-12
+    result = jam(atoms, p, precision="double-double", ftol=1e-10, cell="free")
+    d = mean_diameter(atoms)
+    assert result["certificate"] == "jammed" and result["cell"] == "free"
+    assert result["max_force"] < 1e-10 * p * d
+    residual, scale = _cell_residual(atoms, p)
+    assert residual < 1e-10 * p * d * scale
+    certificate = certify(atoms, p)
+    assert certificate.excess_contacts["free"] >= 0
+    assert not certificate.backbone.negative and not certificate.inertia.negative
+    write_packing(tmp_path / "p.extxyz", atoms)
+    back = read_packing(tmp_path / "p.extxyz")
+    assert np.array_equal(back.arrays["positions_lo"], atoms.arrays["positions_lo"])
+    assert np.array_equal(back.info["cell_lo"], atoms.info["cell_lo"])
+    back.calc = GranularCalculator()
+    fresh = atoms.copy()           # a list of the same history: the same order of the sums
+    fresh.calc = GranularCalculator()
+    assert np.array_equal(back.get_forces(), fresh.get_forces())
+    # the cell in double (its low parts dropped) is no longer at the pressure
+    rounded = atoms.copy()
+    del rounded.info["cell_lo"]
+    rounded.calc = GranularCalculator()
+    assert _cell_residual(rounded, p)[0] > 10 * residual

@@ -197,7 +197,7 @@ def test_overlap_to_a_few_ulps_of_itself(rel_delta):
     for _ in range(200):
         args, exact, big = _pair_case(rng, rel_delta)
         xi, xi_lo, xj, xj_lo, n, H, ri, rj = args
-        d, delta = X.overlap(xi, xi_lo, xj, xj_lo, n, H, ri, rj)
+        d, delta = X.overlap(xi, xi_lo, xj, xj_lo, n, H, ri, rj, np.zeros((2, 2)))
         assert 0 < exact
         err = abs(_mp(delta) - exact)
         assert err <= 5 * U * abs(exact) + 16 * U * U * big
@@ -273,7 +273,8 @@ def reference(atoms, k, alpha, lo=None):
 
     Candidates are found in double on the wrapped positions over images |n| <= 4 (with a
     margin of 1e-6 on the contact distance); each is then evaluated exactly from the
-    double-words and the unwrapped positions.  Returns ``(energy, forces (N x 2), stress
+    double-words and the unwrapped positions, in the cell ``H + cell_lo`` (the cell's
+    low parts ``atoms.info["cell_lo"]``, if any).  Returns ``(energy, forces (N x 2), stress
     [xx, yy, xy], scales)`` with the scales ``sum phi``, ``max |f|`` and ``sum |D| |f| / V``.
     """
     hi = atoms.positions[:, :2]
@@ -286,7 +287,8 @@ def reference(atoms, k, alpha, lo=None):
     xw = (s - m) @ H
     n = len(hi)
     xs = [[_mp(hi[q, c]) + _mp(lo[q, c]) for c in range(2)] for q in range(n)]
-    Hm = [[_mp(v) for v in row] for row in H]
+    cell_lo = np.array(atoms.info.get("cell_lo", np.zeros((3, 3))), dtype=float)
+    Hm = [[_mp(H[r, c]) + _mp(cell_lo[r, c]) for c in range(2)] for r in range(2)]
     K = 4
     k_, alpha_ = _mp(k), _mp(alpha)
     energy = mpmath.mpf(0)
@@ -322,7 +324,8 @@ def reference(atoms, k, alpha, lo=None):
                     W[2] += D[0] * f[1] / 2
                     fmax = max(fmax, fmag)
                     dfsum += d * fmag / 2
-    volume = abs(mpmath.det(mpmath.matrix([[_mp(v) for v in row] for row in cell])))
+    volume = abs(mpmath.det(mpmath.matrix([[_mp(v) + _mp(w) for v, w in zip(row, row_lo)]
+                                           for row, row_lo in zip(cell, cell_lo)])))
     stress = [-w / volume for w in W]
     return energy, forces, stress, (energy, fmax, dfsum / volume)
 
@@ -389,6 +392,59 @@ def test_packing_to_a_few_eps_of_the_force_scale(n1, n2, rel_delta, seed, tilt, 
     assert np.array_equal(cell, atoms.cell.array)
     assert np.all(got[1][:, 2] == 0.0)
     assert np.all(got[2][[2, 3, 4]] == 0.0)
+
+
+def _with_cell_lo(atoms, seed):
+    """``atoms`` with random low parts of its in-plane cell, up to half an ulp."""
+    rng = np.random.default_rng(seed)
+    cell_lo = np.zeros((3, 3))
+    H = atoms.cell.array[:2, :2]
+    cell_lo[:2, :2] = rng.uniform(-0.5, 0.5, size=(2, 2)) * np.spacing(np.abs(H))
+    atoms.info["cell_lo"] = cell_lo
+    return atoms
+
+
+@pytest.mark.parametrize("n1, n2, rel_delta, seed, tilt", [(6, 6, 1e-13, 5, 0.1),
+                                                           (8, 8, 1e-12, 3, 2.3)])
+def test_the_cells_low_parts_to_a_few_eps_of_the_force_scale(n1, n2, rel_delta, seed, tilt):
+    """With the cell's low parts too (``atoms.info["cell_lo"]``), every pair across the
+    boundary is formed in the cell ``H + H_lo``: within a few eps of the 50-digit
+    reference, where ignoring them (the cell in double) is far off."""
+    atoms = _with_cell_lo(_packing(n1, n2, rel_delta, seed, tilt), seed)
+    atoms.calc = GranularCalculator()
+    got = _results(atoms)
+    ref = reference(atoms, 1.0, 2.0)
+    e_err, f_err, s_err = _errors(got, ref)
+    assert e_err <= 4 * EPS and f_err <= 4 * EPS and s_err <= 4 * EPS, (e_err, f_err, s_err)
+    in_double = atoms.copy()
+    del in_double.info["cell_lo"]
+    in_double.calc = GranularCalculator()
+    assert _errors(_results(in_double), ref)[1] > 100 * EPS
+
+
+def test_zero_cell_low_parts_change_no_bit_and_a_change_of_them_is_seen():
+    """``cell_lo = 0`` gives the bits of no cell low parts; a change of the cell's low parts
+    alone changes the results, and a copied calculator keeps its own."""
+    import copy
+    atoms = _packing(6, 6, 1e-12, 16, 0.3)
+    atoms.calc = GranularCalculator()
+    without = _results(atoms)
+    atoms.info["cell_lo"] = np.zeros((3, 3))
+    assert list(atoms.calc.check_state(atoms)) == ["cell"]
+    assert all(np.array_equal(a, b) for a, b in zip(without, _results(atoms)))
+    twin = atoms.copy()
+    twin.calc = copy.copy(atoms.calc)
+    _with_cell_lo(atoms, 1)
+    changed = _results(atoms)
+    assert not np.array_equal(changed[1], without[1])
+    fresh = atoms.copy()
+    fresh.calc = GranularCalculator()
+    assert np.array_equal(changed[1], fresh.get_forces())
+    assert np.array_equal(twin.get_forces(), without[1])
+    atoms.info["cell_lo"] = atoms.info["cell_lo"].copy()      # a new array, the same bits
+    assert not atoms.calc.check_state(atoms)
+    atoms.info["cell_lo"][0, 0] *= -1.0                       # changed in place
+    assert list(atoms.calc.check_state(atoms)) == ["cell"]
 
 
 def test_zero_low_parts_give_the_plain_kernels_to_round_off():
@@ -576,6 +632,45 @@ def test_bad_low_parts_are_refused(change, error, words):
     assert got[0] == want[0] and np.array_equal(got[1], want[1])
 
 
+def _cell_lo_set(r, c, value):
+    def change(atoms):
+        cell_lo = np.zeros((3, 3))
+        cell_lo[r, c] = value(atoms)
+        atoms.info["cell_lo"] = cell_lo
+    return change
+
+
+@pytest.mark.parametrize("change, error, words", [
+    (lambda a: a.info.__setitem__("cell_lo", np.zeros((2, 2))), ValueError, "3 x 3"),
+    (_cell_lo_set(1, 0, lambda a: np.nan), ValueError, "NaN"),
+    (_cell_lo_set(0, 0, lambda a: 1e-12), ValueError, "ulp"),
+    (_cell_lo_set(1, 1, lambda a: np.nextafter(0.5 * np.spacing(abs(a.cell[1, 1])), 1.0)),
+     ValueError, "ulp"),
+    (_cell_lo_set(2, 2, lambda a: 1e-20), ValueError, "in-plane"),
+    (lambda a: a.info.__setitem__("cell_lo", np.full((3, 3), "x")), TypeError, "numbers"),
+    (lambda a: a.arrays.pop("positions_lo"), ValueError, "positions_lo"),
+])
+def test_bad_cell_low_parts_are_refused(change, error, words):
+    atoms = _packing(4, 4, 1e-10, 11, 0.3)
+    atoms.calc = GranularCalculator()
+    want = _results(atoms)
+    good = atoms.arrays["positions_lo"].copy()
+    atoms.info["cell_lo"] = np.zeros((3, 3))
+    change(atoms)
+    if "cell_lo" not in atoms.info or "positions_lo" not in atoms.arrays:
+        atoms.info.setdefault("cell_lo", np.zeros((3, 3)))
+    info = {key: np.array(value) for key, value in atoms.info.items()}
+    with pytest.raises(error, match=words):
+        atoms.get_forces()
+    assert all(np.array_equal(info[key], atoms.info[key], equal_nan=info[key].dtype.kind == "f")
+               for key in info)
+    # nothing was cached from the refusal
+    atoms.info.pop("cell_lo")
+    atoms.arrays["positions_lo"] = good
+    got = _results(atoms)
+    assert got[0] == want[0] and np.array_equal(got[1], want[1])
+
+
 def test_a_low_part_of_half_an_ulp_is_accepted_and_z_is_ignored():
     atoms = _packing(4, 4, 1e-10, 12, 0.3)
     atoms.calc = GranularCalculator()
@@ -596,8 +691,8 @@ def test_positions_are_checked_by_the_calculator():
 
 
 def test_moves_in_double_double_are_exact():
-    """add_displacement and scale_positions: the sums and products of both parts, exact
-    to the double-double rounding, normalised."""
+    """add_displacement and deform: the sums and products of both parts, exact to the
+    double-double rounding, normalised; deform moves the cell's two parts too."""
     from fractions import Fraction as Fr
     atoms = _packing(4, 4, 1e-10, 18, 0.3)
     hi0 = atoms.positions.copy()
@@ -611,11 +706,26 @@ def test_moves_in_double_double_are_exact():
             exact = Fr(hi0[q, c]) + Fr(lo0[q, c]) + Fr(u[q, c])
             assert abs(Fr(hi[q, c]) + Fr(lo[q, c]) - exact) <= Fr(U) ** 2 * 4 * abs(exact)
             assert abs(lo[q, c]) <= 0.5 * np.spacing(abs(hi[q, c]))
-    X.scale_positions(atoms, 1.0 - 3e-11)
-    for q in range(len(atoms)):
-        exact = (Fr(hi[q, 0]) + Fr(lo[q, 0])) * Fr(1.0 - 3e-11)
-        got = Fr(atoms.positions[q, 0]) + Fr(atoms.arrays["positions_lo"][q, 0])
-        assert abs(got - exact) <= 8 * Fr(U) ** 2 * abs(exact)
+    cell0 = atoms.cell.array.copy()
+    strain = np.array([[-3e-11, 0.0], [2e-19, 5e-21]])     # far below eps: I + e would be I
+    X.deform(atoms, strain)
+    cell_lo = atoms.info["cell_lo"]
+    assert cell_lo[2].sum() == 0.0 and cell_lo[:, 2].sum() == 0.0
+    assert atoms.cell.array[2, 2] == cell0[2, 2]
+    rows = [(hi, lo, atoms.positions, atoms.arrays["positions_lo"], len(atoms)),
+            (cell0, np.zeros((3, 3)), atoms.cell.array, cell_lo, 2)]
+    for old_hi, old_lo, new_hi, new_lo, count in rows:
+        for q in range(count):
+            x = [Fr(old_hi[q, c]) + Fr(old_lo[q, c]) for c in range(2)]
+            for c in range(2):
+                exact = x[c] + x[0] * Fr(strain[0, c]) + x[1] * Fr(strain[1, c])
+                got = Fr(new_hi[q, c]) + Fr(new_lo[q, c])
+                assert abs(got - exact) <= 8 * Fr(U) ** 2 * max(abs(x[0]), abs(x[1]))
+                assert abs(new_lo[q, c]) <= 0.5 * np.spacing(abs(new_hi[q, c]))
+    assert atoms.cell.array[1, 0] != cell0[1, 0] or cell_lo[1, 0] != 0.0
+    assert cell_lo[1, 1] != 0.0                   # the 5e-21 strain, kept in the low part
+    with pytest.raises(ValueError, match="2 x 2"):
+        X.deform(atoms, np.eye(3))
 
 
 @pytest.mark.parametrize("seed", [0, 3])
@@ -625,7 +735,7 @@ def test_low_parts_come_back_bit_for_bit_from_the_exact_extxyz(tmp_path, seed):
     import ase.io
     from ase_granular import random_packing
     from ase_granular.io import read_packing, write_packing
-    atoms = random_packing(24, 0.85, tilt=0.3, seed=seed)
+    atoms = _with_cell_lo(random_packing(24, 0.85, tilt=0.3, seed=seed), seed)
     rng = np.random.default_rng(seed)
     lo = np.zeros((len(atoms), 3))
     lo[:, :2] = rng.uniform(-0.5, 0.5, (len(atoms), 2)) * np.spacing(atoms.positions[:, :2])
@@ -640,3 +750,6 @@ def test_low_parts_come_back_bit_for_bit_from_the_exact_extxyz(tmp_path, seed):
         assert np.array_equal(read.positions, atoms.positions)
         assert np.array_equal(read.arrays["positions_lo"], lo)
         assert X.checked_lo(read.positions, read.arrays["positions_lo"])[1] > 0
+        assert np.array_equal(read.cell.array, atoms.cell.array)
+        assert np.array_equal(read.info["cell_lo"], atoms.info["cell_lo"])
+        assert atoms.info["cell_lo"].any()

@@ -1,7 +1,8 @@
 """Optimisers for discs under GranularCalculator, one room each, as ``ase.optimize`` has them.
 
 - :mod:`~ase_granular.optimize.fire`: the compiled FIRE (fixed cell, or fixed
-  pressure with the cell free) and its parameters;
+  pressure with the cell free) and its parameters; at fixed cell it also moves
+  positions in double-double, one calculator call a step;
 - :mod:`~ase_granular.optimize.newton`: Newton's method on the exact Hessian,
   globalised by a line search, with a FIRE fallback (its options, checked, in
   :mod:`~ase_granular.optimize.newton_options`);
@@ -14,8 +15,9 @@
 - :mod:`~ase_granular.optimize.relaxation`: :func:`relax`, at fixed cell with any of them;
 - :mod:`~ase_granular.optimize.refine`: :func:`refine`, Newton with the positions in
   double-double (their low parts in ``atoms.arrays["positions_lo"]``), for force
-  balance below the double floor (a function, not an ``Optimizer``: it moves both
-  parts of the positions, which ASE's optimisers do not);
+  balance below the double floor, at fixed cell or with the cell free at a fixed
+  pressure (its low parts in ``atoms.info["cell_lo"]``) (a function, not an
+  ``Optimizer``: it moves both parts, which ASE's optimisers do not);
 - :mod:`~ase_granular.optimize.protocol`: what a workflow may ask of an
   optimiser beyond ASE's ``Optimizer`` (FIRE-like time steps, a shear
   predictor, counters), declared by each optimiser class.

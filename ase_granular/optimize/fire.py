@@ -17,6 +17,15 @@ converged, out of steps, or past the list's reuse bound
 (:func:`~ase_granular.neighbours.still_complete`), for the calculator to
 rebuild the list.  FIRE needs no energy, so none is summed.  Derivation of
 the fixed-pressure force: ``docs/theory.md``, section "FIRE at fixed pressure".
+
+With the positions' low parts present (``atoms.arrays["positions_lo"]``,
+:mod:`ase_granular.extended`), a fixed-cell run takes the same steps with the
+positions in double-double: each step's forces from the calculator, whose
+overlaps are then formed in double-double, and the move added exactly
+(:func:`fire_extended_step` in a Python loop, one calculator call a step).
+Below the double-precision floor that is FIRE for a packing that rearranges,
+where Newton's refinement cannot follow it.  At fixed pressure the cell
+would move in double, so low parts are refused there.
 """
 from typing import NamedTuple
 
@@ -27,6 +36,7 @@ from ..analysis import contact_network, mean_diameter, model_parameters
 from ..calculator import granular_calculator
 from ..cell import cartesian, inverse_2x2, to_cartesian
 from ..contact import stiffness_array
+from ..extended import add_displacement
 from ..io import RadiiTrajectory
 from ..jit import inline, jit
 from ..kernels import accumulate_forces_virial, add_forces
@@ -229,6 +239,30 @@ def fire_fixed_cell(pairs, bound, vel, params, state, fmax2, max_steps):
 
 
 @jit
+def fire_extended_step(f, vel, params, state, fmax2, steps, max_steps):
+    """One FIRE step on the forces ``f`` (N x 2, the user's order, from positions in
+    double-double), the third loop's body: the loop itself is in Python
+    (:meth:`FIRE._advance_extended`), one calculator call a step.
+
+    ``vel`` is updated in place and ``f`` zeroed.  Returns ``(status, state, u)``:
+    ``status`` as :func:`fire_step`'s, ``state`` a plain tuple (:func:`_plain`) and
+    ``u`` the move, ``scale * v_new`` (zeros unless ``GO_ON``), for
+    :func:`ase_granular.extended.add_displacement` to add exactly.
+    """
+    n = f.shape[0]
+    fm2, ff, vf, vv = _disc_sums(f, vel)
+    status, c1, c2, scale, speed, state = fire_step(state, params, fm2, ff, vf, vv, fmax2,
+                                                    steps, max_steps)
+    u = np.zeros((n, 2))
+    if status == GO_ON:
+        for q in range(n):
+            vx, vy = _new_velocity(vel, f, q, c1, c2)
+            u[q, 0] = scale * vx
+            u[q, 1] = scale * vy
+    return status, _plain(state), u
+
+
+@jit
 def fire_free_cell(pairs, bound, s, B_ref, F, vel, vel_cell, params, state, cellp, fmax2,
                    max_steps):
     """Up to ``max_steps`` FIRE steps at fixed 2D pressure, in place on ``s``, ``F``, velocities.
@@ -338,6 +372,12 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
     cell_factor`` (``W`` the virial) is below ``fmax``, so the stress is
     ``-p`` on the diagonal and 0 off it to within ``fmax * cell_factor / A``.
     The log shows the energy, not the enthalpy.
+
+    **Positions in double-double.** With ``atoms.arrays["positions_lo"]`` at
+    fixed cell, every step is the same but runs from Python, one calculator
+    call each (the forces from the double-double overlaps), and moves both
+    parts exactly (the module docstring); about four times the cost of a
+    compiled step.  At fixed pressure low parts are refused (ValueError).
 
     Parameters
     ----------
@@ -466,8 +506,11 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
             raise ValueError("ase_granular.optimize.FIRE does not support constraints "
                              f"({atoms.constraints}): remove them, or use ase.optimize.FIRE")
         granular_calculator(atoms, "ase_granular.optimize.FIRE")
-        refuse_low_parts(atoms, "ase_granular.optimize.FIRE")
         free = self.pressure is not None
+        if "positions_lo" in atoms.arrays:
+            if free:
+                refuse_low_parts(atoms, "ase_granular.optimize.FIRE at fixed pressure")
+            return self._advance_extended(max_steps, fmax2)
         if free and not np.allclose(atoms.cell.array[:2, :2], self._H_ref @ self._F,
                                     rtol=1e-12, atol=0):
             raise RuntimeError("the cell was changed outside the optimiser")
@@ -479,9 +522,7 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
         else:
             vel = np.zeros((len(atoms), 2)) if self.vel is None else self.vel[nl.order]
         state = FireState(self.dt, self.a, self.Nsteps, self._started)
-        params = FireParameters(float(self.dtmax), int(self.Nmin), float(self.finc),
-                                float(self.fdec), float(self.astart), float(self.fa),
-                                float(self.maxstep))
+        params = self._parameters()
         x_old = pairs.x_nc
         if free:
             B_old = pairs.cell
@@ -518,6 +559,38 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
         if self.restart is not None:
             self.dump((self.vel, self.dt))
         return status, done
+
+
+    def _advance_extended(self, max_steps, fmax2):
+        """:meth:`_advance` with the positions in double-double, at fixed cell: each step's
+        forces from the calculator (the overlaps in double-double), the step
+        :func:`fire_extended_step`'s, the move added exactly
+        (:func:`ase_granular.extended.add_displacement`)."""
+        atoms = self.atoms
+        vel = np.zeros((len(atoms), 2)) if self.vel is None else \
+            np.array(self.vel, dtype=float).reshape(len(atoms), 2)
+        state = (self.dt, self.a, self.Nsteps, self._started)
+        params = self._parameters()
+        done = 0
+        while True:
+            f = np.ascontiguousarray(atoms.get_forces()[:, :2])
+            status, state, u = fire_extended_step(f, vel, params, FireState(*state), fmax2,
+                                                  done, max_steps)
+            if status != GO_ON:
+                break
+            add_displacement(atoms, u)
+            done += 1
+        self.dt, self.a, self.Nsteps = float(state[0]), float(state[1]), int(state[2])
+        self._started = bool(state[3])
+        self.vel = vel
+        if self.restart is not None:
+            self.dump((self.vel, self.dt))
+        return status, done
+
+    def _parameters(self):
+        return FireParameters(float(self.dtmax), int(self.Nmin), float(self.finc),
+                              float(self.fdec), float(self.astart), float(self.fa),
+                              float(self.maxstep))
 
 
 @jit

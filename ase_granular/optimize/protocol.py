@@ -100,14 +100,18 @@ def capabilities(optimizer):
 
 
 def refuse_low_parts(atoms, who):
-    """ValueError if ``atoms`` carries low parts of its positions (``positions_lo``).
+    """ValueError if ``atoms`` carries low parts of its positions (``positions_lo``) or of
+    its cell (``atoms.info["cell_lo"]``).
 
-    The package's FIRE and Newton move the positions in double: the low parts
-    would stay behind, no longer the low parts of anything (and the calculator
-    refuses them once they exceed half an ulp of the moved positions).
+    Newton, and FIRE at fixed pressure, move the positions in double: the low
+    parts would stay behind, no longer the low parts of anything (and the
+    calculator refuses them once they exceed half an ulp of the moved
+    positions).  FIRE at fixed cell moves both parts.
     """
-    if "positions_lo" in atoms.arrays:
-        raise ValueError(f"{who} moves the positions in double, which would leave "
-                         "atoms.arrays['positions_lo'] behind: relax with "
-                         "ase_granular.optimize.refine (or jam(..., precision='double-double')), "
-                         "or drop the low parts first: del atoms.arrays['positions_lo']")
+    if "positions_lo" in atoms.arrays or "cell_lo" in atoms.info:
+        raise ValueError(f"{who} moves the positions in double, which would leave the low "
+                         "parts (atoms.arrays['positions_lo'], atoms.info['cell_lo']) "
+                         "behind: relax with "
+                         "ase_granular.optimize.refine or FIRE at fixed cell (or jam(..., "
+                         "precision='double-double')), or drop the low parts first: "
+                         "ase_granular.extended.drop_low_parts(atoms)")

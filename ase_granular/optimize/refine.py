@@ -29,6 +29,16 @@ positive definite (a saddle), it is shifted (Levenberg and Marquardt: the
 smallest of ``MIN_SHIFT``, ``10 MIN_SHIFT``, ... times the typical backbone
 stiffness that is), the shift lowered tenfold after each step.
 
+With ``pressure=p`` the cell is relaxed too, at the fixed 2D pressure ``p``,
+with the cell's low parts (``atoms.info["cell_lo"]``) active: between disc
+refinements, Newton's step of the cell on the relaxed enthalpy
+(:func:`ase_granular.optimize.cellstep.cell_strain`, ``e = -C^-1 (s + p I)``
+with ``C`` the relaxed elastic constants), applied in double-double
+(:func:`ase_granular.extended.deform`) with the discs' linear non-affine
+response added; a cell in double would resolve a strain to ``eps`` only,
+which near jamming leaves a pressure error of ``B eps``, some ``1e-4 p`` at
+``p = 1e-12``.
+
 Derivation and the convergence argument: ``docs/theory.md``, "Newton in
 double-double".
 """
@@ -39,9 +49,12 @@ import scipy.sparse
 
 from ..backbone import rattlers, typical_stiffness
 from ..calculator import granular_calculator
-from ..extended import add_displacement
+from ..cell import thickness
+from ..elasticity import nonaffine_response
+from ..extended import add_displacement, deform, restore, snapshot
 from ..linalg import best_connected, factorise
 from ..linalg import pin as pin_disc
+from .cellstep import cell_force, cell_strain, check_pressure, default_cell_factor
 
 #: what :attr:`Refinement.status` means
 STATUS = {0: "converged", 1: "iterations", 2: "stalled", 3: "unstable"}
@@ -63,12 +76,25 @@ ENERGY_RESOLUTION = 1e-9
 #: backbone stiffness
 RATTLER_SHIFT = 1e-6
 
+#: with the cell free: most cell steps, the largest strain of one, and the cell steps in a
+#: row that may fail to halve the cell's force before the refinement counts as stalled
+MAX_CELL_STEPS = 50
+MAX_STRAIN_STEP = 0.05
+CELL_PATIENCE = 5
+#: halvings of a cell step, at most, until the discs refine after it
+CELL_HALVINGS = 8
+
+#: every strain free: (xx, yy, xy)
+ALL_STRAINS = (True, True, True)
+
 
 class Refinement(NamedTuple):
     """The outcome of :func:`refine`: ``status`` (a key of :data:`STATUS`), ``iterations``
-    (Newton steps taken), ``fmax`` (the largest residual force
-    reached), ``factorisations``, ``force_calls`` (evaluations of the forces) and
-    ``history`` (the largest force before each iteration, and at the end)."""
+    (Newton steps of the discs taken), ``fmax`` (the largest residual force
+    reached), ``factorisations``, ``force_calls`` (evaluations of the forces),
+    ``history`` (the largest force before each iteration, and at the end), and
+    with the cell free ``cell_steps`` and ``cell_force`` (the largest row of the
+    cell's generalised force reached; 0 at fixed cell)."""
 
     status: int
     iterations: int
@@ -76,6 +102,8 @@ class Refinement(NamedTuple):
     factorisations: int
     force_calls: int
     history: tuple
+    cell_steps: int = 0
+    cell_force: float = 0.0
 
     @property
     def converged(self):
@@ -92,7 +120,7 @@ def largest_force(forces):
     return float(np.sqrt(np.einsum("ij,ij->i", f, f).max(initial=0.0)))
 
 
-def refine(atoms, fmax, *, max_iterations=50):
+def refine(atoms, fmax, *, max_iterations=50, pressure=None):
     """Relax ``atoms`` until every force is below ``fmax``, with positions in double-double.
 
     Parameters
@@ -100,12 +128,19 @@ def refine(atoms, fmax, *, max_iterations=50):
     atoms : ase.Atoms
         With a :class:`~ase_granular.GranularCalculator`; changed in place, both
         ``atoms.positions`` and ``atoms.arrays["positions_lo"]`` (created as
-        zeros if absent).  The cell is not changed.
+        zeros if absent).  The cell is not changed, unless ``pressure`` is given.
     fmax : float
         Force tolerance (energy / length), positive; it may lie far below the
         double-precision floor ``eps L k``.
     max_iterations : int
-        Most Newton iterations.
+        Most Newton iterations (of the discs, for each cell).
+    pressure : float, optional
+        A fixed 2D pressure (energy per area): relax every in-plane cell strain
+        too, until the cell's generalised force (as the package FIRE's at fixed
+        pressure, :func:`~ase_granular.optimize.cellstep.cell_force`, its
+        ``cell_factor`` ``sqrt(N)``) is below ``fmax`` as well, so the stress
+        is ``-p I`` to within ``fmax sqrt(N) / A``.  Both parts of the cell
+        change (``atoms.info["cell_lo"]``, created).
 
     Returns
     -------
@@ -115,14 +150,93 @@ def refine(atoms, fmax, *, max_iterations=50):
         residual is at the double-double floor, or the Newton matrix is too
         ill-conditioned for double: ``kappa u >= 1``); 3, no backbone, or a
         shift up to :data:`MAX_SHIFT` did not make its matrix positive
-        definite.  The atoms keep the last accepted
-        positions.
+        definite.  With the cell free, also 2 when the cell's force stopped
+        halving for ``CELL_PATIENCE`` cell steps, or no halving of a cell step
+        let the discs refine after it, and 1 after ``MAX_CELL_STEPS`` cell
+        steps.  The atoms keep the last accepted positions (and cell).
     """
     if not 0.0 < fmax < np.inf:
         raise ValueError(f"fmax must be positive and finite, got {fmax}")
+    pressure = check_pressure(pressure)
     calc = granular_calculator(atoms, "ase_granular.optimize.refine")
     if "positions_lo" not in atoms.arrays:
         atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    if pressure is None:
+        return _refine_discs(atoms, calc, fmax, max_iterations)
+    return _refine_with_cell(atoms, calc, fmax, max_iterations, pressure)
+
+
+def _refine_with_cell(atoms, calc, fmax, max_iterations, pressure):
+    """:func:`refine` with the cell free at ``pressure``: disc refinements and cell steps in
+    turn (the module docstring), each cell step halved until the discs refine after it."""
+    n = len(atoms)
+    factor = default_cell_factor(n)
+    totals = np.zeros(3, dtype=int)          # iterations, factorisations, force calls
+    history = []
+
+    def discs_refined():
+        result = _refine_discs(atoms, calc, fmax, max_iterations)
+        totals[:] += (result.iterations, result.factorisations, result.force_calls)
+        history.extend(result.history)
+        return result
+
+    discs = discs_refined()
+    best, since = np.inf, 0
+    for cell_steps in range(MAX_CELL_STEPS + 1):
+        g, worst, area = _cell_force(atoms, pressure, factor)
+        keep = ~rattlers(calc.pair_view(atoms))
+        status = None
+        if not discs.converged:
+            status = discs.status
+        elif worst < fmax:
+            status = 0
+        elif worst < 0.5 * best:
+            best, since = worst, 0
+        else:
+            since += 1
+            status = 2 if since > CELL_PATIENCE else None
+        if status is None and keep.sum() < 2:
+            status = 3
+        if status is None and cell_steps == MAX_CELL_STEPS:
+            status = 1
+        if status is not None:
+            return Refinement(status, int(totals[0]), discs.fmax, int(totals[1]),
+                              int(totals[2]), tuple(history), cell_steps, worst)
+        response = nonaffine_response(atoms, np.eye(3), keep, check=False)
+        totals[1] += 1
+        strain, _ = cell_strain(response.born - response.relaxation(), g, area, pressure,
+                                ALL_STRAINS, factor, MAX_STRAIN_STEP, 0.0)
+        u = np.zeros((n, 2))
+        u[keep] = response.u @ strain
+        start = snapshot(atoms)
+        t = 1.0
+        for _ in range(CELL_HALVINGS):
+            deform(atoms, t * np.array([[strain[0], 0.0], [strain[2], strain[1]]]))
+            add_displacement(atoms, t * u)
+            discs = discs_refined()
+            if discs.converged:
+                break
+            # the step crossed an instability (the discs' matrix indefinite after it,
+            # contacts opening): half of it
+            restore(atoms, start)
+            t *= 0.5
+        else:
+            discs = discs_refined()          # at the start again, for the status
+            discs = discs._replace(status=2)
+    raise AssertionError("unreachable")
+
+
+def _cell_force(atoms, pressure, factor):
+    """The cell's generalised force (:func:`~ase_granular.optimize.cellstep.cell_force`,
+    every strain free), its largest row, and the area."""
+    sigma = atoms.get_stress(voigt=True) * thickness(atoms.cell.array)   # per area
+    area = abs(np.linalg.det(atoms.cell.array[:2, :2]))
+    g, worst = cell_force(sigma[[0, 1, 5]], area, pressure, ALL_STRAINS, factor)
+    return g, worst, area
+
+
+def _refine_discs(atoms, calc, fmax, max_iterations):
+    """:func:`refine` at fixed cell."""
     calls = factorisations = 0
     history = []
 
