@@ -31,12 +31,17 @@ from .jamming import (FORCE_TOLERANCE, PRESSURE_TOLERANCE, SLOPE_GUESS, _unresol
 from .optimize import relax
 from .optimize.refine import largest_force, refine
 
-#: the double jam's pressure over the lowest resolvable one.  FIRE in double slows down
-#: near jamming, most with the cell free: at 10 times the floor FIRE at fixed pressure ran
-#: past a million steps (N = 256), and at N = 4096 the fixed-shape jam ran 50 minutes, or
-#: failed to leave a saddle; from 300 times the floor the continuation down costs little
-#: (N = 1024 at p = 1e-12: 4.3 s against 5.1 s from 10 times; N = 4096: 72 s)
+#: the double jam's pressure over the lowest resolvable one: at most START_FACTOR, and the
+#: packing's own pressure where that is lower but above START_MIN_FACTOR (a packing jammed
+#: just above the floor, a ladder of pressures, starts where it stands).  FIRE in double
+#: slows down near jamming, most with the cell free: at 10 times the floor FIRE at fixed
+#: pressure ran past a million steps (N = 256), and at N = 4096 the fixed-shape jam from a
+#: random state ran 50 minutes, or failed to leave a saddle; from 300 times the floor the
+#: continuation down costs little (N = 1024 at p = 1e-12: 4.3 s against 5.1 s from 10
+#: times; N = 4096: 72 s).  But decompression at a fixed network scales every force with
+#: p, so a packing keeps the excess contacts it had where the continuation started
 START_FACTOR = 300.0
+START_MIN_FACTOR = 10.0
 #: the continuation's relative steps of the pressure (first, largest, smallest), most steps
 FIRST_STEP = 0.05
 MAX_STEP = 0.5
@@ -59,7 +64,9 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
        (a previous result: a ladder of pressures), that state.  Otherwise
        :func:`~ase_granular.jam` in double (its default ``ftol``, the same
        ``cell``) at ``p0 = max(target, START_FACTOR *``
-       :func:`~ase_granular.jamming.smallest_resolvable_pressure` ``)``, FIRE in double on to
+       :func:`~ase_granular.jamming.smallest_resolvable_pressure` ``)``, or at the
+       packing's own pressure where that is lower but above ``START_MIN_FACTOR``
+       times the floor (a ladder: it starts where it stands), FIRE in double on to
        ``DOUBLE_STOP`` times :func:`~ase_granular.jamming.force_floor`, then
        :func:`~ase_granular.optimize.refine.refine` with the low parts active
        to ``ftol p0 dbar`` (with the cell free, at the pressure ``p0``).
@@ -147,7 +154,9 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
     if _continued(atoms, refined_at):      # low parts, refined where it stands
         start = pressure(atoms)
     else:
-        start = max(target_pressure, START_FACTOR * smallest_resolvable_pressure(atoms))
+        floor = smallest_resolvable_pressure(atoms)
+        start = max(target_pressure, min(START_FACTOR * floor,
+                                         max(START_MIN_FACTOR * floor, pressure(atoms))))
         first = jam(atoms, start, rtol=rtol, optimizer=optimizer,
                     optimizer_kwargs=optimizer_kwargs, steps=steps, cell=cell)
         escapes = first["escapes"]
