@@ -409,7 +409,7 @@ class GranularCalculator(Calculator):
         lo, reach = extended.checked_lo(positions, lo)
         H_lo = extended.checked_cell_lo(atoms.cell.array, cell_lo)
         nl = self._nlist
-        for attempt in range(2):
+        for _ in range(2):
             if not nl.last_margin > reach:           # the margin of the update just made
                 if not nl.skin > 0.0:
                     raise ValueError("positions_lo needs a neighbour list with a skin: skin=0 "
@@ -418,7 +418,7 @@ class GranularCalculator(Calculator):
                 st.set_view(nl.rebuild(positions, st.H, st.positions.copy()))
             overlap_p, vector_pc, cell_reach = extended.pair_overlaps(positions, lo, st.H,
                                                                       st.view, H_lo)
-            if nl.last_margin > reach + cell_reach:
+            if not cell_reach or nl.last_margin > reach + cell_reach:
                 break
             reach += cell_reach                      # rebuild once: then the margin is the skin
         st.set_low_parts(lo, overlap_p, vector_pc,

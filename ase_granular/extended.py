@@ -467,9 +467,14 @@ def restore(atoms, saved):
                 store[key] = value.copy()
 
 
+#: the cell's low parts where it has none (zeros; never written: numba would compile a
+#: second copy of the kernel for a read-only array): :func:`pair_overlaps` skips them
+NO_CELL_LO = np.zeros((2, 2))
+
+
 def checked_cell_lo(cell, cell_lo):
     """The low parts ``cell_lo`` of the in-plane cell ``cell[:2, :2]``, checked: a 2 x 2 float
-    copy (zeros for None).
+    copy (:data:`NO_CELL_LO` for None).
 
     ``cell_lo`` is 3 x 3 like the cell, finite, zero outside the in-plane block
     (the cell's z parts carry no low parts), each in-plane entry at most half an
@@ -477,7 +482,7 @@ def checked_cell_lo(cell, cell_lo):
     problem and the fix otherwise.
     """
     if cell_lo is None:
-        return np.zeros((2, 2))
+        return NO_CELL_LO
     array = np.asarray(cell_lo)
     if array.dtype.kind not in "iuf":
         raise TypeError(f"atoms.info['cell_lo'] must be an array of numbers (real, not "
@@ -515,9 +520,11 @@ def pair_overlaps(positions, lo, H, view, H_lo=None):
     margin above ``2 max |lo| + cell_reach``: the caller's check).  RuntimeError if
     the list's lattice vectors are not integers in ``H``'s basis to within rounding.
     """
-    H_lo = np.zeros((2, 2)) if H_lo is None else H_lo
+    H_lo = NO_CELL_LO if H_lo is None else H_lo
     overlap_p, vector_pc, worst, turns = overlaps_spread(positions, lo, H, H_lo, *view)
     if not worst < 0.25:      # the list's lattice vectors are within rounding of integers
         raise RuntimeError(f"the list's lattice vectors are {worst} away from integers in "
                            "the cell's basis: an internal inconsistency")
+    if H_lo is NO_CELL_LO:
+        return overlap_p, vector_pc, 0.0
     return overlap_p, vector_pc, 2.0 * turns * float(np.abs(H_lo).max())

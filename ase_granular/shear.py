@@ -36,7 +36,7 @@ from .io import RecordWriter
 from .jamming import FORCE_TOLERANCE
 from .optimize import FIRE, Newton, fire_parameters, relax
 from .optimize.cellstep import DILATION_ONLY
-from .optimize.protocol import capabilities
+from .optimize.protocol import capabilities, refuse_low_parts
 from .progress import ProgressBar
 
 
@@ -122,8 +122,11 @@ class Straining:
                 optimizer=None, optimizer_kwargs=None, steps=1_000_000):
         """The arguments checked (:func:`check_shear_arguments`) and the target pressure
         and force tolerance filled in (:func:`target_and_fmax`); the reference cell is
-        ``atoms``' cell now."""
+        ``atoms``' cell now.  Shear moves the discs and the cell in double, so a
+        packing with low parts (double-double) is refused: shear in double-double is
+        not built."""
         check_shear_arguments(mode, ensemble, pressure, optimizer, optimizer_kwargs)
+        refuse_low_parts(atoms, "shearing (quasistatic_shear, cyclic_shear)")
         target, fmax = target_and_fmax(atoms, ensemble, pressure, fmax)
         return cls(atoms, mode, ensemble, target, fmax, optimizer, optimizer_kwargs, steps)
 

@@ -321,3 +321,17 @@ def test_jam_in_double_double_with_the_cell_free_is_jammed_at_1e_12(tmp_path):
     del rounded.info["cell_lo"]
     rounded.calc = GranularCalculator()
     assert _cell_residual(rounded, p)[0] > 10 * residual
+
+
+def test_shear_refuses_a_packing_in_double_double():
+    """Shear moves discs and cell in double: with low parts it refuses, naming the fix, and
+    the Atoms is unchanged; after drop_low_parts it runs."""
+    from ase_granular import quasistatic_shear
+    atoms = _jammed(n=32)
+    atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+    before = atoms.positions.copy()
+    with pytest.raises(ValueError, match="drop_low_parts"):
+        quasistatic_shear(atoms, 1e-3, 1e-3, progress=False)
+    assert np.array_equal(atoms.positions, before) and "positions_lo" in atoms.arrays
+    drop_low_parts(atoms)
+    assert len(quasistatic_shear(atoms, 1e-3, 1e-3, progress=False)) == 2

@@ -753,3 +753,32 @@ def test_low_parts_come_back_bit_for_bit_from_the_exact_extxyz(tmp_path, seed):
         assert np.array_equal(read.cell.array, atoms.cell.array)
         assert np.array_equal(read.info["cell_lo"], atoms.info["cell_lo"])
         assert atoms.info["cell_lo"].any()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(min_value=-1e-6, max_value=1e-6), min_size=4, max_size=4),
+       st.integers(min_value=0, max_value=2 ** 31))
+def test_deform_is_exact_for_any_small_strain_and_restore_undoes_it(strain, seed):
+    """deform(atoms, e) against exact rationals for random strains down to the subnormal
+    (x + x e per coordinate, discs and cell), and a snapshot restores every part."""
+    from fractions import Fraction as Fr
+    atoms = _with_cell_lo(_packing(4, 4, 1e-10, 18, 0.3), seed % 97)
+    e = np.array(strain).reshape(2, 2)
+    saved = X.snapshot(atoms)
+    old = [(atoms.positions.copy(), atoms.arrays["positions_lo"].copy(), len(atoms)),
+           (atoms.cell.array.copy(), np.array(atoms.info["cell_lo"]), 2)]
+    X.deform(atoms, e)
+    new = [(atoms.positions, atoms.arrays["positions_lo"]), (atoms.cell.array,
+                                                            atoms.info["cell_lo"])]
+    for (hi, lo, count), (nh, nl) in zip(old, new):
+        for q in range(count):
+            x = [Fr(hi[q, c]) + Fr(lo[q, c]) for c in range(2)]
+            for c in range(2):
+                exact = x[c] + x[0] * Fr(e[0, c]) + x[1] * Fr(e[1, c])
+                got = Fr(nh[q, c]) + Fr(nl[q, c])
+                assert abs(got - exact) <= 8 * Fr(U) ** 2 * max(abs(x[0]), abs(x[1]))
+    X.restore(atoms, saved)
+    assert np.array_equal(atoms.positions, old[0][0])
+    assert np.array_equal(atoms.arrays["positions_lo"], old[0][1])
+    assert np.array_equal(atoms.cell.array, old[1][0])
+    assert np.array_equal(atoms.info["cell_lo"], old[1][1])
