@@ -690,6 +690,20 @@ def test_positions_are_checked_by_the_calculator():
         atoms.get_forces()
 
 
+def _assert_deformed_exactly(rows, strain):
+    """Each ``(old_hi, old_lo, new_hi, new_lo)`` (rows of coordinates) is ``x + x strain``
+    of the old rows within ``8 u^2`` of the coordinates (exact rationals), normalised."""
+    from fractions import Fraction as Fr
+    for old_hi, old_lo, new_hi, new_lo in rows:
+        for q in range(len(old_hi)):
+            x = [Fr(old_hi[q, c]) + Fr(old_lo[q, c]) for c in range(2)]
+            for c in range(2):
+                exact = x[c] + x[0] * Fr(strain[0, c]) + x[1] * Fr(strain[1, c])
+                got = Fr(new_hi[q, c]) + Fr(new_lo[q, c])
+                assert abs(got - exact) <= 8 * Fr(U) ** 2 * max(abs(x[0]), abs(x[1]))
+                assert abs(new_lo[q, c]) <= 0.5 * np.spacing(abs(new_hi[q, c]))
+
+
 def test_moves_in_double_double_are_exact():
     """add_displacement and deform: the sums and products of both parts, exact to the
     double-double rounding, normalised; deform moves the cell's two parts too."""
@@ -712,16 +726,9 @@ def test_moves_in_double_double_are_exact():
     cell_lo = atoms.info["cell_lo"]
     assert cell_lo[2].sum() == 0.0 and cell_lo[:, 2].sum() == 0.0
     assert atoms.cell.array[2, 2] == cell0[2, 2]
-    rows = [(hi, lo, atoms.positions, atoms.arrays["positions_lo"], len(atoms)),
-            (cell0, np.zeros((3, 3)), atoms.cell.array, cell_lo, 2)]
-    for old_hi, old_lo, new_hi, new_lo, count in rows:
-        for q in range(count):
-            x = [Fr(old_hi[q, c]) + Fr(old_lo[q, c]) for c in range(2)]
-            for c in range(2):
-                exact = x[c] + x[0] * Fr(strain[0, c]) + x[1] * Fr(strain[1, c])
-                got = Fr(new_hi[q, c]) + Fr(new_lo[q, c])
-                assert abs(got - exact) <= 8 * Fr(U) ** 2 * max(abs(x[0]), abs(x[1]))
-                assert abs(new_lo[q, c]) <= 0.5 * np.spacing(abs(new_hi[q, c]))
+    _assert_deformed_exactly([(hi, lo, atoms.positions, atoms.arrays["positions_lo"]),
+                              (cell0[:2], np.zeros((2, 3)), atoms.cell.array[:2],
+                               cell_lo[:2])], strain)
     assert atoms.cell.array[1, 0] != cell0[1, 0] or cell_lo[1, 0] != 0.0
     assert cell_lo[1, 1] != 0.0                   # the 5e-21 strain, kept in the low part
     with pytest.raises(ValueError, match="2 x 2"):
@@ -761,22 +768,16 @@ def test_low_parts_come_back_bit_for_bit_from_the_exact_extxyz(tmp_path, seed):
 def test_deform_is_exact_for_any_small_strain_and_restore_undoes_it(strain, seed):
     """deform(atoms, e) against exact rationals for random strains down to the subnormal
     (x + x e per coordinate, discs and cell), and a snapshot restores every part."""
-    from fractions import Fraction as Fr
     atoms = _with_cell_lo(_packing(4, 4, 1e-10, 18, 0.3), seed % 97)
     e = np.array(strain).reshape(2, 2)
     saved = X.snapshot(atoms)
-    old = [(atoms.positions.copy(), atoms.arrays["positions_lo"].copy(), len(atoms)),
-           (atoms.cell.array.copy(), np.array(atoms.info["cell_lo"]), 2)]
+    old = [(atoms.positions.copy(), atoms.arrays["positions_lo"].copy()),
+           (atoms.cell.array.copy(), np.array(atoms.info["cell_lo"]))]
     X.deform(atoms, e)
-    new = [(atoms.positions, atoms.arrays["positions_lo"]), (atoms.cell.array,
-                                                            atoms.info["cell_lo"])]
-    for (hi, lo, count), (nh, nl) in zip(old, new):
-        for q in range(count):
-            x = [Fr(hi[q, c]) + Fr(lo[q, c]) for c in range(2)]
-            for c in range(2):
-                exact = x[c] + x[0] * Fr(e[0, c]) + x[1] * Fr(e[1, c])
-                got = Fr(nh[q, c]) + Fr(nl[q, c])
-                assert abs(got - exact) <= 8 * Fr(U) ** 2 * max(abs(x[0]), abs(x[1]))
+    _assert_deformed_exactly([(old[0][0], old[0][1], atoms.positions,
+                               atoms.arrays["positions_lo"]),
+                              (old[1][0][:2], old[1][1][:2], atoms.cell.array[:2],
+                               atoms.info["cell_lo"][:2])], e)
     X.restore(atoms, saved)
     assert np.array_equal(atoms.positions, old[0][0])
     assert np.array_equal(atoms.arrays["positions_lo"], old[0][1])
