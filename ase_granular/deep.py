@@ -97,13 +97,14 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
     after :func:`~ase_granular.jamming.relax_cell` (FIRE at fixed pressure, in
     double: the cell's relaxation can open a contact); below it the package
     FIRE with the positions in double-double, to ``FIRE_STOP p dbar`` (at
-    fixed cell: FIRE at fixed pressure in double-double is not built).  If the refinement still fails, the state is restored and the step
-    quartered.  RuntimeError if the step falls below ``MIN_STEP``, or after
-    ``max_continuation`` steps.  Returns :func:`~ase_granular.jam`'s dict
-    (``iterations``: continuation steps, ``steps``: the double jam's optimiser
-    steps, the FIRE steps and the Newton iterations, ``factorisations``,
-    ``fire_runs``: the failed refinements FIRE relaxed, ``cell_steps``: the
-    refinements' cell steps).
+    fixed cell: FIRE at fixed pressure in double-double is not built).  If
+    that FIRE does not converge, or the refinement still fails, the state is
+    restored and the step quartered.  RuntimeError if the step falls below
+    ``MIN_STEP``, or after ``max_continuation`` steps.  Returns
+    :func:`~ase_granular.jam`'s dict (``iterations``: continuation steps,
+    ``steps``: the double jam's optimiser steps, the FIRE steps and the Newton
+    iterations, ``factorisations``, ``fire_runs``: the failed refinements FIRE
+    relaxed, ``cell_steps``: the refinements' cell steps).
     """
     check_target_pressure(target_pressure)
     free = cell == "free"
@@ -126,8 +127,17 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
 
     def refined_after_fire(goal):
         # a rearrangement (or a contact at the edge of opening, where Newton's matrix
-        # jumps): FIRE at fixed cell relaxes the state first, then the refinement
+        # jumps): FIRE relaxes the state first, then the refinement
         counts["fire_runs"] += 1
+        try:
+            relaxed_by_fire(goal)
+        except RuntimeError:        # FIRE did not converge: the step has failed
+            if "positions_lo" not in atoms.arrays:
+                atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
+            return False
+        return refined_at(goal)
+
+    def relaxed_by_fire(goal):
         if _unresolvable(atoms, goal, FORCE_TOLERANCE):
             # below the floor: the package FIRE, in double-double (the low parts kept)
             counts["steps"] += relax(atoms, max(ftol, FIRE_STOP) * goal * diameter,
@@ -148,7 +158,6 @@ def jam_extended(atoms, target_pressure, *, ftol=FORCE_TOLERANCE, rtol=PRESSURE_
             atoms.arrays["positions_lo"] = np.zeros((len(atoms), 3))
             if cell_lo is not None:
                 atoms.info["cell_lo"] = cell_lo
-        return refined_at(goal)
 
     escapes = 0
     if _continued(atoms, refined_at):      # low parts, refined where it stands
