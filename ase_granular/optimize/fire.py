@@ -376,8 +376,9 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
     **Positions in double-double.** With ``atoms.arrays["positions_lo"]`` at
     fixed cell, every step is the same but runs from Python, one calculator
     call each (the forces from the double-double overlaps), and moves both
-    parts exactly (the module docstring); about four times the cost of a
-    compiled step.  At fixed pressure low parts are refused (ValueError).
+    parts exactly (the module docstring); 10 to 20 times the cost of a compiled
+    step (338 against 26 us at N = 1024, 877 against 84 us at N = 4096).  At
+    fixed pressure low parts are refused (ValueError).
 
     Parameters
     ----------
