@@ -221,14 +221,11 @@ def _continued(atoms, refined_at):
     """Whether a packing that already carries low parts refines where it stands (at its
     own pressure, ``refined_at``); if not, its low parts are dropped, for
     :func:`jam_extended` to start from a double jam."""
-    if "positions_lo" not in atoms.arrays:
-        atoms.info.pop("cell_lo", None)
-        return False
-    p = pressure(atoms)
-    if p > 0.0 and refined_at(p):
-        return True
-    atoms.arrays.pop("positions_lo")
-    atoms.info.pop("cell_lo", None)
+    if "positions_lo" in atoms.arrays:
+        p = pressure(atoms)
+        if p > 0.0 and refined_at(p):
+            return True
+    drop_low_parts(atoms)
     return False
 
 

@@ -425,15 +425,11 @@ def _deformed(hi, lo, strain):
     out_h = np.empty(hi.shape)
     out_l = np.empty(hi.shape)
     for q in range(hi.shape[0]):
-        xh, xl, yh, yl = hi[q, 0], lo[q, 0], hi[q, 1], lo[q, 1]
-        for c in range(2):
-            ah, al = dd_mul(xh, xl, strain[0, c], 0.0)
-            bh, bl = dd_mul(yh, yl, strain[1, c], 0.0)
+        for c in range(2):            # column c: x_c + x e_0c + y e_1c
+            ah, al = dd_mul(hi[q, 0], lo[q, 0], strain[0, c], 0.0)
+            bh, bl = dd_mul(hi[q, 1], lo[q, 1], strain[1, c], 0.0)
             dh, dl = dd_add(ah, al, bh, bl)
-            if c == 0:
-                out_h[q, c], out_l[q, c] = dd_add(xh, xl, dh, dl)
-            else:
-                out_h[q, c], out_l[q, c] = dd_add(yh, yl, dh, dl)
+            out_h[q, c], out_l[q, c] = dd_add(hi[q, c], lo[q, c], dh, dl)
     return out_h, out_l
 
 

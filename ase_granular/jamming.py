@@ -69,11 +69,11 @@ PRECISIONS = ("double", "double-double")   # jam's positions: double, or with lo
 def set_packing_fraction(atoms, phi):
     """Scale the in-plane cell and the positions affinely to packing fraction ``phi``."""
     factor = np.sqrt(packing_fraction(atoms) / phi)
-    cell = atoms.cell.array.copy()
-    cell[:2, :2] *= factor
     if "positions_lo" in atoms.arrays:    # both parts of discs and cell, in double-double
         deform(atoms, (factor - 1.0) * np.eye(2))
         return
+    cell = atoms.cell.array.copy()
+    cell[:2, :2] *= factor
     atoms.set_cell(cell, scale_atoms=True)
 
 

@@ -657,8 +657,6 @@ def test_bad_cell_low_parts_are_refused(change, error, words):
     good = atoms.arrays["positions_lo"].copy()
     atoms.info["cell_lo"] = np.zeros((3, 3))
     change(atoms)
-    if "cell_lo" not in atoms.info or "positions_lo" not in atoms.arrays:
-        atoms.info.setdefault("cell_lo", np.zeros((3, 3)))
     info = {key: np.array(value) for key, value in atoms.info.items()}
     with pytest.raises(error, match=words):
         atoms.get_forces()

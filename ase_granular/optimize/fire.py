@@ -561,7 +561,6 @@ class FIRE(GranularOptimizer, RadiiTrajectory, Optimizer):
             self.dump((self.vel, self.dt))
         return status, done
 
-
     def _advance_extended(self, max_steps, fmax2):
         """:meth:`_advance` with the positions in double-double, at fixed cell: each step's
         forces from the calculator (the overlaps in double-double), the step

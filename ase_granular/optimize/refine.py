@@ -208,7 +208,7 @@ def _refine_with_cell(atoms, calc, fmax, max_iterations, pressure):
                                 ALL_STRAINS, factor, MAX_STRAIN_STEP, 0.0)
         u = np.zeros((n, 2))
         u[keep] = response.u @ strain
-        start = snapshot(atoms)
+        start, before = snapshot(atoms), discs
         t = 1.0
         for _ in range(CELL_HALVINGS):
             deform(atoms, t * np.array([[strain[0], 0.0], [strain[2], strain[1]]]))
@@ -220,9 +220,8 @@ def _refine_with_cell(atoms, calc, fmax, max_iterations, pressure):
             # contacts opening): half of it
             restore(atoms, start)
             t *= 0.5
-        else:
-            discs = discs_refined()          # at the start again, for the status
-            discs = discs._replace(status=2)
+        else:                                # no halving let the discs refine: stalled
+            discs = before._replace(status=2)
     raise AssertionError("unreachable")
 
 
