@@ -9,8 +9,9 @@ workflows; everything else lives in namespaces, one module a room, in layers
 - the core: :mod:`~ase_granular.neighbours` (matscipy list, its cache and
   reuse bound, the pair view), :mod:`~ase_granular.cell` (2D cell geometry),
   :mod:`~ase_granular.contact` (the contact law and test),
-  :mod:`~ase_granular.kernels` (compiled pair kernels), :mod:`~ase_granular.jit`
-  (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them),
+  :mod:`~ase_granular.kernels` (compiled pair kernels, serial and threaded),
+  :mod:`~ase_granular.threads` (how many threads one packing's kernels use, and
+  how a list is split among them), :mod:`~ase_granular.jit` (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them),
   :mod:`~ase_granular.linalg` (one factorisation with its inertia, one CG, the
   pinned solve; :mod:`~ase_granular.ldl` its compiled kernels);
 - optimisers: :mod:`~ase_granular.optimize` (a subpackage, as ``ase.optimize``:
@@ -50,12 +51,13 @@ _NAMES = {
     "vibrational_modes": "modes", "density_of_states": "modes",
     "participation_ratio": "modes", "modes_below": "modes", "crossover_frequency": "modes",
     "forces_and_gaps": "statistics", "fit_exponents": "statistics",
+    "set_threads": "threads", "get_threads": "threads",
 }
 _NAMESPACES = ("analysis", "cell", "certificate", "contact", "cycles", "elasticity", "hessian",
                "io",
                "jambashbulk",
                "jamming", "kernels", "linalg", "modes", "neighbours", "optimize", "packing",
-               "shear", "statistics", "sweep")
+               "shear", "statistics", "sweep", "threads")
 
 __all__ = list(_NAMES) + list(_NAMESPACES)
 __version__ = "0.1.0"

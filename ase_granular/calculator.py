@@ -23,6 +23,7 @@ from .cell import planar_area, planar_cell, plane_slope
 from .hessian import hessian_matrix
 from .jit import inline, jit
 from .neighbours import NO_OVERLAPS, NO_VECTORS, NeighbourList, PairView, default_skin
+from .threads import chunks_for
 
 # properties only the per-disc kernel computes
 _PER_DISC = frozenset(("energies", "stresses"))
@@ -303,6 +304,14 @@ class GranularCalculator(Calculator):
                 raise
         return self._current_view()
 
+    def chunk_plan(self):
+        """How a threaded kernel splits the current list now: a
+        :class:`~ase_granular.threads.ChunkPlan`, or None for the serial kernels (one
+        thread, or fewer discs than :data:`ase_granular.threads.MIN_DISCS`;
+        :func:`ase_granular.threads.chunks_for`)."""
+        chunks = chunks_for(len(self._nlist.order))
+        return None if chunks == 1 else self._nlist.chunk_plan(chunks)
+
     def _current_view(self):
         """The state's pair view; after a copy (which copies no view) the list's, anew."""
         st = self._state
@@ -331,12 +340,12 @@ class GranularCalculator(Calculator):
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)
             res["stress"] = _voigt(virials.sum(axis=0).reshape(1, 4), st.volume)[0]
         elif "stress" in wanted:
-            e, res["forces"], res["stress"] = kernels.energy_forces_stress_spread(st.volume,
-                                                                                 *view)
+            e, res["forces"], res["stress"] = kernels.evaluate_energy_forces_stress(
+                view, st.volume, self.chunk_plan())
         elif "forces" in wanted:
-            e, res["forces"] = kernels.energy_forces_spread(*view)
+            e, res["forces"] = kernels.evaluate_energy_forces(view, self.chunk_plan())
         else:
-            e = kernels.energy_spread(*view)
+            e = kernels.evaluate_energy(view, self.chunk_plan())
         if st.slope is not None:      # a1, a2 out of the xy-plane: yz and xz (class notes)
             for name in ("stress", "stresses"):
                 if name in res:

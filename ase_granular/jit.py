@@ -1,9 +1,11 @@
 """Compiled code: the package's two numba decorators, and a notice when they compile.
 
 Every compiled function of the package is decorated with :data:`jit` (a
-loop: ``cache=True``, no fast-math, no bounds checks, releases the GIL) or
+loop: ``cache=True``, no fast-math, no bounds checks, releases the GIL),
+:data:`pjit` (the same, threaded: its ``prange`` loops run in parallel) or
 :data:`inline` (a small function inlined into its callers' numba IR, so that
-constant arguments fold away).  numba compiles a function on its first call
+constant arguments fold away; a ``prange`` in it is a plain ``range`` under
+:data:`jit`).  numba compiles a function on its first call
 and caches the machine code on disk (in ``__pycache__`` next to the module,
 or in ``NUMBA_CACHE_DIR``), so only the first use of a path after an install
 or an upgrade waits for the compiler; later processes load the cache.
@@ -23,6 +25,9 @@ import numba.extending
 
 jit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True)
 inline = numba.njit(cache=True, inline="always")
+#: a threaded entry point: as :data:`jit`, its ``prange`` loops (also those of the inline
+#: functions it calls) run on numba's threads (:mod:`ase_granular.threads`)
+pjit = numba.njit(cache=True, fastmath=False, boundscheck=False, nogil=True, parallel=True)
 
 
 @numba.extending.intrinsic

@@ -23,9 +23,10 @@ vector from a cached list" and "Virial and stress sign"; the performance
 choices: ``docs/performance.md``, "How the per-call cost was brought down".
 """
 import numpy as np
+from numba import prange
 
 from .contact import energy_times_alpha, force_magnitude, in_contact
-from .jit import inline, jit
+from .jit import inline, jit, pjit
 from .neighbours import PairView
 
 _UP, _DOWN = 2.0 ** 600, 2.0 ** -600     # exact scalings for tiny pair vectors
@@ -159,13 +160,15 @@ def _entry(pairs, vector_pc, given, p, shifted):
 
 
 @inline
-def _force_loop(pairs, lo, hi, shifted, given, f):
+def _force_loop(pairs, lo, hi, shifted, given, f, spilling, own_hi, spill):
     """Entries ``lo..hi``: add their forces to ``f``; return ``(alpha * energy, Oxx, Oyy, Oxy)``.
 
     ``O = sum (S B) (x) f`` is the part of the virial from the image vectors
     (0 for the zero shift; dead code where unused); for a view with its own
     pair vectors (``given``, a constant), ``O = sum D (x) f``, the whole virial
-    (below).
+    (below).  ``spilling`` (a constant) is a chunk of the threaded kernels
+    (:func:`_forces_chunked`): a force on a disc ``j >= own_hi``, which another
+    chunk owns, goes to row ``j - own_hi`` of ``spill`` instead of ``f``.
     """
     overlap_p, vector_pc = pairs.overlap_p, pairs.vector_pc
     e = 0.0
@@ -179,7 +182,13 @@ def _force_loop(pairs, lo, hi, shifted, given, f):
         e += ea
         fx = c * dx
         fy = c * dy
-        _add_pair_force(f, i, j, fx, fy)
+        if spilling and j >= own_hi:
+            spill[j - own_hi, 0] += fx
+            spill[j - own_hi, 1] += fy
+            f[i, 0] -= fx
+            f[i, 1] -= fy
+        else:
+            _add_pair_force(f, i, j, fx, fy)
         if given:
             oxx += dx * fx
             oyy += dy * fy
@@ -217,8 +226,9 @@ def _force_entries(pairs, f, given):
     """:func:`_force_loop` over every entry: ``(alpha * energy, Oxx, Oyy, Oxy)`` of both
     runs of entries summed (``given`` a constant)."""
     inner = inner_count(pairs.image_p, pairs.offset_sc)
-    e, ixx, iyy, ixy = _force_loop(pairs, 0, inner, False, given, f)
-    es, oxx, oyy, oxy = _force_loop(pairs, inner, pairs.i_p.shape[0], True, given, f)
+    e, ixx, iyy, ixy = _force_loop(pairs, 0, inner, False, given, f, False, 0, f)
+    es, oxx, oyy, oxy = _force_loop(pairs, inner, pairs.i_p.shape[0], True, given, f, False, 0,
+                                    f)
     return e + es, ixx + oxx, iyy + oyy, ixy + oxy
 
 
@@ -228,6 +238,161 @@ def _forces(pairs, f):
     if carries_overlaps(pairs):
         return _force_entries(pairs, f, True)
     return _force_entries(pairs, f, False)
+
+
+# ------------------------------------------------------------------ threaded kernels
+@inline
+def _forces_chunked(pairs, f, plan, given, zero):
+    """:func:`_force_entries` in the chunks of ``plan`` (a :class:`~ase_granular.threads.ChunkPlan`
+    of the view's list), one thread each.
+
+    Each chunk adds its entries' forces on its own discs to ``f`` and the
+    rest to its spill rows, which are then added in chunk order, then the
+    image entries serially; the energy and ``O`` of the chunks are summed in
+    chunk order.  Deterministic: the bits depend on the plan only.  With
+    ``zero`` (a constant) each chunk first zeroes its own rows of ``f`` (no
+    chunk writes another's rows directly), in the same parallel region.
+    """
+    e_lo, d_lo, s_off = plan
+    chunks = e_lo.shape[0] - 1
+    spill = np.zeros((s_off[chunks], 2))
+    part = np.zeros((chunks, 4))
+    for t in prange(chunks):
+        if zero:
+            for q in range(d_lo[t], d_lo[t + 1]):
+                f[q, 0] = 0.0
+                f[q, 1] = 0.0
+        e, oxx, oyy, oxy = _force_loop(pairs, e_lo[t], e_lo[t + 1], False, given, f, True,
+                                       d_lo[t + 1], spill[s_off[t]:s_off[t + 1]])
+        part[t, 0] = e
+        part[t, 1] = oxx
+        part[t, 2] = oyy
+        part[t, 3] = oxy
+    for t in range(chunks):
+        base = d_lo[t + 1] - s_off[t]
+        for r in range(s_off[t], s_off[t + 1]):
+            f[base + r, 0] += spill[r, 0]
+            f[base + r, 1] += spill[r, 1]
+    e, oxx, oyy, oxy = _force_loop(pairs, e_lo[chunks], pairs.i_p.shape[0], True, given, f,
+                                   False, 0, f)
+    total = np.zeros(4)
+    for t in range(chunks):
+        for c in range(4):
+            total[c] += part[t, c]
+    return total[0] + e, total[1] + oxx, total[2] + oyy, total[3] + oxy
+
+
+@inline
+def forces_chunked(pairs, f, plan, zero):
+    """:func:`_forces_chunked` with the copy of the loops for the view (:func:`carries_overlaps`):
+    adds the forces to ``f`` (zeroed first if ``zero``, a constant).  Returns
+    ``(alpha * energy, O)``."""
+    if carries_overlaps(pairs):
+        return _forces_chunked(pairs, f, plan, True, zero)
+    return _forces_chunked(pairs, f, plan, False, zero)
+
+
+@inline
+def disc_virial(x, f, lo, hi):
+    """``sum_n x_n (x) f_n`` over discs ``lo..hi``: ``(xx, yy, xy)``."""
+    wxx = 0.0
+    wyy = 0.0
+    wxy = 0.0
+    for q in range(lo, hi):
+        wxx += x[q, 0] * f[q, 0]
+        wyy += x[q, 1] * f[q, 1]
+        wxy += x[q, 0] * f[q, 1]
+    return wxx, wyy, wxy
+
+
+@inline
+def _to_user_chunked(pairs, f_nc, d_lo, virial):
+    """The forces in the user's order (N x 3, z = 0), each chunk scattering its own discs'
+    rows, and with ``virial`` (a constant) ``sum_n x_n (x) f_n`` from the same pass, summed in
+    chunk order (a view with its own pair vectors has it in ``O``: 0 here).
+
+    A scatter, not :func:`to_user_order`'s gather: each thread reads its own
+    rows of ``f_nc``, still in its cache (measured: 0.47 against 0.59 ms for
+    gather and virial at N = 262144 on two threads).
+    """
+    chunks = d_lo.shape[0] - 1
+    order = pairs.order_n
+    x = pairs.x_nc
+    out = np.empty((order.shape[0], 3))
+    part = np.zeros((chunks, 3))
+    per_disc = virial and not carries_overlaps(pairs)
+    for t in prange(chunks):
+        wxx = 0.0
+        wyy = 0.0
+        wxy = 0.0
+        for q in range(d_lo[t], d_lo[t + 1]):
+            fx = f_nc[q, 0]
+            fy = f_nc[q, 1]
+            if per_disc:
+                wxx += x[q, 0] * fx
+                wyy += x[q, 1] * fy
+                wxy += x[q, 0] * fy
+            u = order[q]
+            out[u, 0] = fx
+            out[u, 1] = fy
+            out[u, 2] = 0.0
+        part[t, 0] = wxx
+        part[t, 1] = wyy
+        part[t, 2] = wxy
+    w = np.zeros(3)
+    for t in range(chunks):
+        for c in range(3):
+            w[c] += part[t, c]
+    return out, w
+
+
+@pjit
+def energy_forces_stress_threaded(e_lo, d_lo, s_off, volume, *fields):
+    """:func:`energy_forces_stress` of ``PairView(*fields)`` in the chunks of a
+    :class:`~ase_granular.threads.ChunkPlan` of its list."""
+    pairs = PairView(*fields)
+    f_nc = np.empty((pairs.rank_u.shape[0], 2))
+    e, oxx, oyy, oxy = forces_chunked(pairs, f_nc, (e_lo, d_lo, s_off), True)
+    forces, w = _to_user_chunked(pairs, f_nc, d_lo, True)
+    stress = np.zeros(6)
+    stress[0] = -(w[0] + oxx) / volume
+    stress[1] = -(w[1] + oyy) / volume
+    stress[5] = -(w[2] + oxy) / volume
+    return e / pairs.alpha, forces, stress
+
+
+@pjit
+def energy_forces_threaded(e_lo, d_lo, s_off, *fields):
+    """:func:`energy_forces` of ``PairView(*fields)`` in the chunks of a plan of its list."""
+    pairs = PairView(*fields)
+    f_nc = np.empty((pairs.rank_u.shape[0], 2))
+    e = forces_chunked(pairs, f_nc, (e_lo, d_lo, s_off), True)[0]
+    return e / pairs.alpha, _to_user_chunked(pairs, f_nc, d_lo, False)[0]
+
+
+@inline
+def _energy_chunked(pairs, plan, given):
+    """:func:`_energy_entries` in the chunks of ``plan``, summed as :func:`_forces_chunked`
+    sums its energy: the same bits as the energy of the threaded force kernels."""
+    e_lo = plan[0]
+    chunks = e_lo.shape[0] - 1
+    part = np.zeros(chunks)
+    for t in prange(chunks):
+        part[t] = _energy_loop(pairs, e_lo[t], e_lo[t + 1], False, given)
+    e = _energy_loop(pairs, e_lo[chunks], pairs.i_p.shape[0], True, given)
+    total = 0.0
+    for t in range(chunks):
+        total += part[t]
+    return total + e
+
+
+@pjit
+def energy_threaded(e_lo, d_lo, s_off, *fields):
+    """:func:`energy` of ``PairView(*fields)`` in the chunks of a plan of its list."""
+    pairs = PairView(*fields)
+    if carries_overlaps(pairs):
+        return _energy_chunked(pairs, (e_lo, d_lo, s_off), True) / pairs.alpha
+    return _energy_chunked(pairs, (e_lo, d_lo, s_off), False) / pairs.alpha
 
 
 @jit
@@ -274,14 +439,8 @@ def accumulate_forces_virial(pairs, f_nc, w):
     remove.
     """
     e, oxx, oyy, oxy = _forces(pairs, f_nc)
-    wxx = 0.0
-    wyy = 0.0
-    wxy = 0.0
-    x = pairs.x_nc
-    for q in range(0 if carries_overlaps(pairs) else f_nc.shape[0]):
-        wxx += x[q, 0] * f_nc[q, 0]
-        wyy += x[q, 1] * f_nc[q, 1]
-        wxy += x[q, 0] * f_nc[q, 1]
+    wxx, wyy, wxy = disc_virial(pairs.x_nc, f_nc, 0,
+                                 0 if carries_overlaps(pairs) else f_nc.shape[0])
     w[0] += wxx + oxx
     w[1] += wyy + oyy
     w[2] += wxy + oxy
@@ -366,7 +525,8 @@ def contact_mask(pairs):
 def to_user_order(f_nc, rank_u):
     """Forces in internal order (N x 2) -> N x 3 in the user's order, z = 0.
 
-    Gathers (sequential writes), which at large N beats scattering.
+    Gathers (sequential writes), which at large N beats scattering on one
+    thread (the threaded kernels scatter: :func:`_to_user_chunked`).
     """
     out = np.empty((rank_u.shape[0], 3))
     for u in range(rank_u.shape[0]):
@@ -406,3 +566,33 @@ def energy_forces_stress_spread(volume, *fields):
 def per_disc_spread(*fields):
     """:func:`per_disc` of ``PairView(*fields)``."""
     return per_disc(PairView(*fields))
+
+
+# ------------------------------------------------------------------ serial or threaded
+def _checked_plan(view, plan):
+    if plan.d_lo[-1] != view.x_nc.shape[0] or plan.e_lo[-1] > view.i_p.shape[0]:
+        raise ValueError("the chunk plan belongs to another list: take it from the view's own "
+                         "NeighbourList.chunk_plan")
+    return plan
+
+
+def evaluate_energy(view, plan=None):
+    """:func:`energy` of a view, in the chunks of ``plan`` (a
+    :class:`~ase_granular.threads.ChunkPlan` of its list; None: serially)."""
+    if plan is None:
+        return energy_spread(*view)
+    return energy_threaded(*_checked_plan(view, plan), *view)
+
+
+def evaluate_energy_forces(view, plan=None):
+    """:func:`energy_forces` of a view, in the chunks of ``plan`` (None: serially)."""
+    if plan is None:
+        return energy_forces_spread(*view)
+    return energy_forces_threaded(*_checked_plan(view, plan), *view)
+
+
+def evaluate_energy_forces_stress(view, volume, plan=None):
+    """:func:`energy_forces_stress` of a view, in the chunks of ``plan`` (None: serially)."""
+    if plan is None:
+        return energy_forces_stress_spread(volume, *view)
+    return energy_forces_stress_threaded(*_checked_plan(view, plan), volume, *view)

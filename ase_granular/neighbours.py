@@ -27,6 +27,7 @@ from matscipy.neighbours import neighbour_list
 from .cell import (cartesian, check_cell_against_discs, deformation_in_basis,
                    deformation_norm, inverse_2x2, planar_area, reduce_lattice, to_cartesian)
 from .jit import inline, jit
+from .threads import split_list
 
 #: the :attr:`PairView.overlap_p` and ``vector_pc`` of a view whose kernels form the pair
 #: vectors and overlaps themselves
@@ -224,6 +225,7 @@ class NeighbourList:
         self._s_build = None                      # fractional coordinates at the build
         self._s_build_user = self._wraps = None
         self._geometry = None      # of the last update
+        self._plans = {}           # ChunkPlan of the build, per chunk count
 
     # ---------------------------------------------------------------- public
     @property
@@ -241,6 +243,16 @@ class NeighbourList:
     def reuse_bound(self):
         """The :class:`ReuseBound` of the current build."""
         return ReuseBound(_read_only(self._s_build), self._cell_inv, self.reach, self.skin)
+
+    def chunk_plan(self, chunks):
+        """The :class:`~ase_granular.threads.ChunkPlan` of the current build for ``chunks``
+        threads (:func:`~ase_granular.threads.split_list`), computed once per build."""
+        plan = self._plans.get(chunks)
+        if plan is None:
+            inner = len(self._image) - np.count_nonzero(self._image)
+            plan = self._plans[chunks] = split_list(self._pi, self._pj, inner, len(self.order),
+                                                    chunks)
+        return plan
 
     def update(self, positions, H, snapshot, same_cell=False):
         """Reuse the list if the bound allows it, else rebuild; return the :class:`PairView`.
@@ -317,6 +329,7 @@ class NeighbourList:
         """
         n = len(positions)
         self._geometry = self._pi = self._s_build_user = self._wraps = None   # free them first
+        self._plans = {}
         H = np.asarray(H, dtype=float)
         # the user's basis first (no reduction yet: it bounds the counts from below),
         # then the reduced one

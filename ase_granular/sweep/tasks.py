@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import json_safe, write_packing
+from ..threads import get_threads, threads
 from .claims import _HOST, _pid_alive
 from .errors import StorageError, _writing
 from .spec import packing_arguments, task_parameters
@@ -326,8 +327,11 @@ class _TaskProcess:
         try:
             # its own session: a Ctrl-C at the terminal interrupts the parent, which
             # then kills it, and is not a traceback of its own
+            # with this process's thread count for the kernels (one, in a Dask worker)
+            env = dict(os.environ, ASE_GRANULAR_THREADS=str(get_threads()))
             self._proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
-                                          pass_fds=(task_r, result_w), start_new_session=True)
+                                          pass_fds=(task_r, result_w), start_new_session=True,
+                                          env=env)
         except BaseException:
             os.close(task_w)
             os.close(result_r)
@@ -459,13 +463,18 @@ _LOCAL = threading.local()   # one task process per thread of a Dask worker
 def _run_remote(function, task, packings, timeout):
     """Run one task where Dask put it: in the worker (no timeout), or in a task process.
     Its record, or the :class:`.StorageError` of its packing, for the client to raise
-    (returned: a task that raises is logged by the worker with its traceback)."""
+    (returned: a task that raises is logged by the worker with its traceback).
+
+    A worker runs one task per core, so its kernels run on one thread
+    (:func:`ase_granular.threads.threads`; a task process is started with it).
+    """
     try:
-        if timeout is None:
-            return _run(function, task, packings)
-        runner = getattr(_LOCAL, "runner", None)
-        if runner is None:
-            runner = _LOCAL.runner = _TaskProcess()
-        return runner.run(function, task, packings, timeout)
+        with threads(1):
+            if timeout is None:
+                return _run(function, task, packings)
+            runner = getattr(_LOCAL, "runner", None)
+            if runner is None:
+                runner = _LOCAL.runner = _TaskProcess()
+            return runner.run(function, task, packings, timeout)
     except StorageError as error:
         return error

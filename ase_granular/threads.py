@@ -1,0 +1,169 @@
+"""How many threads one packing's kernels use, and below which size they run serially.
+
+Layer: core settings, read by the kernels' Python entry points and the
+compiled minimisers.  A threaded kernel splits the list's entries into
+``chunks`` contiguous runs (one per thread), each owning a range of discs in
+the list's spatial order (:func:`ase_granular.kernels.chunk_plan`); nothing
+races, and the result depends on the number of chunks only, never on the
+scheduling: the same thread count gives the same bits.  Different thread
+counts agree to round-off (the per-disc sums are associated differently);
+one thread is the serial kernel itself.
+
+The count follows numba's: ``NUMBA_NUM_THREADS`` (default: every core)
+bounds it, and ``ASE_GRANULAR_THREADS`` in the environment, or
+:func:`set_threads` / :func:`threads` at run time, chooses it (default: all of
+numba's).  Systems below :data:`MIN_DISCS` discs run serially whatever the
+setting: there a parallel region's start costs more than it saves (measured
+in ``docs/performance.md``, "One packing on every core").  Ensembles spread
+over processes instead: the Dask workers of :mod:`ase_granular.sweep` run
+one thread each, and so do their kernels.
+
+The setting is per process and read at each call; numba's own thread count
+(``numba.set_num_threads``) is per thread and is set from it where a
+threaded kernel starts.
+"""
+import contextlib
+import os
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from .jit import jit
+
+#: systems with fewer discs run the serial kernels (measured crossover, see the module notes)
+MIN_DISCS = 8192
+
+_ENV = "ASE_GRANULAR_THREADS"
+
+
+def _checked(n, name):
+    if isinstance(n, bool) or not isinstance(n, (int,)) and not hasattr(n, "__index__"):
+        raise TypeError(f"{name} must be a whole number of threads, got {n!r}")
+    n = int(n)
+    limit = numba.config.NUMBA_NUM_THREADS
+    if not 1 <= n <= limit:
+        raise ValueError(f"{name} must be between 1 and {limit} (NUMBA_NUM_THREADS; set that "
+                         f"variable before numba is imported for more), got {n}")
+    return n
+
+
+def _from_environment():
+    text = os.environ.get(_ENV)
+    if text is None or not text.strip():
+        return numba.config.NUMBA_NUM_THREADS
+    try:
+        n = int(text)
+    except ValueError:
+        raise ValueError(f"{_ENV}={text!r} is not a whole number of threads") from None
+    return _checked(n, _ENV)
+
+
+_setting = {"threads": _from_environment(), "min_discs": MIN_DISCS}
+
+
+def get_threads():
+    """The number of threads a large packing's kernels use."""
+    return _setting["threads"]
+
+
+def set_threads(n, min_discs=None):
+    """Use ``n`` threads for one packing's kernels (1: serial); returns the previous count.
+
+    ``min_discs`` (default :data:`MIN_DISCS`) is the size below which the
+    kernels stay serial; 0 threads every call (for tests of the threaded
+    path on small systems).
+    """
+    previous = _setting["threads"]
+    _setting["threads"] = _checked(n, "threads")
+    if min_discs is not None:
+        if isinstance(min_discs, bool) or not isinstance(min_discs, int) or min_discs < 0:
+            raise ValueError(f"min_discs must be a whole number >= 0, got {min_discs!r}")
+        _setting["min_discs"] = min_discs
+    return previous
+
+
+@contextlib.contextmanager
+def threads(n, min_discs=None):
+    """Inside the block, use ``n`` threads (and ``min_discs``, as :func:`set_threads`)."""
+    before = dict(_setting)
+    set_threads(n, min_discs)
+    try:
+        yield
+    finally:
+        _setting.update(before)
+
+
+def chunks_for(n_discs):
+    """How many chunks a kernel on ``n_discs`` discs splits into now (1: the serial kernel).
+
+    Sets numba's per-thread count to match where it differs, so the chunks
+    run on that many threads.
+    """
+    t = _setting["threads"]
+    if t == 1 or n_discs < _setting["min_discs"]:
+        return 1
+    if numba.get_num_threads() != t:
+        numba.set_num_threads(t)
+    return t
+
+
+class ChunkPlan(NamedTuple):
+    """How the threaded kernels split a list (:func:`split_list`), each field ``chunks + 1``
+    long: chunk ``t`` takes the zero-shift entries ``e_lo[t]..e_lo[t+1]``, owns discs
+    ``d_lo[t]..d_lo[t+1]`` (internal order) and has spill rows ``s_off[t]..s_off[t+1]``."""
+
+    e_lo: np.ndarray
+    d_lo: np.ndarray
+    s_off: np.ndarray
+
+
+@jit
+def _split(i_p, j_p, inner, n, chunks):
+    e_lo = np.empty(chunks + 1, np.int64)
+    d_lo = np.empty(chunks + 1, np.int64)
+    e_lo[0] = d_lo[0] = 0
+    for t in range(1, chunks):
+        p = max(t * inner // chunks, e_lo[t - 1])
+        while 0 < p < inner and i_p[p] == i_p[p - 1]:
+            p += 1
+        e_lo[t] = p
+        d_lo[t] = i_p[p] if p < inner else n
+    e_lo[chunks] = inner
+    d_lo[chunks] = n
+    s_off = np.zeros(chunks + 1, np.int64)
+    ordered = True
+    for t in range(chunks):
+        low = n
+        i_top = j_top = 0
+        for p in range(e_lo[t], e_lo[t + 1]):
+            a = np.int64(i_p[p])
+            b = np.int64(j_p[p])
+            low = min(low, a, b)
+            i_top = max(i_top, a)
+            j_top = max(j_top, b)
+        if e_lo[t] < e_lo[t + 1]:
+            ordered &= (low >= d_lo[t]) & (i_top < d_lo[t + 1])
+            s_off[t + 1] = max(j_top + 1 - d_lo[t + 1], 0)
+    if not ordered:
+        return np.array([0, inner], np.int64), np.array([0, n], np.int64), np.zeros(2, np.int64)
+    for t in range(chunks):
+        s_off[t + 1] += s_off[t]
+    return e_lo, d_lo, s_off
+
+
+def split_list(i_p, j_p, inner, n, chunks):
+    """The :class:`ChunkPlan` of a half list for ``chunks`` threads.
+
+    ``i_p, j_p`` the list's entries (internal order), the first ``inner`` of
+    them of the zero shift, ``n`` discs.  The list keeps matscipy's order,
+    ``i`` ascending and ``j > i`` in the zero shift, so a chunk that starts
+    where ``i`` changes writes only to its own discs and to later ones; the
+    later ones, ``j >= d_lo[t+1]``, go to its spill rows (the spatial order
+    keeps them within about a row of bins: a thousand rows at N = 262144).
+    The image entries (a boundary's worth) run serially after the chunks.  A
+    list that broke that order (never seen) would get one chunk: the serial
+    kernel.  Computed once per list build (:meth:`NeighbourList.chunk_plan
+    <ase_granular.neighbours.NeighbourList.chunk_plan>`).
+    """
+    return ChunkPlan(*_split(i_p, j_p, int(inner), int(n), int(chunks)))
