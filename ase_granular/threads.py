@@ -12,9 +12,13 @@ one thread is the serial kernel itself.
 The count follows numba's: ``NUMBA_NUM_THREADS`` (default: every core)
 bounds it, and ``ASE_GRANULAR_THREADS`` in the environment, or
 :func:`set_threads` / :func:`threads` at run time, chooses it (default: all of
-numba's).  Systems below :data:`MIN_DISCS` discs run serially whatever the
-setting: there a parallel region's start costs more than it saves (measured
-in ``docs/performance.md``, "One packing on every core").  Ensembles spread
+numba's).  Systems below :data:`MIN_DISCS` discs (``ASE_GRANULAR_MIN_DISCS``
+in the environment, or ``min_discs=``) run serially whatever the setting:
+there a parallel region's start costs more than it saves (measured in
+``docs/performance.md``, "One packing on every core").  The threading layer
+is numba's choice (``NUMBA_THREADING_LAYER``: OpenMP where it is installed,
+else numba's workqueue, which must not be entered from two Python threads at
+once; the package's own threads, Dask's workers, call the serial kernels).  Ensembles spread
 over processes instead: the Dask workers of :mod:`ase_granular.sweep` run
 one thread each, and so do their kernels.
 
@@ -35,6 +39,7 @@ from .jit import jit
 MIN_DISCS = 8192
 
 _ENV = "ASE_GRANULAR_THREADS"
+_ENV_MIN = "ASE_GRANULAR_MIN_DISCS"
 
 
 def _checked(n, name):
@@ -59,7 +64,20 @@ def _from_environment():
     return _checked(n, _ENV)
 
 
-_setting = {"threads": _from_environment(), "min_discs": MIN_DISCS}
+def _min_discs_from_environment():
+    text = os.environ.get(_ENV_MIN)
+    if text is None or not text.strip():
+        return MIN_DISCS
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise ValueError(f"{_ENV_MIN}={text!r} is not a whole number of discs >= 0")
+    return n
+
+
+_setting = {"threads": _from_environment(), "min_discs": _min_discs_from_environment()}
 
 
 def get_threads():

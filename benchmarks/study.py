@@ -43,6 +43,8 @@ BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: The studies: command-line name -> (module of this package, one line on what it measures).
 #: The module is imported only when its study runs (numpy's BLAS threads are set first).
 STUDIES = {
+    "threads": ("threads", "one packing on every core: the threaded kernels, FIRE and the "
+                           "Hessian against one thread"),
     "extended": ("extended", "energy, forces and stress with positions in double-double "
                              "against double"),
     "deep": ("deep", "time to a certified packing and its force balance against p, double "
@@ -79,6 +81,8 @@ STUDIES = {
                                  "and the best choice of method per step"),
     "min_peers": ("min_peers", "minimisation from random side by side with LAMMPS (needs a "
                                "LAMMPS venv)"),
+    "mpi_peers": ("mpi_peers", "the package on 1 and 2 threads against LAMMPS on 1 and 2 MPI "
+                               "ranks: minimisation and AQS (needs a LAMMPS venv)"),
     "point_peers": ("peers.point", "one E+F+S call beside LAMMPS and JAX-MD: agreement and "
                                    "time per call (needs their venvs)"),
     "moduli_peers": ("peers.moduli", "elastic moduli beside JAX-MD's athermal_moduli: "

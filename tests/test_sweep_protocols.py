@@ -17,6 +17,7 @@ from ase_granular.cycles import check_cycle_arguments, cyclic_shear
 from ase_granular.shear import check_shear_arguments
 from ase_granular.sweep import (PARAMETERS, WORKFLOWS, Sweep, checked_tasks, open_store,
                                 run_sweep, spec, tasks)
+from ase_granular.threads import threads
 
 OLD_STORES = Path(__file__).parent / "data" / "sweep-store-0.1"
 
@@ -139,7 +140,8 @@ def _check_cyclic_record(record, task, atoms):
 
 def test_a_cyclic_sweep_over_two_amplitudes_records_the_limit_cycle(tmp_path):
     """Run serially; each record is what cyclic_shear gives on the jam of the same packing
-    (the limit cycle, the MSD), and its final summary that of the stored packing."""
+    (the limit cycle, the MSD) on one thread, as every sweep task runs, and its final summary
+    that of the stored packing."""
     store = tmp_path / "cyclic"
     sweep = Sweep("cyclic", {"amplitude": [0.02, 0.1]},
                   {"n": 16, "seed": 4, "cycles": 4, "strain_step": 0.01})
@@ -150,8 +152,9 @@ def test_a_cyclic_sweep_over_two_amplitudes_records_the_limit_cycle(tmp_path):
         _check_cyclic_record(record, task, _packing(store, record))
         atoms = random_packing(16, task["phi0"], ratio=task["ratio"], seed=4)
         atoms.calc = GranularCalculator(alpha=task["alpha"])
-        jam(atoms, task["pressure"])
-        direct = cyclic_shear(atoms, task["amplitude"], 4, 0.01)
+        with threads(1):
+            jam(atoms, task["pressure"])
+            direct = cyclic_shear(atoms, task["amplitude"], 4, 0.01)
         figures = record["figures"]
         assert figures["limit_cycle_reached"] == direct.limit_cycle.reached
         assert figures["limit_cycle_period"] == direct.limit_cycle.period

@@ -193,7 +193,7 @@ def test_fire_threaded_equals_serial_to_round_off_fixed_and_free_cell():
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
 
 
-def test_dask_workers_run_one_thread():
+def test_sweep_tasks_run_one_thread():
     from ase_granular.sweep import Sweep, tasks
     seen = []
 
@@ -205,8 +205,9 @@ def test_dask_workers_run_one_thread():
     with threads.threads(2):
         record = tasks._run_remote(workflow, task, None, None)   # what a Dask worker runs
         assert threads.get_threads() == 2
+        assert tasks._run(workflow, task, None)["status"] == "ok"  # a serial sweep
     assert record["status"] == "ok", record
-    assert seen == [1]
+    assert seen == [1, 1]
 
 
 @pytest.mark.parametrize("bad, error", [(0, ValueError), (-1, ValueError), (10 ** 6, ValueError),
@@ -235,11 +236,22 @@ def test_the_environment_variable(monkeypatch):
         threads._from_environment()
 
 
+def test_the_size_variable(monkeypatch):
+    monkeypatch.setenv("ASE_GRANULAR_MIN_DISCS", "0")
+    assert threads._min_discs_from_environment() == 0
+    monkeypatch.delenv("ASE_GRANULAR_MIN_DISCS")
+    assert threads._min_discs_from_environment() == threads.MIN_DISCS
+    for bad in ("-1", "1e3", "lots"):
+        monkeypatch.setenv("ASE_GRANULAR_MIN_DISCS", bad)
+        with pytest.raises(ValueError, match="ASE_GRANULAR_MIN_DISCS"):
+            threads._min_discs_from_environment()
+
+
 def test_small_systems_stay_serial():
     atoms = random_packing(100, 0.9, seed=1)
     atoms.calc = GranularCalculator()
     atoms.get_forces()
-    with threads.threads(2):
+    with threads.threads(2, min_discs=threads.MIN_DISCS):
         assert atoms.calc.chunk_plan() is None
     with threads.threads(2, min_discs=0):
         assert len(atoms.calc.chunk_plan().e_lo) == 3

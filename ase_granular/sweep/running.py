@@ -45,8 +45,11 @@ def run_sweep(sweep, store, *, backend=None, client=None, workers=None, retry_fa
 
     ``client``: a ``dask.distributed.Client``, the string ``"serial"`` (run in
     this process, no Dask), or None (a LocalCluster of ``workers`` processes,
-    one thread each; default one per core).  ``retry_failed`` runs again the
-    tasks whose record is not ok (an error or a timeout).
+    one thread each; default one per core).  Every task's kernels run on one
+    thread, whichever the backend, so the records do not depend on it (one
+    large packing on every core: call its workflow directly,
+    :mod:`ase_granular.threads`).  ``retry_failed`` runs again the tasks whose
+    record is not ok (an error or a timeout).
 
     ``timeout``: seconds a task may run (None: no limit).  A task past it is
     stopped and recorded with status "timeout", and the sweep goes on.  With a

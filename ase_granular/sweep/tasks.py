@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import json_safe, write_packing
-from ..threads import get_threads, threads
+from ..threads import threads
 from .claims import _HOST, _pid_alive
 from .errors import StorageError, _writing
 from .spec import packing_arguments, task_parameters
@@ -46,11 +46,17 @@ def _run(function, task, packings):
 
     A packing that cannot be written (a full disk, a store that cannot be
     written) raises a :class:`.StorageError`: the store's failure, not the
-    task's, so it is not recorded and a rerun computes the task."""
+    task's, so it is not recorded and a rerun computes the task.
+
+    A task's kernels run on one thread (:func:`ase_granular.threads.threads`),
+    whichever backend runs it: an ensemble spreads over its tasks, one per
+    core, and its records do not depend on the backend (a thread count
+    changes the last bits: :mod:`ase_granular.threads`)."""
     start = time.perf_counter()
     record = {"id": task["id"], "params": task_parameters(task)}
     try:
-        figures, atoms = function(task)
+        with threads(1):
+            figures, atoms = function(task)
         done = {"status": "ok", "figures": json_safe(figures, strict=True)}
         if packings is None:
             done["atoms"] = atoms.copy()
@@ -327,11 +333,8 @@ class _TaskProcess:
         try:
             # its own session: a Ctrl-C at the terminal interrupts the parent, which
             # then kills it, and is not a traceback of its own
-            # with this process's thread count for the kernels (one, in a Dask worker)
-            env = dict(os.environ, ASE_GRANULAR_THREADS=str(get_threads()))
             self._proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
-                                          pass_fds=(task_r, result_w), start_new_session=True,
-                                          env=env)
+                                          pass_fds=(task_r, result_w), start_new_session=True)
         except BaseException:
             os.close(task_w)
             os.close(result_r)
@@ -463,18 +466,13 @@ _LOCAL = threading.local()   # one task process per thread of a Dask worker
 def _run_remote(function, task, packings, timeout):
     """Run one task where Dask put it: in the worker (no timeout), or in a task process.
     Its record, or the :class:`.StorageError` of its packing, for the client to raise
-    (returned: a task that raises is logged by the worker with its traceback).
-
-    A worker runs one task per core, so its kernels run on one thread
-    (:func:`ase_granular.threads.threads`; a task process is started with it).
-    """
+    (returned: a task that raises is logged by the worker with its traceback)."""
     try:
-        with threads(1):
-            if timeout is None:
-                return _run(function, task, packings)
-            runner = getattr(_LOCAL, "runner", None)
-            if runner is None:
-                runner = _LOCAL.runner = _TaskProcess()
-            return runner.run(function, task, packings, timeout)
+        if timeout is None:
+            return _run(function, task, packings)
+        runner = getattr(_LOCAL, "runner", None)
+        if runner is None:
+            runner = _LOCAL.runner = _TaskProcess()
+        return runner.run(function, task, packings, timeout)
     except StorageError as error:
         return error

@@ -42,14 +42,17 @@ def write_config(path, atoms, **meta):
     return Path(path)
 
 
-def run_peer(python, tool, command, config, *options):
+def run_peer(python, tool, command, config, *options, ranks=1):
     """Run ``<tool>_peer.py <command> --config <config> <options>`` with ``python``; its JSON.
 
+    ``ranks > 1`` runs it under the venv's ``mpirun -np ranks`` (LAMMPS on MPI).
     The peer's progress (stderr) goes to this process's stderr.  A failed run
     raises ``RuntimeError`` with the command line.
     """
     args = [str(python), str(SCRIPTS[tool]), command, "--config", str(config),
             *map(str, options)]
+    if ranks > 1:
+        args = [str(Path(python).parent / "mpirun"), "-np", str(ranks)] + args
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)            # the peer's venv alone, never the package
     done = subprocess.run(args, env=env, stdout=subprocess.PIPE, text=True)

@@ -22,7 +22,9 @@ on stdout; progress on stderr.
 
 The model: ``units lj``, ``dimension 2``, a triclinic prism (``lx = L``,
 ``ly = H``, ``xy`` from ``a2``), one atom type per distinct radius, mass 1,
-one MPI rank, one thread.  ``alpha = 2``: ``pair_style harmonic/cut`` with
+one thread per MPI rank: one rank as the harness runs it, or ``R`` under
+``mpirun -np R`` (``run_peer(..., ranks=R)``, the venv's MPICH ``mpirun``),
+LAMMPS splitting the box among them (rank 0 answers).  ``alpha = 2``: ``pair_style harmonic/cut`` with
 ``pair_coeff i j k/2 (r_i + r_j)`` (``E = K (rc - r)^2``); any other alpha:
 ``pair_style lepton`` with ``k/alpha*(r_i + r_j - r)^alpha``.  Neighbour
 list: ``neighbor 0.2 bin``, ``neigh_modify every 1 delay 0 check yes``.
@@ -61,6 +63,12 @@ from peer_common import (area, emit, load_config, log, max_force, medians,  # no
 
 SKIN = 0.2
 MAXITER, MAXEVAL = 10_000_000, 100_000_000
+#: this process's MPI rank (MPICH's PMI_RANK): under ``mpirun -np R`` every rank runs this
+#: script and LAMMPS splits the box among them; rank 0 alone logs, reads the log and answers
+RANK = int(os.environ.get("PMI_RANK", "0"))
+if RANK:
+    def log(*args):
+        pass
 
 
 def tool_versions():
@@ -120,11 +128,9 @@ timestep {dt!r}
 
 
 def forces(lmp, n):
-    ids = lmp.numpy.extract_atom("id")
-    f = lmp.numpy.extract_atom("f")
-    out = np.zeros((n, 2))
-    out[ids[:n] - 1] = f[:n, :2]
-    return out
+    """All discs' forces (N x 2, by atom id), gathered from every rank (a collective call)."""
+    f = np.ctypeslib.as_array(lmp.gather_atoms("f", 1, 3)).reshape(n, 3)
+    return np.array(f[:, :2])
 
 
 def stress(lmp):
@@ -219,7 +225,7 @@ def one_minimisation(cfg, style, options, folder):
     wall = time.perf_counter() - t0
     out = {"wall_s": wall, **final_state(lmp, n)}
     lmp.close()
-    its, criteria, builds = log_stats(logfile)
+    its, criteria, builds = log_stats(logfile) if RANK == 0 else ([(0, 0)], [""], [0])
     out.update(iterations=its[-1][0], force_evaluations=its[-1][1],
                stopping_criterion=criteria[-1], list_builds=builds[-1],
                converged=out["max_force"] < options.fmax)
@@ -257,7 +263,7 @@ def one_aqs(cfg, style, options, folder, steps):
         fmax.append(max_force(forces(lmp, n)))
     wall = time.perf_counter() - t0
     lmp.close()
-    its, criteria, builds = log_stats(logfile)
+    its, criteria, builds = log_stats(logfile) if RANK == 0 else ([(0, 0)], [""], [0])
     return {"wall_s": wall, "force_evaluations": sum(e for _, e in its),
             "iterations": sum(i for i, _ in its), "list_builds": sum(builds),
             "stopping_criteria": {c: criteria.count(c) for c in set(criteria)},
@@ -287,8 +293,11 @@ def main():
     options = p.parse_args()
     cfg = load_config(options.config)
     body = COMMANDS[options.command](cfg, options)
-    body.update(n=len(cfg["radii"]), k=cfg["k"], alpha=cfg["alpha"], skin=SKIN)
-    emit(options.command, tool_versions(), body)
+    body.update(n=len(cfg["radii"]), k=cfg["k"], alpha=cfg["alpha"], skin=SKIN,
+                ranks=int(os.environ.get("PMI_SIZE", "1")))
+    versions_now = tool_versions()
+    if RANK == 0:
+        emit(options.command, versions_now, body)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,345 @@
+"""One packing on every core: the threaded kernels and FIRE against one thread, side by side.
+
+    python -m benchmarks threads                    # N = 1024 .. 2^20, FIRE at 65536
+    python -m benchmarks threads --quick            # N <= 65536, FIRE at 16384
+    python -m benchmarks threads --smoke            # every path once at N = 256
+    python -m benchmarks threads --only none --scale 65536    # the scale run alone
+
+Every row times the same work with 1 and with 2 threads (``threads(n,
+min_discs=0)``: the threaded path even where the package would stay serial),
+interleaved round after round in one process (:mod:`benchmarks.timing`), and
+with the package's own choice (``threads(2)``: serial below ``MIN_DISCS``):
+
+- ``percall``: energy, forces and stress through the calculator after a move
+  of about 1e-4 diameters (the list reused: the cached call), on the peers'
+  random packing (:func:`benchmarks.systems.packing`); per disc and the ratio;
+- ``fire steps``: FIRE steps at fixed cell on a relaxed packing (a relaxed
+  16384 tiled, so every N has the same local structure), moved by 1e-6
+  diameters so that no step rebuilds the list: the steps alone;
+- ``fire from random``: FIRE from the random start (phi = 0.88) to
+  max|F_i| < 1e-8, time to the result, with the list builds counted and
+  timed (matscipy's build holds the GIL and runs on one core);
+- ``hessian``: the Hessian assembly (``hessian_matrix``) on the relaxed packing;
+- ``--scale N``: one packing jammed at ``--scale-pressure`` (1e-5) from
+  ``random_packing(N, 0.84, seed=7)``, then ``--scale-steps`` (20) AQS steps
+  of 1e-4, on 2 threads: seconds, force evaluations, list builds and the
+  process's peak memory (``ru_maxrss``) per stage.
+
+A control runs in the same rounds: a compute-bound loop (``np.sin`` summed)
+on 1 and 2 threads, whose ratio is what this shared machine gave two threads
+at the time (2.0 when both cores are free; less when another tenant holds
+one).  A row's ratio means little when the control's is well below 2.
+"""
+import time
+
+import numba
+import numpy as np
+
+from ase_granular import GranularCalculator, random_packing, threads
+from ase_granular.hessian import hessian_matrix
+from ase_granular.optimize import FIRE, fire_parameters
+
+from . import timing
+from .study import Study
+from .systems import packing, positions_frames, warm_up
+
+FULL_SIZES = (1024, 4096, 16384, 65536, 262144, 1048576)
+QUICK_SIZES = (1024, 4096, 16384, 65536)
+
+
+@numba.njit(parallel=True, cache=True)
+def _control(a, chunks):
+    part = np.zeros(chunks)
+    n = a.shape[0]
+    for t in numba.prange(chunks):
+        acc = 0.0
+        for q in range(t * n // chunks, (t + 1) * n // chunks):
+            acc += np.sin(a[q])
+        part[t] = acc
+    return part.sum()
+
+
+def _with(n_threads, min_discs, run):
+    def call():
+        with threads.threads(n_threads, min_discs=min_discs):
+            run()
+    return call
+
+
+def control_case(key, n_threads):
+    a = np.random.default_rng(0).random(200_000)
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    return timing.Case(key, lambda: _control(a, n_threads))
+
+
+def percall(n, rounds, batch_s):
+    atoms = packing(n, seed=1)
+    atoms.calc = GranularCalculator()
+    frames = positions_frames(atoms)
+    target = atoms.arrays["positions"]
+    wanted = ["energy", "forces", "stress"]
+
+    def run():
+        atoms.calc.calculate(atoms, wanted)
+
+    def prepare(i):
+        target[...] = frames[i % 2]
+
+    cases = [timing.Case("1 thread", _with(1, 0, run), prepare),
+             timing.Case("2 threads", _with(2, 0, run), prepare),
+             timing.Case("package", _with(2, None, run), prepare),
+             control_case("control 1", 1), control_case("control 2", 2)]
+    out = timing.interleaved(cases, rounds, batch_s)
+    out["n"] = n
+    out["pairs"] = int(atoms.calc.neighbour_list.n_pairs)
+    return out
+
+
+def _relaxed(n_tile):
+    """A relaxed packing of ``n_tile`` discs (FIRE to 1e-10 from phi = 0.86)."""
+    atoms = random_packing(n_tile, 0.86, seed=3)
+    atoms.calc = GranularCalculator()
+    FIRE(atoms, logfile=None, **fire_parameters(atoms)).run(fmax=1e-10, steps=10 ** 6)
+    return atoms
+
+
+def tiled(base, n):
+    """``base`` repeated ``m x m`` times to ``n`` discs (``n / len(base)`` a square)."""
+    m = int(round(np.sqrt(n / len(base))))
+    if m * m * len(base) != n:
+        raise ValueError(f"{n} is not a square multiple of {len(base)}")
+    return base.repeat((m, m, 1))
+
+
+def fire_steps(base, n, rounds, steps):
+    atoms = _at_size(base, n)
+    rng = np.random.default_rng(1)
+    start = atoms.positions.copy()
+    start[:, :2] += rng.normal(scale=1e-6, size=(n, 2))
+    params = fire_parameters(base)
+    builds = {}
+
+    def block(key, n_threads):
+        def run():
+            atoms.positions = start
+            atoms.calc = GranularCalculator()
+            with threads.threads(n_threads, min_discs=0):
+                atoms.get_forces()
+                opt = FIRE(atoms, logfile=None, **params)
+                t0 = time.perf_counter()
+                opt.run(fmax=1e-14, steps=steps)
+                seconds = time.perf_counter() - t0
+            builds[key] = atoms.calc.neighbour_list.builds
+            return seconds, steps
+        return run
+
+    out = timing.interleaved_blocks({"1 thread": block("1 thread", 1),
+                                     "2 threads": block("2 threads", 2)}, rounds)
+    out["n"], out["steps"], out["builds"] = n, steps, builds
+    return out
+
+
+def fire_from_random(n, fmax):
+    out = {"n": n, "fmax": fmax}
+    for key, n_threads in (("1 thread", 1), ("2 threads", 2)):
+        atoms = random_packing(n, 0.88, seed=20251101)
+        atoms.calc = calc = GranularCalculator()
+        with threads.threads(n_threads, min_discs=0):
+            opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
+            t0 = time.perf_counter()
+            converged = opt.run(fmax=fmax, steps=10 ** 7)
+            seconds = time.perf_counter() - t0
+        nl = calc.neighbour_list
+        # what one build costs here, timed after the run on the final positions
+        snap = np.empty_like(atoms.positions)
+        build_s = np.inf
+        for _ in range(2):
+            t1 = time.perf_counter()
+            nl.rebuild(atoms.positions, atoms.cell.array[:2, :2], snap)
+            build_s = min(build_s, time.perf_counter() - t1)
+        nl.builds -= 2
+        out[key] = {"seconds": seconds, "steps": int(opt.nsteps), "builds": int(nl.builds),
+                    "build_s": build_s, "converged": bool(converged)}
+    return out
+
+
+def _at_size(base, n):
+    atoms = tiled(base, n) if n != len(base) else base.copy()
+    atoms.calc = GranularCalculator()
+    return atoms
+
+
+def hessian(base, n, rounds, batch_s):
+    atoms = _at_size(base, n)
+    atoms.get_forces()
+    cases = [timing.Case("1 thread", _with(1, 0, lambda: hessian_matrix(atoms.calc, atoms))),
+             timing.Case("2 threads", _with(2, 0, lambda: hessian_matrix(atoms.calc, atoms)))]
+    out = timing.interleaved(cases, rounds, batch_s)
+    out["n"] = n
+    return out
+
+
+class Threads(Study):
+    has_quick = True
+
+    @classmethod
+    def arguments(cls, p):
+        p.add_argument("--sizes", default=None, help="comma list of N for the per-call rows")
+        p.add_argument("--rounds", type=int, default=7, help="interleaved rounds")
+        p.add_argument("--batch-s", type=float, default=0.1, help="seconds per batch")
+        p.add_argument("--fire-steps", type=int, default=300, help="FIRE steps per block")
+        p.add_argument("--step-sizes", default=None, help="N of the FIRE-step and Hessian rows")
+        p.add_argument("--random-sizes", default=None, help="N of the FIRE-from-random rows")
+        p.add_argument("--scale", type=int, default=0, metavar="N",
+                       help="also the scale run: jam N discs at --scale-pressure, then "
+                            "--scale-steps AQS steps, on 2 threads (0: no)")
+        p.add_argument("--scale-pressure", type=float, default=1e-5)
+        p.add_argument("--scale-steps", type=int, default=20)
+        p.add_argument("--only", default="percall,fire_steps,fire_from_random,hessian",
+                       help="comma list of the sections to run")
+
+    @classmethod
+    def smoke(cls, o):
+        o.sizes, o.step_sizes, o.random_sizes = "256", "256", "256"
+        o.rounds, o.batch_s, o.fire_steps = 1, 0.01, 5
+        o.scale, o.scale_pressure, o.scale_steps = 256, 1e-3, 2
+
+    def setup(self):
+        warm_up()
+        o = self.options
+        quick = o.mode == "quick"
+        self.sizes = [int(s) for s in o.sizes.split(",")] if o.sizes else \
+            list(QUICK_SIZES if quick else FULL_SIZES)
+        self.step_sizes = [int(s) for s in o.step_sizes.split(",")] if o.step_sizes else \
+            ([16384, 65536] if quick else [16384, 65536, 262144])
+        self.random_sizes = [int(s) for s in o.random_sizes.split(",")] if o.random_sizes \
+            else ([16384] if quick else [65536])
+        self.base = _relaxed(min(self.step_sizes))
+        for n_threads in (1, 2):      # every threaded path compiled before any clock
+            with threads.threads(n_threads, min_discs=0):
+                a = self.base.copy()
+                a.calc = GranularCalculator()
+                a.get_stress()
+                hessian_matrix(a.calc, a)
+                FIRE(a, logfile=None).run(fmax=1e-3, steps=3)
+                FIRE(a, logfile=None, pressure=1e-3).run(fmax=1e-3, steps=3)
+
+    def run(self):
+        o = self.options
+        only = set(o.only.split(","))
+        out = {"percall": [], "fire_steps": [], "fire_from_random": [], "hessian": [],
+               "min_discs": threads.MIN_DISCS, "scale": None}
+        for n in self.sizes if "percall" in only else ():
+            self.log(f"percall N = {n}")
+            out["percall"].append(percall(n, o.rounds, o.batch_s))
+        for n in self.step_sizes:
+            if "fire_steps" in only:
+                self.log(f"FIRE steps N = {n}")
+                out["fire_steps"].append(fire_steps(self.base, n, max(2, o.rounds // 2),
+                                                    o.fire_steps))
+            if "hessian" in only:
+                self.log(f"Hessian N = {n}")
+                out["hessian"].append(hessian(self.base, n, o.rounds, o.batch_s))
+        for n in self.random_sizes if "fire_from_random" in only else ():
+            self.log(f"FIRE from random N = {n}")
+            out["fire_from_random"].append(fire_from_random(n, 1e-8))
+        if o.scale:
+            out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2, self.log)
+        return out
+
+    def report(self, r):
+        def ms(entry, key):
+            return entry[key]["median_s"]
+
+        lines = ["Energy, forces and stress through the calculator, the list reused "
+                 "(median over interleaved calls; ratio = 1 thread / 2 threads; 'package': "
+                 f"2 threads, serial below {r['min_discs']} discs; control: the machine's "
+                 "2-thread ratio on a compute-bound loop in the same rounds):", "",
+                 "| N | 1 thread, us | ns/disc | 2 threads, us | ns/disc | ratio | package, us "
+                 "| control |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for e in r["percall"]:
+            n = e["n"]
+            a, b, c = ms(e, "1 thread"), ms(e, "2 threads"), ms(e, "package")
+            ctl = ms(e, "control 1") / ms(e, "control 2")
+            lines.append(f"| {n} | {a * 1e6:.0f} | {a * 1e9 / n:.1f} | {b * 1e6:.0f} | "
+                         f"{b * 1e9 / n:.1f} | {a / b:.2f} | {c * 1e6:.0f} | {ctl:.2f} |")
+        by_n = {e["n"]: e for e in r["percall"]}
+        if 16384 in by_n and max(by_n) > 16384:
+            big = max(by_n)
+            for key in ("1 thread", "2 threads"):
+                per = [ms(by_n[m], key) / m for m in (16384, big)]
+                lines.append(f"\nPer disc at N = {big} against 16384, {key}: "
+                             f"{per[1] / per[0]:.2f}")
+        lines += ["", "FIRE steps at fixed cell, no list build (median over rounds, per step):",
+                  "", "| N | 1 thread, us | 2 threads, us | ratio | builds |",
+                  "|---:|---:|---:|---:|---:|"]
+        for e in r["fire_steps"]:
+            a, b = ms(e, "1 thread"), ms(e, "2 threads")
+            lines.append(f"| {e['n']} | {a * 1e6:.0f} | {b * 1e6:.0f} | {a / b:.2f} | "
+                         f"{max(e['builds'].values()) - 1} |")
+        lines += ["", "FIRE from random (phi = 0.88) to max|F_i| < 1e-8, time to the result:",
+                  "", "| N | threads | s | steps | builds | one build, s | builds' share |",
+                  "|---:|---:|---:|---:|---:|---:|---:|"]
+        for e in r["fire_from_random"]:
+            for key in ("1 thread", "2 threads"):
+                x = e[key]
+                share = x["builds"] * x["build_s"] / x["seconds"]
+                lines.append(f"| {e['n']} | {key} | {x['seconds']:.1f} | {x['steps']} | "
+                             f"{x['builds']} | {x['build_s']:.3f} | {share:.0%} |")
+            a, b = e["1 thread"], e["2 threads"]
+            lines.append(f"| {e['n']} | ratio | {a['seconds'] / b['seconds']:.2f} | per step "
+                         f"{(a['seconds'] / a['steps']) / (b['seconds'] / b['steps']):.2f} "
+                         "| | | |")
+        lines += ["", "Hessian assembly (median over interleaved calls):", "",
+                  "| N | 1 thread, ms | 2 threads, ms | ratio |", "|---:|---:|---:|---:|"]
+        for e in r["hessian"]:
+            a, b = ms(e, "1 thread"), ms(e, "2 threads")
+            lines.append(f"| {e['n']} | {a * 1e3:.1f} | {b * 1e3:.1f} | {a / b:.2f} |")
+        s = r.get("scale")
+        if s:
+            j, q = s["jam"], s["aqs"]
+            lines += ["", f"Scale run on {s['threads']} threads: N = {s['n']} jammed at p = "
+                      f"{s['pressure']:g}, then {s['aqs_steps']} AQS steps of 1e-4:", "",
+                      "| stage | s | force evaluations | list builds | peak memory, MB |",
+                      "|---|---:|---:|---:|---:|",
+                      f"| jam (p = {j['pressure']:.3g}, phi = {j['phi']:.5f}, {j['iterations']} "
+                      f"minimisations) | {j['seconds']:.0f} | {j['steps']:,} | {j['builds']} | "
+                      f"{j['peak_mb']:.0f} |",
+                      f"| AQS | {q['seconds']:.0f} | {q['force_evaluations']:,} | {q['builds']} "
+                      f"| {q['peak_mb']:.0f} |"]
+        return "\n".join(lines)
+
+
+STUDY = Threads
+
+
+def scale_run(n, pressure, aqs_steps, n_threads, log):
+    """One jammed packing of ``n`` discs at ``pressure`` and its ``aqs_steps`` AQS steps of
+    1e-4, on ``n_threads``: seconds, optimiser steps (one force evaluation each, plus one
+    per run), list builds and this process's peak memory after each stage."""
+    import resource
+
+    from ase_granular import jam, quasistatic_shear
+
+    def peak_mb():
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+    atoms = random_packing(n, 0.84, seed=7)
+    atoms.calc = calc = GranularCalculator()
+    out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps}
+    with threads.threads(n_threads, min_discs=0):
+        t0 = time.perf_counter()
+        result = jam(atoms, pressure)
+        out["jam"] = {"seconds": time.perf_counter() - t0, "steps": int(result["steps"]),
+                      "iterations": int(result["iterations"]),
+                      "pressure": float(result["pressure"]), "phi": float(result["phi"]),
+                      "builds": int(calc.neighbour_list.builds), "peak_mb": peak_mb()}
+        log(f"scale run: jammed in {out['jam']['seconds']:.0f} s")
+        builds = calc.neighbour_list.builds
+        t0 = time.perf_counter()
+        records = quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, progress=False)
+        out["aqs"] = {"seconds": time.perf_counter() - t0,
+                      "force_evaluations": int(sum(r["force_evaluations"] for r in records)),
+                      "builds": int(calc.neighbour_list.builds - builds), "peak_mb": peak_mb(),
+                      "shear_stress": [r["shear_stress"] for r in records]}
+    return out
