@@ -16,7 +16,9 @@ Layout: a ``scipy.sparse`` CSR matrix in the user's disc order, rows
 (``ndim=3``, for ASE tools), sorted column indices, no duplicates (contacts of
 one pair through several images summed), every disc's diagonal block present;
 entries in energy / length**2.  One compiled kernel assembles it from the
-cached list, reusing per-thread scratch arrays (``_workspace``).
+cached list, reusing per-thread scratch arrays (``_workspace``), serially or
+in the chunks of the list's plan (:mod:`ase_granular.threads`: the same
+matrix, its diagonal blocks summed in another order).
 
 Derivation: ``docs/theory.md``, section "The Hessian"; why the assembly is a
 gather with a sorting network: ``docs/performance.md``, "Why the assembly
@@ -26,9 +28,10 @@ import threading
 
 import numpy as np
 import scipy.sparse
+from numba import prange
 
 from .contact import derivatives, in_contact
-from .jit import inline, jit
+from .jit import inline, jit, pjit
 from .kernels import carries_overlaps, entry_geometry, entry_vector
 
 
@@ -111,6 +114,28 @@ def contact_stiffness(overlap_p, given, p, dx, dy, sigma, k, alpha):
 
 
 @inline
+def _block_of(phi1, phi2, d, dx, dy):
+    """The 2x2 block ``K = phi'' n n^T + (phi' / d)(I - n n^T)`` of a contact at ``D = (dx, dy)``,
+    ``d = |D|``: ``(kxx, kxy, kyy)``."""
+    inv = 1.0 / d
+    nx = dx * inv
+    ny = dy * inv
+    ct = phi1 * inv
+    return phi2 * nx * nx + ct * ny * ny, (phi2 - ct) * nx * ny, phi2 * ny * ny + ct * nx * nx
+
+
+@inline
+def _add_end(diag, keys, fill, q, other_block, c, kxx, kxy, kyy):
+    """One end ``q`` of contact ``c``: its block added to ``q``'s diagonal, and a key
+    (``other_block`` as the column) in ``q``'s row."""
+    diag[q, 0] += kxx
+    diag[q, 1] += kxy
+    diag[q, 2] += kyy
+    keys[fill[q]] = (other_block << 32) | c
+    fill[q] += 1
+
+
+@inline
 def _gather(pairs, block, kk, diag, keys, fill, given):
     """The contacts' blocks ``K`` (``kk``), their sums per disc (``diag``) and the row keys
     of :func:`hessian_csr` (``given`` a constant: the view's own overlaps); returns the
@@ -126,28 +151,160 @@ def _gather(pairs, block, kk, diag, keys, fill, given):
                                           alpha)
         if d < 0.0:
             continue
-        inv = 1.0 / d
-        nx = dx * inv
-        ny = dy * inv
-        ct = phi1 * inv
-        kxx = phi2 * nx * nx + ct * ny * ny
-        kxy = (phi2 - ct) * nx * ny
-        kyy = phi2 * ny * ny + ct * nx * nx
+        kxx, kxy, kyy = _block_of(phi1, phi2, d, dx, dy)
         kk[nc, 0] = kxx
         kk[nc, 1] = kxy
         kk[nc, 2] = kyy
-        diag[i, 0] += kxx
-        diag[i, 1] += kxy
-        diag[i, 2] += kyy
-        diag[j, 0] += kxx
-        diag[j, 1] += kxy
-        diag[j, 2] += kyy
-        keys[fill[i]] = (block[j] << 32) | nc
-        fill[i] += 1
-        keys[fill[j]] = (block[i] << 32) | nc
-        fill[j] += 1
+        _add_end(diag, keys, fill, i, block[j], nc, kxx, kxy, kyy)
+        _add_end(diag, keys, fill, j, block[i], nc, kxx, kxy, kyy)
         nc += 1
     return nc
+
+
+@inline
+def _hessian_csr(pairs, index, kept, ndim, work_i, work_f, plan, threaded):
+    """The body of :func:`hessian_csr`, its disc and row loops in the chunks of ``plan`` (a
+    :class:`~ase_granular.threads.ChunkPlan` of the list) and, if ``threaded`` (a
+    constant), its counts and gather too: each chunk adds its contacts to its own discs'
+    rows and leaves those of a later chunk's disc for a serial pass in chunk order, then
+    the image entries (``docs/theory.md``, "Threads: the split of the list").  A contact
+    is then numbered by its list entry, not by its rank among the contacts, which orders
+    a row's repeated pairs alike: only the diagonal blocks' sums are associated
+    differently.  One chunk and not ``threaded`` is the serial assembly."""
+    order = pairs.order_n
+    pi = pairs.i_p
+    pj = pairs.j_p
+    n = order.shape[0]
+    n_kept = kept.shape[0]
+    m = pi.shape[0]
+    e_lo, d_lo, s_off = plan
+    chunks = d_lo.shape[0] - 1
+    block = work_i[0:n]                  # row block of each internal disc, or -1
+    internal = work_i[n:2 * n]           # internal number of each user disc
+    bptr = work_i[2 * n:3 * n + 1]       # first block of each internal row
+    fill = work_i[3 * n + 1:4 * n + 1]   # next free block of each internal row
+    unique = work_i[4 * n + 1:5 * n + 1]  # distinct columns of each internal row
+    for t in prange(chunks):
+        for q in range(d_lo[t], d_lo[t + 1]):
+            block[q] = index[order[q]]
+            internal[order[q]] = q
+    # room for a block per listed pair in both rows (an upper bound), the diagonal first
+    bptr[:] = 0
+    first = 0
+    if threaded:
+        first = e_lo[chunks]
+        spill = np.zeros(s_off[chunks], np.int64)
+        for t in prange(chunks):   # zero shift: i < j, i a disc of the chunk's own
+            own_hi = d_lo[t + 1]
+            for p in range(e_lo[t], e_lo[t + 1]):
+                bptr[pi[p] + 1] += 1
+                j = np.int64(pj[p])
+                if j < own_hi:
+                    bptr[j + 1] += 1
+                else:
+                    spill[s_off[t] + j - own_hi] += 1
+        for t in range(chunks):
+            for r in range(s_off[t], s_off[t + 1]):
+                bptr[d_lo[t + 1] + r - s_off[t] + 1] += spill[r]
+    for p in range(first, m):
+        if pi[p] != pj[p]:
+            bptr[pi[p] + 1] += 1
+            bptr[pj[p] + 1] += 1
+    for t in range(n):       # at least _NETWORK slots per row: the sort writes all of them
+        bptr[t + 1] = bptr[t] + max(bptr[t + 1] + 1, _NETWORK)
+        fill[t] = bptr[t] + 1
+    # a row's blocks are keys (column << 32 | contact number), the diagonal
+    # block has contact number DIAGONAL; K is kept once per contact
+    keys = work_i[5 * n + 1:5 * n + 1 + bptr[n]]
+    for t in prange(chunks):
+        for q in range(d_lo[t], d_lo[t + 1]):
+            keys[bptr[q]] = (block[q] << 32) | _DIAGONAL
+    kk = work_f[:3 * m].reshape((m, 3))                  # K of each contact: xx, xy, yy
+    diag = work_f[3 * m:3 * (m + n)].reshape((n, 3))    # sum of K of each disc
+    diag[:] = 0.0
+    given = carries_overlaps(pairs)
+    if threaded:
+        _gather_chunked(pairs, block, kk, diag, keys, fill, plan, given)
+    elif given:      # one copy of the gather for each: see entry_geometry
+        _gather(pairs, block, kk, diag, keys, fill, True)
+    else:
+        _gather(pairs, block, kk, diag, keys, fill, False)
+    # each row sorted by column, its distinct columns counted; memory is read in
+    # internal order throughout
+    unique[:] = 0
+    for t in prange(chunks):
+        _sort_rows(keys, bptr, fill, block, unique, d_lo[t], d_lo[t + 1])
+    # user rows ndim q + r, r = 0, 1 (r = 2 empty), two entries per block
+    indptr = np.empty(ndim * n_kept + 1, np.int32)
+    pos = 0
+    for q in range(n_kept):
+        span = 2 * unique[internal[kept[q]]]
+        indptr[ndim * q] = pos
+        indptr[ndim * q + 1] = pos + span
+        if ndim == 3:
+            indptr[ndim * q + 2] = pos + 2 * span
+        pos += 2 * span
+    indptr[ndim * n_kept] = pos
+    data = np.empty(pos)
+    indices = np.empty(pos, np.int32)
+    for t in prange(chunks):
+        _write_rows(keys, bptr, fill, block, diag, kk, indptr, ndim, data, indices, d_lo[t],
+                    d_lo[t + 1])
+    return data, indices, indptr
+
+
+@inline
+def _gather_chunked(pairs, block, kk, diag, keys, fill, plan, given):
+    """:func:`_gather` in the chunks of ``plan``, each contact numbered by its entry (the
+    caller's notes): a chunk's contacts on its own discs in parallel, those on a later
+    chunk's disc after, in chunk order, then the image entries."""
+    e_lo, d_lo, _ = plan
+    chunks = d_lo.shape[0] - 1
+    radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    overlap_p, vector_pc = pairs.overlap_p, pairs.vector_pc
+    later = np.empty(max(e_lo[chunks], 1), np.int64)   # entries left for the serial pass
+    counts = np.zeros(chunks, np.int64)
+    for t in prange(chunks):
+        own_hi = d_lo[t + 1]
+        left = e_lo[t]
+        for p in range(e_lo[t], e_lo[t + 1]):
+            i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
+            if i == j or block[i] < 0 or block[j] < 0:
+                continue
+            d, phi1, phi2 = contact_stiffness(overlap_p, given, p, dx, dy, radii[i] + radii[j],
+                                              k, alpha)
+            if d < 0.0:
+                continue
+            kxx, kxy, kyy = _block_of(phi1, phi2, d, dx, dy)
+            kk[p, 0] = kxx
+            kk[p, 1] = kxy
+            kk[p, 2] = kyy
+            _add_end(diag, keys, fill, i, block[j], p, kxx, kxy, kyy)
+            if j < own_hi:
+                _add_end(diag, keys, fill, j, block[i], p, kxx, kxy, kyy)
+            else:
+                later[left] = p
+                left += 1
+        counts[t] = left - e_lo[t]
+    for t in range(chunks):
+        for r in range(e_lo[t], e_lo[t] + counts[t]):
+            p = later[r]
+            _add_end(diag, keys, fill, pairs.j_p[p], block[pairs.i_p[p]], p, kk[p, 0], kk[p, 1],
+                     kk[p, 2])
+    for p in range(e_lo[chunks], pairs.i_p.shape[0]):
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
+        if i == j or block[i] < 0 or block[j] < 0:
+            continue
+        d, phi1, phi2 = contact_stiffness(overlap_p, given, p, dx, dy, radii[i] + radii[j], k,
+                                          alpha)
+        if d < 0.0:
+            continue
+        kxx, kxy, kyy = _block_of(phi1, phi2, d, dx, dy)
+        kk[p, 0] = kxx
+        kk[p, 1] = kxy
+        kk[p, 2] = kyy
+        _add_end(diag, keys, fill, i, block[j], p, kxx, kxy, kyy)
+        _add_end(diag, keys, fill, j, block[i], p, kxx, kxy, kyy)
 
 
 @jit
@@ -168,53 +325,26 @@ def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
     each row sorted by column with repeated pairs summed.  Only the three
     output arrays are allocated.
     """
-    order = pairs.order_n
-    pi = pairs.i_p
-    pj = pairs.j_p
-    radii = pairs.radius_n
-    k = pairs.k
-    alpha = pairs.alpha
-    n = order.shape[0]
-    n_kept = kept.shape[0]
-    m = pi.shape[0]
-    block = work_i[0:n]                  # row block of each internal disc, or -1
-    internal = work_i[n:2 * n]           # internal number of each user disc
-    bptr = work_i[2 * n:3 * n + 1]       # first block of each internal row
-    fill = work_i[3 * n + 1:4 * n + 1]   # next free block of each internal row
-    unique = work_i[4 * n + 1:5 * n + 1]  # distinct columns of each internal row
-    for t in range(n):
-        block[t] = index[order[t]]
-        internal[order[t]] = t
-    # room for a block per listed pair in both rows (an upper bound), the diagonal first
-    bptr[:] = 0
-    for p in range(m):
-        if pi[p] != pj[p]:
-            bptr[pi[p] + 1] += 1
-            bptr[pj[p] + 1] += 1
-    for t in range(n):       # at least _NETWORK slots per row: the sort writes all of them
-        bptr[t + 1] = bptr[t] + max(bptr[t + 1] + 1, _NETWORK)
-        fill[t] = bptr[t] + 1
-    # a row's blocks are keys (column << 32 | contact number), the diagonal
-    # block has contact number DIAGONAL; K is kept once per contact
-    keys = work_i[5 * n + 1:5 * n + 1 + bptr[n]]
-    for t in range(n):
-        keys[bptr[t]] = (block[t] << 32) | _DIAGONAL
-    kk = work_f[:3 * m].reshape((m, 3))                  # K of each contact: xx, xy, yy
-    diag = work_f[3 * m:3 * (m + n)].reshape((n, 3))    # sum of K of each disc
-    diag[:] = 0.0
-    if carries_overlaps(pairs):      # one copy of the gather for each: see entry_geometry
-        nc = _gather(pairs, block, kk, diag, keys, fill, True)
-    else:
-        nc = _gather(pairs, block, kk, diag, keys, fill, False)
+    n = pairs.order_n.shape[0]
+    one = (np.array([0, 0], np.int64), np.array([0, n], np.int64), np.zeros(2, np.int64))
+    return _hessian_csr(pairs, index, kept, ndim, work_i, work_f, one, False)
 
-    # sort each row by column: a fixed sorting network for up to 8 keys (the
-    # diagonal and 7 contacts; branch-free: rows are short and their columns
-    # random, where a branching sort mispredicts), odd-even transposition for
-    # longer rows, then count the distinct columns (two contacts
-    # of one pair through different images share a block).  Rows of left-out
-    # discs are skipped.  Memory is read in internal order throughout.
-    unique[:] = 0
-    for t in range(n):
+
+@pjit
+def hessian_csr_threaded(pairs, index, kept, ndim, work_i, work_f, e_lo, d_lo, s_off):
+    """:func:`hessian_csr` in the chunks of a :class:`~ase_granular.threads.ChunkPlan` of the
+    list, a thread each: the same matrix, its diagonal blocks to round-off."""
+    return _hessian_csr(pairs, index, kept, ndim, work_i, work_f, (e_lo, d_lo, s_off), True)
+
+
+@inline
+def _sort_rows(keys, bptr, fill, block, unique, lo_row, hi_row):
+    """Internal rows ``lo_row..hi_row``: sort each row's keys by column (a fixed sorting
+    network for up to 8 keys, the diagonal and 7 contacts, branch-free: rows are short and
+    their columns random, where a branching sort mispredicts; odd-even transposition for
+    longer rows), then count its distinct columns (two contacts of one pair through
+    different images share a block).  Rows of left-out discs are skipped."""
+    for t in range(lo_row, hi_row):
         if block[t] < 0:
             continue
         lo = bptr[t]
@@ -233,20 +363,13 @@ def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
             distinct += (keys[w] >> 32) != (keys[w - 1] >> 32)
         unique[t] = distinct
 
-    # user rows ndim q + r, r = 0, 1 (r = 2 empty), two entries per block
-    indptr = np.empty(ndim * n_kept + 1, np.int32)
-    pos = 0
-    for q in range(n_kept):
-        span = 2 * unique[internal[kept[q]]]
-        indptr[ndim * q] = pos
-        indptr[ndim * q + 1] = pos + span
-        if ndim == 3:
-            indptr[ndim * q + 2] = pos + 2 * span
-        pos += 2 * span
-    indptr[ndim * n_kept] = pos
-    data = np.empty(pos)
-    indices = np.empty(pos, np.int32)
-    for t in range(n):                  # sequential reads, each row written in one place
+
+@inline
+def _write_rows(keys, bptr, fill, block, diag, kk, indptr, ndim, data, indices, lo_row,
+                hi_row):
+    """Internal rows ``lo_row..hi_row`` into the CSR arrays (each row in its own place:
+    sequential reads), a repeated pair's blocks summed."""
+    for t in range(lo_row, hi_row):
         q = block[t]
         if q < 0:
             continue
@@ -279,7 +402,6 @@ def hessian_csr(pairs, index, kept, ndim, work_i, work_f):
             data[row0 + 1] = vxy
             data[row1] = vxy
             data[row1 + 1] = vyy
-    return data, indices, indptr
 
 
 def disc_index(n, discs=None):
@@ -344,8 +466,12 @@ def hessian_matrix(calc, atoms, ndim=2, discs=None):
     # upper bound of the entries: 4 per diagonal block and 8 per listed pair
     if 4 * len(kept) + 8 * len(pairs.i_p) >= 2 ** 31 - 1:
         raise ValueError("the Hessian is too large for 32-bit sparse indices")
-    data, indices, indptr = hessian_csr(pairs, index, kept, ndim,
-                                        *_workspace(len(pairs.order_n), len(pairs.i_p)))
+    work = _workspace(len(pairs.order_n), len(pairs.i_p))
+    plan = calc.chunk_plan()
+    if plan is None:
+        data, indices, indptr = hessian_csr(pairs, index, kept, ndim, *work)
+    else:
+        data, indices, indptr = hessian_csr_threaded(pairs, index, kept, ndim, *work, *plan)
     size = ndim * len(kept)
     out = scipy.sparse.csr_matrix((data, indices, indptr), shape=(size, size), copy=False)
     out.has_sorted_indices = True

@@ -257,3 +257,42 @@ def test_small_systems_stay_serial():
         assert len(atoms.calc.chunk_plan().e_lo) == 3
     with threads.threads(1, min_discs=0):
         assert atoms.calc.chunk_plan() is None
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(2, 300), phi=st.floats(0.5, 1.3), tilt=st.floats(-3.0, 3.0),
+       chunks=st.integers(2, 6), seed=st.integers(0, 2 ** 31 - 1),
+       alpha=st.sampled_from([2.0, 2.5]), ndim=st.sampled_from([2, 3]),
+       subset=st.booleans())
+def test_threaded_hessian_is_the_serial_one(n, phi, tilt, chunks, seed, alpha, ndim, subset):
+    from ase_granular import hessian
+    atoms = random_packing(n, phi, tilt=tilt, seed=seed)
+    atoms.calc = calc = GranularCalculator(alpha=alpha)
+    atoms.get_forces()
+    discs = np.arange(n)[::2] if subset else None
+    serial = hessian.hessian_matrix(calc, atoms, ndim=ndim, discs=discs)
+    plan = _plan(calc, chunks)
+    pairs = calc.pair_view(atoms)
+    index, kept = hessian.disc_index(n, discs)
+    data, indices, indptr = hessian.hessian_csr_threaded(
+        pairs, index, kept, ndim, *hessian._workspace(n, len(pairs.i_p)), *plan)
+    np.testing.assert_array_equal(indptr, serial.indptr)
+    np.testing.assert_array_equal(indices, serial.indices)
+    # off the diagonal blocks the same bits; on them the same sums, associated otherwise
+    rows = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+    off = rows // ndim != indices // ndim
+    np.testing.assert_array_equal(data[off], serial.data[off])
+    # a diagonal block sums a row's m contact blocks: two orders differ by 2 gamma_m sum|K|
+    scale = np.abs(serial.data).max() if len(serial.data) else 1.0
+    m = max(int(np.diff(indptr).max()) // 2, 1) if len(indptr) > 1 else 1
+    np.testing.assert_allclose(data[~off], serial.data[~off], rtol=0,
+                               atol=2 * (m + 1) * m * EPS * max(scale, 1e-300))
+
+
+def test_the_calculators_hessian_uses_the_threads():
+    atoms = random_packing(400, 0.9, seed=2)
+    atoms.calc = GranularCalculator()
+    serial = atoms.calc.get_hessian(atoms).toarray()
+    with threads.threads(2, min_discs=0):
+        threaded = atoms.calc.get_hessian(atoms).toarray()
+    np.testing.assert_allclose(threaded, serial, rtol=0, atol=1e-14)
