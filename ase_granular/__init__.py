@@ -7,11 +7,13 @@ workflows; everything else lives in namespaces, one module a room, in layers
 
 - the ASE face: :mod:`~ase_granular.calculator`, :mod:`~ase_granular.ase_plugin`;
 - the core: :mod:`~ase_granular.neighbours` (matscipy list, its cache and
-  reuse bound, the pair view), :mod:`~ase_granular.cell` (2D cell geometry),
+  reuse bound, the pair view; :mod:`~ase_granular.placement` puts the discs in
+  its cell), :mod:`~ase_granular.cell` (2D cell geometry),
   :mod:`~ase_granular.contact` (the contact law and test),
   :mod:`~ase_granular.kernels` (compiled pair kernels, serial and threaded),
   :mod:`~ase_granular.threads` (how many threads one packing's kernels use, and
-  how a list is split among them), :mod:`~ase_granular.jit` (the numba decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them),
+  how a list is split among them), :mod:`~ase_granular.jit` (the numba
+  decorators), :mod:`~ase_granular.interrupts` (Ctrl-C around them),
   :mod:`~ase_granular.linalg` (one factorisation with its inertia, one CG, the
   pinned solve; :mod:`~ase_granular.ldl` its compiled kernels);
 - optimisers: :mod:`~ase_granular.optimize` (a subpackage, as ``ase.optimize``:
@@ -57,7 +59,7 @@ _NAMESPACES = ("analysis", "cell", "certificate", "contact", "cycles", "elastici
                "io",
                "jambashbulk",
                "jamming", "kernels", "linalg", "modes", "neighbours", "optimize", "packing",
-               "shear", "statistics", "sweep", "threads")
+               "placement", "shear", "statistics", "sweep", "threads")
 
 __all__ = list(_NAMES) + list(_NAMESPACES)
 __version__ = "0.1.0"

@@ -257,7 +257,12 @@ def _hessian_csr(pairs, index, kept, ndim, work_i, work_f, plan, threaded):
 def _gather_chunked(pairs, block, kk, diag, keys, fill, plan, given):
     """:func:`_gather` in the chunks of ``plan``, each contact numbered by its entry (the
     caller's notes): a chunk's contacts on its own discs in parallel, those on a later
-    chunk's disc after, in chunk order, then the image entries."""
+    chunk's disc after, in chunk order, then the image entries.
+
+    Each entry's first steps are :func:`_gather`'s, written out again: an inline
+    helper for them that returns early made the serial gather twice as slow
+    (6.6 against 3.3 ms at N = 16384, measured), and the serial path keeps its speed.
+    """
     e_lo, d_lo, _ = plan
     chunks = d_lo.shape[0] - 1
     radii, k, alpha = pairs.radius_n, pairs.k, pairs.alpha

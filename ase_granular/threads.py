@@ -9,10 +9,11 @@ scheduling: the same thread count gives the same bits.  Different thread
 counts agree to round-off (the per-disc sums are associated differently);
 one thread is the serial kernel itself.
 
-The count follows numba's: ``NUMBA_NUM_THREADS`` (default: every core)
-bounds it, and ``ASE_GRANULAR_THREADS`` in the environment, or
-:func:`set_threads` / :func:`threads` at run time, chooses it (default: all of
-numba's).  Systems below :data:`MIN_DISCS` discs (``ASE_GRANULAR_MIN_DISCS``
+The count follows numba's: ``ASE_GRANULAR_THREADS`` in the environment, or
+:func:`set_threads` / :func:`threads` at run time, chooses it (default:
+``NUMBA_NUM_THREADS``, numba's own, every core unless set).  It is the number
+of chunks; they run on at most ``NUMBA_NUM_THREADS`` threads, so a count above
+the cores gives the bits that many cores would, only slower.  Systems below :data:`MIN_DISCS` discs (``ASE_GRANULAR_MIN_DISCS``
 in the environment, or ``min_discs=``) run serially whatever the setting:
 there a parallel region's start costs more than it saves (measured in
 ``docs/performance.md``, "One packing on every core").  The threading layer
@@ -42,14 +43,16 @@ _ENV = "ASE_GRANULAR_THREADS"
 _ENV_MIN = "ASE_GRANULAR_MIN_DISCS"
 
 
+#: the largest count accepted (a guard against a typo; chunks beyond the cores are allowed)
+MAX_THREADS = 1024
+
+
 def _checked(n, name):
     if isinstance(n, bool) or not isinstance(n, (int,)) and not hasattr(n, "__index__"):
         raise TypeError(f"{name} must be a whole number of threads, got {n!r}")
     n = int(n)
-    limit = numba.config.NUMBA_NUM_THREADS
-    if not 1 <= n <= limit:
-        raise ValueError(f"{name} must be between 1 and {limit} (NUMBA_NUM_THREADS; set that "
-                         f"variable before numba is imported for more), got {n}")
+    if not 1 <= n <= MAX_THREADS:
+        raise ValueError(f"{name} must be between 1 and {MAX_THREADS}, got {n}")
     return n
 
 
@@ -115,14 +118,15 @@ def threads(n, min_discs=None):
 def chunks_for(n_discs):
     """How many chunks a kernel on ``n_discs`` discs splits into now (1: the serial kernel).
 
-    Sets numba's per-thread count to match where it differs, so the chunks
-    run on that many threads.
+    Sets numba's per-thread count to match (at most ``NUMBA_NUM_THREADS``)
+    where it differs, so the chunks run on that many threads.
     """
     t = _setting["threads"]
     if t == 1 or n_discs < _setting["min_discs"]:
         return 1
-    if numba.get_num_threads() != t:
-        numba.set_num_threads(t)
+    run_on = min(t, numba.config.NUMBA_NUM_THREADS)
+    if numba.get_num_threads() != run_on:
+        numba.set_num_threads(run_on)
     return t
 
 

@@ -133,8 +133,18 @@ def fire_steps(base, n, rounds, steps):
             return seconds, steps
         return run
 
+    def control(n_threads):
+        a = np.random.default_rng(0).random(2_000_000)
+
+        def run():
+            t0 = time.perf_counter()
+            _control(a, n_threads)
+            return time.perf_counter() - t0, 1
+        return run
+
     out = timing.interleaved_blocks({"1 thread": block("1 thread", 1),
-                                     "2 threads": block("2 threads", 2)}, rounds)
+                                     "2 threads": block("2 threads", 2),
+                                     "control 1": control(1), "control 2": control(2)}, rounds)
     out["n"], out["steps"], out["builds"] = n, steps, builds
     return out
 
@@ -173,10 +183,17 @@ def hessian(base, n, rounds, batch_s):
     atoms = _at_size(base, n)
     atoms.get_forces()
     cases = [timing.Case("1 thread", _with(1, 0, lambda: hessian_matrix(atoms.calc, atoms))),
-             timing.Case("2 threads", _with(2, 0, lambda: hessian_matrix(atoms.calc, atoms)))]
+             timing.Case("2 threads", _with(2, 0, lambda: hessian_matrix(atoms.calc, atoms))),
+             control_case("control 1", 1), control_case("control 2", 2)]
     out = timing.interleaved(cases, rounds, batch_s)
     out["n"] = n
     return out
+
+
+def _control_ratio(entry):
+    if "control 1" not in entry:
+        return "-"
+    return f"{entry['control 1']['median_s'] / entry['control 2']['median_s']:.2f}"
 
 
 class Threads(Study):
@@ -271,12 +288,12 @@ class Threads(Study):
                 lines.append(f"\nPer disc at N = {big} against 16384, {key}: "
                              f"{per[1] / per[0]:.2f}")
         lines += ["", "FIRE steps at fixed cell, no list build (median over rounds, per step):",
-                  "", "| N | 1 thread, us | 2 threads, us | ratio | builds |",
-                  "|---:|---:|---:|---:|---:|"]
+                  "", "| N | 1 thread, us | 2 threads, us | ratio | builds | control |",
+                  "|---:|---:|---:|---:|---:|---:|"]
         for e in r["fire_steps"]:
             a, b = ms(e, "1 thread"), ms(e, "2 threads")
             lines.append(f"| {e['n']} | {a * 1e6:.0f} | {b * 1e6:.0f} | {a / b:.2f} | "
-                         f"{max(e['builds'].values()) - 1} |")
+                         f"{max(e['builds'].values()) - 1} | {_control_ratio(e)} |")
         lines += ["", "FIRE from random (phi = 0.88) to max|F_i| < 1e-8, time to the result:",
                   "", "| N | threads | s | steps | builds | one build, s | builds' share |",
                   "|---:|---:|---:|---:|---:|---:|---:|"]
@@ -291,10 +308,12 @@ class Threads(Study):
                          f"{(a['seconds'] / a['steps']) / (b['seconds'] / b['steps']):.2f} "
                          "| | | |")
         lines += ["", "Hessian assembly (median over interleaved calls):", "",
-                  "| N | 1 thread, ms | 2 threads, ms | ratio |", "|---:|---:|---:|---:|"]
+                  "| N | 1 thread, ms | 2 threads, ms | ratio | control |",
+                  "|---:|---:|---:|---:|---:|"]
         for e in r["hessian"]:
             a, b = ms(e, "1 thread"), ms(e, "2 threads")
-            lines.append(f"| {e['n']} | {a * 1e3:.1f} | {b * 1e3:.1f} | {a / b:.2f} |")
+            lines.append(f"| {e['n']} | {a * 1e3:.1f} | {b * 1e3:.1f} | {a / b:.2f} | "
+                         f"{_control_ratio(e)} |")
         s = r.get("scale")
         if s:
             j, q = s["jam"], s["aqs"]

@@ -220,6 +220,18 @@ def test_bad_thread_counts_are_refused(bad, error):
     assert threads.get_threads() == before
 
 
+def test_more_threads_than_cores_gives_that_many_chunks():
+    atoms = random_packing(500, 0.9, seed=4)
+    atoms.calc = GranularCalculator()
+    view = atoms.calc.pair_view(atoms)
+    with threads.threads(7, min_discs=0):
+        atoms.calc.reset()        # else ASE's cache answers, with the serial forces
+        forces = atoms.calc.get_forces(atoms)
+        assert len(atoms.calc.chunk_plan().e_lo) == 8
+    np.testing.assert_array_equal(forces, kernels.evaluate_energy_forces(view, _plan(
+        atoms.calc, 7))[1])
+
+
 def test_bad_min_discs_is_refused():
     with pytest.raises(ValueError, match="min_discs"):
         threads.set_threads(1, min_discs=-3)
@@ -296,3 +308,40 @@ def test_the_calculators_hessian_uses_the_threads():
     with threads.threads(2, min_discs=0):
         threaded = atoms.calc.get_hessian(atoms).toarray()
     np.testing.assert_allclose(threaded, serial, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("new_cell", [False, True])
+def test_threaded_placement_is_the_serial_one_bit_for_bit(rng, new_cell):
+    from ase_granular import neighbours
+    atoms = random_packing(3000, 0.9, tilt=0.4, seed=9)
+    atoms.calc = GranularCalculator()
+    atoms.get_forces()
+    nl = atoms.calc.neighbour_list
+    geo = nl._geometry
+    moved = atoms.positions.copy()
+    moved[:, :2] += rng.normal(scale=0.02, size=(len(atoms), 2))
+    moved[::7, :2] += 40.0 * atoms.cell.array[0, :2]          # wrapped by a lattice vector
+    outs = []
+    for chunks in (1, 2, 5):
+        x, seen, m, w, x_ref = (np.zeros_like(geo.x), np.zeros_like(moved), nl._wraps.copy(),
+                                geo.w.copy(), geo.x_ref.copy())
+        s_ref = nl._s_build_user if new_cell else geo.x[:0]
+        args = (moved, nl.rank, geo.B_inv, geo.B, s_ref, True, x_ref, w, m, geo.h2, x, seen)
+        if chunks == 1 and new_cell:
+            umax2 = neighbours.place_discs_new_cell(*args)
+        elif chunks == 1:
+            umax2 = neighbours.place_discs(moved, nl.rank, geo.B_inv, geo.B, x_ref, w, m,
+                                           geo.h2, x, seen)
+        else:
+            umax2 = neighbours.place_discs_threaded(chunks, *args)
+        outs.append((umax2, x, seen, m, w))
+    for other in outs[1:]:
+        assert other[0] == outs[0][0]
+        for a, b in zip(outs[0][1:], other[1:]):
+            np.testing.assert_array_equal(a, b)
+    bad = moved.copy()
+    bad[1234, 0] = np.nan
+    assert neighbours.place_discs_threaded(2, bad, nl.rank, geo.B_inv, geo.B, geo.x[:0], False,
+                                           geo.x_ref.copy(), geo.w.copy(), nl._wraps.copy(),
+                                           geo.h2, np.zeros_like(geo.x),
+                                           np.zeros_like(moved)) == -1.0
