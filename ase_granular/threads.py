@@ -1,27 +1,29 @@
-"""How many threads one packing's kernels use, and below which size they run serially.
+"""How many threads one packing's kernels use, and how the list is split among them.
 
 Layer: core settings, read by the kernels' Python entry points and the
 compiled minimisers.  A threaded kernel splits the list's entries into
 ``chunks`` contiguous runs (one per thread), each owning a range of discs in
-the list's spatial order (:func:`ase_granular.kernels.chunk_plan`); nothing
+the list's spatial order (:func:`split_list`, a :class:`ChunkPlan`); nothing
 races, and the result depends on the number of chunks only, never on the
 scheduling: the same thread count gives the same bits.  Different thread
 counts agree to round-off (the per-disc sums are associated differently);
 one thread is the serial kernel itself.
 
-The count follows numba's: ``ASE_GRANULAR_THREADS`` in the environment, or
-:func:`set_threads` / :func:`threads` at run time, chooses it (default:
+``ASE_GRANULAR_THREADS`` in the environment, or :func:`set_threads` /
+:func:`threads` at run time, chooses the count (default:
 ``NUMBA_NUM_THREADS``, numba's own, every core unless set).  It is the number
-of chunks; they run on at most ``NUMBA_NUM_THREADS`` threads, so a count above
-the cores gives the bits that many cores would, only slower.  Systems below :data:`MIN_DISCS` discs (``ASE_GRANULAR_MIN_DISCS``
-in the environment, or ``min_discs=``) run serially whatever the setting:
-there a parallel region's start costs more than it saves (measured in
-``docs/performance.md``, "One packing on every core").  The threading layer
-is numba's choice (``NUMBA_THREADING_LAYER``: OpenMP where it is installed,
-else numba's workqueue, which must not be entered from two Python threads at
-once; the package's own threads, Dask's workers, call the serial kernels).  Ensembles spread
-over processes instead: the Dask workers of :mod:`ase_granular.sweep` run
-one thread each, and so do their kernels.
+of chunks; they run on at most ``NUMBA_NUM_THREADS`` threads, so a count
+above the cores gives the bits that many cores would, only slower.  Systems
+below :data:`MIN_DISCS` discs (``ASE_GRANULAR_MIN_DISCS`` in the
+environment, or ``min_discs=``) run serially whatever the setting: there a
+parallel region's start costs more than it saves (measured in
+``docs/performance.md``, "One packing on every core").
+
+The threading layer is numba's choice (``NUMBA_THREADING_LAYER``: OpenMP
+where it is installed, else numba's workqueue, which must not be entered
+from two Python threads at once).  Ensembles spread over processes instead:
+every task of :mod:`ase_granular.sweep` runs on one thread, whichever backend
+runs it, so its records do not depend on the backend.
 
 The setting is per process and read at each call; numba's own thread count
 (``numba.set_num_threads``) is per thread and is set from it where a
