@@ -6,7 +6,7 @@ class of a returned array (or named tuple) comes from
 ``__new__``.  numba does not check for an exception raised there.  A
 KeyboardInterrupt raised there ends the call in a SystemError chained from
 it; in a named tuple's ``__new__`` it killed the process (no compiled loop
-of the package returns one any more, :func:`ase_granular.optimize.fire._plain`).
+of the package returns one any more, :func:`ase_granular.optimize.fire_step._plain`).
 A compiled FIRE run returns thousands of times a second, so a Ctrl-C lands
 there often.
 

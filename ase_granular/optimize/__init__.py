@@ -2,7 +2,9 @@
 
 - :mod:`~ase_granular.optimize.fire`: the compiled FIRE (fixed cell, or fixed
   pressure with the cell free) and its parameters; at fixed cell it also moves
-  positions in double-double, one calculator call a step;
+  positions in double-double, one calculator call a step; its compiled loops
+  (serial and threaded) in :mod:`~ase_granular.optimize.fire_loops`, the step
+  they share in :mod:`~ase_granular.optimize.fire_step`;
 - :mod:`~ase_granular.optimize.newton`: Newton's method on the exact Hessian,
   globalised by a line search, with a FIRE fallback (its options, checked, in
   :mod:`~ase_granular.optimize.newton_options`);
