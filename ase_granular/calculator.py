@@ -4,14 +4,14 @@ Energy, forces and stress of 2D soft discs on a periodic, possibly sheared
 cell.  Data flows one way: Atoms -> cell checks (:mod:`~ase_granular.cell`)
 -> neighbour list (:mod:`~ase_granular.neighbours`) -> pair view -> kernel
 (:mod:`~ase_granular.kernels`) -> results.  The calculator owns the snapshot
-of the configuration its results belong to; consumers that need the pairs
+of the configuration its results belong to (:mod:`~ase_granular.snapshot`, with the
+exact check of what changed); consumers that need the pairs
 themselves (minimisers, Hessian, analysis) ask :meth:`GranularCalculator.pair_view`.
 Conventions (cell, properties, units, the stress sign): ``docs/theory.md``,
 section "Cell, properties and units".
 """
 import copy
 import numbers
-import warnings
 
 import numpy as np
 from ase import Atoms
@@ -21,8 +21,9 @@ from ase.calculators.calculator import (Calculator, PropertyNotImplementedError,
 from . import extended, kernels
 from .cell import planar_area, planar_cell, plane_slope
 from .hessian import hessian_matrix
-from .jit import inline, jit
-from .neighbours import NO_OVERLAPS, NO_VECTORS, NeighbourList, PairView, default_skin
+from .neighbours import NeighbourList, PairView, default_skin
+from .snapshot import ThicknessDriftWarning  # noqa: F401 (its documented name here too)
+from .snapshot import Snapshot, ThicknessWatch, changes, differ
 from .threads import chunks_for
 
 # properties only the per-disc kernel computes
@@ -143,7 +144,7 @@ class GranularCalculator(Calculator):
         self._nlist = None
         self._asked = set()     # properties asked for the current configuration
         self._anticipated = set()
-        self._thickness = _ThicknessWatch()
+        self._thickness = ThicknessWatch()
         super().__init__(k=k, alpha=alpha, radii=radii, skin=skin, **kwargs)
 
     def __copy__(self):
@@ -385,7 +386,7 @@ class GranularCalculator(Calculator):
         snapshot = old.positions if old is not None and old.positions.shape == \
             positions.shape else np.empty(positions.shape)
         p = self.parameters
-        st = _State(snapshot, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
+        st = Snapshot(snapshot, atoms.cell.array, atoms.pbc, radii, from_atoms, H, volume,
                     slope, (p["k"], p["alpha"], p["skin"]))
         # a change of the out-of-plane parts alone keeps the lattice: no new geometry
         same_cell = old is not None and ("cell" not in changes or np.array_equal(H, old.H))
@@ -483,103 +484,6 @@ def granular_calculator(atoms, who="ase_granular"):
     return calc
 
 
-class ThicknessDriftWarning(UserWarning):
-    """The cell's thickness ``Lz`` keeps changing from call to call (see
-    :class:`_ThicknessWatch`)."""
-
-
-class _ThicknessWatch:
-    """Warns once when the thickness ``V / A`` drifts: changed by more than
-    :attr:`RELATIVE` in the same direction at :attr:`CALLS` cell changes in a
-    row.  The energy does not depend on ``Lz`` (``s_zz = 0``), so an ASE cell
-    filter run at ``scalar_pressure`` without the in-plane mask squeezes it
-    at every step and never converges; a user who sets ``Lz`` once is not
-    warned."""
-
-    RELATIVE = 1e-6
-    CALLS = 3
-
-    def __init__(self):
-        self.run, self.sign, self.warned = 0, 0, False
-
-    def see(self, before, after):
-        change = (after - before) / before
-        sign = int(np.sign(change)) if abs(change) > self.RELATIVE else 0
-        self.run = self.run + 1 if sign and sign == self.sign else (1 if sign else 0)
-        self.sign = sign
-        if self.run >= self.CALLS and not self.warned:
-            self.warned = True
-            warnings.warn(
-                f"the cell's thickness Lz has changed at {self.run} cell changes in a row "
-                f"(now {after:.6g}): the energy does not depend on it (s_zz = 0), so an ASE "
-                "cell filter run at scalar_pressure squeezes it for ever; pass "
-                "mask=[1, 1, 0, 0, 0, 1] to the filter (warned once)",
-                ThicknessDriftWarning, stacklevel=5)
-
-
-class _State:
-    """The configuration the current results belong to (the calculator's own copies).
-
-    ``positions`` is the snapshot for change detection, written by the
-    neighbour list in the pass that reads the positions; ``view`` the
-    :class:`~ase_granular.neighbours.PairView` with this calculator's ``k``
-    and ``alpha``; ``H``, ``volume`` and ``slope`` the cell as the model
-    reads it (:func:`~ase_granular.cell.planar_cell`,
-    :func:`~ase_granular.cell.plane_slope`; ``slope`` None for a cell in
-    the xy-plane).
-    """
-
-    __slots__ = ("positions", "cell", "pbc", "radii", "radii_from_atoms", "H",
-                 "volume", "slope", "model", "view", "_list_view", "lo", "overlap_p",
-                 "vector_pc", "cell_lo")
-
-    def __init__(self, positions, cell, pbc, radii, radii_from_atoms, H, volume, slope, model):
-        self.positions = positions
-        self.cell = np.array(cell, dtype=float)
-        self.pbc = np.array(pbc, dtype=bool)
-        self.radii = radii
-        self.radii_from_atoms = radii_from_atoms
-        self.H = H
-        self.volume = volume
-        self.slope = slope
-        self.model = model            # (k, alpha, skin)
-        self.view = self._list_view = None
-        self.lo = None                # the low parts of the positions (a copy), or None
-        self.overlap_p = NO_OVERLAPS  # their overlaps and pair vectors, in the list's order
-        self.vector_pc = NO_VECTORS
-        self.cell_lo = None           # the cell's low parts (3 x 3, a copy), or None
-
-    def __getstate__(self):
-        # the views of the list's arrays are not copied (see the list's _Geometry): the
-        # copy asks its own list for them
-        state = {name: getattr(self, name) for name in self.__slots__}
-        state["view"] = state["_list_view"] = None
-        return state
-
-    def __setstate__(self, state):
-        for name, value in state.items():
-            setattr(self, name, value)
-
-    def set_view(self, view):
-        """The list's view with this model's ``k`` and ``alpha`` and the state's overlaps (made
-        once per list view)."""
-        if view is not self._list_view:
-            self._list_view = view
-            self.view = view._replace(k=float(self.model[0]), alpha=float(self.model[1]),
-                                      overlap_p=self.overlap_p, vector_pc=self.vector_pc)
-
-    def set_low_parts(self, lo, overlap_p=NO_OVERLAPS, vector_pc=NO_VECTORS, cell_lo=None):
-        """The positions' low parts (or None), the overlaps and pair vectors they give
-        (list order), and the cell's low parts (or None)."""
-        self.lo = lo
-        self.cell_lo = cell_lo
-        if lo is None:
-            overlap_p, vector_pc = NO_OVERLAPS, NO_VECTORS
-        self.overlap_p, self.vector_pc = overlap_p, vector_pc
-        if self.view is not None:
-            self.view = self.view._replace(overlap_p=overlap_p, vector_pc=vector_pc)
-
-
 def _voigt(virials, volume):
     """Rows ``[wxx, wxy, wyx, wyy]`` of virials -> ASE Voigt stress ``-W / V``."""
     out = np.zeros((len(virials), 6))
@@ -653,54 +557,3 @@ def _check_radii(radii):
         raise ValueError("radii contain NaN or inf")
     if not np.all(radii > 0.0):
         raise ValueError("radii must be positive")
-
-
-# ------------------------------------------------------------------ change check
-@inline
-def _differ(a, b):
-    """Whether flat arrays ``a`` and ``b`` differ anywhere (NaN differs from itself).
-
-    Counts mismatches over fixed blocks of 256 without branching, which
-    vectorises, and stops after the first block with one: an unchanged array
-    is read at full speed, a changed one (a move of the discs) usually after
-    its first block.
-    """
-    n = a.shape[0]
-    whole = n - n % 256
-    for start in range(0, whole, 256):
-        count = 0
-        for q in range(256):
-            count += a[start + q] != b[start + q]
-        if count:
-            return True
-    count = 0
-    for q in range(whole, n):
-        count += a[q] != b[q]
-    return count != 0
-
-
-@jit
-def differ(a, b):
-    """Whether arrays ``a`` and ``b`` of one shape differ anywhere (:func:`_differ`)."""
-    return _differ(a.ravel(), b.ravel())
-
-
-@jit
-def changes(positions, old_positions, cell, old_cell, pbc, old_pbc, radius, old_radius):
-    """Exact comparison of a configuration with the last one, in one pass.
-
-    Returns a bit mask: 1 positions, 2 cell, 4 pbc, 8 radius changed.  NaN
-    compares unequal, so a NaN input is always seen as a change.  Shapes must
-    match.
-    """
-    changed = 0
-    if _differ(positions.ravel(), old_positions.ravel()):
-        changed |= 1
-    if _differ(cell.ravel(), old_cell.ravel()):
-        changed |= 2
-    for n in range(3):
-        if pbc[n] != old_pbc[n]:
-            changed |= 4
-    if _differ(radius, old_radius):
-        changed |= 8
-    return changed
