@@ -335,7 +335,8 @@ class GranularCalculator(Calculator):
         view = self._current_view()     # spread out: see the kernels' performance notes
         res = {}
         if wanted & _PER_DISC:
-            energies, res["forces"], virials = kernels.per_disc_spread(*view)
+            energies, res["forces"], virials = kernels.evaluate_per_disc(
+                view, self.chunk_plan())
             e = energies.sum()
             res["energies"] = energies
             res["stresses"] = _voigt(virials.reshape(-1, 4), st.volume)

@@ -464,6 +464,53 @@ def energy_forces_stress(pairs, volume):
     return e, to_user_order(f_nc, pairs.rank_u), stress
 
 
+@inline
+def _per_disc_loop(pairs, lo, hi, acc, spilling, own_hi, spill):
+    """Entries ``lo..hi``: each pair's half energy, its force and its half virial
+    ``D (x) f / 2`` added to its discs' rows of ``acc`` (N x 6: energy, fx, fy, wxx, wyy,
+    wxy).  ``spilling`` (a constant), as :func:`_force_loop`: a disc ``j >= own_hi``
+    gets its share in row ``j - own_hi`` of ``spill`` instead."""
+    radius_n, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
+    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
+    for p in range(lo, hi):
+        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
+        ea, c = _pair_terms(overlap_p, given, p, dx, dy, radius_n[i] + radius_n[j], k, alpha)
+        half_e = 0.5 * ea / alpha
+        fx = c * dx
+        fy = c * dy
+        hxx = 0.5 * dx * fx
+        hyy = 0.5 * dy * fy
+        hxy = 0.5 * dx * fy
+        row, out = j, acc
+        if spilling and j >= own_hi:
+            row, out = j - own_hi, spill
+        acc[i, 0] += half_e          # each sum in the order of the one-pass loop
+        out[row, 0] += half_e
+        out[row, 1] += fx
+        out[row, 2] += fy
+        acc[i, 1] -= fx
+        acc[i, 2] -= fy
+        acc[i, 3] += hxx
+        acc[i, 4] += hyy
+        acc[i, 5] += hxy
+        out[row, 3] += hxx
+        out[row, 4] += hyy
+        out[row, 5] += hxy
+
+
+@inline
+def _per_disc_row(acc, q, u, energies, forces, virials):
+    """Row ``q`` of ``acc`` (internal order) into row ``u`` of the outputs (user order)."""
+    energies[u] = acc[q, 0]
+    forces[u, 0] = acc[q, 1]
+    forces[u, 1] = acc[q, 2]
+    forces[u, 2] = 0.0
+    virials[u, 0, 0] = acc[q, 3]
+    virials[u, 1, 1] = acc[q, 4]
+    virials[u, 0, 1] = acc[q, 5]
+    virials[u, 1, 0] = acc[q, 5]
+
+
 @jit
 def per_disc(pairs):
     """Everything, per disc, in the user's order.
@@ -472,36 +519,43 @@ def per_disc(pairs):
     gives half its energy and half its virial to each of its discs, so the
     per-disc values sum to the totals.
     """
+    n = pairs.rank_u.shape[0]
+    acc = np.zeros((n, 6))
+    _per_disc_loop(pairs, 0, pairs.i_p.shape[0], acc, False, 0, acc)
+    energies, forces, virials = np.empty(n), np.empty((n, 3)), np.empty((n, 2, 2))
     rank_u = pairs.rank_u
-    n = rank_u.shape[0]
-    f_nc = np.zeros((n, 2))
-    e_n = np.zeros(n)
-    w_n = np.zeros((n, 3))  # xx, yy, xy
-    radius_n, k, alpha = pairs.radius_n, pairs.k, pairs.alpha
-    overlap_p, vector_pc, given = pairs.overlap_p, pairs.vector_pc, carries_overlaps(pairs)
-    for p in range(pairs.i_p.shape[0]):
-        i, j, dx, dy = entry_vector(pairs, vector_pc, given, p)
-        ea, c = _pair_terms(overlap_p, given, p, dx, dy, radius_n[i] + radius_n[j], k, alpha)
-        half_e = 0.5 * ea / alpha
-        e_n[i] += half_e
-        e_n[j] += half_e
-        fx = c * dx
-        fy = c * dy
-        _add_pair_force(f_nc, i, j, fx, fy)
-        for q in (i, j):
-            w_n[q, 0] += 0.5 * dx * fx
-            w_n[q, 1] += 0.5 * dy * fy
-            w_n[q, 2] += 0.5 * dx * fy
-    energies = np.empty(n)
-    virials = np.empty((n, 2, 2))
-    for u in range(n):
-        q = rank_u[u]
-        energies[u] = e_n[q]
-        virials[u, 0, 0] = w_n[q, 0]
-        virials[u, 1, 1] = w_n[q, 1]
-        virials[u, 0, 1] = w_n[q, 2]
-        virials[u, 1, 0] = w_n[q, 2]
-    return energies, to_user_order(f_nc, rank_u), virials
+    for u in range(n):            # a gather: sequential writes (as to_user_order)
+        _per_disc_row(acc, rank_u[u], u, energies, forces, virials)
+    return energies, forces, virials
+
+
+@pjit
+def per_disc_threaded(e_lo, d_lo, s_off, *fields):
+    """:func:`per_disc` of ``PairView(*fields)`` in the chunks of a
+    :class:`~ase_granular.threads.ChunkPlan` of its list, as :func:`_forces_chunked`: each
+    chunk adds its entries' shares to its own discs and spills the rest, the spills are
+    added in chunk order, then the image entries serially; each chunk writes its own
+    discs' rows in the user's order."""
+    pairs = PairView(*fields)
+    n = pairs.rank_u.shape[0]
+    chunks = e_lo.shape[0] - 1
+    acc = np.zeros((n, 6))
+    spill = np.zeros((s_off[chunks], 6))
+    for t in prange(chunks):
+        _per_disc_loop(pairs, e_lo[t], e_lo[t + 1], acc, True, d_lo[t + 1],
+                       spill[s_off[t]:s_off[t + 1]])
+    for t in range(chunks):
+        base = d_lo[t + 1] - s_off[t]
+        for r in range(s_off[t], s_off[t + 1]):
+            for c in range(6):
+                acc[base + r, c] += spill[r, c]
+    _per_disc_loop(pairs, e_lo[chunks], pairs.i_p.shape[0], acc, False, 0, acc)
+    energies, forces, virials = np.empty(n), np.empty((n, 3)), np.empty((n, 2, 2))
+    order = pairs.order_n
+    for t in prange(chunks):      # a scatter of each chunk's own rows (as _to_user_chunked)
+        for q in range(d_lo[t], d_lo[t + 1]):
+            _per_disc_row(acc, q, order[q], energies, forces, virials)
+    return energies, forces, virials
 
 
 @jit
@@ -589,6 +643,13 @@ def evaluate_energy_forces(view, plan=None):
     if plan is None:
         return energy_forces_spread(*view)
     return energy_forces_threaded(*_checked_plan(view, plan), *view)
+
+
+def evaluate_per_disc(view, plan=None):
+    """:func:`per_disc` of a view, in the chunks of ``plan`` (None: serially)."""
+    if plan is None:
+        return per_disc_spread(*view)
+    return per_disc_threaded(*_checked_plan(view, plan), *view)
 
 
 def evaluate_energy_forces_stress(view, volume, plan=None):

@@ -27,9 +27,10 @@ def _plan(calc, chunks):
     return calc.neighbour_list.chunk_plan(chunks)
 
 
-def _pair_force_sums(atoms, view):
+def _pair_force_sums(atoms, view, virial=False):
     """Per disc (internal order) and component: the sum of the magnitudes of the pair forces
-    it receives, and how many entries touch it (for the summation bound)."""
+    it receives, and how many entries touch it (for the summation bound); with ``virial``,
+    also the sum of the magnitudes ``|D| |f| / 2`` of its shares of the pair virials."""
     D = view.branch_vectors()
     d = np.hypot(D[:, 0], D[:, 1])
     delta = view.radius_n[view.i_p] + view.radius_n[view.j_p] - d
@@ -39,10 +40,12 @@ def _pair_force_sums(atoms, view):
     n = len(view.x_nc)
     total = np.zeros((n, 2))
     count = np.zeros(n)
+    shares = np.zeros(n)
     for ends in (view.i_p, view.j_p):
         np.add.at(total, ends, f)
         np.add.at(count, ends, 1)
-    return total, count
+        np.add.at(shares, ends, 0.5 * d * np.hypot(f[:, 0], f[:, 1]))
+    return (total, count, shares) if virial else (total, count)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -71,6 +74,16 @@ def test_threaded_kernels_equal_serial_to_round_off(n, phi, tilt, chunks, seed, 
     np.testing.assert_array_equal(ef2[1], f2)    # the same chunks give the same bits
     assert ef2[0] == e2 and ef1[0] == e1
     assert kernels.evaluate_energy(view, plan) == e2   # the energy alone: the same bits
+    # per disc: the same shares of the same pair terms, summed in another order
+    (en1, fd1, w1), (en2, fd2, w2) = kernels.evaluate_per_disc(view), \
+        kernels.evaluate_per_disc(view, plan)
+    _, _, shares = _pair_force_sums(atoms, view, virial=True)
+    gamma = 2.0 * (count + 1) * EPS
+    assert np.all(np.abs(fd1 - fd2)[view.order_n, :2] <= bound)
+    assert np.all(np.abs(en1 - en2)[view.order_n] <= gamma * en1[view.order_n] + 1e-300)
+    wdiff = np.abs(w1 - w2).reshape(-1, 4)[view.order_n]
+    assert np.all(wdiff <= (gamma * shares)[:, None] + 1e-300)
+    np.testing.assert_array_equal(fd1[:, 2], 0.0)
 
 
 def test_one_chunk_is_the_serial_kernel():
@@ -82,6 +95,9 @@ def test_one_chunk_is_the_serial_kernel():
     serial = kernels.evaluate_energy_forces_stress(view, volume)
     one = kernels.evaluate_energy_forces_stress(view, volume, _plan(calc, 1))
     for a, b in zip(serial, one):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(kernels.evaluate_per_disc(view), kernels.evaluate_per_disc(view,
+                                                                            _plan(calc, 1))):
         np.testing.assert_array_equal(a, b)
 
 
