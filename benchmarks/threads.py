@@ -18,7 +18,8 @@ with the package's own choice (``threads(2)``: serial below ``MIN_DISCS``):
   diameters so that no step rebuilds the list: the steps alone;
 - ``fire from random``: FIRE from the random start (phi = 0.88) to
   max|F_i| < 1e-8, time to the result, with the list builds counted and
-  timed (matscipy's build holds the GIL and runs on one core);
+  timed (matscipy's build holds the GIL and runs on one core); ``--random-skins``
+  repeats it at other skins (mean diameters): a larger skin builds less often;
 - ``hessian``: the Hessian assembly (``hessian_matrix``) on the relaxed packing;
 - ``--scale N``: one packing jammed at ``--scale-pressure`` (1e-5) from
   ``random_packing(N, 0.84, seed=7)``, then ``--scale-steps`` (20) AQS steps
@@ -149,11 +150,14 @@ def fire_steps(base, n, rounds, steps):
     return out
 
 
-def fire_from_random(n, fmax):
-    out = {"n": n, "fmax": fmax}
+def fire_from_random(n, fmax, skin=None):
+    """FIRE from random on 1 and 2 threads; ``skin`` in mean diameters (None: the default)."""
+    out = {"n": n, "fmax": fmax, "skin": skin}
     for key, n_threads in (("1 thread", 1), ("2 threads", 2)):
         atoms = random_packing(n, 0.88, seed=20251101)
-        atoms.calc = calc = GranularCalculator()
+        diameter = 2.0 * float(np.mean(GranularCalculator().disc_radii(atoms)))
+        atoms.calc = calc = GranularCalculator() if skin is None else \
+            GranularCalculator(skin=skin * diameter)
         with threads.threads(n_threads, min_discs=0):
             opt = FIRE(atoms, logfile=None, **fire_parameters(atoms))
             t0 = time.perf_counter()
@@ -207,6 +211,9 @@ class Threads(Study):
         p.add_argument("--fire-steps", type=int, default=300, help="FIRE steps per block")
         p.add_argument("--step-sizes", default=None, help="N of the FIRE-step and Hessian rows")
         p.add_argument("--random-sizes", default=None, help="N of the FIRE-from-random rows")
+        p.add_argument("--random-skins", default=None,
+                       help="comma list of skins (mean diameters) of the FIRE-from-random "
+                            "rows (default: the package's, 0.2)")
         p.add_argument("--scale", type=int, default=0, metavar="N",
                        help="also the scale run: jam N discs at --scale-pressure, then "
                             "--scale-steps AQS steps, on 2 threads (0: no)")
@@ -259,7 +266,10 @@ class Threads(Study):
                 out["hessian"].append(hessian(self.base, n, o.rounds, o.batch_s))
         for n in self.random_sizes if "fire_from_random" in only else ():
             self.log(f"FIRE from random N = {n}")
-            out["fire_from_random"].append(fire_from_random(n, 1e-8))
+            skins = [float(x) for x in o.random_skins.split(",")] if o.random_skins \
+                else [None]
+            for skin in skins:
+                out["fire_from_random"].append(fire_from_random(n, 1e-8, skin))
         if o.scale:
             out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2, self.log)
         return out
@@ -295,18 +305,19 @@ class Threads(Study):
             lines.append(f"| {e['n']} | {a * 1e6:.0f} | {b * 1e6:.0f} | {a / b:.2f} | "
                          f"{max(e['builds'].values()) - 1} | {_control_ratio(e)} |")
         lines += ["", "FIRE from random (phi = 0.88) to max|F_i| < 1e-8, time to the result:",
-                  "", "| N | threads | s | steps | builds | one build, s | builds' share |",
-                  "|---:|---:|---:|---:|---:|---:|---:|"]
+                  "", "| N | skin, d | threads | s | steps | builds | one build, s | builds' share |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for e in r["fire_from_random"]:
             for key in ("1 thread", "2 threads"):
                 x = e[key]
                 share = x["builds"] * x["build_s"] / x["seconds"]
-                lines.append(f"| {e['n']} | {key} | {x['seconds']:.1f} | {x['steps']} | "
+                skin = "0.2" if e.get("skin") is None else f"{e['skin']:g}"
+                lines.append(f"| {e['n']} | {skin} | {key} | {x['seconds']:.1f} | {x['steps']} | "
                              f"{x['builds']} | {x['build_s']:.3f} | {share:.0%} |")
             a, b = e["1 thread"], e["2 threads"]
-            lines.append(f"| {e['n']} | ratio | {a['seconds'] / b['seconds']:.2f} | per step "
-                         f"{(a['seconds'] / a['steps']) / (b['seconds'] / b['steps']):.2f} "
-                         "| | | |")
+            lines.append(f"| {e['n']} | {skin} | ratio | {a['seconds'] / b['seconds']:.2f} | "
+                         f"per step {(a['seconds'] / a['steps']) / (b['seconds'] / b['steps']):.2f}"
+                         " | | | |")
         lines += ["", "Hessian assembly (median over interleaved calls):", "",
                   "| N | 1 thread, ms | 2 threads, ms | ratio | control |",
                   "|---:|---:|---:|---:|---:|"]
