@@ -367,7 +367,12 @@ def scale_run(n, pressure, aqs_steps, n_threads, log):
         log(f"scale run: jammed in {out['jam']['seconds']:.0f} s")
         builds = calc.neighbour_list.builds
         t0 = time.perf_counter()
-        records = quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, progress=False)
+        def step_done(record, _atoms):
+            log(f"scale run: AQS strain {record['strain']:.4g}, "
+                f"{record['force_evaluations']} evaluations")
+
+        records = quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, progress=False,
+                                    callback=step_done)
         out["aqs"] = {"seconds": time.perf_counter() - t0,
                       "force_evaluations": int(sum(r["force_evaluations"] for r in records)),
                       "builds": int(calc.neighbour_list.builds - builds), "peak_mb": peak_mb(),
