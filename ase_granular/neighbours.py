@@ -27,8 +27,8 @@ from matscipy.neighbours import neighbour_list
 from .cell import (cartesian, check_cell_against_discs, deformation_in_basis,
                    deformation_norm, inverse_2x2, planar_area, reduce_lattice)
 from .jit import inline, jit
-from .placement import place_discs, place_discs_new_cell, place_discs_threaded, wrap_into_cell
-from .threads import chunks_for, split_list
+from .placement import place_discs, place_discs_new_cell, wrap_into_cell
+from .threads import split_list
 
 #: the :attr:`PairView.overlap_p` and ``vector_pc`` of a view whose kernels form the pair
 #: vectors and overlaps themselves
@@ -267,23 +267,18 @@ class NeighbourList:
             geo = self._geometry if same_cell and self._geometry is not None else \
                 self._deformed(H)
             if geo is not None:
-                chunks = chunks_for(len(self.order))
                 if geo.new_cell:
                     # computed at every update in this cell, kept from the second on
                     keep = geo.updates > 0
-                    args = (positions, self.rank, geo.B_inv, geo.B, self._s_build_user, keep,
-                            geo.x_ref, geo.w, self._wraps, geo.h2, geo.x, snapshot)
-                    umax2 = place_discs_new_cell(*args) if chunks == 1 else \
-                        place_discs_threaded(chunks, *args)
+                    umax2 = place_discs_new_cell(
+                        positions, self.rank, geo.B_inv, geo.B, self._s_build_user, keep,
+                        geo.x_ref, geo.w, self._wraps, geo.h2, geo.x, snapshot)
                     geo.new_cell = not keep
                     geo.updates += 1
-                elif chunks == 1:
+                else:
+                    # serial under threads too (placement.py: its scattered writes)
                     umax2 = place_discs(positions, self.rank, geo.B_inv, geo.B, geo.x_ref,
                                         geo.w, self._wraps, geo.h2, geo.x, snapshot)
-                else:
-                    umax2 = place_discs_threaded(chunks, positions, self.rank, geo.B_inv, geo.B,
-                                                 geo.x[:0], False, geo.x_ref, geo.w,
-                                                 self._wraps, geo.h2, geo.x, snapshot)
                 if umax2 < 0.0:
                     # the arrays hold part of a bad update: the next one rebuilds
                     self._geometry = self._pi = None

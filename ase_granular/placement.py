@@ -5,23 +5,21 @@ Layer: core, under :mod:`ase_granular.neighbours` (whose :class:`NeighbourList
 build).  One pass over the user's discs puts each in Cartesian coordinates at
 the periodic image nearest where it was at the build, finds how far it moved
 (the reuse bound's ``max |u|``) and copies the positions for the
-calculator's change check; serially, or in equal runs of discs, a thread each
-(:func:`place_discs_threaded`: every disc's writes are its own, the largest
-move a maximum, so the bits are the serial ones).  Derivation:
+calculator's change check.  It stays serial under threads: its writes
+scatter by the list's order, so two threads share every cache line of the
+output, and a threaded pass measured twice the serial time at N = 65536 and
+262144 (``docs/performance.md``, "One packing on every core").  Derivation:
 ``docs/theory.md``, "Wrapping and unwrapped positions".
 """
 import numpy as np
-from numba import prange
 
 from .cell import to_cartesian
-from .jit import inline, jit, pjit
+from .jit import inline, jit
 
 
 @inline
-def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen, s_out,
-           lo=0, hi=-1):
-    """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones
-    (user discs ``lo..hi``; all by default).
+def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen, s_out):
+    """Put the discs, in Cartesian coordinates, at the images nearest their build-time ones.
 
     Per user disc ``i`` (internal number ``k = rank[i]``), user order:
     ``x_ref[i]`` is where the disc was at the build, carried affinely into the
@@ -56,7 +54,7 @@ def _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
     # by the outputs and would reload them for every disc
     inv = ((B_inv[0, 0], B_inv[0, 1]), (B_inv[1, 0], B_inv[1, 1]))
     cell = ((B[0, 0], B[0, 1]), (B[1, 0], B[1, 1]))
-    for i in range(lo, rank.shape[0] if hi < 0 else hi):
+    for i in range(rank.shape[0]):
         px = positions[i, 0]
         py = positions[i, 1]
         pz = positions[i, 2]
@@ -114,34 +112,6 @@ def place_discs(positions, rank, B_inv, B, x_ref, w, m, h2, x_out, seen):
     """:func:`_place` in the cell of ``x_ref`` and ``w``: a move of the discs, the common call."""
     return _place(positions, rank, B_inv, B, x_out[:0], False, x_ref, w, m, h2, x_out, seen,
                   x_out[:0])
-
-
-@jit
-def _place_part(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen, lo, hi):
-    """:func:`_place` of user discs ``lo..hi``, a call (numba's parallel array analysis fails
-    on its inlined tuples, 0.68)."""
-    return _place(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out, seen,
-                  x_out[:0], lo, hi)
-
-
-@pjit
-def place_discs_threaded(chunks, positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out,
-                         seen):
-    """:func:`place_discs` (``s_ref`` empty) or :func:`place_discs_new_cell` in ``chunks``
-    equal runs of user discs, a thread each: each disc's writes are its own (``rank`` is a
-    permutation), and the largest move is a maximum, so the result is the serial one bit
-    for bit."""
-    n = rank.shape[0]
-    part = np.zeros(chunks)
-    for t in prange(chunks):
-        part[t] = _place_part(positions, rank, B_inv, B, s_ref, keep, x_ref, w, m, h2, x_out,
-                              seen, t * n // chunks, (t + 1) * n // chunks)
-    umax2 = 0.0
-    for t in range(chunks):
-        if part[t] < 0.0:
-            return -1.0
-        umax2 = max(umax2, part[t])
-    return umax2
 
 
 @jit
