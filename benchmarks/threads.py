@@ -219,6 +219,10 @@ class Threads(Study):
                             "--scale-steps AQS steps, on 2 threads (0: no)")
         p.add_argument("--scale-pressure", type=float, default=1e-5)
         p.add_argument("--scale-steps", type=int, default=20)
+        p.add_argument("--scale-checkpoint", default=None, metavar="FILE",
+                       help="write the scale run's packing here after the jam and each step")
+        p.add_argument("--scale-from", default=None, metavar="FILE",
+                       help="go on from such a checkpoint instead of jamming")
         p.add_argument("--only", default="percall,fire_steps,fire_from_random,hessian",
                        help="comma list of the sections to run")
 
@@ -271,7 +275,8 @@ class Threads(Study):
             for skin in skins:
                 out["fire_from_random"].append(fire_from_random(n, 1e-8, skin))
         if o.scale:
-            out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2, self.log)
+            out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2, self.log,
+                                     o.scale_checkpoint, o.scale_from)
         return out
 
     def report(self, r):
@@ -328,53 +333,103 @@ class Threads(Study):
         s = r.get("scale")
         if s:
             j, q = s["jam"], s["aqs"]
-            lines += ["", f"Scale run on {s['threads']} threads: N = {s['n']} jammed at p = "
-                      f"{s['pressure']:g}, then {s['aqs_steps']} AQS steps of 1e-4:", "",
+            begun = f"from a checkpoint after {s['start']['step']} AQS steps" if j is None \
+                else f"jammed at p = {s['pressure']:g}"
+            lines += ["", f"Scale run on {s['threads']} threads: N = {s['n']} {begun}, then "
+                      f"{q.get('steps_done', s['aqs_steps'])} of {s['aqs_steps']} AQS steps of "
+                      "1e-4:", "",
                       "| stage | s | force evaluations | list builds | peak memory, MB |",
-                      "|---|---:|---:|---:|---:|",
-                      f"| jam (p = {j['pressure']:.3g}, phi = {j['phi']:.5f}, {j['iterations']} "
-                      f"minimisations) | {j['seconds']:.0f} | {j['steps']:,} | {j['builds']} | "
-                      f"{j['peak_mb']:.0f} |",
-                      f"| AQS | {q['seconds']:.0f} | {q['force_evaluations']:,} | {q['builds']} "
-                      f"| {q['peak_mb']:.0f} |"]
+                      "|---|---:|---:|---:|---:|"]
+            if j is not None:
+                lines.append(f"| jam (p = {j['pressure']:.3g}, phi = {j['phi']:.5f}, "
+                             f"{j['iterations']} minimisations) | {j['seconds']:.0f} | "
+                             f"{j['steps']:,} | {j['builds']} | {j['peak_mb']:.0f} |")
+            lines.append(f"| AQS | {q['seconds']:.0f} | {q['force_evaluations']:,} | "
+                         f"{q['builds']} | {q['peak_mb']:.0f} |")
+            if q.get("failure"):
+                lines += ["", f"The run stopped: {q['failure']}"]
         return "\n".join(lines)
 
 
 STUDY = Threads
 
 
-def scale_run(n, pressure, aqs_steps, n_threads, log):
+def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=None):
     """One jammed packing of ``n`` discs at ``pressure`` and its ``aqs_steps`` AQS steps of
     1e-4, on ``n_threads``: seconds, optimiser steps (one force evaluation each, plus one
-    per run), list builds and this process's peak memory after each stage."""
+    per run), list builds and this process's peak memory after each stage.
+
+    ``checkpoint``: a file that receives the packing (:func:`ase_granular.io.write_packing`)
+    after the jam and after every AQS step, with ``info`` keys ``scale_step`` (AQS steps
+    done), ``scale_strain`` (their total strain) and ``scale_fmax`` (the AQS tolerance).
+    ``start``: such a file to go on from instead of jamming (the same tolerance).  A
+    relaxation that fails (the workflow's ``RuntimeError``) ends the run: the steps done
+    are reported with the error, not lost in a traceback."""
+    import os
     import resource
 
     from ase_granular import jam, quasistatic_shear
+    from ase_granular.io import read_packing, write_packing
+    from ase_granular.shear import default_fmax
 
     def peak_mb():
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
-    atoms = random_packing(n, 0.84, seed=7)
-    atoms.calc = calc = GranularCalculator()
+    def save(atoms, step, strain, fmax):
+        if checkpoint is None:
+            return
+        frame = atoms.copy()
+        frame.info.update(scale_step=step, scale_strain=strain, scale_fmax=fmax)
+        write_packing(f"{checkpoint}.part", frame)
+        os.replace(f"{checkpoint}.part", checkpoint)   # a killed run leaves a whole file
+
     out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps}
     with threads.threads(n_threads, min_discs=0):
+        if start is None:
+            atoms = random_packing(n, 0.84, seed=7)
+            atoms.calc = calc = GranularCalculator()
+            t0 = time.perf_counter()
+            result = jam(atoms, pressure)
+            out["jam"] = {"seconds": time.perf_counter() - t0, "steps": int(result["steps"]),
+                          "iterations": int(result["iterations"]),
+                          "pressure": float(result["pressure"]), "phi": float(result["phi"]),
+                          "builds": int(calc.neighbour_list.builds), "peak_mb": peak_mb()}
+            log(f"scale run: jammed in {out['jam']['seconds']:.0f} s")
+            done, strain0, fmax = 0, 0.0, float(default_fmax(atoms))
+            save(atoms, done, strain0, fmax)
+        else:
+            atoms = read_packing(start)
+            done, strain0 = int(atoms.info["scale_step"]), float(atoms.info["scale_strain"])
+            fmax = float(atoms.info["scale_fmax"])
+            atoms.calc = calc = GranularCalculator()
+            out["n"], out["jam"], out["start"] = len(atoms), None, {"file": str(start),
+                                                                    "step": done}
+            log(f"scale run: from {start}, {done} AQS steps done (strain {strain0:.4g})")
+        def built():
+            return 0 if calc.neighbour_list is None else int(calc.neighbour_list.builds)
+
+        builds = built()
+        records = []
         t0 = time.perf_counter()
-        result = jam(atoms, pressure)
-        out["jam"] = {"seconds": time.perf_counter() - t0, "steps": int(result["steps"]),
-                      "iterations": int(result["iterations"]),
-                      "pressure": float(result["pressure"]), "phi": float(result["phi"]),
-                      "builds": int(calc.neighbour_list.builds), "peak_mb": peak_mb()}
-        log(f"scale run: jammed in {out['jam']['seconds']:.0f} s")
-        builds = calc.neighbour_list.builds
-        t0 = time.perf_counter()
-        def step_done(record, _atoms):
-            log(f"scale run: AQS strain {record['strain']:.4g}, "
+
+        def step_done(record, atoms_now):
+            records.append(record)
+            if record["step"] > 0:
+                save(atoms_now, done + record["step"], strain0 + record["strain"], fmax)
+            log(f"scale run: AQS strain {strain0 + record['strain']:.4g}, "
                 f"{record['force_evaluations']} evaluations")
 
-        records = quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, progress=False,
-                                    callback=step_done)
+        failure = None
+        try:
+            quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, fmax=fmax, progress=False,
+                              callback=step_done)
+        except RuntimeError as error:      # the relaxation's cap: report what was done
+            failure = str(error)
+            log(f"scale run: stopped after {len(records) - 1} AQS steps: {failure}")
         out["aqs"] = {"seconds": time.perf_counter() - t0,
                       "force_evaluations": int(sum(r["force_evaluations"] for r in records)),
-                      "builds": int(calc.neighbour_list.builds - builds), "peak_mb": peak_mb(),
+                      "builds": built() - builds, "peak_mb": peak_mb(),
+                      "steps_done": max(len(records) - 1, 0), "failure": failure,
+                      "per_step": [int(r["force_evaluations"]) for r in records],
                       "shear_stress": [r["shear_stress"] for r in records]}
     return out
