@@ -4,6 +4,7 @@
     python -m benchmarks threads --quick            # N <= 65536, FIRE at 16384
     python -m benchmarks threads --smoke            # every path once at N = 256
     python -m benchmarks threads --only none --scale 65536    # the scale run alone
+    python -m benchmarks threads --only none --scale-from ck.extxyz --scale-trace 3000000
 
 Every row times the same work with 1 and with 2 threads (``threads(n,
 min_discs=0)``: the threaded path even where the package would stay serial),
@@ -24,7 +25,12 @@ with the package's own choice (``threads(2)``: serial below ``MIN_DISCS``):
 - ``--scale N``: one packing jammed at ``--scale-pressure`` (1e-5) from
   ``random_packing(N, 0.84, seed=7)``, then ``--scale-steps`` (20) AQS steps
   of 1e-4, on 2 threads: seconds, force evaluations, list builds and the
-  process's peak memory (``ru_maxrss``) per stage.
+  process's peak memory (``ru_maxrss``) per stage.  ``--scale-checkpoint FILE``
+  writes the packing after the jam and after every step, ``--scale-from FILE``
+  goes on from such a file, ``--scale-optimizer newton`` shears with Newton,
+  and ``--scale-trace STEPS`` relaxes one increment from ``--scale-from`` as
+  the workflow does, logging max|F|, the energy and the contacts every 50,000
+  steps (an avalanche still going down, or a stall).
 
 A control runs in the same rounds: a compute-bound loop (``np.sin`` summed)
 on 1 and 2 threads, whose ratio is what this shared machine gave two threads
@@ -223,6 +229,12 @@ class Threads(Study):
                        help="write the scale run's packing here after the jam and each step")
         p.add_argument("--scale-from", default=None, metavar="FILE",
                        help="go on from such a checkpoint instead of jamming")
+        p.add_argument("--scale-optimizer", default="fire", choices=("fire", "newton"),
+                       help="the AQS steps' optimiser")
+        p.add_argument("--scale-trace", type=int, default=0, metavar="STEPS",
+                       help="instead of the AQS steps: one increment of 1e-4 from "
+                            "--scale-from, relaxed by FIRE for at most STEPS steps, with "
+                            "max|F| logged every 50,000 steps (0: no)")
         p.add_argument("--only", default="percall,fire_steps,fire_from_random,hessian",
                        help="comma list of the sections to run")
 
@@ -274,9 +286,13 @@ class Threads(Study):
                 else [None]
             for skin in skins:
                 out["fire_from_random"].append(fire_from_random(n, 1e-8, skin))
-        if o.scale:
-            out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2, self.log,
-                                     o.scale_checkpoint, o.scale_from)
+        if o.scale or o.scale_trace:
+            if o.scale_trace:
+                out["scale_trace"] = trace_increment(o.scale_from, o.scale_trace, 2, self.log)
+            else:
+                out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2,
+                                         self.log, o.scale_checkpoint, o.scale_from,
+                                         o.scale_optimizer)
         return out
 
     def report(self, r):
@@ -348,13 +364,23 @@ class Threads(Study):
                          f"{q['builds']} | {q['peak_mb']:.0f} |")
             if q.get("failure"):
                 lines += ["", f"The run stopped: {q['failure']}"]
+        t = r.get("scale_trace")
+        if t:
+            lines += ["", f"AQS increment {t['step']} from {t['file']}, FIRE on {t['threads']} "
+                      f"threads to fmax = {t['fmax']:.3g} (converged: {t['converged']}):", "",
+                      "| steps | s | max|F| / fmax | energy | shear stress | contacts | made | "
+                      "broken |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            lines += [f"| {w['steps']:,} | {w['seconds']:.0f} | {w['fmax_ratio']:.3g} | "
+                      f"{w['energy']:.12g} | {w['shear_stress']:.6g} | {w['contacts']} | "
+                      f"{w['made']} | {w['broken']} |" for w in t["rows"]]
         return "\n".join(lines)
 
 
 STUDY = Threads
 
 
-def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=None):
+def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=None,
+              optimizer="fire"):
     """One jammed packing of ``n`` discs at ``pressure`` and its ``aqs_steps`` AQS steps of
     1e-4, on ``n_threads``: seconds, optimiser steps (one force evaluation each, plus one
     per run), list builds and this process's peak memory after each stage.
@@ -364,12 +390,14 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
     done), ``scale_strain`` (their total strain) and ``scale_fmax`` (the AQS tolerance).
     ``start``: such a file to go on from instead of jamming (the same tolerance).  A
     relaxation that fails (the workflow's ``RuntimeError``) ends the run: the steps done
-    are reported with the error, not lost in a traceback."""
+    are reported with the error, not lost in a traceback.  ``optimizer``: ``"fire"`` (the
+    workflow's default) or ``"newton"`` (:class:`ase_granular.optimize.Newton`)."""
     import os
     import resource
 
     from ase_granular import jam, quasistatic_shear
     from ase_granular.io import read_packing, write_packing
+    from ase_granular.optimize import Newton
     from ase_granular.shear import default_fmax
 
     def peak_mb():
@@ -383,7 +411,8 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
         write_packing(f"{checkpoint}.part", frame)
         os.replace(f"{checkpoint}.part", checkpoint)   # a killed run leaves a whole file
 
-    out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps}
+    out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps,
+           "optimizer": optimizer}
     with threads.threads(n_threads, min_discs=0):
         if start is None:
             atoms = random_packing(n, 0.84, seed=7)
@@ -422,7 +451,8 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
         failure = None
         try:
             quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, fmax=fmax, progress=False,
-                              callback=step_done)
+                              callback=step_done,
+                              optimizer=Newton if optimizer == "newton" else None)
         except RuntimeError as error:      # the relaxation's cap: report what was done
             failure = str(error)
             log(f"scale run: stopped after {len(records) - 1} AQS steps: {failure}")
@@ -432,4 +462,52 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
                       "steps_done": max(len(records) - 1, 0), "failure": failure,
                       "per_step": [int(r["force_evaluations"]) for r in records],
                       "shear_stress": [r["shear_stress"] for r in records]}
+    return out
+
+
+def trace_increment(start, max_steps, n_threads, log, every=50_000):
+    """One AQS increment of 1e-4 from the checkpoint ``start`` (:func:`scale_run`), relaxed
+    as the workflow relaxes it (:func:`ase_granular.optimize.relax`: FIRE, at the
+    checkpoint's tolerance) for at most ``max_steps``, with a row about every ``every``
+    steps: the steps, seconds, max|F| over the tolerance, the energy, the shear stress and
+    the contacts between non-rattlers.  Whether a relaxation that does not converge is still
+    on its way down (an avalanche) or has stalled."""
+    from ase_granular.analysis import contact_network, shear_stress
+    from ase_granular.cell import apply_shear
+    from ase_granular.io import read_packing
+    from ase_granular.optimize import relax
+    from ase_granular.shear import stable_pairs
+
+    atoms = read_packing(start)
+    fmax = float(atoms.info["scale_fmax"])
+    atoms.calc = GranularCalculator()
+    out = {"file": str(start), "step": int(atoms.info["scale_step"]) + 1, "fmax": fmax,
+           "threads": n_threads, "rows": [], "converged": False}
+    with threads.threads(n_threads, min_discs=0):
+        before = stable_pairs(contact_network(atoms))
+        apply_shear(atoms, 1e-4, atoms.cell.array.copy())
+        t0 = time.perf_counter()
+
+        def row(steps):
+            forces = atoms.get_forces()
+            pairs = stable_pairs(contact_network(atoms))
+            w = {"steps": int(steps), "seconds": time.perf_counter() - t0,
+                 "fmax_ratio": float(np.sqrt((forces ** 2).sum(axis=1).max()) / fmax),
+                 "energy": float(atoms.get_potential_energy()),
+                 "shear_stress": float(shear_stress(atoms)), "contacts": len(pairs),
+                 "made": len(pairs - before), "broken": len(before - pairs)}
+            out["rows"].append(w)
+            log(f"trace: {w['steps']} steps, {w['seconds']:.0f} s, max|F|/fmax "
+                f"{w['fmax_ratio']:.3g}, E {w['energy']:.12g}, contacts {w['contacts']} "
+                f"(+{w['made']} -{w['broken']})")
+
+        def monitor(steps):
+            if steps // every > (out["rows"][-1]["steps"] // every if out["rows"] else 0):
+                row(steps)
+
+        try:
+            row(relax(atoms, fmax, steps=max_steps, monitor=monitor))
+            out["converged"] = True
+        except RuntimeError:           # not converged in max_steps: the last row says where
+            row(max_steps)
     return out

@@ -266,3 +266,29 @@ def test_fixed_pressure_optimisers_refuse_a_pressure_they_cannot_relax_to(bad, k
         with pytest.raises(kind, match=words):
             optimizer(atoms, logfile=None, pressure=bad)
         assert (atoms.positions == positions).all() and (atoms.cell.array == cell).all()
+
+
+def test_relax_monitor_sees_each_unconverged_run_and_changes_nothing(monkeypatch):
+    from ase_granular.optimize import relax, relaxation
+    monkeypatch.setattr(relaxation, "ADAPT_EVERY", 40)
+    start = random_packing(64, 0.9, seed=5)
+    plain, watched = start.copy(), start.copy()
+    plain.calc, watched.calc = GranularCalculator(), GranularCalculator()
+    seen = []
+
+    def monitor(steps):
+        seen.append((steps, float(np.abs(watched.get_forces()).max())))
+
+    n_plain = relax(plain, 1e-10)
+    n_watched = relax(watched, 1e-10, monitor=monitor)
+    assert n_watched == n_plain > 200
+    np.testing.assert_array_equal(watched.positions, plain.positions)
+    steps = [s for s, _ in seen]
+    assert len(steps) == (n_plain - 1) // 40                 # every run of 40 but the last
+    assert steps == sorted(set(steps)) and all(0 < s < n_plain for s in steps)
+    assert all(f >= 1e-10 for _, f in seen)                  # not converged when it was called
+    capped, failed = start.copy(), []
+    capped.calc = GranularCalculator()
+    with pytest.raises(RuntimeError, match="did not reach"):
+        relax(capped, 1e-10, steps=100, monitor=failed.append)
+    assert failed == [40, 80, 100]                           # the last one before the error

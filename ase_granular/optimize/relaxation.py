@@ -7,7 +7,8 @@ from .protocol import capabilities
 ADAPT_EVERY = 5000
 
 
-def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000):
+def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000,
+          monitor=None):
     """Minimise the energy at fixed cell until every force is below ``fmax``.
 
     Parameters
@@ -26,6 +27,10 @@ def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000
     optimizer_kwargs : dict, optional
     steps : int
         Most optimiser steps.
+    monitor : callable, optional
+        ``monitor(steps)`` (the optimiser steps so far) after each run that did not
+        converge: every ``ADAPT_EVERY`` steps for FIRE-like optimisers, else once,
+        before the RuntimeError.  It sees ``atoms`` as they are; it must not move them.
 
     Returns
     -------
@@ -42,6 +47,8 @@ def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000
         chunk = min(ADAPT_EVERY, steps - done - opt.nsteps) if adaptive else steps
         if opt.run(fmax=fmax, steps=chunk):
             return done + int(opt.nsteps)
+        if monitor is not None:
+            monitor(done + int(opt.nsteps))
         if done + opt.nsteps >= steps:
             raise RuntimeError(f"{optimizer.__name__} did not reach fmax={fmax:.3g} "
                                f"in {steps} steps")
