@@ -33,6 +33,7 @@ from numba import prange
 from .contact import derivatives, in_contact
 from .jit import inline, jit, pjit
 from .kernels import carries_overlaps, entry_geometry, entry_vector
+from .threads import add_spills
 
 
 _DIAGONAL = (1 << 32) - 1          # contact number of a diagonal block in a row key
@@ -203,9 +204,7 @@ def _hessian_csr(pairs, index, kept, ndim, work_i, work_f, plan, threaded):
                     bptr[j + 1] += 1
                 else:
                     spill[s_off[t] + j - own_hi] += 1
-        for t in range(chunks):
-            for r in range(s_off[t], s_off[t + 1]):
-                bptr[d_lo[t + 1] + r - s_off[t] + 1] += spill[r]
+        add_spills(bptr[1:], spill, d_lo, s_off)
     for p in range(first, m):
         if pi[p] != pj[p]:
             bptr[pi[p] + 1] += 1

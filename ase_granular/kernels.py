@@ -28,6 +28,7 @@ from numba import prange
 from .contact import energy_times_alpha, force_magnitude, in_contact
 from .jit import inline, jit, pjit
 from .neighbours import PairView
+from .threads import add_spills
 
 _UP, _DOWN = 2.0 ** 600, 2.0 ** -600     # exact scalings for tiny pair vectors
 
@@ -268,11 +269,7 @@ def _forces_chunked(pairs, f, plan, given, zero):
         part[t, 1] = oxx
         part[t, 2] = oyy
         part[t, 3] = oxy
-    for t in range(chunks):
-        base = d_lo[t + 1] - s_off[t]
-        for r in range(s_off[t], s_off[t + 1]):
-            f[base + r, 0] += spill[r, 0]
-            f[base + r, 1] += spill[r, 1]
+    add_spills(f, spill, d_lo, s_off)
     e, oxx, oyy, oxy = _force_loop(pairs, e_lo[chunks], pairs.i_p.shape[0], True, given, f,
                                    False, 0, f)
     total = np.zeros(4)
@@ -544,11 +541,7 @@ def per_disc_threaded(e_lo, d_lo, s_off, *fields):
     for t in prange(chunks):
         _per_disc_loop(pairs, e_lo[t], e_lo[t + 1], acc, True, d_lo[t + 1],
                        spill[s_off[t]:s_off[t + 1]])
-    for t in range(chunks):
-        base = d_lo[t + 1] - s_off[t]
-        for r in range(s_off[t], s_off[t + 1]):
-            for c in range(6):
-                acc[base + r, c] += spill[r, c]
+    add_spills(acc, spill, d_lo, s_off)
     _per_disc_loop(pairs, e_lo[chunks], pairs.i_p.shape[0], acc, False, 0, acc)
     energies, forces, virials = np.empty(n), np.empty((n, 3)), np.empty((n, 2, 2))
     order = pairs.order_n

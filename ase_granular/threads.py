@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .jit import jit
+from .jit import inline, jit
 
 #: systems with fewer discs run the serial kernels (measured crossover, see the module notes)
 MIN_DISCS = 8192
@@ -140,6 +140,18 @@ class ChunkPlan(NamedTuple):
     e_lo: np.ndarray
     d_lo: np.ndarray
     s_off: np.ndarray
+
+
+@inline
+def add_spills(out, spill, d_lo, s_off):
+    """Add each chunk's spill rows (its entries' shares for discs past its own, row ``r``
+    for disc ``d_lo[t+1] + r - s_off[t]``) to ``out``, chunk after chunk: the one merge of
+    the threaded kernels, the same bits for a given :class:`ChunkPlan`.  ``out`` and
+    ``spill`` have a row per disc (any trailing shape, the same for both)."""
+    for t in range(d_lo.shape[0] - 1):
+        base = d_lo[t + 1] - s_off[t]
+        for r in range(s_off[t], s_off[t + 1]):
+            out[base + r] += spill[r]
 
 
 @jit
