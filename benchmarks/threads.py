@@ -231,6 +231,9 @@ class Threads(Study):
                        help="go on from such a checkpoint instead of jamming")
         p.add_argument("--scale-optimizer", default="fire", choices=("fire", "newton"),
                        help="the AQS steps' optimiser")
+        p.add_argument("--scale-cap", type=int, default=1_000_000, metavar="STEPS",
+                       help="most optimiser steps per AQS relaxation (the workflow's "
+                            "default: 1e6)")
         p.add_argument("--scale-trace", type=int, default=0, metavar="STEPS",
                        help="instead of the AQS steps: one increment of 1e-4 from "
                             "--scale-from, relaxed by FIRE for at most STEPS steps, with "
@@ -292,7 +295,7 @@ class Threads(Study):
             else:
                 out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2,
                                          self.log, o.scale_checkpoint, o.scale_from,
-                                         o.scale_optimizer)
+                                         o.scale_optimizer, o.scale_cap)
         return out
 
     def report(self, r):
@@ -363,7 +366,8 @@ class Threads(Study):
             lines.append(f"| AQS | {q['seconds']:.0f} | {q['force_evaluations']:,} | "
                          f"{q['builds']} | {q['peak_mb']:.0f} |")
             if q.get("failure"):
-                lines += ["", f"The run stopped: {q['failure']}"]
+                lines += ["", f"The run stopped: {q['failure']} (that relaxation's steps and "
+                          "seconds are in the seconds, not in the evaluations)"]
         t = r.get("scale_trace")
         if t:
             lines += ["", f"AQS increment {t['step']} from {t['file']}, FIRE on {t['threads']} "
@@ -380,7 +384,7 @@ STUDY = Threads
 
 
 def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=None,
-              optimizer="fire"):
+              optimizer="fire", cap=1_000_000):
     """One jammed packing of ``n`` discs at ``pressure`` and its ``aqs_steps`` AQS steps of
     1e-4, on ``n_threads``: seconds, optimiser steps (one force evaluation each, plus one
     per run), list builds and this process's peak memory after each stage.
@@ -391,7 +395,8 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
     ``start``: such a file to go on from instead of jamming (the same tolerance).  A
     relaxation that fails (the workflow's ``RuntimeError``) ends the run: the steps done
     are reported with the error, not lost in a traceback.  ``optimizer``: ``"fire"`` (the
-    workflow's default) or ``"newton"`` (:class:`ase_granular.optimize.Newton`)."""
+    workflow's default) or ``"newton"`` (:class:`ase_granular.optimize.Newton`); ``cap``
+    the most optimiser steps per relaxation (``quasistatic_shear``'s ``steps``)."""
     import os
     import resource
 
@@ -412,7 +417,7 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
         os.replace(f"{checkpoint}.part", checkpoint)   # a killed run leaves a whole file
 
     out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps,
-           "optimizer": optimizer}
+           "optimizer": optimizer, "cap": cap}
     with threads.threads(n_threads, min_discs=0):
         if start is None:
             atoms = random_packing(n, 0.84, seed=7)
@@ -451,7 +456,7 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
         failure = None
         try:
             quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, fmax=fmax, progress=False,
-                              callback=step_done,
+                              callback=step_done, steps=cap,
                               optimizer=Newton if optimizer == "newton" else None)
         except RuntimeError as error:      # the relaxation's cap: report what was done
             failure = str(error)
