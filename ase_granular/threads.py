@@ -34,6 +34,7 @@ import os
 from typing import NamedTuple
 
 import numba
+import numba.extending
 import numpy as np
 
 from .jit import inline, jit
@@ -142,16 +143,36 @@ class ChunkPlan(NamedTuple):
     s_off: np.ndarray
 
 
+def _add_row(out, k, spill, r):
+    """``out[k] += spill[r]``, element by element (compiled: :func:`_add_row_impl`)."""
+    out[k] += spill[r]
+
+
+@numba.extending.overload(_add_row, inline="always")
+def _add_row_impl(out, k, spill, r):
+    # scalar adds: a row's ``+=`` would be an array expression, which a parallel caller
+    # turns into a parallel region of its own (and a temporary) for every row
+    if out.ndim == 1:
+        def add(out, k, spill, r):
+            out[k] += spill[r]
+    else:
+        def add(out, k, spill, r):
+            for c in range(out.shape[1]):
+                out[k, c] += spill[r, c]
+    return add
+
+
 @inline
 def add_spills(out, spill, d_lo, s_off):
-    """Add each chunk's spill rows (its entries' shares for discs past its own, row ``r``
-    for disc ``d_lo[t+1] + r - s_off[t]``) to ``out``, chunk after chunk: the one merge of
-    the threaded kernels, the same bits for a given :class:`ChunkPlan`.  ``out`` and
-    ``spill`` have a row per disc (any trailing shape, the same for both)."""
+    """Add each chunk's spill rows to ``out``, chunk after chunk: row ``r`` of chunk
+    ``t``'s (``s_off[t] <= r < s_off[t+1]``) holds its entries' shares for disc
+    ``d_lo[t+1] + r - s_off[t]``, past its own.  The one merge of the threaded kernels,
+    the same bits for a given :class:`ChunkPlan`.  ``out`` has a row per disc, ``spill``
+    ``s_off[-1]`` rows, both 1D or both 2D with the same columns."""
     for t in range(d_lo.shape[0] - 1):
         base = d_lo[t + 1] - s_off[t]
         for r in range(s_off[t], s_off[t + 1]):
-            out[base + r] += spill[r]
+            _add_row(out, base + r, spill, r)
 
 
 @jit

@@ -27,7 +27,7 @@ with the package's own choice (``threads(2)``: serial below ``MIN_DISCS``):
   of 1e-4, on 2 threads: seconds, force evaluations, list builds and the
   process's peak memory (``ru_maxrss``) per stage.  ``--scale-checkpoint FILE``
   writes the packing after the jam and after every step, ``--scale-from FILE``
-  goes on from such a file, ``--scale-optimizer newton`` shears with Newton,
+  goes on from such a file (instead of ``--scale N``), ``--scale-optimizer newton`` shears with Newton,
   and ``--scale-trace STEPS`` relaxes one increment from ``--scale-from`` as
   the workflow does, logging max|F|, the energy and the contacts every 50,000
   steps (an avalanche still going down, or a stall).
@@ -248,8 +248,11 @@ class Threads(Study):
         o.scale, o.scale_pressure, o.scale_steps = 256, 1e-3, 2
 
     def setup(self):
-        warm_up()
         o = self.options
+        if o.scale_trace and not o.scale_from:
+            raise ValueError("--scale-trace relaxes an increment from a checkpoint: give "
+                             "--scale-from FILE too")
+        warm_up()
         quick = o.mode == "quick"
         self.sizes = [int(s) for s in o.sizes.split(",")] if o.sizes else \
             list(QUICK_SIZES if quick else FULL_SIZES)
@@ -289,7 +292,7 @@ class Threads(Study):
                 else [None]
             for skin in skins:
                 out["fire_from_random"].append(fire_from_random(n, 1e-8, skin))
-        if o.scale or o.scale_trace:
+        if o.scale or o.scale_from:
             if o.scale_trace:
                 out["scale_trace"] = trace_increment(o.scale_from, o.scale_trace, 2, self.log)
             else:
@@ -366,8 +369,8 @@ class Threads(Study):
             lines.append(f"| AQS | {q['seconds']:.0f} | {q['force_evaluations']:,} | "
                          f"{q['builds']} | {q['peak_mb']:.0f} |")
             if q.get("failure"):
-                lines += ["", f"The run stopped: {q['failure']} (that relaxation's steps and "
-                          "seconds are in the seconds, not in the evaluations)"]
+                lines += ["", f"The run stopped: {q['failure']} (the failed relaxation's time "
+                          "is in the seconds; its evaluations are not counted)"]
         t = r.get("scale_trace")
         if t:
             lines += ["", f"AQS increment {t['step']} from {t['file']}, FIRE on {t['threads']} "
@@ -460,7 +463,7 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
                               optimizer=Newton if optimizer == "newton" else None)
         except RuntimeError as error:      # the relaxation's cap: report what was done
             failure = str(error)
-            log(f"scale run: stopped after {len(records) - 1} AQS steps: {failure}")
+            log(f"scale run: stopped after {max(len(records) - 1, 0)} AQS steps: {failure}")
         out["aqs"] = {"seconds": time.perf_counter() - t0,
                       "force_evaluations": int(sum(r["force_evaluations"] for r in records)),
                       "builds": built() - builds, "peak_mb": peak_mb(),
@@ -476,7 +479,9 @@ def trace_increment(start, max_steps, n_threads, log, every=50_000):
     checkpoint's tolerance) for at most ``max_steps``, with a row about every ``every``
     steps: the steps, seconds, max|F| over the tolerance, the energy, the shear stress and
     the contacts between non-rattlers.  Whether a relaxation that does not converge is still
-    on its way down (an avalanche) or has stalled."""
+    on its way down (an avalanche) or has stalled.  The checkpoint written after the jam
+    is relaxed only to the jam's tolerance (the workflow's step 0 relaxes it to the AQS
+    one first), so trace from one written after an AQS step."""
     from ase_granular.analysis import contact_network, shear_stress
     from ase_granular.cell import apply_shear
     from ase_granular.io import read_packing
@@ -514,5 +519,6 @@ def trace_increment(start, max_steps, n_threads, log, every=50_000):
             row(relax(atoms, fmax, steps=max_steps, monitor=monitor))
             out["converged"] = True
         except RuntimeError:           # not converged in max_steps: the last row says where
-            row(max_steps)
+            if not out["rows"] or out["rows"][-1]["steps"] != max_steps:
+                row(max_steps)
     return out

@@ -277,7 +277,7 @@ def test_relax_monitor_sees_each_unconverged_run_and_changes_nothing(monkeypatch
     seen = []
 
     def monitor(steps):
-        seen.append((steps, float(np.abs(watched.get_forces()).max())))
+        seen.append((steps, float(np.linalg.norm(watched.get_forces(), axis=1).max())))
 
     n_plain = relax(plain, 1e-10)
     n_watched = relax(watched, 1e-10, monitor=monitor)

@@ -29,7 +29,8 @@ def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000
         Most optimiser steps.
     monitor : callable, optional
         ``monitor(steps)`` (the optimiser steps so far) after each run that did not
-        converge: every ``ADAPT_EVERY`` steps for FIRE-like optimisers, else once,
+        converge: every ``ADAPT_EVERY`` steps for FIRE-like optimisers without
+        ``optimizer_kwargs``, else once,
         before the RuntimeError.  It sees ``atoms`` as they are; it must not move them.
 
     Returns
