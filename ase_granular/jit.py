@@ -9,6 +9,12 @@ constant arguments fold away; a ``prange`` in it is a plain ``range`` under
 and caches the machine code on disk (in ``__pycache__`` next to the module,
 or in ``NUMBA_CACHE_DIR``), so only the first use of a path after an install
 or an upgrade waits for the compiler; later processes load the cache.
+numba invalidates a function's cache when its own source file changes, not
+when a function it calls changes in another file (numba's documented cache
+limitation): an install rewrites every file, but after editing, say, an
+:data:`inline` helper in one module in an editable checkout, delete the
+``*.nbi`` / ``*.nbc`` files under ``ase_granular/`` (or ``NUMBA_CACHE_DIR``)
+so that its callers in other modules are compiled again.
 ``docs/performance.md`` ("Memory and compilation") has the measured times
 per entry point.
 
