@@ -24,13 +24,15 @@ with the package's own choice (``threads(2)``: serial below ``MIN_DISCS``):
 - ``hessian``: the Hessian assembly (``hessian_matrix``) on the relaxed packing;
 - ``--scale N``: one packing jammed at ``--scale-pressure`` (1e-5) from
   ``random_packing(N, 0.84, seed=7)``, then ``--scale-steps`` (20) AQS steps
-  of 1e-4, on 2 threads: seconds, force evaluations, list builds and the
-  process's peak memory (``ru_maxrss``) per stage.  ``--scale-checkpoint FILE``
-  writes the packing after the jam and after every step, ``--scale-from FILE``
-  goes on from such a file (instead of ``--scale N``), ``--scale-optimizer newton`` shears with Newton,
-  and ``--scale-trace STEPS`` relaxes one increment from ``--scale-from`` as
-  the workflow does, logging max|F|, the energy and the contacts every 50,000
-  steps (an avalanche still going down, or a stall).
+  of ``--scale-strain-step`` (1e-4), on 2 threads: seconds, force
+  evaluations, list builds and the process's peak memory (``ru_maxrss``)
+  per stage.  ``--scale-checkpoint FILE`` writes the packing after the jam
+  and after every step, ``--scale-from FILE`` goes on from such a file
+  (instead of ``--scale N``), ``--scale-cap STEPS`` bounds each relaxation,
+  ``--scale-optimizer newton`` shears with Newton, and ``--scale-trace
+  STEPS`` relaxes one increment from ``--scale-from`` as the workflow does,
+  logging max|F|, the energy and the contacts every 50,000 steps (an
+  avalanche still going down, or a stall).
 
 A control runs in the same rounds: a compute-bound loop (``np.sin`` summed)
 on 1 and 2 threads, whose ratio is what this shared machine gave two threads
@@ -225,6 +227,8 @@ class Threads(Study):
                             "--scale-steps AQS steps, on 2 threads (0: no)")
         p.add_argument("--scale-pressure", type=float, default=1e-5)
         p.add_argument("--scale-steps", type=int, default=20)
+        p.add_argument("--scale-strain-step", type=float, default=1e-4,
+                       help="the scale run's AQS increment")
         p.add_argument("--scale-checkpoint", default=None, metavar="FILE",
                        help="write the scale run's packing here after the jam and each step")
         p.add_argument("--scale-from", default=None, metavar="FILE",
@@ -235,7 +239,7 @@ class Threads(Study):
                        help="most optimiser steps per AQS relaxation (the workflow's "
                             "default: 1e6)")
         p.add_argument("--scale-trace", type=int, default=0, metavar="STEPS",
-                       help="instead of the AQS steps: one increment of 1e-4 from "
+                       help="instead of the AQS steps: one increment from "
                             "--scale-from, relaxed by FIRE for at most STEPS steps, with "
                             "max|F| logged every 50,000 steps (0: no)")
         p.add_argument("--only", default="percall,fire_steps,fire_from_random,hessian",
@@ -294,11 +298,13 @@ class Threads(Study):
                 out["fire_from_random"].append(fire_from_random(n, 1e-8, skin))
         if o.scale or o.scale_from:
             if o.scale_trace:
-                out["scale_trace"] = trace_increment(o.scale_from, o.scale_trace, 2, self.log)
+                out["scale_trace"] = trace_increment(o.scale_from, o.scale_trace, 2, self.log,
+                                                     o.scale_strain_step)
             else:
                 out["scale"] = scale_run(o.scale, o.scale_pressure, o.scale_steps, 2,
                                          self.log, o.scale_checkpoint, o.scale_from,
-                                         o.scale_optimizer, o.scale_cap)
+                                         o.scale_optimizer, o.scale_cap,
+                                         o.scale_strain_step)
         return out
 
     def report(self, r):
@@ -359,7 +365,7 @@ class Threads(Study):
                 else f"jammed at p = {s['pressure']:g}"
             lines += ["", f"Scale run on {s['threads']} threads: N = {s['n']} {begun}, then "
                       f"{q.get('steps_done', s['aqs_steps'])} of {s['aqs_steps']} AQS steps of "
-                      "1e-4:", "",
+                      f"{s.get('strain_step', 1e-4):g}:", "",
                       "| stage | s | force evaluations | list builds | peak memory, MB |",
                       "|---|---:|---:|---:|---:|"]
             if j is not None:
@@ -387,10 +393,10 @@ STUDY = Threads
 
 
 def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=None,
-              optimizer="fire", cap=1_000_000):
+              optimizer="fire", cap=1_000_000, strain_step=1e-4):
     """One jammed packing of ``n`` discs at ``pressure`` and its ``aqs_steps`` AQS steps of
-    1e-4, on ``n_threads``: seconds, optimiser steps (one force evaluation each, plus one
-    per run), list builds and this process's peak memory after each stage.
+    ``strain_step``, on ``n_threads``: seconds, optimiser steps (one force evaluation each,
+    plus one per run), list builds and this process's peak memory after each stage.
 
     ``checkpoint``: a file that receives the packing (:func:`ase_granular.io.write_packing`)
     after the jam and after every AQS step, with ``info`` keys ``scale_step`` (AQS steps
@@ -420,7 +426,7 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
         os.replace(f"{checkpoint}.part", checkpoint)   # a killed run leaves a whole file
 
     out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps,
-           "optimizer": optimizer, "cap": cap}
+           "optimizer": optimizer, "cap": cap, "strain_step": strain_step}
     with threads.threads(n_threads, min_discs=0):
         if start is None:
             atoms = random_packing(n, 0.84, seed=7)
@@ -458,7 +464,8 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
 
         failure = None
         try:
-            quasistatic_shear(atoms, aqs_steps * 1e-4, 1e-4, fmax=fmax, progress=False,
+            quasistatic_shear(atoms, aqs_steps * strain_step, strain_step, fmax=fmax,
+                              progress=False,
                               callback=step_done, steps=cap,
                               optimizer=Newton if optimizer == "newton" else None)
         except RuntimeError as error:      # the relaxation's cap: report what was done
@@ -473,9 +480,9 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
     return out
 
 
-def trace_increment(start, max_steps, n_threads, log, every=50_000):
-    """One AQS increment of 1e-4 from the checkpoint ``start`` (:func:`scale_run`), relaxed
-    as the workflow relaxes it (:func:`ase_granular.optimize.relax`: FIRE, at the
+def trace_increment(start, max_steps, n_threads, log, strain_step=1e-4, every=50_000):
+    """One AQS increment of ``strain_step`` from the checkpoint ``start`` (:func:`scale_run`),
+    relaxed as the workflow relaxes it (:func:`ase_granular.optimize.relax`: FIRE, at the
     checkpoint's tolerance) for at most ``max_steps``, with a row about every ``every``
     steps: the steps, seconds, max|F| over the tolerance, the energy, the shear stress and
     the contacts between non-rattlers.  Whether a relaxation that does not converge is still
@@ -495,7 +502,7 @@ def trace_increment(start, max_steps, n_threads, log, every=50_000):
            "threads": n_threads, "rows": [], "converged": False}
     with threads.threads(n_threads, min_discs=0):
         before = stable_pairs(contact_network(atoms))
-        apply_shear(atoms, 1e-4, atoms.cell.array.copy())
+        apply_shear(atoms, strain_step, atoms.cell.array.copy())
         t0 = time.perf_counter()
 
         def row(steps):
