@@ -26,8 +26,9 @@ with the package's own choice (``threads(2)``: serial below ``MIN_DISCS``):
   ``random_packing(N, 0.84, seed=7)``, then ``--scale-steps`` (20) AQS steps
   of ``--scale-strain-step`` (1e-4), on 2 threads: seconds, force
   evaluations, list builds and the process's peak memory (``ru_maxrss``)
-  per stage.  ``--scale-checkpoint FILE`` writes the packing after the jam
-  and after every step, ``--scale-from FILE`` goes on from such a file
+  per stage.  ``--scale-checkpoint FILE`` writes the packing after every
+  step (and the jammed one to ``FILE`` with ``-jam`` added to its stem),
+  ``--scale-from FILE`` goes on from such a file
   (instead of ``--scale N``), ``--scale-cap STEPS`` bounds each relaxation,
   ``--scale-optimizer newton`` shears with Newton, and ``--scale-trace
   STEPS`` relaxes one increment from ``--scale-from`` as the workflow does,
@@ -230,7 +231,8 @@ class Threads(Study):
         p.add_argument("--scale-strain-step", type=float, default=1e-4,
                        help="the scale run's AQS increment")
         p.add_argument("--scale-checkpoint", default=None, metavar="FILE",
-                       help="write the scale run's packing here after the jam and each step")
+                       help="write the scale run's packing here after each step (and the "
+                            "jammed one with -jam added to the stem)")
         p.add_argument("--scale-from", default=None, metavar="FILE",
                        help="go on from such a checkpoint instead of jamming")
         p.add_argument("--scale-optimizer", default="fire", choices=("fire", "newton"),
@@ -399,8 +401,10 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
     plus one per run), list builds and this process's peak memory after each stage.
 
     ``checkpoint``: a file that receives the packing (:func:`ase_granular.io.write_packing`)
-    after the jam and after every AQS step, with ``info`` keys ``scale_step`` (AQS steps
-    done), ``scale_strain`` (their total strain) and ``scale_fmax`` (the AQS tolerance).
+    after every AQS step, with ``info`` keys ``scale_step`` (AQS steps done),
+    ``scale_strain`` (their total strain) and ``scale_fmax`` (the AQS tolerance); the
+    jammed packing also goes to a file of its own, ``-jam`` added to the name's stem
+    (``ck.extxyz``: ``ck-jam.extxyz``), to start other shears from.
     ``start``: such a file to go on from instead of jamming (the same tolerance).  A
     relaxation that fails (the workflow's ``RuntimeError``) ends the run: the steps done
     are reported with the error, not lost in a traceback.  ``optimizer``: ``"fire"`` (the
@@ -417,13 +421,13 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
     def peak_mb():
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
-    def save(atoms, step, strain, fmax):
-        if checkpoint is None:
+    def save(atoms, step, strain, fmax, path=checkpoint):
+        if path is None:
             return
         frame = atoms.copy()
         frame.info.update(scale_step=step, scale_strain=strain, scale_fmax=fmax)
-        write_packing(f"{checkpoint}.part", frame)
-        os.replace(f"{checkpoint}.part", checkpoint)   # a killed run leaves a whole file
+        write_packing(f"{path}.part", frame)
+        os.replace(f"{path}.part", path)   # a killed run leaves a whole file
 
     out = {"n": n, "pressure": pressure, "threads": n_threads, "aqs_steps": aqs_steps,
            "optimizer": optimizer, "cap": cap, "strain_step": strain_step}
@@ -439,7 +443,10 @@ def scale_run(n, pressure, aqs_steps, n_threads, log, checkpoint=None, start=Non
                           "builds": int(calc.neighbour_list.builds), "peak_mb": peak_mb()}
             log(f"scale run: jammed in {out['jam']['seconds']:.0f} s")
             done, strain0, fmax = 0, 0.0, float(default_fmax(atoms))
-            save(atoms, done, strain0, fmax)
+            if checkpoint is not None:
+                stem, ext = os.path.splitext(str(checkpoint))
+                save(atoms, done, strain0, fmax, f"{stem}-jam{ext}")
+                save(atoms, done, strain0, fmax)
         else:
             atoms = read_packing(start)
             done, strain0 = int(atoms.info["scale_step"]), float(atoms.info["scale_strain"])
