@@ -496,7 +496,7 @@ def trace_increment(start, max_steps, n_threads, log, strain_step=1e-4, every=50
     on its way down (an avalanche) or has stalled.  The checkpoint written after the jam
     is relaxed only to the jam's tolerance (the workflow's step 0 relaxes it to the AQS
     one first), so trace from one written after an AQS step."""
-    from ase_granular.analysis import contact_network, shear_stress
+    from ase_granular.analysis import contact_network, packing_summary
     from ase_granular.cell import apply_shear
     from ase_granular.io import read_packing
     from ase_granular.optimize import relax
@@ -513,12 +513,12 @@ def trace_increment(start, max_steps, n_threads, log, strain_step=1e-4, every=50
         t0 = time.perf_counter()
 
         def row(steps):
-            forces = atoms.get_forces()
-            pairs = stable_pairs(contact_network(atoms))
+            network = contact_network(atoms)
+            summary = packing_summary(atoms, network)     # the workflow's record of a state
+            pairs = stable_pairs(network)
             w = {"steps": int(steps), "seconds": time.perf_counter() - t0,
-                 "fmax_ratio": float(np.sqrt((forces ** 2).sum(axis=1).max()) / fmax),
-                 "energy": float(atoms.get_potential_energy()),
-                 "shear_stress": float(shear_stress(atoms)), "contacts": len(pairs),
+                 "fmax_ratio": summary["fmax"] / fmax, "energy": summary["energy"],
+                 "shear_stress": summary["shear_stress"], "contacts": len(pairs),
                  "made": len(pairs - before), "broken": len(before - pairs)}
             out["rows"].append(w)
             log(f"trace: {w['steps']} steps, {w['seconds']:.0f} s, max|F|/fmax "

@@ -30,8 +30,8 @@ def relax(atoms, fmax, *, optimizer=None, optimizer_kwargs=None, steps=1_000_000
     monitor : callable, optional
         ``monitor(steps)`` (the optimiser steps so far) after each run that did not
         converge: every ``ADAPT_EVERY`` steps for FIRE-like optimisers without
-        ``optimizer_kwargs``, else once,
-        before the RuntimeError.  It sees ``atoms`` as they are; it must not move them.
+        ``optimizer_kwargs``, else once, before the RuntimeError.  It sees
+        ``atoms`` as they are; it must not move them.
 
     Returns
     -------
